@@ -1,0 +1,50 @@
+# TD-MPC2 recipe (recipes/tdmpc.py). Every number of the recipe lives here.
+# `model=` picks a size and the matching planner/batch scale: cpu (default, minutes on
+# 2 CPU cores) or TD-MPC2's 1M / 5M / 19M (GPU scale).
+defaults:
+  - model: cpu
+  - _self_
+
+env: dmc/cartpole-swingup    # dmc/<domain>-<task> | mw/<task>-v3 | a gymnasium id
+obs: state                   # state | pixels
+action_repeat: 2
+image_size: 64
+frame_stack: 3
+seed: 1
+steps: 100000                # env steps (agent steps x action_repeat)
+device: auto                 # auto | cpu | cuda
+num_threads: 2               # torch CPU threads
+output_dir: null             # null: runs/tdmpc/<env>-<obs>-s<seed>
+resume: false
+progress: true
+
+loss:
+  discount: auto             # auto: TD-MPC2's episode-length rule, clipped to [0.95, 0.995]
+  rho: 0.5
+  consistency_coef: 20.0
+  reward_coef: 0.1
+  value_coef: 0.1
+  entropy_coef: 1.0e-4
+
+optim:
+  lr: 3.0e-4
+  enc_lr_scale: 0.3
+  grad_clip: 20.0
+  tau: 0.01
+
+train:
+  seed_steps: auto           # env steps of random actions; auto: max(1000, 5 x episode length) agent steps
+  pretrain_updates: auto     # updates after seeding; auto: one per seed agent step
+  updates_per_step: 1.0      # per agent step
+  frames_per_batch: 4        # agent steps per collector batch
+  eval_every: 10000          # env steps
+  eval_episodes: 5
+  checkpoint_every: 10000    # env steps
+  video_episodes: 1
+  log_every: 1000            # env steps
+  buffer_capacity: auto      # auto: every agent step of the run
+
+logger:
+  backend: csv               # csv | wandb | tensorboard
+  wandb_mode: offline        # offline | online
+  project: tcwm_rl

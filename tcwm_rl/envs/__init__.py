@@ -1,0 +1,28 @@
+"""Environment factory: dm_control, Meta-World v3 and gymnasium behind one data contract.
+
+See :func:`make_env`.
+"""
+
+import os
+
+# Must happen before anything imports mujoco: EGL renders headless (through Mesa
+# on CPU-only machines); osmesa/glfw do not work here.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from tcwm_rl.envs.factory import (  # noqa: E402
+    ENV_FAMILIES,
+    OBS_TYPES,
+    get_action_repeat,
+    get_max_episode_steps,
+    make_env,
+    parse_env_name,
+)
+
+__all__ = [
+    "ENV_FAMILIES",
+    "OBS_TYPES",
+    "get_action_repeat",
+    "get_max_episode_steps",
+    "make_env",
+    "parse_env_name",
+]

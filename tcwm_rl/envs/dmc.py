@@ -1,0 +1,223 @@
+"""DeepMind Control suite environments (``dmc/<domain>-<task>``).
+
+The suite env is wrapped at the ``dm_env`` level, *below* TorchRL, so that
+
+* action repeat steps the physics ``action_repeat`` times, sums the rewards and
+  stops early on the last time step of an episode (``ActionRepeat``);
+* the dict of state observations becomes one flat float32 vector
+  (``FlattenObservation``);
+* pixels (``dm_control.suite.wrappers.pixels.Wrapper``, added by
+  ``DMControlWrapper(from_pixels=True)``) are rendered once per *agent* step, not
+  once per physics sub-step as TorchRL's ``frame_skip`` would do.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+from typing import Any
+
+import dm_env
+import numpy as np
+from dm_env import specs
+from torchrl.envs.libs.dm_control import DMControlWrapper
+
+# Camera used for pixels; the default camera of quadruped looks at the floor.
+_CAMERA_IDS = {"quadruped": 2}
+
+
+def dmc_tasks() -> list[str]:
+    """All ``"<domain>-<task>"`` names of the dm_control suite (``suite.ALL_TASKS``)."""
+    from dm_control import suite
+
+    return [f"{domain}-{task}" for domain, task in suite.ALL_TASKS]
+
+
+def parse_dmc_name(domain_task: str) -> tuple[str, str]:
+    """Split ``"<domain>-<task>"`` on the first ``-`` and validate it against the suite.
+
+    Domain names may contain underscores (``ball_in_cup-catch``), task names may
+    contain ``-``-free underscores too (``swingup_sparse``).
+
+    Raises:
+        ValueError: naming the bad domain or task and listing the valid ones.
+    """
+    from dm_control import suite
+
+    domain, sep, task = domain_task.partition("-")
+    domains = sorted({d for d, _ in suite.ALL_TASKS})
+    if domain not in domains:
+        raise ValueError(
+            f"Unknown dm_control domain {domain!r} (from {'dmc/' + domain_task!r}). "
+            f"Valid domains: {domains}. Valid names: "
+            f"{['dmc/' + t for t in dmc_tasks()]}"
+        )
+    tasks = [t for d, t in suite.ALL_TASKS if d == domain]
+    if not sep or task not in tasks:
+        raise ValueError(
+            f"Unknown dm_control task {task!r} for domain {domain!r} "
+            f"(from {'dmc/' + domain_task!r}). Valid tasks for {domain!r}: {tasks}. "
+            f"Valid names: {['dmc/' + t for t in dmc_tasks()]}"
+        )
+    return domain, task
+
+
+class _DmEnvWrapper(dm_env.Environment):
+    """Base ``dm_env`` wrapper: forwards everything (``physics``, ``task``, ...) to ``env``."""
+
+    def __init__(self, env: dm_env.Environment):
+        self._env = env
+
+    def reset(self) -> dm_env.TimeStep:
+        return self._env.reset()
+
+    def step(self, action: np.ndarray) -> dm_env.TimeStep:
+        return self._env.step(action)
+
+    def observation_spec(self) -> Any:
+        return self._env.observation_spec()
+
+    def action_spec(self) -> Any:
+        return self._env.action_spec()
+
+    def reward_spec(self) -> Any:
+        return self._env.reward_spec()
+
+    def discount_spec(self) -> Any:
+        return self._env.discount_spec()
+
+    def close(self) -> None:
+        self._env.close()
+
+    def __getattr__(self, name: str) -> Any:
+        # only called when normal lookup fails; guard against recursion before
+        # ``_env`` is set (e.g. while unpickling).
+        if name == "_env":
+            raise AttributeError(name)
+        return getattr(self._env, name)
+
+
+class ActionRepeat(_DmEnvWrapper):
+    """Repeats each action ``repeat`` times on a ``dm_env`` environment.
+
+    Rewards are summed, discounts multiplied, and the loop stops at the first
+    ``LAST`` time step (so a time limit of 1000 physics steps gives 500 agent steps
+    at ``repeat=2``). Only the final observation is returned.
+    """
+
+    def __init__(self, env: dm_env.Environment, repeat: int):
+        super().__init__(env)
+        if repeat < 1:
+            raise ValueError(f"action_repeat must be >= 1, got {repeat}")
+        self._repeat = int(repeat)
+
+    def step(self, action: np.ndarray) -> dm_env.TimeStep:
+        reward = 0.0
+        discount = 1.0
+        time_step = None
+        for _ in range(self._repeat):
+            time_step = self._env.step(action)
+            if time_step.first():  # the inner env auto-reset: nothing to sum
+                return time_step
+            reward += time_step.reward or 0.0
+            discount *= time_step.discount if time_step.discount is not None else 1.0
+            if time_step.last():
+                break
+        return time_step._replace(reward=reward, discount=discount)
+
+
+class FlattenObservation(_DmEnvWrapper):
+    """Concatenates the observation dict into one float32 vector under ``key``.
+
+    The order is the (fixed) order of the env's ``observation_spec()`` dict;
+    scalars become one entry each.
+    """
+
+    def __init__(self, env: dm_env.Environment, key: str = "observation"):
+        super().__init__(env)
+        self._key = key
+        spec = env.observation_spec()
+        self._keys = list(spec.keys())
+        dim = sum(int(np.prod(s.shape)) for s in spec.values())
+        self._spec = collections.OrderedDict(
+            [(key, specs.Array(shape=(dim,), dtype=np.float32, name=key))]
+        )
+
+    def _flatten(self, time_step: dm_env.TimeStep) -> dm_env.TimeStep:
+        obs = time_step.observation
+        flat = np.concatenate(
+            [np.asarray(obs[k], dtype=np.float32).reshape(-1) for k in self._keys]
+        )
+        return time_step._replace(observation=collections.OrderedDict([(self._key, flat)]))
+
+    def reset(self) -> dm_env.TimeStep:
+        return self._flatten(self._env.reset())
+
+    def step(self, action: np.ndarray) -> dm_env.TimeStep:
+        return self._flatten(self._env.step(action))
+
+    def observation_spec(self) -> Any:
+        return self._spec
+
+
+class DMCWrapper(DMControlWrapper):
+    """``DMControlWrapper`` that also accepts ``dm_env`` wrappers of suite envs.
+
+    The stock class only accepts ``control.Environment`` / ``pixels.Wrapper``
+    instances; any ``dm_env.Environment`` exposing ``physics`` and ``task`` (as the
+    wrappers above do, by forwarding) works the same.
+    """
+
+    def _check_kwargs(self, kwargs: dict) -> None:
+        if "env" not in kwargs:
+            raise TypeError("Could not find environment key 'env' in kwargs.")
+        env = kwargs["env"]
+        if not isinstance(env, dm_env.Environment) or not hasattr(env, "physics"):
+            raise TypeError(
+                f"env must be a dm_env.Environment with a `physics` attribute, got {type(env)}"
+            )
+
+
+def make_dmc_base(
+    domain_task: str,
+    *,
+    obs_type: str = "state",
+    action_repeat: int = 2,
+    seed: int = 0,
+    image_size: int = 64,
+    record_pixels: bool = False,
+    device: str = "cpu",
+) -> tuple[DMCWrapper, int]:
+    """Builds the TorchRL base env for ``dmc/<domain>-<task>`` (before transforms).
+
+    Writes (per step, under ``"next"``): ``"observation"`` float32 ``[obs_dim]`` when
+    ``obs_type="state"``; ``"pixels"`` uint8 ``[H, W, 3]`` (HWC, camera 0, quadruped
+    camera 2) when ``obs_type="pixels"`` or ``record_pixels``; ``"reward"`` float64
+    ``[1]`` summed over the repeated physics steps; ``"done"``, ``"terminated"``,
+    ``"truncated"`` bool ``[1]`` (the time limit gives ``truncated=True``). Reads
+    ``"action"`` (float64 ``[action_dim]``, native bounds).
+
+    Returns:
+        The env and the episode length in agent steps.
+    """
+    from dm_control import suite
+
+    domain, task = parse_dmc_name(domain_task)
+    raw = suite.load(domain, task, task_kwargs={"random": seed})
+    env_steps = int(raw._step_limit) if math.isfinite(raw._step_limit) else 1000
+    env: dm_env.Environment = ActionRepeat(raw, action_repeat)
+
+    pixels = obs_type == "pixels" or record_pixels
+    if obs_type == "state":
+        env = FlattenObservation(env)
+    kwargs: dict[str, Any] = {}
+    if pixels:
+        kwargs = dict(
+            from_pixels=True,
+            pixels_only=obs_type == "pixels",
+            render_kwargs=dict(
+                height=image_size, width=image_size, camera_id=_CAMERA_IDS.get(domain, 0)
+            ),
+        )
+    base = DMCWrapper(env, device=device, **kwargs)
+    return base, math.ceil(env_steps / action_repeat)

@@ -1,0 +1,142 @@
+"""``make_env``: one factory for every environment family used by the recipes."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from torchrl.envs import EnvBase, TransformedEnv
+
+from tcwm_rl.envs.dmc import make_dmc_base
+from tcwm_rl.envs.gym import make_gym_base
+from tcwm_rl.envs.metaworld import make_metaworld_base
+from tcwm_rl.envs.transforms import contract_transforms
+
+# Valid family prefixes of an env name ("<family>/<rest>"). A name without a known
+# prefix is a plain gymnasium id; "gym/<id>" is accepted too.
+ENV_FAMILIES: tuple[str, ...] = ("dmc", "mw", "gym")
+OBS_TYPES: tuple[str, ...] = ("state", "pixels")
+
+
+def parse_env_name(name: str) -> tuple[str, str]:
+    """Splits ``name`` into ``(family, rest)``.
+
+    ``"dmc/cartpole-swingup"`` -> ``("dmc", "cartpole-swingup")``,
+    ``"mw/reach-v3"`` -> ``("mw", "reach-v3")``, ``"Pendulum-v1"`` and
+    ``"gym/Pendulum-v1"`` -> ``("gym", "Pendulum-v1")``.
+
+    Raises:
+        ValueError: for an unknown ``<family>/`` prefix that is not a registered
+            gymnasium id either (gymnasium ids may have namespaces, e.g. ``ALE/...``).
+    """
+    prefix, sep, rest = name.partition("/")
+    if sep and prefix in ENV_FAMILIES:
+        return prefix, rest
+    if sep:
+        import gymnasium
+
+        if name not in gymnasium.envs.registration.registry:
+            raise ValueError(
+                f"Unknown env family {prefix!r} in {name!r}: valid families are "
+                f"{list(ENV_FAMILIES)} ('dmc/<domain>-<task>', 'mw/<task>-v3', "
+                "'gym/<id>' or a bare gymnasium id), and it is not a registered "
+                "gymnasium id either."
+            )
+    return "gym", name
+
+
+def make_env(
+    name: str,
+    *,
+    obs_type: str = "state",
+    action_repeat: int = 2,
+    seed: int = 0,
+    image_size: int = 64,
+    frame_stack: int = 3,
+    record_pixels: bool = False,
+    device: str = "cpu",
+) -> TransformedEnv:
+    """Builds an environment with the package's data contract.
+
+    Args:
+        name: ``"dmc/<domain>-<task>"``, ``"mw/<task>-v3"`` or a gymnasium id.
+        obs_type: ``"state"`` or ``"pixels"``.
+        action_repeat: physics/env steps per agent step (rewards summed; pixels
+            rendered once per agent step).
+        seed: seeds the task RNG; same as calling ``env.set_seed(seed)``.
+        image_size: pixel height = width.
+        frame_stack: frames stacked on the channel dim in ``"pixels"`` mode.
+        record_pixels: with ``obs_type="state"``, also write a single uint8 frame
+            ``"pixels"`` ``[3, H, W]`` (for videos; the policy ignores it).
+        device: device of the output tensors.
+
+    TensorDict keys written (root after reset, under ``"next"`` after a step):
+    ``"observation"`` float32 ``[obs_dim]`` (state) or ``"pixels"`` uint8
+    ``[3 * frame_stack, H, W]`` (pixels); ``"reward"`` float32 ``[1]``;
+    ``"done"``/``"terminated"``/``"truncated"`` bool ``[1]``; ``"is_init"`` bool
+    ``[1]``; for Meta-World ``"success"`` bool ``[1]``. Reads ``"action"`` float32
+    ``[action_dim]`` in [-1, 1].
+
+    The returned env has plain attributes ``max_episode_steps`` (episode length in
+    agent steps), ``action_repeat``, ``env_name``, ``family`` and ``obs_type``
+    (also through :func:`get_max_episode_steps` / :func:`get_action_repeat`).
+
+    Raises:
+        ValueError: unknown family / domain / task / gymnasium id / obs_type, or
+            a bad numeric argument; the message names the value and the valid ones.
+    """
+    if obs_type not in OBS_TYPES:
+        raise ValueError(f"Unknown obs_type {obs_type!r}; valid obs_types: {list(OBS_TYPES)}")
+    for arg, value in (
+        ("action_repeat", action_repeat),
+        ("image_size", image_size),
+        ("frame_stack", frame_stack),
+    ):
+        if int(value) != value or value < 1:
+            raise ValueError(f"{arg} must be a positive integer, got {value!r}")
+
+    family, rest = parse_env_name(name)
+    common: dict[str, Any] = dict(
+        obs_type=obs_type,
+        action_repeat=action_repeat,
+        image_size=image_size,
+        record_pixels=record_pixels,
+        device=device,
+    )
+    if family == "dmc":
+        base, episode_steps = make_dmc_base(rest, seed=seed, **common)
+    elif family == "mw":
+        base, episode_steps = make_metaworld_base(rest, seed=seed, **common)
+    else:
+        base, episode_steps = make_gym_base(rest, **common)
+
+    pixels = obs_type == "pixels" or record_pixels
+    env = TransformedEnv(
+        base, contract_transforms(base, obs_type=obs_type, frame_stack=frame_stack, pixels=pixels)
+    )
+    # Plain attributes on the base env; TransformedEnv forwards attribute access.
+    base.max_episode_steps = int(episode_steps)
+    base.action_repeat = int(action_repeat)
+    base.env_name = name
+    base.family = family
+    base.obs_type = obs_type
+    env.set_seed(seed)
+    return env
+
+
+def _find_attr(env: EnvBase, attr: str) -> Any:
+    value = getattr(env, attr)
+    if isinstance(value, list):  # batched envs (ParallelEnv/SerialEnv) return one per worker
+        if len(set(value)) != 1:
+            raise ValueError(f"workers disagree on {attr}: {value}")
+        value = value[0]
+    return value
+
+
+def get_max_episode_steps(env: EnvBase) -> int:
+    """Episode length in agent steps (env steps = agent steps x action repeat)."""
+    return int(_find_attr(env, "max_episode_steps"))
+
+
+def get_action_repeat(env: EnvBase) -> int:
+    """Number of env/physics steps per agent step."""
+    return int(_find_attr(env, "action_repeat"))

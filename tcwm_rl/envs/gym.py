@@ -1,0 +1,211 @@
+"""Plain gymnasium environments (any registered id, e.g. ``Pendulum-v1``).
+
+Action repeat and pixel rendering are gymnasium wrappers placed *below*
+``torchrl.envs.GymWrapper``: the repeat loop runs first and the frame is rendered
+once per agent step (TorchRL's ``frame_skip`` would render on every sub-step).
+Meta-World reuses these wrappers (see ``metaworld.py``).
+"""
+
+from __future__ import annotations
+
+import atexit
+import difflib
+import math
+import weakref
+from typing import Any
+
+import gymnasium
+import numpy as np
+import torch
+import torch.nn.functional as F
+from gymnasium import spaces
+from torchrl.envs import GymWrapper
+
+# Episode length (env steps) used for gymnasium ids registered without a time limit.
+DEFAULT_MAX_EPISODE_STEPS = 1000
+
+
+def resize_frame(frame: np.ndarray, size: int) -> np.ndarray:
+    """Resizes an ``[H, W, 3]`` uint8 frame to ``[size, size, 3]`` (bilinear, antialiased).
+
+    Uses ``torch.nn.functional.interpolate`` (torchvision is not available here).
+    """
+    if frame.shape[0] == size and frame.shape[1] == size:
+        return frame
+    x = torch.from_numpy(np.ascontiguousarray(frame)).permute(2, 0, 1)[None].float()
+    x = F.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
+    return x[0].permute(1, 2, 0).round().clamp_(0, 255).to(torch.uint8).numpy()
+
+
+class ActionRepeat(gymnasium.Wrapper):
+    """Repeats each action ``repeat`` times: rewards summed, stops on terminated/truncated.
+
+    If the inner ``info`` carries ``"success"``, the returned ``info["success"]``
+    is ``True`` when any sub-step succeeded. Other info entries are from the last
+    sub-step.
+    """
+
+    def __init__(self, env: gymnasium.Env, repeat: int):
+        super().__init__(env)
+        if repeat < 1:
+            raise ValueError(f"action_repeat must be >= 1, got {repeat}")
+        self._repeat = int(repeat)
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
+        total = 0.0
+        success = False
+        for _ in range(self._repeat):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            total += float(reward)
+            success = success or bool(info.get("success", False))
+            if terminated or truncated:
+                break
+        if "success" in info:
+            info = {**info, "success": success}
+        return obs, total, bool(terminated), bool(truncated), info
+
+
+class PixelObservation(gymnasium.ObservationWrapper):
+    """Replaces the observation by a dict with a rendered ``"pixels"`` frame.
+
+    The env must have ``render_mode="rgb_array"``. The dict is
+    ``{"pixels": uint8 [size, size, 3]}``, plus ``{"observation": state}`` when
+    ``keep_state``. ``flip_vertical`` undoes cameras that render upside down
+    (Meta-World's corner cameras).
+    """
+
+    def __init__(
+        self,
+        env: gymnasium.Env,
+        size: int,
+        keep_state: bool = False,
+        flip_vertical: bool = False,
+    ):
+        super().__init__(env)
+        if env.render_mode != "rgb_array":
+            raise ValueError(f"PixelObservation needs render_mode='rgb_array', got {env.render_mode!r}")
+        self._size = int(size)
+        self._keep_state = keep_state
+        self._flip = flip_vertical
+        self._exit_hook = False
+        obs_spaces: dict[str, spaces.Space] = {}
+        if keep_state:
+            obs_spaces["observation"] = env.observation_space
+        obs_spaces["pixels"] = spaces.Box(0, 255, (self._size, self._size, 3), np.uint8)
+        self.observation_space = spaces.Dict(obs_spaces)
+
+    def render_frame(self) -> np.ndarray:
+        """Renders the current frame as a ``[size, size, 3]`` uint8 array."""
+        frame = np.asarray(self.env.render())[..., :3]
+        if not self._exit_hook:
+            # Registered after the first render, hence after MuJoCo's EGL atexit
+            # hook, so it runs first: frees the GL context while EGL is alive
+            # (otherwise the renderer's __del__ prints EGL errors at exit).
+            atexit.register(_close_at_exit, weakref.ref(self.env))
+            self._exit_hook = True
+        if self._flip:
+            frame = frame[::-1]
+        frame = resize_frame(frame, self._size)
+        return np.ascontiguousarray(frame, dtype=np.uint8)
+
+    def observation(self, observation: Any) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        if self._keep_state:
+            out["observation"] = observation
+        out["pixels"] = self.render_frame()
+        return out
+
+
+def _close_at_exit(ref: weakref.ref) -> None:
+    env = ref()
+    if env is not None:
+        try:
+            env.close()
+        except Exception:  # best effort at interpreter exit
+            pass
+
+
+def check_gym_id(env_id: str) -> None:
+    """Raises ``ValueError`` if ``env_id`` is not a registered gymnasium id (with close matches)."""
+    registry = gymnasium.envs.registration.registry
+    if env_id not in registry:
+        close = difflib.get_close_matches(env_id, list(registry.keys()), n=5, cutoff=0.5)
+        raise ValueError(
+            f"{env_id!r} is not a registered gymnasium id. Close matches: {close}. "
+            "Use 'dmc/<domain>-<task>' for dm_control, 'mw/<task>-v3' for Meta-World, "
+            "or any id of gymnasium.envs.registry."
+        )
+
+
+def wrap_gym(
+    env: gymnasium.Env,
+    *,
+    obs_type: str,
+    action_repeat: int,
+    image_size: int,
+    record_pixels: bool,
+    device: str,
+    flip_vertical: bool = False,
+) -> GymWrapper:
+    """Adds action repeat (+ pixels) below a ``GymWrapper``.
+
+    Writes ``"observation"`` (native dtype, flat) for ``obs_type="state"``,
+    ``"pixels"`` uint8 ``[H, W, 3]`` for ``obs_type="pixels"`` or ``record_pixels``,
+    ``"reward"`` summed over the sub-steps, ``"done"``/``"terminated"``/``"truncated"``.
+    Reads ``"action"`` in the native bounds.
+    """
+    if not isinstance(env.action_space, spaces.Box):
+        raise ValueError(
+            f"Only continuous (Box) action spaces are supported, got {env.action_space}"
+        )
+    if not isinstance(env.observation_space, spaces.Box) or len(env.observation_space.shape) != 1:
+        env = gymnasium.wrappers.FlattenObservation(env)
+    env = ActionRepeat(env, action_repeat)
+    if obs_type == "pixels" or record_pixels:
+        env = PixelObservation(
+            env, image_size, keep_state=obs_type == "state", flip_vertical=flip_vertical
+        )
+    return GymWrapper(env, device=device)
+
+
+def make_gym_base(
+    env_id: str,
+    *,
+    obs_type: str = "state",
+    action_repeat: int = 2,
+    image_size: int = 64,
+    record_pixels: bool = False,
+    device: str = "cpu",
+) -> tuple[GymWrapper, int]:
+    """Builds the TorchRL base env for a gymnasium id (before transforms).
+
+    Seeding is left to ``env.set_seed`` (``reset(seed=...)``). Keys as in ``wrap_gym``. Pixels are rendered with ``render_mode="rgb_array"``
+    (``width``/``height`` are passed when the env accepts them, else the frame is
+    resized).
+
+    Returns:
+        The env and the episode length in agent steps.
+    """
+    check_gym_id(env_id)
+    make_kwargs: dict[str, Any] = {"disable_env_checker": True}
+    spec = gymnasium.spec(env_id)
+    if spec.max_episode_steps is None:
+        make_kwargs["max_episode_steps"] = DEFAULT_MAX_EPISODE_STEPS
+    if obs_type == "pixels" or record_pixels:
+        make_kwargs["render_mode"] = "rgb_array"
+        try:
+            env = gymnasium.make(env_id, width=image_size, height=image_size, **make_kwargs)
+        except TypeError:  # env does not take width/height: resize instead
+            env = gymnasium.make(env_id, **make_kwargs)
+    else:
+        env = gymnasium.make(env_id, **make_kwargs)
+    env_steps = env.spec.max_episode_steps or DEFAULT_MAX_EPISODE_STEPS
+    base = wrap_gym(
+        env,
+        obs_type=obs_type,
+        action_repeat=action_repeat,
+        image_size=image_size,
+        record_pixels=record_pixels,
+        device=device,
+    )
+    return base, math.ceil(env_steps / action_repeat)

@@ -1,0 +1,118 @@
+"""Meta-World v3 environments (``mw/<task>-v3``).
+
+Built with ``gymnasium.make("Meta-World/MT1", env_name=..., seed=...)`` (one
+task family, goals drawn from the 50 MT1 variations at each reset), then the same
+action-repeat / pixel wrappers as plain gymnasium envs, then
+``torchrl.envs.GymWrapper`` with an info reader for ``"success"``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Categorical, Composite
+from torchrl.envs import GymWrapper
+from torchrl.envs.gym_like import BaseInfoDictReader
+
+from tcwm_rl.envs.gym import wrap_gym
+
+MW_CAMERA = "corner2"
+
+
+def metaworld_tasks() -> list[str]:
+    """Registered Meta-World v3 task names (``"reach-v3"``, ``"assembly-v3"``, ...)."""
+    import metaworld
+
+    return sorted(metaworld.ALL_V3_ENVIRONMENTS)
+
+
+def check_metaworld_task(task: str) -> None:
+    """Raises ``ValueError`` naming ``task`` and listing the v3 tasks if it is unknown."""
+    tasks = metaworld_tasks()
+    if task not in tasks:
+        raise ValueError(
+            f"Unknown Meta-World task {task!r} (from {'mw/' + task!r}). "
+            f"Valid tasks (use 'mw/<task>'): {tasks}"
+        )
+
+
+class SuccessInfoReader(BaseInfoDictReader):
+    """Writes ``info["success"]`` as a bool tensor of shape ``[1]`` under ``"success"``.
+
+    Meta-World reports success as a Python float, which TorchRL's
+    ``default_info_dict_reader`` cannot write. Missing (e.g. at reset) -> ``False``.
+    After a step the value lands at ``("next", "success")``.
+    """
+
+    def __call__(self, info_dict: dict[str, Any], tensordict: TensorDictBase) -> TensorDictBase:
+        success = bool(info_dict.get("success", False))
+        tensordict.set("success", torch.tensor([success], device=tensordict.device))
+        return tensordict
+
+    @property
+    def info_spec(self) -> Composite:
+        return Composite(success=Categorical(2, shape=(1,), dtype=torch.bool), shape=())
+
+
+class ReseedOnReset(gymnasium.Wrapper):
+    """Makes ``reset(seed=s)`` reseed Meta-World (its ``reset`` ignores ``seed``).
+
+    Calls ``unwrapped.seed(s)``, which resets the RNG that picks the task
+    (goal/object variation) at each reset.
+    """
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[Any, dict]:
+        if seed is not None:
+            self.env.unwrapped.seed(seed)
+        return self.env.reset(seed=seed, options=options)
+
+
+def make_metaworld_base(
+    task: str,
+    *,
+    obs_type: str = "state",
+    action_repeat: int = 2,
+    seed: int = 0,
+    image_size: int = 64,
+    record_pixels: bool = False,
+    device: str = "cpu",
+) -> tuple[GymWrapper, int]:
+    """Builds the TorchRL base env for ``mw/<task>`` (before transforms).
+
+    Writes ``"observation"`` float64 ``[39]`` (state), ``"pixels"`` uint8
+    ``[H, W, 3]`` (camera ``corner2``, flipped upright) for pixels/``record_pixels``,
+    ``"reward"`` summed over sub-steps, ``"success"`` bool ``[1]`` (any sub-step
+    succeeded), ``"done"``/``"terminated"``/``"truncated"`` (truncated at the
+    env's ``max_path_length`` = 500 env steps). Reads ``"action"`` float32 ``[4]``.
+
+    Returns:
+        The env and the episode length in agent steps.
+    """
+    check_metaworld_task(task)
+    import metaworld  # noqa: F401  (registers "Meta-World/*" ids)
+
+    kwargs: dict[str, Any] = {}
+    if obs_type == "pixels" or record_pixels:
+        kwargs = dict(
+            render_mode="rgb_array", width=image_size, height=image_size, camera_name=MW_CAMERA
+        )
+    env = gymnasium.make(
+        "Meta-World/MT1", env_name=task, seed=seed, disable_env_checker=True, **kwargs
+    )
+    env_steps = int(env.unwrapped.max_path_length)
+    env = ReseedOnReset(env)
+    base = wrap_gym(
+        env,
+        obs_type=obs_type,
+        action_repeat=action_repeat,
+        image_size=image_size,
+        record_pixels=record_pixels,
+        device=device,
+        flip_vertical=True,
+    )
+    base.set_info_dict_reader(SuccessInfoReader())
+    return base, math.ceil(env_steps / action_repeat)

@@ -1,0 +1,231 @@
+"""The online loop: TorchRL Collector -> replay buffer -> updates -> periodic evaluation."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import torch
+from tqdm.auto import tqdm
+from torchrl.collectors import Collector
+from torchrl.data import TensorDictReplayBuffer
+from torchrl.envs import EnvBase
+from torchrl.record.loggers import Logger
+
+from tcwm_rl.data.replay import DEFAULT_TRAJ_KEY
+from tcwm_rl.loops.checkpoint import capture_rng, load_checkpoint, restore_rng, save_checkpoint
+from tcwm_rl.loops.evaluation import EvalResult, evaluate
+from tcwm_rl.loops.plot import plot_learning_curve
+
+
+class Updater(Protocol):
+    """What the loop needs from a learner (``TDMPCUpdater`` is one)."""
+
+    num_updates: int
+
+    def step(self, batch) -> dict[str, float]: ...
+    def state_dict(self) -> dict: ...
+    def load_state_dict(self, state: dict) -> None: ...
+
+
+@dataclass
+class OnlineLoopConfig:
+    """Counts are in env steps (agent steps x ``action_repeat``), as TD-MPC2 reports them."""
+
+    total_env_steps: int
+    action_repeat: int
+    max_episode_steps: int  # agent steps per episode
+    seed_env_steps: int
+    pretrain_updates: int
+    updates_per_step: float = 1.0
+    frames_per_batch: int = 4  # agent steps per collector batch
+    eval_every: int = 10_000
+    eval_episodes: int = 5
+    checkpoint_every: int = 10_000
+    video_episodes: int = 1
+    log_every: int = 1_000
+
+
+@dataclass
+class LoopState:
+    agent_steps: int = 0
+    updates_due: float = 0.0
+    pretrained: bool = False
+    traj_offset: int = 0
+    evals: list[dict[str, float]] = field(default_factory=list)
+    last_eval: int = 0
+    last_checkpoint: int = 0
+    last_log: int = 0
+
+
+class OnlineLoop:
+    """Trains ``updater`` from data that ``policy`` collects in ``env``.
+
+    Seed phase: random actions for ``seed_env_steps`` (the Collector's ``init_random_frames``),
+    then ``pretrain_updates`` updates at once; afterwards ``updates_per_step`` updates per
+    agent step. Evaluates every ``eval_every`` env steps on ``eval_env`` (deterministic
+    planner), logs to ``logger``, checkpoints to ``out_dir/checkpoint.pt`` every
+    ``checkpoint_every`` env steps (models, optimisers, buffer, RNG, counters), and at the
+    end writes ``learning_curve.png`` and videos from ``video_env``. A resumed run continues
+    from the checkpoint's counters with a fresh episode.
+    """
+
+    def __init__(
+        self,
+        env: EnvBase,
+        eval_env: EnvBase,
+        policy,
+        buffer: TensorDictReplayBuffer,
+        updater: Updater,
+        logger: Logger | None,
+        out_dir: str | Path,
+        config: OnlineLoopConfig,
+        meta: dict[str, Any],
+        video_env: EnvBase | None = None,
+        progress: bool = True,
+    ) -> None:
+        self.env, self.eval_env, self.video_env = env, eval_env, video_env
+        self.policy, self.buffer, self.updater = policy, buffer, updater
+        self.logger, self.out_dir, self.cfg, self.meta = logger, Path(out_dir), config, meta
+        self.progress = progress
+        self.state = LoopState()
+        self.random_return: float | None = None
+
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.out_dir / "checkpoint.pt"
+
+    @property
+    def env_steps(self) -> int:
+        return self.state.agent_steps * self.cfg.action_repeat
+
+    # --- checkpoints ----------------------------------------------------------------------
+    def save(self) -> Path:
+        state = {
+            "updater": self.updater.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "loop": asdict(self.state),
+            "random_return": self.random_return,
+            "rng": capture_rng(),
+        }
+        return save_checkpoint(self.checkpoint_path, state, self.meta)
+
+    def load(self) -> None:
+        state = load_checkpoint(self.checkpoint_path, self.meta)
+        self.updater.load_state_dict(state["updater"])
+        self.buffer.load_state_dict(state["buffer"])
+        self.state = LoopState(**state["loop"])
+        self.random_return = state["random_return"]
+        restore_rng(state["rng"])
+
+    # --- pieces ---------------------------------------------------------------------------
+    def _log(self, metrics: dict[str, float], prefix: str) -> None:
+        if self.logger is not None:
+            for name, value in metrics.items():
+                self.logger.log_scalar(f"{prefix}/{name}", value, step=self.env_steps)
+
+    def _update(self, count: int) -> dict[str, float]:
+        metrics: dict[str, float] = {}
+        for _ in range(count):
+            metrics = self.updater.step(self.buffer.sample())
+        return metrics
+
+    def _evaluate(self) -> EvalResult:
+        result = evaluate(self.eval_env, self.policy, self.cfg.eval_episodes, self.cfg.max_episode_steps)
+        row = {"env_steps": self.env_steps, "return": result.mean_return}
+        if result.success_rate is not None:
+            row["success"] = result.success_rate
+        self.state.evals.append(row)
+        self._log({k: v for k, v in row.items() if k != "env_steps"}, "eval")
+        return result
+
+    def _collector(self) -> Collector:
+        remaining = -(-self.cfg.total_env_steps // self.cfg.action_repeat) - self.state.agent_steps
+        fpb = self.cfg.frames_per_batch
+        seed_left = max(0, self.cfg.seed_env_steps // self.cfg.action_repeat - self.state.agent_steps)
+        return Collector(
+            self.env,
+            self.policy,
+            frames_per_batch=fpb,
+            total_frames=max(fpb, -(-remaining // fpb) * fpb),
+            init_random_frames=-(-seed_left // fpb) * fpb or None,
+        )
+
+    # --- main -----------------------------------------------------------------------------
+    def run(self, resume: bool = False) -> list[dict[str, float]]:
+        if resume:
+            self.load()
+        else:
+            self.random_return = evaluate(
+                self.eval_env, None, self.cfg.eval_episodes, self.cfg.max_episode_steps
+            ).mean_return
+            self._log({"return": self.random_return}, "random")
+        seed_agent_steps = self.cfg.seed_env_steps // self.cfg.action_repeat
+        total_agent_steps = -(-self.cfg.total_env_steps // self.cfg.action_repeat)
+        bar = tqdm(
+            total=self.cfg.total_env_steps, initial=self.env_steps, disable=not self.progress,
+            desc="env steps", dynamic_ncols=True,
+        )
+        collector = self._collector()
+        try:
+            for batch in collector:
+                batch = batch.reshape(-1)
+                traj = batch.get(DEFAULT_TRAJ_KEY)
+                batch.set(DEFAULT_TRAJ_KEY, traj + self.state.traj_offset)
+                self.buffer.extend(batch)
+                self.state.agent_steps += batch.numel()
+                bar.update(batch.numel() * self.cfg.action_repeat)
+                metrics = {}
+                if self.state.agent_steps >= seed_agent_steps:
+                    if not self.state.pretrained:
+                        metrics = self._update(self.cfg.pretrain_updates)
+                        self.state.pretrained = True
+                    else:
+                        self.state.updates_due += self.cfg.updates_per_step * batch.numel()
+                        count = int(self.state.updates_due)
+                        self.state.updates_due -= count
+                        metrics = self._update(count)
+                self._episode_log(batch)
+                if metrics and self.env_steps - self.state.last_log >= self.cfg.log_every:
+                    self._log(metrics, "train")
+                    self.state.last_log = self.env_steps
+                if self.env_steps - self.state.last_eval >= self.cfg.eval_every:
+                    self.state.last_eval = self.env_steps
+                    result = self._evaluate()
+                    bar.set_postfix(eval_return=f"{result.mean_return:.1f}")
+                if self.env_steps - self.state.last_checkpoint >= self.cfg.checkpoint_every:
+                    self.state.last_checkpoint = self.env_steps
+                    self.state.traj_offset = int(self.buffer[: len(self.buffer)].get(DEFAULT_TRAJ_KEY).max()) + 1
+                    self.save()
+                if self.state.agent_steps >= total_agent_steps:
+                    break
+        finally:
+            collector.shutdown()
+            bar.close()
+        if not self.state.evals or self.state.evals[-1]["env_steps"] != self.env_steps:
+            self._evaluate()
+        self.state.traj_offset = int(self.buffer[: len(self.buffer)].get(DEFAULT_TRAJ_KEY).max()) + 1
+        self.save()
+        self._finish()
+        return self.state.evals
+
+    def _episode_log(self, batch) -> None:
+        done = batch.get(("next", "done")).reshape(-1)
+        if done.any() and self.logger is not None:
+            returns = batch.get(("next", "episode_reward"), None)
+            if returns is not None:
+                self._log({"episode_return": float(returns.reshape(-1)[done].mean())}, "train")
+
+    def _finish(self) -> None:
+        steps = [int(r["env_steps"]) for r in self.state.evals]
+        returns = [r["return"] for r in self.state.evals]
+        plot_learning_curve(
+            steps, returns, self.out_dir / "learning_curve.png",
+            title=str(self.meta.get("env", "")), random_return=self.random_return,
+        )
+        if self.video_env is not None and self.cfg.video_episodes > 0:
+            evaluate(
+                self.video_env, self.policy, self.cfg.video_episodes, self.cfg.max_episode_steps,
+                video_dir=self.out_dir / "videos", video_episodes=self.cfg.video_episodes,
+            )

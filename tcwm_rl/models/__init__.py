@@ -1,0 +1,6 @@
+"""World models: a container of TensorDictModules with encode / step / rollout."""
+
+from tcwm_rl.models.tdmpc import TDMPCModelSize, make_tdmpc_world_model
+from tcwm_rl.models.world_model import LatentWorldModel, reduce_q
+
+__all__ = ["LatentWorldModel", "TDMPCModelSize", "make_tdmpc_world_model", "reduce_q"]

@@ -1,0 +1,117 @@
+"""LatentWorldModel: the container of TensorDictModules every recipe, loss and planner uses."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from tcwm_rl.modules.two_hot import TwoHot
+
+
+class LatentWorldModel(nn.Module):
+    """Holds ``encoder`` and ``dynamics`` and optional ``reward``, ``value``, ``policy``,
+    ``decoder`` and ``proprio_head`` TensorDictModules.
+
+    Expected keys (the defaults of ``make_tdmpc_world_model``; any keys work as long as the
+    modules agree):
+
+    - ``encoder``: reads the observation key(s) (``observation`` or ``pixels``), writes ``latent``.
+    - ``dynamics``: reads ``latent``, ``action``; writes ``("next", "latent")``.
+    - ``reward``: reads ``latent``, ``action``; writes ``reward_logits`` (two-hot bins).
+    - ``value``: reads ``latent``, ``action``; writes ``q_logits`` ``[..., num_q, bins]``.
+    - ``policy``: reads ``latent``; writes ``action``, ``action_mean``, ``log_std``, ``log_prob``.
+
+    Besides the TensorDict interface (``encode``, ``step``) it offers tensor-level calls
+    (``encode_obs``, ``next_latent``, ``rollout``, ``predict_reward``, ``q_logits``,
+    ``policy_action``) that planners and losses use on their hot paths: they take any
+    leading batch dims (env batch x candidates) and loop only over time.
+    Composes TensorDictModules instead of subclassing torchrl's ``WorldModel``: that class
+    chains modules over one TensorDict and has no tensor-level rollout over candidate batches.
+    """
+
+    def __init__(
+        self,
+        encoder: TensorDictModule,
+        dynamics: TensorDictModule,
+        reward: TensorDictModule | None = None,
+        value: TensorDictModule | None = None,
+        policy: TensorDictModule | None = None,
+        decoder: TensorDictModule | None = None,
+        proprio_head: TensorDictModule | None = None,
+        two_hot: TwoHot | None = None,
+    ) -> None:
+        super().__init__()
+        self.encoder, self.dynamics = encoder, dynamics
+        self.reward, self.value, self.policy = reward, value, policy
+        self.decoder, self.proprio_head = decoder, proprio_head
+        self.two_hot = two_hot
+
+    # --- TensorDict interface -------------------------------------------------------------
+    def encode(self, td: TensorDictBase) -> TensorDictBase:
+        """Write ``latent`` (the encoder's out key) from the observation key(s)."""
+        return self.encoder(td)
+
+    def step(self, td: TensorDictBase) -> TensorDictBase:
+        """One latent transition: write ``("next", "latent")`` from ``latent`` and ``action``."""
+        return self.dynamics(td)
+
+    # --- tensor interface -----------------------------------------------------------------
+    def _require(self, name: str) -> nn.Module:
+        module = getattr(self, name)
+        if module is None:
+            raise ValueError(f"LatentWorldModel has no '{name}' module; build it with one.")
+        return module.module
+
+    def encode_obs(self, *observations: torch.Tensor) -> torch.Tensor:
+        return self.encoder.module(*observations)
+
+    def next_latent(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.dynamics.module(latent, action)
+
+    def rollout(self, latent: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """``latent [..., Z]``, ``actions [..., T, A]`` -> latents ``[..., T + 1, Z]``
+        (the first is ``latent``); one batched dynamics call per time step."""
+        latents = [latent]
+        for t in range(actions.shape[-2]):
+            latents.append(self.next_latent(latents[-1], actions[..., t, :]))
+        return torch.stack(latents, dim=-2)
+
+    def reward_logits(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self._require("reward")(latent, action)
+
+    def predict_reward(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Scalar reward ``[..., 1]`` decoded from the two-hot logits."""
+        return self._two_hot().decode(self.reward_logits(latent, action))
+
+    def q_logits(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self._require("value")(latent, action)
+
+    def predict_q(
+        self, latent: torch.Tensor, action: torch.Tensor, reduction: str = "avg"
+    ) -> torch.Tensor:
+        """Q ``[..., 1]`` from two randomly drawn ensemble members, their ``min`` or ``avg``."""
+        return reduce_q(self._two_hot().decode(self.q_logits(latent, action)), reduction)
+
+    def policy_action(self, latent: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+        return self._require("policy")(latent, deterministic)[0]
+
+    def _two_hot(self) -> TwoHot:
+        if self.two_hot is None:
+            raise ValueError("LatentWorldModel has no 'two_hot' support; build it with one.")
+        return self.two_hot
+
+
+def reduce_q(q_values: torch.Tensor, reduction: str) -> torch.Tensor:
+    """``q_values [..., E, 1]`` -> ``[..., 1]``: ``min`` or ``avg`` of two members drawn at
+    random (all of them when ``E == 2``), as TD-MPC2 does."""
+    num_q = q_values.shape[-2]
+    if num_q > 2:
+        idx = torch.randperm(num_q, device=q_values.device)[:2]
+        q_values = q_values.index_select(-2, idx)
+    if reduction == "min":
+        return q_values.min(dim=-2).values
+    if reduction == "avg":
+        return q_values.mean(dim=-2)
+    raise ValueError(f"reduce_q: reduction must be 'min' or 'avg', got {reduction!r}.")

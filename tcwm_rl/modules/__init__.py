@@ -1,0 +1,24 @@
+"""Neural-network building blocks (plain ``nn.Module``s; the world model wraps them in
+TensorDictModules with explicit keys)."""
+
+from tcwm_rl.modules.encoders import ConvEncoder, RandomShift, StateEncoder
+from tcwm_rl.modules.ensemble import EnsembleLayerNorm, EnsembleLinear, QEnsemble
+from tcwm_rl.modules.mlp import LatentActionMLP, NormedLinear, SimNorm, mlp, zero_last_layer_
+from tcwm_rl.modules.policy import TanhGaussianPolicy
+from tcwm_rl.modules.two_hot import TwoHot
+
+__all__ = [
+    "ConvEncoder",
+    "EnsembleLayerNorm",
+    "EnsembleLinear",
+    "LatentActionMLP",
+    "NormedLinear",
+    "QEnsemble",
+    "RandomShift",
+    "SimNorm",
+    "StateEncoder",
+    "TanhGaussianPolicy",
+    "TwoHot",
+    "mlp",
+    "zero_last_layer_",
+]

@@ -1,0 +1,107 @@
+"""A Q-function ensemble whose members run as one batched matmul per layer."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+class EnsembleLinear(nn.Module):
+    """``num_members`` independent linear maps held as one ``[E, in, out]`` weight.
+
+    Input ``[E, N, in]`` (or ``[N, in]``, shared by all members) -> ``[E, N, out]``.
+    """
+
+    def __init__(self, num_members: int, in_features: int, out_features: int) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(num_members, in_features, out_features))
+        self.bias = nn.Parameter(torch.empty(num_members, 1, out_features))
+        bound = 1.0 / math.sqrt(in_features)
+        for i in range(num_members):  # the same init as nn.Linear, member by member
+            nn.init.kaiming_uniform_(self.weight.data[i].T, a=math.sqrt(5))
+        nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dim() == 2:
+            return torch.baddbmm(self.bias, x.expand(self.weight.shape[0], *x.shape), self.weight)
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class EnsembleLayerNorm(nn.Module):
+    """LayerNorm with a separate affine per member; input ``[E, N, features]``."""
+
+    def __init__(self, num_members: int, features: int) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(torch.ones(num_members, 1, features))
+        self.bias = nn.Parameter(torch.zeros(num_members, 1, features))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.layer_norm(x, x.shape[-1:]) * self.weight + self.bias
+
+
+class QEnsemble(nn.Module):
+    """TD-MPC2's ensemble of distributional Q-functions on ``[latent ; action]``.
+
+    Members: Linear -> Dropout -> LN -> Mish, (Linear -> LN -> Mish) x (depth - 1), Linear to
+    ``num_bins`` logits (zero-initialised). ``forward(latent [..., Z], action [..., A])``
+    returns logits ``[..., num_q, num_bins]`` (the ensemble dim before the bins, as in
+    torchrl's ``TdMpc2QEnsemble``). Replaces that class because it runs the members through
+    ``vmap`` over functional calls; stacked weights with one ``baddbmm`` per layer are faster
+    on CPU (benchmarks/throughput.py) and give the same numbers as per-member evaluation.
+    """
+
+    def __init__(
+        self,
+        latent_dim: int,
+        action_dim: int,
+        hidden: Sequence[int],
+        num_q: int = 5,
+        num_bins: int = 101,
+        dropout: float = 0.01,
+    ) -> None:
+        super().__init__()
+        if num_q < 2:
+            raise ValueError(f"QEnsemble needs num_q >= 2 (two are drawn for targets), got {num_q}.")
+        if not hidden:
+            raise ValueError("QEnsemble needs at least one hidden layer.")
+        dims = [latent_dim + action_dim, *hidden]
+        layers: list[nn.Module] = []
+        for i, (d_in, d_out) in enumerate(zip(dims[:-1], dims[1:])):
+            layers.append(EnsembleLinear(num_q, d_in, d_out))
+            if i == 0 and dropout > 0:
+                layers.append(nn.Dropout(dropout))
+            layers += [EnsembleLayerNorm(num_q, d_out), nn.Mish()]
+        head = EnsembleLinear(num_q, dims[-1], num_bins)
+        nn.init.zeros_(head.weight)
+        nn.init.zeros_(head.bias)
+        self.net = nn.Sequential(*layers, head)
+        self.num_q, self.num_bins = num_q, num_bins
+
+    def forward(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([latent, action], dim=-1)
+        lead = x.shape[:-1]
+        out = self.net(x.reshape(-1, x.shape[-1]))  # [E, N, bins]
+        return out.transpose(0, 1).reshape(*lead, self.num_q, self.num_bins)
+
+    def member(self, index: int) -> nn.Sequential:
+        """Member ``index`` as a plain ``nn.Sequential`` of ``nn.Linear``/``nn.LayerNorm``
+        sharing no storage with the ensemble (used to check the batched evaluation)."""
+        modules: list[nn.Module] = []
+        for layer in self.net:
+            if isinstance(layer, EnsembleLinear):
+                lin = nn.Linear(layer.weight.shape[1], layer.weight.shape[2])
+                lin.weight.data.copy_(layer.weight.data[index].T)
+                lin.bias.data.copy_(layer.bias.data[index, 0])
+                modules.append(lin)
+            elif isinstance(layer, EnsembleLayerNorm):
+                ln = nn.LayerNorm(layer.weight.shape[-1])
+                ln.weight.data.copy_(layer.weight.data[index, 0])
+                ln.bias.data.copy_(layer.bias.data[index, 0])
+                modules.append(ln)
+            else:
+                modules.append(layer)
+        return nn.Sequential(*modules)

@@ -1,0 +1,107 @@
+"""MLP building blocks of TD-MPC2: Linear -> LayerNorm -> Mish, and SimNorm."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+class SimNorm(nn.Module):
+    """Simplicial normalisation: a softmax over consecutive groups of ``group_size`` features.
+
+    Each group sums to one, which bounds the latent and keeps TD-MPC2's dynamics stable.
+    """
+
+    def __init__(self, group_size: int = 8) -> None:
+        super().__init__()
+        if group_size <= 0:
+            raise ValueError(f"SimNorm group_size must be a positive integer, got {group_size}.")
+        self.group_size = group_size
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.shape[-1] % self.group_size:
+            raise ValueError(
+                f"SimNorm: the last dim ({x.shape[-1]}) must be a multiple of "
+                f"group_size={self.group_size}."
+            )
+        shape = x.shape
+        x = x.unflatten(-1, (-1, self.group_size))
+        return F.softmax(x, dim=-1).reshape(shape)
+
+    def extra_repr(self) -> str:
+        return f"group_size={self.group_size}"
+
+
+class NormedLinear(nn.Sequential):
+    """Linear -> (Dropout) -> LayerNorm -> activation (Mish by default)."""
+
+    def __init__(
+        self,
+        in_features: int,
+        out_features: int,
+        activation: nn.Module | None = None,
+        dropout: float = 0.0,
+    ) -> None:
+        layers: list[nn.Module] = [nn.Linear(in_features, out_features)]
+        if dropout > 0:
+            layers.append(nn.Dropout(dropout))
+        layers += [nn.LayerNorm(out_features), activation if activation is not None else nn.Mish()]
+        super().__init__(*layers)
+
+
+def mlp(
+    in_features: int,
+    hidden: Sequence[int],
+    out_features: int,
+    out_activation: nn.Module | None = None,
+    dropout: float = 0.0,
+) -> nn.Sequential:
+    """``NormedLinear`` hidden layers then a plain ``Linear`` (optionally followed by
+    ``out_activation``, e.g. ``SimNorm`` or a ``NormedLinear`` stand-in).
+
+    ``dropout`` applies to the first hidden layer only, as in TD-MPC2's Q-functions.
+    """
+    layers: list[nn.Module] = []
+    dims = [in_features, *hidden]
+    for i, (d_in, d_out) in enumerate(zip(dims[:-1], dims[1:])):
+        layers.append(NormedLinear(d_in, d_out, dropout=dropout if i == 0 else 0.0))
+    layers.append(nn.Linear(dims[-1], out_features))
+    if out_activation is not None:
+        layers.append(out_activation)
+    return nn.Sequential(*layers)
+
+
+def zero_last_layer_(module: nn.Module) -> nn.Module:
+    """Zero the weights and bias of the last ``nn.Linear`` in ``module`` (TD-MPC2 inits the
+    reward and Q heads this way so early predictions are exactly 0)."""
+    last = [m for m in module.modules() if isinstance(m, nn.Linear)]
+    if not last:
+        raise ValueError("zero_last_layer_: the module holds no nn.Linear.")
+    nn.init.zeros_(last[-1].weight)
+    if last[-1].bias is not None:
+        nn.init.zeros_(last[-1].bias)
+    return module
+
+
+class LatentActionMLP(nn.Module):
+    """``f([latent ; action])``: the shape of TD-MPC2's dynamics and reward heads.
+
+    ``forward(latent [..., Z], action [..., A]) -> [..., out_features]``.
+    """
+
+    def __init__(
+        self,
+        latent_dim: int,
+        action_dim: int,
+        hidden: Sequence[int],
+        out_features: int,
+        out_activation: nn.Module | None = None,
+    ) -> None:
+        super().__init__()
+        self.net = mlp(latent_dim + action_dim, hidden, out_features, out_activation)
+
+    def forward(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([latent, action], dim=-1))

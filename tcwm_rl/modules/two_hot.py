@@ -1,0 +1,39 @@
+"""Symlog two-hot encoding of scalars (TD-MPC2's reward and value targets)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+from torchrl.modules.models.tdmpc2 import symlog_two_hot_decode
+from torchrl.objectives.tdmpc2 import symlog_two_hot
+
+
+class TwoHot(nn.Module):
+    """Discrete regression over ``num_bins`` bins uniformly spaced in symlog space on
+    ``[vmin, vmax]``; wraps TorchRL's ``symlog_two_hot`` / ``symlog_two_hot_decode``.
+
+    ``encode``: scalars ``[..., 1]`` -> two-hot targets ``[..., num_bins]``;
+    ``decode``: logits ``[..., num_bins]`` -> scalars ``[..., 1]``;
+    ``cross_entropy``: logits and scalar targets -> per-element loss ``[..., 1]``.
+    """
+
+    def __init__(self, num_bins: int = 101, vmin: float = -10.0, vmax: float = 10.0) -> None:
+        super().__init__()
+        if num_bins < 2:
+            raise ValueError(f"TwoHot num_bins must be >= 2, got {num_bins}.")
+        if vmax <= vmin:
+            raise ValueError(f"TwoHot needs vmin < vmax, got vmin={vmin}, vmax={vmax}.")
+        self.num_bins, self.vmin, self.vmax = num_bins, float(vmin), float(vmax)
+
+    def encode(self, value: torch.Tensor) -> torch.Tensor:
+        return symlog_two_hot(value, self.vmin, self.vmax, self.num_bins)
+
+    def decode(self, logits: torch.Tensor) -> torch.Tensor:
+        return symlog_two_hot_decode(logits, self.vmin, self.vmax, self.num_bins)
+
+    def cross_entropy(self, logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        return -(self.encode(target) * F.log_softmax(logits, dim=-1)).sum(-1, keepdim=True)
+
+    def extra_repr(self) -> str:
+        return f"num_bins={self.num_bins}, vmin={self.vmin}, vmax={self.vmax}"

@@ -1,0 +1,6 @@
+"""TorchRL LossModules of the recipes."""
+
+from tcwm_rl.objectives.running_scale import RunningScale
+from tcwm_rl.objectives.tdmpc import TDMPCLoss
+
+__all__ = ["RunningScale", "TDMPCLoss"]

@@ -1,0 +1,149 @@
+"""TDMPCLoss: TD-MPC2's model and policy objectives as a TorchRL LossModule."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import NestedKey, TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModule
+from torch.nn import functional as F
+from torchrl.objectives import LossModule
+
+from tcwm_rl.models.world_model import LatentWorldModel, reduce_q
+from tcwm_rl.modules.ensemble import QEnsemble
+from tcwm_rl.objectives.running_scale import RunningScale
+
+
+class TDMPCLoss(LossModule):
+    """Latent consistency + two-hot reward + two-hot TD value + max-entropy policy prior.
+
+    Reads a batch of slices ``[B, T]`` (``T`` = horizon, consecutive steps of one trajectory):
+    the observation key(s) of the encoder and their ``("next", ...)`` twins, ``action``,
+    ``("next", "reward")`` and ``("next", "terminated")``. Returns a TensorDict with the
+    weighted terms ``loss_consistency``, ``loss_reward``, ``loss_value``, ``loss_policy``
+    (their sum is TD-MPC2's objective) and detached diagnostics (``td_target``,
+    ``q_scale``, ``entropy``, ...).
+
+    The TD target is ``r + discount * (1 - terminated) * min Q_target(z', pi(z'))`` over two
+    drawn target members; target Q-nets are ``target_qnet_params``, updated by TorchRL's
+    ``SoftUpdate(loss, tau=...)``. Each term is weighted by ``rho ** t`` over the horizon and
+    averaged over it. The policy term reads the model's latents detached and the Q-nets'
+    parameters detached, so its gradient reaches the policy only.
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        action: NestedKey = "action"
+        reward: NestedKey = ("next", "reward")
+        terminated: NestedKey = ("next", "terminated")
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    qnet: QEnsemble
+    qnet_params: TensorDictParams
+    target_qnet_params: TensorDictParams
+
+    def __init__(
+        self,
+        world_model: LatentWorldModel,
+        discount: float = 0.99,
+        rho: float = 0.5,
+        consistency_coef: float = 20.0,
+        reward_coef: float = 0.1,
+        value_coef: float = 0.1,
+        policy_coef: float = 1.0,
+        entropy_coef: float = 1e-4,
+        scale_tau: float = 0.01,
+    ) -> None:
+        super().__init__()
+        for name in ("reward", "value", "policy", "two_hot"):
+            if getattr(world_model, name) is None:
+                raise ValueError(f"TDMPCLoss needs a world model with a '{name}' module.")
+        if not isinstance(world_model.value, TensorDictModule):
+            raise ValueError("TDMPCLoss: world_model.value must be a TensorDictModule.")
+        self.world_model = world_model
+        self.convert_to_functional(world_model.value.module, "qnet", create_target_params=True)
+        self.discount, self.rho = discount, rho
+        self.consistency_coef, self.reward_coef = consistency_coef, reward_coef
+        self.value_coef, self.policy_coef, self.entropy_coef = value_coef, policy_coef, entropy_coef
+        self.q_scale = RunningScale(scale_tau)
+        self.obs_keys = list(world_model.encoder.in_keys)
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        keys = [*self.obs_keys, *[("next", k) if isinstance(k, str) else ("next", *k) for k in self.obs_keys]]
+        return [*keys, self.tensor_keys.action, self.tensor_keys.reward, self.tensor_keys.terminated]
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    def _q(self, params: TensorDictBase, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        with params.to_module(self.qnet):
+            return self.qnet(latent, action)
+
+    def _next_obs(self, td: TensorDictBase) -> list[torch.Tensor]:
+        return [td.get(("next", k) if isinstance(k, str) else ("next", *k)) for k in self.obs_keys]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        if td.batch_dims != 2:
+            raise ValueError(
+                f"TDMPCLoss expects a batch of slices with batch_size [B, T], got {list(td.batch_size)};"
+                " reshape the replay-buffer sample with sample.reshape(-1, T)."
+            )
+        wm, two_hot = self.world_model, self.world_model.two_hot
+        horizon = td.batch_size[1]
+        action = td.get(self.tensor_keys.action)
+        reward = td.get(self.tensor_keys.reward).float()
+        terminated = td.get(self.tensor_keys.terminated).float()
+        rho = self.rho ** torch.arange(horizon, device=action.device, dtype=action.dtype)
+
+        with torch.no_grad():
+            next_z = wm.encode_obs(*self._next_obs(td))
+            next_q = two_hot.decode(
+                self._q(self.target_qnet_params, next_z, wm.policy_action(next_z))
+            )
+            td_target = reward + self.discount * (1 - terminated) * reduce_q(next_q, "min")
+
+        z = wm.encode_obs(*[td.get(k)[:, 0] for k in self.obs_keys])
+        latents, consistency = [z], []
+        for t in range(horizon):
+            z = wm.next_latent(z, action[:, t])
+            consistency.append(F.mse_loss(z, next_z[:, t], reduction="none").mean(-1).mean(0))
+            latents.append(z)
+        zs = torch.stack(latents[:-1], dim=1)  # [B, T, Z], the latent at each step's start
+        consistency = (torch.stack(consistency) * rho).mean()
+        reward_ce = two_hot.cross_entropy(wm.reward_logits(zs, action), reward)  # [B, T, 1]
+        reward_loss = (reward_ce.squeeze(-1).mean(0) * rho).mean()
+        q_logits = self._q(self.qnet_params, zs, action)  # [B, T, E, bins]
+        value_ce = two_hot.cross_entropy(q_logits, td_target.unsqueeze(-2).expand(*q_logits.shape[:-1], 1))
+        value_loss = (value_ce.squeeze(-1).mean((0, 2)) * rho).mean()
+
+        policy_loss, entropy = self._policy_loss(torch.stack(latents, 1).detach(), rho)
+        return TensorDict(
+            {
+                "loss_consistency": self.consistency_coef * consistency,
+                "loss_reward": self.reward_coef * reward_loss,
+                "loss_value": self.value_coef * value_loss,
+                "loss_policy": self.policy_coef * policy_loss,
+                "consistency": consistency.detach(),
+                "reward_ce": reward_loss.detach(),
+                "value_ce": value_loss.detach(),
+                "td_target": td_target.mean().detach(),
+                "q_scale": self.q_scale.value.detach().clone(),
+                "entropy": entropy.detach(),
+            },
+            batch_size=[],
+        )
+
+    def _policy_loss(self, latents: torch.Tensor, rho: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``latents [B, T + 1, Z]`` (detached) -> (policy loss, mean entropy)."""
+        action, _, _, log_prob = self.world_model.policy.module(latents)
+        q = reduce_q(self.world_model.two_hot.decode(self._q(self.qnet_params.detach(), latents, action)), "avg")
+        if self.training:
+            self.q_scale.update(q[:, 0])
+        q = self.q_scale(q)
+        entropy = -log_prob * action.shape[-1]  # TD-MPC2's entropy scaled by the action dim
+        rho_full = torch.cat([rho, rho[-1:] * self.rho])
+        per_step = -(self.entropy_coef * entropy + q).squeeze(-1).mean(0)  # [T + 1]
+        return (per_step * rho_full).mean(), entropy.mean()

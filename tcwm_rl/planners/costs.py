@@ -1,0 +1,61 @@
+"""Cost modules for ``LatentMPC``: TensorDictModules that score imagined trajectories."""
+
+from __future__ import annotations
+
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from tcwm_rl.models.world_model import LatentWorldModel
+
+
+class RewardValueCost(TensorDictModuleBase):
+    """TD-MPC's cost: minus (discounted predicted rewards + discounted terminal Q).
+
+    Reads ``latent`` ``[..., S, T + 1, Z]`` and ``action`` ``[..., S, T, A]``; writes
+    ``cost`` ``[..., S]``. Rewards for all T steps come from one batched reward call; the
+    terminal value is Q(z_T, pi(z_T)), the average of two drawn ensemble members.
+    """
+
+    in_keys = ["latent", "action"]
+    out_keys = ["cost"]
+
+    def __init__(self, world_model: LatentWorldModel, discount: float = 0.99) -> None:
+        super().__init__()
+        if not 0.0 < discount <= 1.0:
+            raise ValueError(f"RewardValueCost: discount must be in (0, 1], got {discount}.")
+        self.world_model, self.discount = world_model, discount
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        latents, actions = td.get("latent"), td.get("action")
+        horizon = actions.shape[-2]
+        rewards = self.world_model.predict_reward(latents[..., :-1, :], actions).squeeze(-1)
+        discounts = self.discount ** actions.new_tensor(range(horizon + 1))
+        terminal = latents[..., -1, :]
+        q = self.world_model.predict_q(terminal, self.world_model.policy_action(terminal), "avg")
+        value = (rewards * discounts[:-1]).sum(-1) + discounts[-1] * q.squeeze(-1)
+        td.set("cost", -value)
+        return td
+
+
+class GoalLatentCost(TensorDictModuleBase):
+    """Squared distance of the predicted latent to a goal latent (LeWM, TC-WM).
+
+    Reads ``latent`` ``[..., S, T + 1, Z]`` and ``goal_key`` ``[..., S, Z]``; writes ``cost``
+    ``[..., S]``: ``||z_T - g||^2`` (``every_step=False``) or the mean over ``t = 1..T``.
+    """
+
+    out_keys = ["cost"]
+
+    def __init__(self, goal_key: str = "goal_latent", every_step: bool = False) -> None:
+        super().__init__()
+        self.goal_key, self.every_step = goal_key, every_step
+        self.in_keys = ["latent", goal_key]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        latents, goal = td.get("latent"), td.get(self.goal_key)
+        if self.every_step:
+            cost = (latents[..., 1:, :] - goal.unsqueeze(-2)).pow(2).sum(-1).mean(-1)
+        else:
+            cost = (latents[..., -1, :] - goal).pow(2).sum(-1)
+        td.set("cost", cost)
+        return td

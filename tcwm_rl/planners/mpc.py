@@ -1,0 +1,164 @@
+"""LatentMPC: one sampling-based planner in latent space (MPPI or CEM refits)."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import ExplorationType, exploration_type
+
+from tcwm_rl.models.world_model import LatentWorldModel
+
+SCHEDULES = ("mppi", "cem")
+
+
+class LatentMPC(TensorDictModuleBase):
+    """Model-predictive control over a ``LatentWorldModel`` with a pluggable ``cost`` module.
+
+    Reads the encoder's observation key(s) and, if present, ``is_init`` (TorchRL's
+    ``InitTracker``: resets the warm start of the envs that just reset); writes ``action``.
+    Plans for a batch of envs in one call: candidates are ``[B, S, T, A]`` and each time
+    step is one batched dynamics call over ``B x S``.
+
+    Per call: encode, sample ``num_samples`` Gaussian sequences around the warm-started
+    mean (the previous solution shifted by one step) plus ``num_policy_samples`` policy-prior
+    rollouts, score them with ``cost`` (lower is better), refit mean/std on the
+    ``num_elites`` best for ``iterations`` rounds, std clamped to ``[min_std, max_std]``.
+    ``schedule="mppi"``: softmax(-temperature * (cost - min cost)) weights (max-subtracted,
+    so large returns cannot overflow); when exploring (TorchRL's RANDOM exploration type) the
+    action is drawn from the elites by those weights plus std-scaled noise (TD-MPC2), under
+    DETERMINISTIC it is the best elite's. ``schedule="cem"``: equal elite weights, the action
+    is the refit mean.
+    Written instead of torchrl's ``MPPIPlanner``/``CEMPlanner``: those copy the whole input
+    TensorDict per candidate, skip the max-subtraction (NaN with large rewards) and start from
+    mean 0 / std 1 on every call (no warm start).
+
+    Extra context for cost modules (e.g. ``goal_latent``) is passed through
+    ``context_keys``: those keys are read from the input and broadcast over candidates.
+    """
+
+    def __init__(
+        self,
+        world_model: LatentWorldModel,
+        cost: TensorDictModuleBase,
+        action_dim: int,
+        horizon: int = 3,
+        num_samples: int = 512,
+        num_elites: int = 64,
+        iterations: int = 6,
+        temperature: float = 0.5,
+        min_std: float = 0.05,
+        max_std: float = 2.0,
+        num_policy_samples: int = 24,
+        warm_start: bool = True,
+        schedule: str = "mppi",
+        action_low: float = -1.0,
+        action_high: float = 1.0,
+        context_keys: tuple[str, ...] = (),
+    ) -> None:
+        super().__init__()
+        if schedule not in SCHEDULES:
+            raise ValueError(f"LatentMPC: schedule must be one of {SCHEDULES}, got {schedule!r}.")
+        if num_elites > num_samples + num_policy_samples:
+            raise ValueError(
+                f"LatentMPC: num_elites ({num_elites}) exceeds num_samples + num_policy_samples "
+                f"({num_samples + num_policy_samples})."
+            )
+        if not 0 < min_std <= max_std:
+            raise ValueError(f"LatentMPC: need 0 < min_std <= max_std, got {min_std}, {max_std}.")
+        if horizon < 1 or iterations < 1 or num_samples < 1:
+            raise ValueError("LatentMPC: horizon, iterations and num_samples must be >= 1.")
+        if num_policy_samples and world_model.policy is None:
+            raise ValueError("LatentMPC: num_policy_samples > 0 needs a world model with a policy.")
+        self.world_model, self.cost = world_model, cost
+        self.action_dim, self.horizon = action_dim, horizon
+        self.num_samples, self.num_elites, self.iterations = num_samples, num_elites, iterations
+        self.temperature, self.min_std, self.max_std = temperature, min_std, max_std
+        self.num_policy_samples, self.warm_start, self.schedule = (
+            num_policy_samples,
+            warm_start,
+            schedule,
+        )
+        self.action_low, self.action_high = action_low, action_high
+        self.context_keys = tuple(context_keys)
+        self.in_keys = [*world_model.encoder.in_keys, *self.context_keys]
+        self.out_keys = ["action"]
+        self.register_buffer("_prev_mean", torch.zeros(0, horizon, action_dim), persistent=False)
+
+    def reset(self) -> None:
+        """Forget the warm start of every env (call at the start of an evaluation)."""
+        self._prev_mean = self._prev_mean.new_zeros(0, self.horizon, self.action_dim)
+
+    def _initial_mean(self, batch: int, is_init: torch.Tensor | None, device) -> torch.Tensor:
+        if not self.warm_start or self._prev_mean.shape[0] != batch:
+            return torch.zeros(batch, self.horizon, self.action_dim, device=device)
+        mean = torch.cat([self._prev_mean[:, 1:], torch.zeros_like(self._prev_mean[:, :1])], 1)
+        if is_init is not None:
+            mean = mean.masked_fill(is_init.reshape(batch, 1, 1), 0.0)
+        return mean
+
+    def _policy_rollouts(self, latent: torch.Tensor) -> torch.Tensor:
+        """``latent [B, Z]`` -> policy-prior action sequences ``[B, P, T, A]``."""
+        z = latent.unsqueeze(1).expand(-1, self.num_policy_samples, -1)
+        actions = []
+        for t in range(self.horizon):
+            actions.append(self.world_model.policy_action(z))
+            if t + 1 < self.horizon:
+                z = self.world_model.next_latent(z, actions[-1])
+        return torch.stack(actions, dim=-2)
+
+    def _score(self, latent: torch.Tensor, actions: torch.Tensor, context: TensorDict) -> torch.Tensor:
+        latents = self.world_model.rollout(latent.unsqueeze(1).expand(-1, actions.shape[1], -1), actions)
+        td = TensorDict({"latent": latents, "action": actions}, batch_size=actions.shape[:2])
+        for key, value in context.items():
+            td.set(key, value.unsqueeze(1).expand(-1, actions.shape[1], *value.shape[1:]))
+        cost = self.cost(td).get("cost")
+        return torch.nan_to_num(cost, nan=float("inf"), posinf=float("inf"))
+
+    @torch.no_grad()
+    def plan(self, td: TensorDictBase) -> torch.Tensor:
+        """``td`` with batch ``[B]`` -> first actions ``[B, A]`` (updates the warm start)."""
+        latent = self.world_model.encode(td.select(*self.world_model.encoder.in_keys)).get("latent")
+        batch, device = latent.shape[0], latent.device
+        is_init = td.get("is_init", None)
+        context = td.select(*self.context_keys)
+        mean = self._initial_mean(batch, is_init, device)
+        std = torch.full_like(mean, self.max_std)
+        policy_actions = self._policy_rollouts(latent) if self.num_policy_samples else None
+        for _ in range(self.iterations):
+            noise = torch.randn(batch, self.num_samples, self.horizon, self.action_dim, device=device)
+            actions = (mean.unsqueeze(1) + std.unsqueeze(1) * noise).clamp(
+                self.action_low, self.action_high
+            )
+            if policy_actions is not None:
+                actions = torch.cat([actions, policy_actions], dim=1)
+            cost = self._score(latent, actions, context)
+            elite_cost, elite_idx = cost.topk(self.num_elites, dim=1, largest=False)
+            elites = actions.gather(
+                1, elite_idx[..., None, None].expand(-1, -1, self.horizon, self.action_dim)
+            )
+            if self.schedule == "mppi":
+                weights = torch.softmax(-self.temperature * (elite_cost - elite_cost[:, :1]), dim=1)
+            else:
+                weights = torch.full_like(elite_cost, 1.0 / self.num_elites)
+            w = weights[..., None, None]
+            mean = (w * elites).sum(1)
+            std = (w * (elites - mean.unsqueeze(1)).pow(2)).sum(1).sqrt()
+            std = std.clamp(self.min_std, self.max_std)
+        self._prev_mean = mean
+        explore = exploration_type() in (None, ExplorationType.RANDOM)
+        if self.schedule == "cem":
+            action = mean[:, 0]
+        elif explore:
+            choice = torch.multinomial(weights, 1).squeeze(1)
+            action = elites[torch.arange(batch, device=device), choice, 0]
+            action = action + std[:, 0] * torch.randn_like(action)
+        else:
+            action = elites[:, 0, 0]  # topk sorts: the lowest-cost elite
+        return action.clamp(self.action_low, self.action_high)
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        flat = td.reshape(-1) if td.batch_dims else td.unsqueeze(0)
+        action = self.plan(flat)
+        td.set("action", action.reshape(*td.batch_size, self.action_dim))
+        return td

@@ -1,0 +1,123 @@
+import pytest
+import torch
+
+from tcwm_rl.modules import (
+    ConvEncoder,
+    EnsembleLinear,
+    LatentActionMLP,
+    QEnsemble,
+    RandomShift,
+    SimNorm,
+    StateEncoder,
+    TanhGaussianPolicy,
+    TwoHot,
+    mlp,
+)
+
+
+def test_mlp_blocks_are_linear_layernorm_mish():
+    net = mlp(4, [8, 8], 3)
+    kinds = [type(m).__name__ for m in net.modules()]
+    assert kinds.count("Linear") == 3 and kinds.count("LayerNorm") == 2 and kinds.count("Mish") == 2
+    assert net(torch.randn(7, 4)).shape == (7, 3)
+
+
+def test_simnorm_groups_sum_to_one_and_reject_bad_width():
+    x = torch.randn(4, 3, 24) * 5
+    y = SimNorm(8)(x)
+    sums = y.unflatten(-1, (3, 8)).sum(-1)
+    assert torch.allclose(sums, torch.ones_like(sums), atol=1e-6)
+    assert (y >= 0).all()
+    with pytest.raises(ValueError, match="multiple of group_size=8"):
+        SimNorm(8)(torch.randn(2, 10))
+
+
+def test_two_hot_round_trip_and_cross_entropy_minimum():
+    th = TwoHot(101, -10, 10)
+    values = torch.tensor([[-300.0], [-1.5], [0.0], [0.37], [12.0], [900.0]])
+    encoded = th.encode(values)
+    assert encoded.shape == (6, 101)
+    assert torch.allclose(encoded.sum(-1), torch.ones(6))
+    assert (encoded > 0).sum(-1).le(2).all()
+    decoded = th.decode(encoded.clamp_min(1e-30).log())
+    assert torch.allclose(decoded, values, rtol=1e-4, atol=1e-4)
+    exact = th.cross_entropy(encoded.clamp_min(1e-30).log(), values)
+    other = th.cross_entropy(torch.zeros(6, 101), values)
+    assert (exact < other).all()
+
+
+def test_q_ensemble_batched_equals_per_member_evaluation():
+    torch.manual_seed(0)
+    q = QEnsemble(16, 3, [32, 32], num_q=5, num_bins=11).eval()
+    for layer in q.net:  # the head is zero-initialised: randomise it so outputs differ
+        if isinstance(layer, EnsembleLinear):
+            torch.nn.init.normal_(layer.weight, std=0.3)
+            torch.nn.init.normal_(layer.bias, std=0.3)
+    z, a = torch.randn(4, 6, 16), torch.randn(4, 6, 3)
+    logits = q(z, a)
+    assert logits.shape == (4, 6, 5, 11)
+    x = torch.cat([z, a], -1)
+    for i in range(5):
+        expected = q.member(i).eval()(x)
+        assert torch.allclose(logits[..., i, :], expected, atol=1e-5)
+    assert not torch.allclose(logits[..., 0, :], logits[..., 1, :])
+
+
+def test_q_ensemble_head_starts_at_zero_and_gets_gradients():
+    q = QEnsemble(8, 2, [16], num_q=2, num_bins=5)
+    out = q(torch.randn(3, 8), torch.randn(3, 2))
+    assert torch.all(out == 0)
+    out.sum().backward()
+    assert all(p.grad is not None for p in q.parameters())
+    with pytest.raises(ValueError, match="num_q >= 2"):
+        QEnsemble(8, 2, [16], num_q=1)
+
+
+def test_state_encoder_shapes_and_gradients():
+    enc = StateEncoder(5, 16, [32])
+    obs = torch.randn(3, 4, 5, requires_grad=True)
+    z = enc(obs)
+    assert z.shape == (3, 4, 16)
+    z.sum().backward()
+    assert obs.grad is not None and all(p.grad is not None for p in enc.parameters())
+
+
+def test_conv_encoder_reads_uint8_stacks_and_checks_shape():
+    enc = ConvEncoder(9, 64, image_size=64)
+    pixels = torch.randint(0, 256, (2, 3, 9, 64, 64), dtype=torch.uint8)
+    z = enc(pixels)
+    assert z.shape == (2, 3, 64)
+    groups = z.unflatten(-1, (8, 8)).sum(-1)
+    assert torch.allclose(groups, torch.ones_like(groups), atol=1e-5)
+    z.sum().backward()
+    assert all(p.grad is not None for p in enc.parameters())
+    with pytest.raises(ValueError, match=r"expects pixels \[\.\.\., 9, 64, 64\]"):
+        enc(torch.zeros(2, 3, 32, 32, dtype=torch.uint8))
+
+
+def test_random_shift_moves_images_in_training_only():
+    torch.manual_seed(0)
+    shift = RandomShift(4)
+    x = torch.rand(16, 3, 64, 64)
+    shifted = shift.train()(x)
+    assert shifted.shape == x.shape
+    assert not torch.allclose(shifted, x)
+    assert torch.equal(shift.eval()(x), x)
+
+
+def test_policy_actions_are_bounded_with_finite_log_prob():
+    torch.manual_seed(0)
+    pi = TanhGaussianPolicy(8, 3, [16])
+    z = torch.randn(50, 8)
+    action, mean, log_std, log_prob = pi(z)
+    assert action.shape == (50, 3) and log_prob.shape == (50, 1)
+    assert action.abs().le(1).all() and torch.isfinite(log_prob).all()
+    assert log_std.ge(-10).all() and log_std.le(2).all()
+    det, det_mean, _, _ = pi(z, deterministic=True)
+    assert torch.allclose(det, det_mean)
+    assert not torch.allclose(action, det)
+
+
+def test_latent_action_mlp_concatenates_inputs():
+    net = LatentActionMLP(6, 2, [8], 6, SimNorm(3))
+    assert net(torch.randn(4, 5, 6), torch.randn(4, 5, 2)).shape == (4, 5, 6)

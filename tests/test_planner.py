@@ -1,0 +1,129 @@
+import pytest
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from torch import nn
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from tcwm_rl.models import LatentWorldModel
+from tcwm_rl.planners import GoalLatentCost, LatentMPC, RewardValueCost
+
+
+class Integrator(nn.Module):
+    """z' = z + a: a latent model whose optimum is known in closed form."""
+
+    def forward(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return latent + action
+
+
+def integrator_model() -> LatentWorldModel:
+    return LatentWorldModel(
+        encoder=TensorDictModule(nn.Identity(), in_keys=["observation"], out_keys=["latent"]),
+        dynamics=TensorDictModule(Integrator(), in_keys=["latent", "action"], out_keys=[("next", "latent")]),
+    )
+
+
+class ActionQuadraticCost(TensorDictModuleBase):
+    """cost = sum_t ||a_t - target_t||^2, minimised by actions == target."""
+
+    in_keys = ["action"]
+    out_keys = ["cost"]
+
+    def __init__(self, target: torch.Tensor) -> None:
+        super().__init__()
+        self.target = target
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        td.set("cost", (td.get("action") - self.target).pow(2).sum((-1, -2)))
+        return td
+
+
+TARGET = torch.tensor([[0.5, -0.3], [0.2, 0.7], [-0.6, 0.1]])
+
+
+@pytest.mark.parametrize("schedule", ["mppi", "cem"])
+def test_planner_finds_the_optimum_of_a_quadratic_cost(schedule):
+    torch.manual_seed(0)
+    planner = LatentMPC(
+        integrator_model(), ActionQuadraticCost(TARGET), action_dim=2, horizon=3, num_samples=512,
+        num_elites=32, iterations=8, temperature=0.5, min_std=0.01, num_policy_samples=0,
+        schedule=schedule,
+    )
+    td = TensorDict({"observation": torch.zeros(4, 2)}, batch_size=[4])
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        planner(td)
+    assert td["action"].shape == (4, 2)
+    assert torch.allclose(td["action"], TARGET[0].expand(4, 2), atol=0.06)
+    assert torch.allclose(planner._prev_mean, TARGET.expand(4, 3, 2), atol=0.06)
+
+
+def test_warm_start_shifts_the_previous_mean_and_resets_on_is_init():
+    planner = LatentMPC(integrator_model(), ActionQuadraticCost(TARGET), action_dim=2, horizon=3,
+                        num_samples=16, num_elites=4, iterations=1, num_policy_samples=0)
+    planner._prev_mean = torch.arange(2 * 3 * 2, dtype=torch.float32).reshape(2, 3, 2)
+    mean = planner._initial_mean(2, None, "cpu")
+    assert torch.equal(mean[:, :2], planner._prev_mean[:, 1:])
+    assert torch.equal(mean[:, 2], torch.zeros(2, 2))
+    reset = planner._initial_mean(2, torch.tensor([[True], [False]]), "cpu")
+    assert torch.equal(reset[0], torch.zeros(3, 2)) and torch.equal(reset[1], mean[1])
+    planner.reset()
+    assert torch.equal(planner._initial_mean(2, None, "cpu"), torch.zeros(2, 3, 2))
+
+
+def test_no_warm_start_starts_from_zero_every_call():
+    planner = LatentMPC(integrator_model(), ActionQuadraticCost(TARGET), action_dim=2, horizon=3,
+                        num_samples=16, num_elites=4, iterations=1, num_policy_samples=0,
+                        warm_start=False)
+    planner._prev_mean = torch.ones(1, 3, 2)
+    assert torch.equal(planner._initial_mean(1, None, "cpu"), torch.zeros(1, 3, 2))
+
+
+def test_cem_with_goal_latent_cost_reaches_goals_for_a_batch_of_envs():
+    torch.manual_seed(0)
+    planner = LatentMPC(
+        integrator_model(), GoalLatentCost("goal_latent", every_step=True), action_dim=2, horizon=3, num_samples=256,
+        num_elites=16, iterations=6, min_std=0.01, num_policy_samples=0, schedule="cem",
+        context_keys=("goal_latent",),
+    )
+    goal = torch.tensor([[1.5, -0.8], [-2.0, 0.4], [0.3, 0.3]])
+    state = torch.zeros(3, 2)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(5):  # receding horizon in the true (integrator) system
+            td = TensorDict({"observation": state, "goal_latent": goal}, batch_size=[3])
+            state = state + planner(td)["action"]
+    assert (state - goal).norm(dim=-1).max() < 0.05
+
+
+def test_mppi_subtracts_the_max_so_huge_returns_do_not_give_nan():
+    class HugeCost(ActionQuadraticCost):
+        def forward(self, td):
+            super().forward(td)
+            td.set("cost", td.get("cost") * 1e6 - 1e9)
+            return td
+
+    planner = LatentMPC(integrator_model(), HugeCost(TARGET), action_dim=2, horizon=3,
+                        num_samples=64, num_elites=8, iterations=3, num_policy_samples=0)
+    action = planner(TensorDict({"observation": torch.zeros(2)}, batch_size=[]))["action"]
+    assert action.shape == (2,) and torch.isfinite(action).all()
+
+
+def test_reward_value_cost_and_policy_samples_on_a_tdmpc_model(tiny_wm):
+    planner = LatentMPC(tiny_wm, RewardValueCost(tiny_wm, 0.99), action_dim=2, horizon=3,
+                        num_samples=32, num_elites=8, iterations=2, num_policy_samples=4)
+    td = TensorDict({"observation": torch.randn(3, 5)}, batch_size=[3])
+    out = planner(td)
+    assert out["action"].shape == (3, 2) and out["action"].abs().le(1).all()
+    latents = torch.randn(3, 7, 4, 16)
+    actions = torch.rand(3, 7, 3, 2)
+    cost = RewardValueCost(tiny_wm, 0.9)(TensorDict({"latent": latents, "action": actions}, [3, 7]))
+    assert cost["cost"].shape == (3, 7)
+
+
+def test_planner_rejects_bad_settings(tiny_wm):
+    cost = RewardValueCost(tiny_wm)
+    with pytest.raises(ValueError, match="schedule must be one of"):
+        LatentMPC(tiny_wm, cost, 2, schedule="icem-typo")
+    with pytest.raises(ValueError, match="num_elites"):
+        LatentMPC(tiny_wm, cost, 2, num_samples=8, num_elites=64, num_policy_samples=0)
+    with pytest.raises(ValueError, match="needs a world model with a policy"):
+        LatentMPC(integrator_model(), cost, 2, num_policy_samples=4)
