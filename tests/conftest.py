@@ -25,8 +25,9 @@ def tiny_wm():
 
 
 def make_slice_batch(batch: int = 32, horizon: int = 3, obs_dim: int = 5, action_dim: int = 2,
-                     seed: int = 0) -> TensorDict:
-    """A fixed batch of [B, T] transitions of a simple linear system with reward -|x|."""
+                     seed: int = 0, action_reward: bool = False) -> TensorDict:
+    """A fixed batch of [B, T] transitions of a simple linear system with reward -|x|
+    (or -|a - 0.5|^2 with ``action_reward``, whose best action is 0.5 everywhere)."""
     g = torch.Generator().manual_seed(seed)
     obs = torch.randn(batch, obs_dim, generator=g)
     action = torch.rand(batch, horizon, action_dim, generator=g) * 2 - 1
@@ -36,7 +37,10 @@ def make_slice_batch(batch: int = 32, horizon: int = 3, obs_dim: int = 5, action
         observations.append(obs)
         obs = 0.9 * obs + action[:, t] @ mix
         nexts.append(obs)
-        rewards.append(-obs.abs().mean(-1, keepdim=True))
+        if action_reward:
+            rewards.append(-(action[:, t] - 0.5).pow(2).sum(-1, keepdim=True))
+        else:
+            rewards.append(-obs.abs().mean(-1, keepdim=True))
     return TensorDict(
         {
             "observation": torch.stack(observations, 1),

@@ -65,7 +65,7 @@ class TDMPCUpdater:
         self.policy_optim.step()
         self.target_updater.step()
         self.num_updates += 1
-        metrics = {k: float(v) for k, v in out.items()}
+        metrics = {k: float(v.detach()) for k, v in out.items()}
         metrics["grad_norm"] = float(grad_norm) if math.isfinite(float(grad_norm)) else float("nan")
         return metrics
 

@@ -27,7 +27,11 @@ class TwoHot(nn.Module):
         self.num_bins, self.vmin, self.vmax = num_bins, float(vmin), float(vmax)
 
     def encode(self, value: torch.Tensor) -> torch.Tensor:
-        return symlog_two_hot(value, self.vmin, self.vmax, self.num_bins)
+        """NaN scalars give NaN rows (so a NaN reward surfaces as a NaN loss, not an index error)."""
+        nan = torch.isnan(value)
+        encoded = symlog_two_hot(value.masked_fill(nan, 0.0), self.vmin, self.vmax, self.num_bins)
+        mask = nan if value.shape[-1:] == (1,) else nan.unsqueeze(-1)
+        return encoded.masked_fill(mask, float("nan"))
 
     def decode(self, logits: torch.Tensor) -> torch.Tensor:
         return symlog_two_hot_decode(logits, self.vmin, self.vmax, self.num_bins)
