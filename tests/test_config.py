@@ -1,0 +1,61 @@
+import sys
+from pathlib import Path
+
+import pytest
+
+from tcwm_rl.config import ConfigError, compose_config
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "recipes"))
+import tdmpc  # noqa: E402
+
+CONFIG_DIR = ROOT / "configs" / "tdmpc"
+
+
+def test_default_config_is_cpu_scale():
+    cfg = compose_config(CONFIG_DIR)
+    assert cfg.model.name == "cpu" and cfg.env == "dmc/cartpole-swingup" and cfg.obs == "state"
+
+
+@pytest.mark.parametrize("size,latent,samples", [("1M", 128, 512), ("5M", 512, 512), ("19M", 768, 512)])
+def test_paper_sizes_are_one_switch_away(size, latent, samples):
+    cfg = compose_config(CONFIG_DIR, overrides=[f"model={size}"])
+    assert cfg.model.latent_dim == latent and cfg.planner.num_samples == samples
+    assert cfg.planner.iterations == 6 and cfg.planner.num_elites == 64
+
+
+def test_unknown_key_names_it_and_lists_valid_keys():
+    with pytest.raises(ConfigError, match=r"(?s)planer.*Valid keys: .*planner"):
+        compose_config(CONFIG_DIR, overrides=["planer.num_samples=3"])
+
+
+def test_unknown_model_size_lists_the_sizes():
+    with pytest.raises(ConfigError, match=r"(?s)model.*7M.*5M"):
+        compose_config(CONFIG_DIR, overrides=["model=7M"])
+
+
+@pytest.mark.parametrize(
+    "override,message",
+    [
+        ("env=dmc/cartpole-swingupp", "swingupp"),
+        ("env=foo/bar", "foo"),
+        ("obs=depth", "depth"),
+        ("device=tpu", "tpu"),
+    ],
+)
+def test_bad_values_fail_at_start_and_name_the_value(override, message, tmp_path):
+    cfg = compose_config(CONFIG_DIR, overrides=[override, f"output_dir={tmp_path}"])
+    with pytest.raises(ValueError, match=message):
+        tdmpc.build(cfg)
+
+
+def test_resume_without_checkpoint_is_a_clear_error(tmp_path):
+    cfg = compose_config(CONFIG_DIR, overrides=["resume=true", f"output_dir={tmp_path / 'run'}"])
+    with pytest.raises(FileNotFoundError, match="resume=true but .*checkpoint.pt"):
+        tdmpc.run(cfg)
+    assert not (tmp_path / "run").exists()
+
+
+def test_discount_heuristic_matches_tdmpc2():
+    assert tdmpc.tdmpc_discount(500) == pytest.approx(0.99)
+    assert tdmpc.tdmpc_discount(10) == 0.95 and tdmpc.tdmpc_discount(10_000) == 0.995
