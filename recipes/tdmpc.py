@@ -19,7 +19,7 @@ from torchrl.envs import RewardSum
 
 from tcwm_rl.config import compose_config
 from tcwm_rl.data import make_replay_buffer
-from tcwm_rl.envs import make_env, max_episode_steps
+from tcwm_rl.envs import get_max_episode_steps, make_env
 from tcwm_rl.loops import OnlineLoop, OnlineLoopConfig, TDMPCUpdater, make_logger
 from tcwm_rl.models import TDMPCModelSize, make_tdmpc_world_model
 from tcwm_rl.objectives import TDMPCLoss
@@ -62,7 +62,7 @@ def build(cfg: DictConfig) -> OnlineLoop:
     env = make_env(cfg.env, seed=cfg.seed, **env_kwargs).append_transform(RewardSum())
     eval_env = make_env(cfg.env, seed=cfg.seed + 10_000, **env_kwargs)
     video_env = make_env(cfg.env, seed=cfg.seed + 20_000, record_pixels=cfg.obs == "state", **env_kwargs)
-    episode_length = max_episode_steps(env)
+    episode_length = get_max_episode_steps(env)
     obs_key = "observation" if cfg.obs == "state" else "pixels"
     action_dim = env.action_spec.shape[-1]
 

@@ -9,7 +9,7 @@ import os
 # on CPU-only machines); osmesa/glfw do not work here.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from tcwm_rl.envs.factory import (  # noqa: E402
+from tcwm_rl.envs.factory import (
     ENV_FAMILIES,
     OBS_TYPES,
     get_action_repeat,

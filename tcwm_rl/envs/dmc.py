@@ -22,8 +22,40 @@ import numpy as np
 from dm_env import specs
 from torchrl.envs.libs.dm_control import DMControlWrapper
 
+from tcwm_rl.envs.rendering import keep_egl_display_at_exit
+
+# Physics (control) steps per episode for tasks without a time limit (lqr-*);
+# every other suite task already has 1000.
+DEFAULT_EPISODE_STEPS = 1000
+
 # Camera used for pixels; the default camera of quadruped looks at the floor.
 _CAMERA_IDS = {"quadruped": 2}
+
+
+def _patch_quadruped_for_numpy2() -> None:
+    """dm_control 1.0.28's quadruped calls ``np.in1d``, removed in numpy 2.4.
+
+    Replaces only ``quadruped.Physics._get_sensor_names`` with the same code using
+    ``np.isin`` (identical for the 1-D arrays involved); no-op on older numpy.
+    """
+    if hasattr(np, "in1d"):
+        return
+    from dm_control.suite import quadruped
+
+    if getattr(quadruped.Physics._get_sensor_names, "_tcwm_patched", False):
+        return
+
+    def _get_sensor_names(self, *sensor_types):
+        try:
+            sensor_names = self._sensor_types_to_names[sensor_types]
+        except KeyError:
+            [sensor_ids] = np.where(np.isin(self.model.sensor_type, sensor_types))
+            sensor_names = [self.model.id2name(s_id, "sensor") for s_id in sensor_ids]
+            self._sensor_types_to_names[sensor_types] = sensor_names
+        return sensor_names
+
+    _get_sensor_names._tcwm_patched = True
+    quadruped.Physics._get_sensor_names = _get_sensor_names
 
 
 def dmc_tasks() -> list[str]:
@@ -36,8 +68,8 @@ def dmc_tasks() -> list[str]:
 def parse_dmc_name(domain_task: str) -> tuple[str, str]:
     """Split ``"<domain>-<task>"`` on the first ``-`` and validate it against the suite.
 
-    Domain names may contain underscores (``ball_in_cup-catch``), task names may
-    contain ``-``-free underscores too (``swingup_sparse``).
+    Domain and task names may contain underscores (``ball_in_cup-catch``,
+    ``cartpole-swingup_sparse``) but no ``-``.
 
     Raises:
         ValueError: naming the bad domain or task and listing the valid ones.
@@ -160,6 +192,36 @@ class FlattenObservation(_DmEnvWrapper):
         return self._spec
 
 
+class RebindGLContext(_DmEnvWrapper):
+    """Makes the physics' OpenGL context current again after every step/reset.
+
+    ``dm_control`` caches which GL context it made current on a thread and skips
+    ``eglMakeCurrent`` when it thinks its own is still current. Any other MuJoCo
+    renderer in the process (gymnasium/Meta-World pixels use ``mujoco.egl``)
+    silently invalidates that cache and dm_control then renders with the wrong
+    context (blank / wrong textures). Placed just below
+    ``pixels.Wrapper``, this re-binds right before each render.
+    """
+
+    def _rebind(self) -> None:
+        physics = self._env.physics
+        if physics._contexts is None:  # not rendered yet: first render binds it
+            return
+        gl = physics.contexts.gl
+        with gl.make_current() as ctx:
+            ctx.call(gl._platform_make_current)
+
+    def reset(self) -> dm_env.TimeStep:
+        time_step = self._env.reset()
+        self._rebind()
+        return time_step
+
+    def step(self, action: np.ndarray) -> dm_env.TimeStep:
+        time_step = self._env.step(action)
+        self._rebind()
+        return time_step
+
+
 class DMCWrapper(DMControlWrapper):
     """``DMControlWrapper`` that also accepts ``dm_env`` wrappers of suite envs.
 
@@ -203,8 +265,13 @@ def make_dmc_base(
     from dm_control import suite
 
     domain, task = parse_dmc_name(domain_task)
+    if domain == "quadruped":
+        _patch_quadruped_for_numpy2()
     raw = suite.load(domain, task, task_kwargs={"random": seed})
-    env_steps = int(raw._step_limit) if math.isfinite(raw._step_limit) else 1000
+    if not math.isfinite(raw._step_limit):  # lqr-*: no time limit, give it the usual one
+        time_limit = DEFAULT_EPISODE_STEPS * raw.control_timestep()
+        raw = suite.load(domain, task, task_kwargs={"random": seed, "time_limit": time_limit})
+    env_steps = round(raw._step_limit)
     env: dm_env.Environment = ActionRepeat(raw, action_repeat)
 
     pixels = obs_type == "pixels" or record_pixels
@@ -212,12 +279,17 @@ def make_dmc_base(
         env = FlattenObservation(env)
     kwargs: dict[str, Any] = {}
     if pixels:
-        kwargs = dict(
-            from_pixels=True,
-            pixels_only=obs_type == "pixels",
-            render_kwargs=dict(
-                height=image_size, width=image_size, camera_id=_CAMERA_IDS.get(domain, 0)
-            ),
-        )
+        env = RebindGLContext(env)
+        kwargs = {
+            "from_pixels": True,
+            "pixels_only": obs_type == "pixels",
+            "render_kwargs": {
+                "height": image_size,
+                "width": image_size,
+                "camera_id": _CAMERA_IDS.get(domain, 0),
+            },
+        }
     base = DMCWrapper(env, device=device, **kwargs)
+    if pixels:  # pixels.Wrapper rendered once already: the EGL exit hook exists
+        keep_egl_display_at_exit()
     return base, math.ceil(env_steps / action_repeat)

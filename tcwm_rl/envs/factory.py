@@ -95,13 +95,13 @@ def make_env(
             raise ValueError(f"{arg} must be a positive integer, got {value!r}")
 
     family, rest = parse_env_name(name)
-    common: dict[str, Any] = dict(
-        obs_type=obs_type,
-        action_repeat=action_repeat,
-        image_size=image_size,
-        record_pixels=record_pixels,
-        device=device,
-    )
+    common: dict[str, Any] = {
+        "obs_type": obs_type,
+        "action_repeat": action_repeat,
+        "image_size": image_size,
+        "record_pixels": record_pixels,
+        "device": device,
+    }
     if family == "dmc":
         base, episode_steps = make_dmc_base(rest, seed=seed, **common)
     elif family == "mw":
@@ -124,16 +124,25 @@ def make_env(
 
 
 def _find_attr(env: EnvBase, attr: str) -> Any:
-    value = getattr(env, attr)
-    if isinstance(value, list):  # batched envs (ParallelEnv/SerialEnv) return one per worker
-        if len(set(value)) != 1:
-            raise ValueError(f"workers disagree on {attr}: {value}")
-        value = value[0]
-    return value
+    from torchrl.envs.batched_envs import BatchedEnvBase
+
+    if isinstance(env, BatchedEnvBase):
+        # Workers of a ParallelEnv live in other processes: build one env from
+        # the first worker's constructor (all workers share name/action repeat).
+        one = env.create_env_fn[0](**env.create_env_kwargs[0])
+        try:
+            return _find_attr(one, attr)
+        finally:
+            one.close()
+    return getattr(env, attr)
 
 
 def get_max_episode_steps(env: EnvBase) -> int:
-    """Episode length in agent steps (env steps = agent steps x action repeat)."""
+    """Episode length in agent steps (env steps = agent steps x action repeat).
+
+    Works on an env from :func:`make_env`, and on a ``ParallelEnv``/``SerialEnv``
+    of them (by building one worker env).
+    """
     return int(_find_attr(env, "max_episode_steps"))
 
 

@@ -8,10 +8,8 @@ Meta-World reuses these wrappers (see ``metaworld.py``).
 
 from __future__ import annotations
 
-import atexit
 import difflib
 import math
-import weakref
 from typing import Any
 
 import gymnasium
@@ -20,6 +18,8 @@ import torch
 import torch.nn.functional as F
 from gymnasium import spaces
 from torchrl.envs import GymWrapper
+
+from tcwm_rl.envs.rendering import close_at_exit, keep_egl_display_at_exit, make_gym_context_current
 
 # Episode length (env steps) used for gymnasium ids registered without a time limit.
 DEFAULT_MAX_EPISODE_STEPS = 1000
@@ -83,7 +83,9 @@ class PixelObservation(gymnasium.ObservationWrapper):
     ):
         super().__init__(env)
         if env.render_mode != "rgb_array":
-            raise ValueError(f"PixelObservation needs render_mode='rgb_array', got {env.render_mode!r}")
+            raise ValueError(
+                f"PixelObservation needs render_mode='rgb_array', got {env.render_mode!r}"
+            )
         self._size = int(size)
         self._keep_state = keep_state
         self._flip = flip_vertical
@@ -96,12 +98,11 @@ class PixelObservation(gymnasium.ObservationWrapper):
 
     def render_frame(self) -> np.ndarray:
         """Renders the current frame as a ``[size, size, 3]`` uint8 array."""
+        make_gym_context_current(self.env)  # another renderer may have switched it
         frame = np.asarray(self.env.render())[..., :3]
-        if not self._exit_hook:
-            # Registered after the first render, hence after MuJoCo's EGL atexit
-            # hook, so it runs first: frees the GL context while EGL is alive
-            # (otherwise the renderer's __del__ prints EGL errors at exit).
-            atexit.register(_close_at_exit, weakref.ref(self.env))
+        if not self._exit_hook:  # the renderer exists now (see rendering.py)
+            close_at_exit(self.env)
+            keep_egl_display_at_exit()
             self._exit_hook = True
         if self._flip:
             frame = frame[::-1]
@@ -114,15 +115,6 @@ class PixelObservation(gymnasium.ObservationWrapper):
             out["observation"] = observation
         out["pixels"] = self.render_frame()
         return out
-
-
-def _close_at_exit(ref: weakref.ref) -> None:
-    env = ref()
-    if env is not None:
-        try:
-            env.close()
-        except Exception:  # best effort at interpreter exit
-            pass
 
 
 def check_gym_id(env_id: str) -> None:
@@ -154,8 +146,8 @@ def wrap_gym(
     ``"reward"`` summed over the sub-steps, ``"done"``/``"terminated"``/``"truncated"``.
     Reads ``"action"`` in the native bounds.
     """
-    if not isinstance(env.action_space, spaces.Box):
-        raise ValueError(
+    if not isinstance(env.action_space, spaces.Box):  # make_env raises ValueError only
+        raise ValueError(  # noqa: TRY004
             f"Only continuous (Box) action spaces are supported, got {env.action_space}"
         )
     if not isinstance(env.observation_space, spaces.Box) or len(env.observation_space.shape) != 1:
@@ -179,9 +171,10 @@ def make_gym_base(
 ) -> tuple[GymWrapper, int]:
     """Builds the TorchRL base env for a gymnasium id (before transforms).
 
-    Seeding is left to ``env.set_seed`` (``reset(seed=...)``). Keys as in ``wrap_gym``. Pixels are rendered with ``render_mode="rgb_array"``
+    Keys as in ``wrap_gym``. Seeding is left to ``env.set_seed`` (which calls
+    ``reset(seed=...)``). Pixels are rendered with ``render_mode="rgb_array"``
     (``width``/``height`` are passed when the env accepts them, else the frame is
-    resized).
+    resized). Ids registered without a time limit get ``DEFAULT_MAX_EPISODE_STEPS``.
 
     Returns:
         The env and the episode length in agent steps.

@@ -59,14 +59,32 @@ class SuccessInfoReader(BaseInfoDictReader):
 
 
 class ReseedOnReset(gymnasium.Wrapper):
-    """Makes ``reset(seed=s)`` reseed Meta-World (its ``reset`` ignores ``seed``).
+    """Makes ``reset(seed=s)`` reseed Meta-World like building it with ``seed=s``.
 
-    Calls ``unwrapped.seed(s)``, which resets the RNG that picks the task
-    (goal/object variation) at each reset.
+    Meta-World's ``reset`` ignores ``seed``. With a seed, this redraws the MT1 goal
+    set (50 variations) from ``s`` if ``s`` differs from the one in use (about 1 s),
+    and reseeds the RNG that picks one of them at each reset
+    (``unwrapped.seed(s)``).
     """
+
+    def __init__(self, env: gymnasium.Env, task: str, seed: int | None):
+        super().__init__(env)
+        self._task = task
+        self._task_seed = seed
+
+    def _task_selector(self) -> gymnasium.Env:
+        env = self.env
+        while not hasattr(env, "tasks"):
+            env = env.env  # AttributeError past the base env: MT1 layout changed
+        return env
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[Any, dict]:
         if seed is not None:
+            if seed != self._task_seed:
+                import metaworld
+
+                self._task_selector().tasks = metaworld.MT1(self._task, seed=seed).train_tasks
+                self._task_seed = seed
             self.env.unwrapped.seed(seed)
         return self.env.reset(seed=seed, options=options)
 
@@ -97,14 +115,17 @@ def make_metaworld_base(
 
     kwargs: dict[str, Any] = {}
     if obs_type == "pixels" or record_pixels:
-        kwargs = dict(
-            render_mode="rgb_array", width=image_size, height=image_size, camera_name=MW_CAMERA
-        )
+        kwargs = {
+            "render_mode": "rgb_array",
+            "width": image_size,
+            "height": image_size,
+            "camera_name": MW_CAMERA,
+        }
     env = gymnasium.make(
         "Meta-World/MT1", env_name=task, seed=seed, disable_env_checker=True, **kwargs
     )
     env_steps = int(env.unwrapped.max_path_length)
-    env = ReseedOnReset(env)
+    env = ReseedOnReset(env, task, seed)
     base = wrap_gym(
         env,
         obs_type=obs_type,

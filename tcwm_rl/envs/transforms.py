@@ -23,7 +23,9 @@ def needs_action_scaling(env: EnvBase) -> bool:
     """
     spec = env.action_spec
     if not isinstance(spec, Bounded):
-        raise ValueError(f"Expected a bounded continuous action spec, got {spec}")
+        raise ValueError(  # noqa: TRY004  (make_env raises ValueError only)
+            f"Expected a bounded continuous action spec, got {spec}"
+        )
     low, high = spec.space.low, spec.space.high
     return not (bool((low == -1).all()) and bool((high == 1).all()))
 
@@ -54,4 +56,3 @@ def contract_transforms(
             transforms.append(CatFrames(N=frame_stack, dim=-3, in_keys=["pixels"]))
     transforms.append(InitTracker())
     return Compose(*transforms)
-
