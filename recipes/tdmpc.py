@@ -56,6 +56,7 @@ def build(cfg: DictConfig) -> OnlineLoop:
     """Wire env, world model, loss, planner, buffer, logger and loop from ``cfg``."""
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.num_threads)
+    torch.set_flush_denormal(True)  # denormal Adam moments made CPU updates ~10% slower
     device = resolve_device(cfg.device)
     env_kwargs = dict(obs_type=cfg.obs, action_repeat=cfg.action_repeat, image_size=cfg.image_size,
                       frame_stack=cfg.frame_stack, device=str(device))

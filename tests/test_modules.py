@@ -18,7 +18,7 @@ from tcwm_rl.modules import (
 def test_mlp_blocks_are_linear_layernorm_mish():
     net = mlp(4, [8, 8], 3)
     kinds = [type(m).__name__ for m in net.modules()]
-    assert kinds.count("Linear") == 3 and kinds.count("LayerNorm") == 2 and kinds.count("Mish") == 2
+    assert kinds.count("Linear") == 3 and kinds.count("LayerNorm") == 2 and kinds.count("Mish") == 2  # tcwm_rl.modules.Mish
     assert net(torch.randn(7, 4)).shape == (7, 3)
 
 
@@ -121,3 +121,16 @@ def test_policy_actions_are_bounded_with_finite_log_prob():
 def test_latent_action_mlp_concatenates_inputs():
     net = LatentActionMLP(6, 2, [8], 6, SimNorm(3))
     assert net(torch.randn(4, 5, 6), torch.randn(4, 5, 2)).shape == (4, 5, 6)
+
+
+def test_mish_matches_torch_mish_and_its_gradient():
+    from tcwm_rl.modules import Mish
+
+    x = torch.linspace(-30, 30, 1001, requires_grad=True)
+    y = Mish()(x)
+    ref_x = x.detach().clone().requires_grad_()
+    ref = torch.nn.functional.mish(ref_x)
+    assert torch.allclose(y, ref, atol=1e-6)
+    y.sum().backward()
+    ref.sum().backward()
+    assert torch.allclose(x.grad, ref_x.grad, atol=1e-5)

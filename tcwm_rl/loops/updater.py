@@ -39,9 +39,11 @@ class TDMPCUpdater:
         self.model_params = encoder + model
         self.policy_params = policy
         self.model_optim = torch.optim.Adam(
-            [{"params": encoder, "lr": lr * enc_lr_scale}, {"params": model, "lr": lr}], lr=lr
+            [{"params": encoder, "lr": lr * enc_lr_scale}, {"params": model, "lr": lr}],
+            lr=lr,
+            fused=True,
         )
-        self.policy_optim = torch.optim.Adam(policy, lr=lr, eps=1e-5)
+        self.policy_optim = torch.optim.Adam(policy, lr=lr, eps=1e-5, fused=True)
         self.target_updater = SoftUpdate(loss, tau=tau)
         self.grad_clip = grad_clip
         self.num_updates = 0

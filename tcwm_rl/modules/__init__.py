@@ -3,7 +3,7 @@ TensorDictModules with explicit keys)."""
 
 from tcwm_rl.modules.encoders import ConvEncoder, RandomShift, StateEncoder
 from tcwm_rl.modules.ensemble import EnsembleLayerNorm, EnsembleLinear, QEnsemble
-from tcwm_rl.modules.mlp import LatentActionMLP, NormedLinear, SimNorm, mlp, zero_last_layer_
+from tcwm_rl.modules.mlp import LatentActionMLP, Mish, NormedLinear, SimNorm, mlp, zero_last_layer_
 from tcwm_rl.modules.policy import TanhGaussianPolicy
 from tcwm_rl.modules.two_hot import TwoHot
 
@@ -12,6 +12,7 @@ __all__ = [
     "EnsembleLayerNorm",
     "EnsembleLinear",
     "LatentActionMLP",
+    "Mish",
     "NormedLinear",
     "QEnsemble",
     "RandomShift",

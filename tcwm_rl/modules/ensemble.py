@@ -9,6 +9,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from tcwm_rl.modules.mlp import Mish
+
 
 class EnsembleLinear(nn.Module):
     """``num_members`` independent linear maps held as one ``[E, in, out]`` weight.
@@ -74,7 +76,7 @@ class QEnsemble(nn.Module):
             layers.append(EnsembleLinear(num_q, d_in, d_out))
             if i == 0 and dropout > 0:
                 layers.append(nn.Dropout(dropout))
-            layers += [EnsembleLayerNorm(num_q, d_out), nn.Mish()]
+            layers += [EnsembleLayerNorm(num_q, d_out), Mish()]
         head = EnsembleLinear(num_q, dims[-1], num_bins)
         nn.init.zeros_(head.weight)
         nn.init.zeros_(head.bias)

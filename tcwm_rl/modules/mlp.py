@@ -35,8 +35,16 @@ class SimNorm(nn.Module):
         return f"group_size={self.group_size}"
 
 
+class Mish(nn.Module):
+    """Mish, ``x * tanh(softplus(x))``, as three ops: torch 2.13's fused CPU kernel is about
+    2x slower forward + backward (benchmarks/throughput.py, ``mish`` rows)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * torch.tanh(F.softplus(x))
+
+
 class NormedLinear(nn.Sequential):
-    """Linear -> (Dropout) -> LayerNorm -> activation (Mish by default)."""
+    """Linear -> (Dropout) -> LayerNorm -> activation (``Mish`` by default)."""
 
     def __init__(
         self,
@@ -48,7 +56,7 @@ class NormedLinear(nn.Sequential):
         layers: list[nn.Module] = [nn.Linear(in_features, out_features)]
         if dropout > 0:
             layers.append(nn.Dropout(dropout))
-        layers += [nn.LayerNorm(out_features), activation if activation is not None else nn.Mish()]
+        layers += [nn.LayerNorm(out_features), activation if activation is not None else Mish()]
         super().__init__(*layers)
 
 

@@ -10,6 +10,7 @@ model:
   num_bins: 101
   simnorm_group: 8
   num_channels: 32
+  q_dropout: 0.0            # TD-MPC2 uses 0.01; on CPU the dropout mask costs as much as a matmul
 batch_size: 256
 planner:
   horizon: 3

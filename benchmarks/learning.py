@@ -1,0 +1,108 @@
+"""Learning benchmark: TD-MPC2 (recipes/tdmpc.py) on tasks x seeds; wall time, peak memory
+and the evaluation return at the end, next to a random policy's.
+
+    python benchmarks/learning.py --envs dmc/cartpole-swingup dmc/reacher-easy --seeds 1 2
+    python benchmarks/learning.py --envs mw/reach-v3 --seeds 1 --extra model=1M
+
+Each run is a subprocess of the recipe (its own output folder under --out); results go to
+``benchmarks/results/learning.json`` (merged with earlier rows) and a Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from machine import machine_description
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "benchmarks" / "results"
+
+
+def read_curve(run_dir: Path, name: str) -> list[tuple[int, float]]:
+    path = run_dir / "logs" / "scalars" / "eval" / f"{name}.csv"
+    if not path.is_file():
+        return []
+    with path.open() as f:
+        return [(int(float(step)), float(value)) for step, value in csv.reader(f)]
+
+
+def random_return(run_dir: Path) -> float | None:
+    path = run_dir / "logs" / "scalars" / "random" / "return.csv"
+    if not path.is_file():
+        return None
+    with path.open() as f:
+        rows = list(csv.reader(f))
+    return float(rows[0][1]) if rows else None
+
+
+def run_one(env: str, seed: int, steps: int, extra: list[str], out: Path) -> dict:
+    run_dir = out / f"{env.replace('/', '_')}-s{seed}"
+    cmd = [sys.executable, str(ROOT / "recipes" / "tdmpc.py"), f"env={env}", f"seed={seed}",
+           f"steps={steps}", f"output_dir={run_dir}", "progress=false", *extra]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    start = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - start
+    peak_mb = max(before, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr[-3000:]}")
+    curve = read_curve(run_dir, "return")
+    success = read_curve(run_dir, "success")
+    return {
+        "env": env, "seed": seed, "steps": steps, "overrides": extra,
+        "final_return": curve[-1][1] if curve else None,
+        "best_return": max(v for _, v in curve) if curve else None,
+        "final_success": success[-1][1] if success else None,
+        "random_return": random_return(run_dir),
+        "curve": curve, "wall_s": round(wall, 1), "peak_rss_mb": round(peak_mb, 1),
+    }
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| env | seed | env steps | overrides | final return | success | random | wall (min) | peak RSS (MB) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        success = "" if r["final_success"] is None else f"{100 * r['final_success']:.0f}%"
+        lines.append(
+            f"| {r['env']} | {r['seed']} | {r['steps']} | {' '.join(r['overrides'])} | "
+            f"{r['final_return']:.1f} | {success} | {r['random_return']:.1f} | "
+            f"{r['wall_s'] / 60:.1f} | {r['peak_rss_mb']:.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", nargs="+", default=["dmc/cartpole-swingup"])
+    parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2])
+    parser.add_argument("--steps", type=int, default=100_000)
+    parser.add_argument("--extra", nargs="*", default=[], help="recipe overrides, key=value")
+    parser.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_learning")
+    parser.add_argument("--results", type=Path, default=RESULTS / "learning.json")
+    args = parser.parse_args()
+    payload = {"machine": machine_description(), "runs": []}
+    if args.results.is_file():
+        payload = json.loads(args.results.read_text())
+    for env in args.envs:
+        for seed in args.seeds:
+            row = run_one(env, seed, args.steps, args.extra, args.out)
+            payload["runs"] = [r for r in payload["runs"] if not (
+                r["env"] == env and r["seed"] == seed and r["steps"] == args.steps and r["overrides"] == args.extra)]
+            payload["runs"].append(row)
+            args.results.parent.mkdir(parents=True, exist_ok=True)
+            args.results.write_text(json.dumps(payload, indent=1))
+            print(table([row]), flush=True)
+    md = args.results.with_suffix(".md")
+    md.write_text(f"# TD-MPC2 learning benchmark\n\nMachine: {payload['machine']}\n\n{table(payload['runs'])}\n")
+    print(table(payload["runs"]))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,32 @@
+"""End to end: a short TD-MPC2 run on an easy task beats a random policy."""
+
+import sys
+from pathlib import Path
+
+import pytest
+
+from tcwm_rl.config import compose_config
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "recipes"))
+import tdmpc  # noqa: E402
+
+SHORT_RUN = [
+    "env=dmc/cartpole-balance", "steps=4000", "seed=3", "progress=false",
+    "batch_size=128", "planner.num_samples=128", "planner.num_elites=16", "planner.iterations=3",
+    "planner.num_policy_samples=8", "train.seed_steps=2000", "train.pretrain_updates=300",
+    "train.eval_every=100000", "train.eval_episodes=2", "train.checkpoint_every=100000",
+    "train.video_episodes=1",
+]
+
+
+@pytest.mark.slow
+def test_short_run_beats_random_and_writes_its_outputs(tmp_path, capsys):
+    cfg = compose_config(tdmpc.CONFIG_DIR, overrides=[*SHORT_RUN, f"output_dir={tmp_path}"])
+    evals = tdmpc.run(cfg)
+    random_return = float((tmp_path / "logs" / "scalars" / "random" / "return.csv").read_text().split(",")[1])
+    assert evals[-1]["env_steps"] == 4000
+    assert evals[-1]["return"] > random_return + 100, (evals, random_return)
+    for name in ("config.yaml", "checkpoint.pt", "learning_curve.png", "videos/eval_ep0.gif"):
+        assert (tmp_path / name).is_file(), name
+    assert "random policy" in capsys.readouterr().out
