@@ -62,7 +62,9 @@ def build(cfg: DictConfig) -> OnlineLoop:
                       frame_stack=cfg.frame_stack, device=str(device))
     env = make_env(cfg.env, seed=cfg.seed, **env_kwargs).append_transform(RewardSum())
     eval_env = make_env(cfg.env, seed=cfg.seed + 10_000, **env_kwargs)
-    video_env = make_env(cfg.env, seed=cfg.seed + 20_000, record_pixels=cfg.obs == "state", **env_kwargs)
+    video_env = None
+    if cfg.train.video_episodes > 0:
+        video_env = make_env(cfg.env, seed=cfg.seed + 20_000, record_pixels=cfg.obs == "state", **env_kwargs)
     episode_length = get_max_episode_steps(env)
     obs_key = "observation" if cfg.obs == "state" else "pixels"
     action_dim = env.action_spec.shape[-1]

@@ -6,7 +6,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from contextlib import contextmanager
+from collections.abc import Iterator
+
 from hydra import compose, initialize_config_dir
+from hydra.core.config_store import ConfigStore
 from hydra.core.global_hydra import GlobalHydra
 from hydra.errors import ConfigCompositionException, MissingConfigException
 from omegaconf import DictConfig, OmegaConf
@@ -24,6 +28,20 @@ def _groups(config_dir: Path) -> dict[str, list[str]]:
     }
 
 
+@contextmanager
+def _only_hydra_entries_in_config_store() -> Iterator[None]:
+    """Hide non-hydra entries of hydra's global ConfigStore while composing: importing
+    ``torchrl.trainers.algorithms.configs`` registers groups named ``env``, ``model``,
+    ``loss``, ... that would otherwise shadow this project's keys of the same names."""
+    store = ConfigStore.instance()
+    saved = store.repo
+    store.repo = {k: v for k, v in saved.items() if k == "hydra" or k.startswith("_dummy")}
+    try:
+        yield
+    finally:
+        store.repo = saved
+
+
 def compose_config(
     config_dir: str | Path, config_name: str = "config", overrides: Sequence[str] = ()
 ) -> DictConfig:
@@ -35,7 +53,9 @@ def compose_config(
     config_dir = Path(config_dir).resolve()
     GlobalHydra.instance().clear()
     try:
-        with initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
+        with _only_hydra_entries_in_config_store(), initialize_config_dir(
+            config_dir=str(config_dir), version_base="1.3"
+        ):
             base = compose(config_name)
             try:
                 cfg = compose(config_name, overrides=list(overrides))

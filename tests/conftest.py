@@ -8,7 +8,7 @@ from tensordict import TensorDict  # noqa: E402
 
 from tcwm_rl.models import TDMPCModelSize, make_tdmpc_world_model  # noqa: E402
 
-torch.set_num_threads(2)
+torch.set_num_threads(1)  # tiny models: OpenMP sync costs more than a second thread gives
 
 TINY = TDMPCModelSize(latent_dim=16, enc_dim=32, mlp_dim=32, num_q=3, num_bins=21)
 

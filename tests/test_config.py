@@ -56,6 +56,13 @@ def test_resume_without_checkpoint_is_a_clear_error(tmp_path):
     assert not (tmp_path / "run").exists()
 
 
+def test_torchrl_trainer_configs_in_the_same_process_do_not_shadow_our_keys():
+    import torchrl.trainers.algorithms.configs  # noqa: F401  (registers env/model/... groups)
+
+    cfg = compose_config(CONFIG_DIR, overrides=["env=dmc/reacher-easy", "model=1M"])
+    assert cfg.env == "dmc/reacher-easy" and cfg.model.name == "1M"
+
+
 def test_discount_heuristic_matches_tdmpc2():
     assert tdmpc.tdmpc_discount(500) == pytest.approx(0.99)
     assert tdmpc.tdmpc_discount(10) == 0.95 and tdmpc.tdmpc_discount(10_000) == 0.995

@@ -127,3 +127,22 @@ def test_planner_rejects_bad_settings(tiny_wm):
         LatentMPC(tiny_wm, cost, 2, num_samples=8, num_elites=64, num_policy_samples=0)
     with pytest.raises(ValueError, match="needs a world model with a policy"):
         LatentMPC(integrator_model(), cost, 2, num_policy_samples=4)
+
+
+def test_planning_runs_the_model_in_eval_mode_and_restores_it():
+    seen = []
+
+    class RecordingIntegrator(Integrator):
+        def forward(self, latent, action):
+            seen.append(self.training)
+            return latent + action
+
+    wm = LatentWorldModel(
+        encoder=TensorDictModule(nn.Identity(), in_keys=["observation"], out_keys=["latent"]),
+        dynamics=TensorDictModule(RecordingIntegrator(), in_keys=["latent", "action"], out_keys=[("next", "latent")]),
+    ).train()
+    planner = LatentMPC(wm, ActionQuadraticCost(TARGET), action_dim=2, horizon=3, num_samples=16,
+                        num_elites=4, iterations=1, num_policy_samples=0)
+    planner(TensorDict({"observation": torch.zeros(2)}, batch_size=[]))
+    assert seen and not any(seen)
+    assert wm.training and wm.dynamics.module.training

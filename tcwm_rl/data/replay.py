@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import torch
-from tensordict import NestedKey
+from tensordict import NestedKey, TensorDictBase
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import SliceSampler
 
@@ -44,3 +44,24 @@ def make_replay_buffer(
     return TensorDictReplayBuffer(
         storage=storage, sampler=sampler, batch_size=batch_size * slice_len
     )
+
+
+def buffer_snapshot(buffer: TensorDictReplayBuffer) -> TensorDictBase | None:
+    """The buffer's contents, oldest first (``None`` when empty): what a checkpoint stores,
+    so a resumed run may use another capacity."""
+    n = len(buffer)
+    if n == 0:
+        return None
+    data = buffer.storage[torch.arange(n)]
+    cursor = getattr(buffer.writer, "_cursor", 0) % n if n == buffer.storage.max_size else 0
+    if cursor:  # the round-robin writer wrapped: the oldest item sits at the cursor
+        data = torch.cat([data[cursor:], data[:cursor]])
+    return data.clone()
+
+
+def restore_buffer(buffer: TensorDictReplayBuffer, snapshot: TensorDictBase | None) -> None:
+    """Empty ``buffer`` and write ``snapshot`` back in order (the newest items win when it is
+    larger than the buffer's capacity)."""
+    buffer.empty()
+    if snapshot is not None:
+        buffer.extend(snapshot)

@@ -13,7 +13,7 @@ from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import EnvBase
 from torchrl.record.loggers import Logger
 
-from tcwm_rl.data.replay import DEFAULT_TRAJ_KEY
+from tcwm_rl.data.replay import DEFAULT_TRAJ_KEY, buffer_snapshot, restore_buffer
 from tcwm_rl.loops.checkpoint import capture_rng, load_checkpoint, restore_rng, save_checkpoint
 from tcwm_rl.loops.evaluation import EvalResult, evaluate
 from tcwm_rl.loops.plot import plot_learning_curve
@@ -52,7 +52,8 @@ class LoopState:
     agent_steps: int = 0
     updates_due: float = 0.0
     pretrained: bool = False
-    traj_offset: int = 0
+    traj_offset: int = 0  # added to this collector's trajectory ids
+    next_traj_id: int = 0  # one more than the largest id in the buffer
     evals: list[dict[str, float]] = field(default_factory=list)
     last_eval: int = 0
     last_checkpoint: int = 0
@@ -104,7 +105,7 @@ class OnlineLoop:
     def save(self) -> Path:
         state = {
             "updater": self.updater.state_dict(),
-            "buffer": self.buffer.state_dict(),
+            "buffer": buffer_snapshot(self.buffer),
             "loop": asdict(self.state),
             "random_return": self.random_return,
             "rng": capture_rng(),
@@ -114,8 +115,9 @@ class OnlineLoop:
     def load(self) -> None:
         state = load_checkpoint(self.checkpoint_path, self.meta)
         self.updater.load_state_dict(state["updater"])
-        self.buffer.load_state_dict(state["buffer"])
+        restore_buffer(self.buffer, state["buffer"])
         self.state = LoopState(**state["loop"])
+        self.state.traj_offset = self.state.next_traj_id  # a new collector counts from 0 again
         self.random_return = state["random_return"]
         restore_rng(state["rng"])
 
@@ -171,8 +173,9 @@ class OnlineLoop:
         try:
             for batch in collector:
                 batch = batch.reshape(-1)
-                traj = batch.get(DEFAULT_TRAJ_KEY)
-                batch.set(DEFAULT_TRAJ_KEY, traj + self.state.traj_offset)
+                traj = batch.get(DEFAULT_TRAJ_KEY) + self.state.traj_offset
+                batch.set(DEFAULT_TRAJ_KEY, traj)
+                self.state.next_traj_id = max(self.state.next_traj_id, int(traj.max()) + 1)
                 self.buffer.extend(batch)
                 self.state.agent_steps += batch.numel()
                 bar.update(batch.numel() * self.cfg.action_repeat)
@@ -196,7 +199,6 @@ class OnlineLoop:
                     bar.set_postfix(eval_return=f"{result.mean_return:.1f}")
                 if self.env_steps - self.state.last_checkpoint >= self.cfg.checkpoint_every:
                     self.state.last_checkpoint = self.env_steps
-                    self.state.traj_offset = int(self.buffer[: len(self.buffer)].get(DEFAULT_TRAJ_KEY).max()) + 1
                     self.save()
                 if self.state.agent_steps >= total_agent_steps:
                     break
@@ -205,7 +207,6 @@ class OnlineLoop:
             bar.close()
         if not self.state.evals or self.state.evals[-1]["env_steps"] != self.env_steps:
             self._evaluate()
-        self.state.traj_offset = int(self.buffer[: len(self.buffer)].get(DEFAULT_TRAJ_KEY).max()) + 1
         self.save()
         self._finish()
         return self.state.evals

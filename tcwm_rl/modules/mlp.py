@@ -37,7 +37,7 @@ class SimNorm(nn.Module):
 
 class Mish(nn.Module):
     """Mish, ``x * tanh(softplus(x))``, as three ops: torch 2.13's fused CPU kernel is about
-    2x slower forward + backward (benchmarks/throughput.py, ``mish`` rows)."""
+    1.5x slower forward + backward (benchmarks/throughput.py, Mish row)."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return x * torch.tanh(F.softplus(x))
@@ -67,8 +67,9 @@ def mlp(
     out_activation: nn.Module | None = None,
     dropout: float = 0.0,
 ) -> nn.Sequential:
-    """``NormedLinear`` hidden layers then a plain ``Linear`` (optionally followed by
-    ``out_activation``, e.g. ``SimNorm`` or a ``NormedLinear`` stand-in).
+    """``NormedLinear`` hidden layers, then a plain ``Linear`` output layer, or with
+    ``out_activation`` (e.g. ``SimNorm``) a ``NormedLinear`` one ending in it (as TD-MPC2's
+    encoder and dynamics: Linear -> LayerNorm -> SimNorm).
 
     ``dropout`` applies to the first hidden layer only, as in TD-MPC2's Q-functions.
     """
@@ -76,9 +77,10 @@ def mlp(
     dims = [in_features, *hidden]
     for i, (d_in, d_out) in enumerate(zip(dims[:-1], dims[1:])):
         layers.append(NormedLinear(d_in, d_out, dropout=dropout if i == 0 else 0.0))
-    layers.append(nn.Linear(dims[-1], out_features))
-    if out_activation is not None:
-        layers.append(out_activation)
+    if out_activation is None:
+        layers.append(nn.Linear(dims[-1], out_features))
+    else:
+        layers.append(NormedLinear(dims[-1], out_features, activation=out_activation))
     return nn.Sequential(*layers)
 
 

@@ -26,7 +26,7 @@ class TDMPCLoss(LossModule):
     ``q_scale``, ``entropy``, ...).
 
     The TD target is ``r + discount * (1 - terminated) * min Q_target(z', pi(z'))`` over two
-    drawn target members; target Q-nets are ``target_qnet_params``, updated by TorchRL's
+    drawn target members (evaluated without dropout); target Q-nets are ``target_qnet_params``, updated by TorchRL's
     ``SoftUpdate(loss, tau=...)``. Each term is weighted by ``rho ** t`` over the horizon and
     averaged over it. The policy term reads the model's latents detached and the Q-nets'
     parameters detached, so its gradient reaches the policy only.
@@ -82,6 +82,15 @@ class TDMPCLoss(LossModule):
         with params.to_module(self.qnet):
             return self.qnet(latent, action)
 
+    def _target_q(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Target Q-nets in eval mode (no dropout), as in TD-MPC2."""
+        mode = self.qnet.training
+        self.qnet.eval()
+        try:
+            return self._q(self.target_qnet_params, latent, action)
+        finally:
+            self.qnet.train(mode)
+
     def _next_obs(self, td: TensorDictBase) -> list[torch.Tensor]:
         return [td.get(("next", k) if isinstance(k, str) else ("next", *k)) for k in self.obs_keys]
 
@@ -100,9 +109,7 @@ class TDMPCLoss(LossModule):
 
         with torch.no_grad():
             next_z = wm.encode_obs(*self._next_obs(td))
-            next_q = two_hot.decode(
-                self._q(self.target_qnet_params, next_z, wm.policy_action(next_z))
-            )
+            next_q = two_hot.decode(self._target_q(next_z, wm.policy_action(next_z)))
             td_target = reward + self.discount * (1 - terminated) * reduce_q(next_q, "min")
 
         z = wm.encode_obs(*[td.get(k)[:, 0] for k in self.obs_keys])

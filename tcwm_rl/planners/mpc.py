@@ -20,9 +20,10 @@ class LatentMPC(TensorDictModuleBase):
     Plans for a batch of envs in one call: candidates are ``[B, S, T, A]`` and each time
     step is one batched dynamics call over ``B x S``.
 
-    Per call: encode, sample ``num_samples`` Gaussian sequences around the warm-started
-    mean (the previous solution shifted by one step) plus ``num_policy_samples`` policy-prior
-    rollouts, score them with ``cost`` (lower is better), refit mean/std on the
+    Per call (the world model in eval mode: no dropout or augmentation), encode, then score
+    ``num_samples`` candidates per iteration: ``num_policy_samples`` policy-prior rollouts
+    (drawn once per call) and Gaussian sequences around the warm-started mean (the previous
+    solution shifted by one step) for the rest, as in TD-MPC2; score them with ``cost`` (lower is better), refit mean/std on the
     ``num_elites`` best for ``iterations`` rounds, std clamped to ``[min_std, max_std]``.
     ``schedule="mppi"``: softmax(-temperature * (cost - min cost)) weights (max-subtracted,
     so large returns cannot overflow); when exploring (TorchRL's RANDOM exploration type) the
@@ -59,10 +60,14 @@ class LatentMPC(TensorDictModuleBase):
         super().__init__()
         if schedule not in SCHEDULES:
             raise ValueError(f"LatentMPC: schedule must be one of {SCHEDULES}, got {schedule!r}.")
-        if num_elites > num_samples + num_policy_samples:
+        if num_policy_samples >= num_samples:
             raise ValueError(
-                f"LatentMPC: num_elites ({num_elites}) exceeds num_samples + num_policy_samples "
-                f"({num_samples + num_policy_samples})."
+                f"LatentMPC: num_policy_samples ({num_policy_samples}) must be below num_samples "
+                f"({num_samples}), which counts every candidate."
+            )
+        if num_elites > num_samples:
+            raise ValueError(
+                f"LatentMPC: num_elites ({num_elites}) exceeds num_samples ({num_samples})."
             )
         if not 0 < min_std <= max_std:
             raise ValueError(f"LatentMPC: need 0 < min_std <= max_std, got {min_std}, {max_std}.")
@@ -118,6 +123,14 @@ class LatentMPC(TensorDictModuleBase):
     @torch.no_grad()
     def plan(self, td: TensorDictBase) -> torch.Tensor:
         """``td`` with batch ``[B]`` -> first actions ``[B, A]`` (updates the warm start)."""
+        mode = self.world_model.training
+        self.world_model.eval()
+        try:
+            return self._plan(td)
+        finally:
+            self.world_model.train(mode)
+
+    def _plan(self, td: TensorDictBase) -> torch.Tensor:
         latent = self.world_model.encode(td.select(*self.world_model.encoder.in_keys)).get("latent")
         batch, device = latent.shape[0], latent.device
         is_init = td.get("is_init", None)
@@ -126,7 +139,8 @@ class LatentMPC(TensorDictModuleBase):
         std = torch.full_like(mean, self.max_std)
         policy_actions = self._policy_rollouts(latent) if self.num_policy_samples else None
         for _ in range(self.iterations):
-            noise = torch.randn(batch, self.num_samples, self.horizon, self.action_dim, device=device)
+            num_gaussian = self.num_samples - self.num_policy_samples
+            noise = torch.randn(batch, num_gaussian, self.horizon, self.action_dim, device=device)
             actions = (mean.unsqueeze(1) + std.unsqueeze(1) * noise).clamp(
                 self.action_low, self.action_high
             )

@@ -1,0 +1,46 @@
+"""Smoke test of benchmarks/throughput.py at a tiny size: both sides build, plan, update and
+the report comes out (no timing claims, nothing written)."""
+
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
+
+
+@pytest.fixture
+def throughput(monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    import throughput
+
+    from tcwm_rl.models import TDMPCModelSize
+
+    monkeypatch.setitem(
+        throughput.SIZES, "cpu",
+        TDMPCModelSize(latent_dim=16, enc_dim=32, mlp_dim=32, num_q=2, num_bins=21, q_dropout=0.01),
+    )
+    monkeypatch.setitem(
+        throughput.PLANNERS, "cpu",
+        {"num_samples": 16, "num_elites": 4, "iterations": 2, "num_policy_samples": 4},
+    )
+    monkeypatch.setattr(throughput, "BATCH", 8)
+    yield throughput
+    sys.modules.pop("throughput", None)
+
+
+def test_throughput_quick_run(throughput, capsys):
+    throughput.main(["--quick", "--sizes", "cpu", "--no-write"])
+    out = capsys.readouterr().out
+    assert "| update (model + policy, B=8, T=3) | cpu |" in out
+    assert "| plan (1 obs) | cpu |" in out
+    assert "Mish fwd+bwd" in out
+
+
+def test_throughput_sanity_checks(throughput):
+    rows, info = throughput.build_rows(["cpu"], quick=True)
+    seen = throughput.sanity_check(rows)
+    assert set(seen) == {
+        "update/cpu/ours", "update/cpu/torchrl", "plan/cpu/ours", "plan/cpu/torchrl"
+    }
+    assert info["cpu"]["candidates_per_iteration"] == {"ours": 20, "torchrl": 16}

@@ -1,0 +1,55 @@
+"""A recipe run that stops and resumes continues its counters, buffer and trajectories."""
+
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from tcwm_rl.config import compose_config
+from tcwm_rl.data import DEFAULT_TRAJ_KEY
+from tcwm_rl.loops import load_checkpoint
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "recipes"))
+import tdmpc  # noqa: E402
+
+TINY_RUN = [
+    "env=Pendulum-v1", "progress=false", "batch_size=16", "model.latent_dim=16", "model.enc_dim=32",
+    "model.mlp_dim=32", "planner.num_samples=16", "planner.num_elites=4", "planner.iterations=1",
+    "planner.num_policy_samples=2", "train.seed_steps=200", "train.pretrain_updates=5",
+    "train.eval_every=400", "train.eval_episodes=1", "train.checkpoint_every=400",
+    "train.video_episodes=0", "num_threads=1",
+]
+
+
+def test_resume_continues_counters_buffer_and_trajectory_ids(tmp_path):
+    first = compose_config(tdmpc.CONFIG_DIR, overrides=[*TINY_RUN, "steps=400", f"output_dir={tmp_path}"])
+    tdmpc.run(first)
+    meta = {"recipe": "tdmpc", "env": "Pendulum-v1"}
+    before = load_checkpoint(tmp_path / "checkpoint.pt", meta)
+    assert before["loop"]["agent_steps"] == 200
+    resumed = compose_config(
+        tdmpc.CONFIG_DIR, overrides=[*TINY_RUN, "steps=800", f"output_dir={tmp_path}", "resume=true"]
+    )
+    evals = tdmpc.run(resumed)
+    after = load_checkpoint(tmp_path / "checkpoint.pt", meta)
+    assert after["loop"]["agent_steps"] == 400
+    assert [int(e["env_steps"]) for e in evals] == [400, 800]
+    assert after["updater"]["num_updates"] > before["updater"]["num_updates"]
+    traj = after["buffer"][DEFAULT_TRAJ_KEY]
+    assert traj.shape == (400,)
+    assert torch.all(traj[200:].min() > traj[:200].max())  # the resumed part got new ids
+
+
+def test_resume_refuses_a_checkpoint_of_another_env(tmp_path):
+    cfg = compose_config(tdmpc.CONFIG_DIR, overrides=[*TINY_RUN, "steps=400", f"output_dir={tmp_path}"])
+    tdmpc.run(cfg)
+    stamp = (tmp_path / "checkpoint.pt").stat().st_mtime_ns
+    other = compose_config(
+        tdmpc.CONFIG_DIR,
+        overrides=[*TINY_RUN, "env=MountainCarContinuous-v0", "steps=800", f"output_dir={tmp_path}", "resume=true"],
+    )
+    with pytest.raises(Exception, match="env='Pendulum-v1' but this run has env='MountainCarContinuous-v0'"):
+        tdmpc.run(other)
+    assert (tmp_path / "checkpoint.pt").stat().st_mtime_ns == stamp
