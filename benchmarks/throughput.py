@@ -121,9 +121,7 @@ def build_ours(size: TDMPCModelSize, planner_cfg: dict, batch: TensorDict) -> Si
     latent, action = q_inputs(size.latent_dim)
 
     def plan() -> torch.Tensor:
-        # torchrl's planner switches its modules to eval for planning; do the same so the
-        # Q dropout is off on both sides (TDMPCUpdater.step puts the loss back in train mode).
-        wm.eval()
+        # Both planners switch their modules to eval mode while planning (no Q dropout).
         return planner(TensorDict({"observation": obs}, [])).get("action")
 
     def q_forward() -> torch.Tensor:
@@ -141,7 +139,7 @@ def build_ours(size: TDMPCModelSize, planner_cfg: dict, batch: TensorDict) -> Si
         plan=plan,
         q_forward=q_forward,
         q_fwd_bwd=q_fwd_bwd,
-        info={"candidates_per_iteration": planner_cfg["num_samples"] + planner_cfg["num_policy_samples"]},
+        info={"candidates_per_iteration": planner_cfg["num_samples"]},
     )
 
 
@@ -405,7 +403,7 @@ def markdown(results: list[dict], meta: dict) -> str:
         for n, s in sizes.items()
     )
     candidates = "; ".join(
-        f"{n}: ours {s['candidates_per_iteration']['ours']} (samples + policy samples), "
+        f"{n}: ours {s['candidates_per_iteration']['ours']}, "
         f"torchrl {s['candidates_per_iteration']['torchrl']}"
         for n, s in sizes.items()
     )
@@ -428,16 +426,16 @@ def markdown(results: list[dict], meta: dict) -> str:
             "`TDMPCUpdater.step` (one summed backward, fused Adam, `SoftUpdate`)."
         ),
         (
-            f"- Candidates per planning iteration: {candidates}; torchrl's `num_samples` "
-            "includes the policy trajectories (as TD-MPC2's does), ours adds them."
+            f"- Candidates per planning iteration (policy trajectories included, as in "
+            f"TD-MPC2): {candidates}."
         ),
         (
-            "- torchrl's planner switches its modules to eval mode while planning; ours is timed "
-            "in eval mode too, so the Q dropout is off in both plans."
+            "- Both planners switch their modules to eval mode while planning, so the Q dropout "
+            "is off in both plans."
         ),
         (
-            "- torchrl's encoder and dynamics MLPs end Linear -> LayerNorm -> SimNorm (as "
-            "TD-MPC2's); ours end Linear -> SimNorm."
+            "- Both sides' encoder and dynamics MLPs end Linear -> LayerNorm -> SimNorm (as "
+            "TD-MPC2's)."
         ),
         (
             "- Q ensemble rows: ours `QEnsemble(latent, action)` (stacked weights, one `baddbmm` "

@@ -43,4 +43,4 @@ def test_throughput_sanity_checks(throughput):
     assert set(seen) == {
         "update/cpu/ours", "update/cpu/torchrl", "plan/cpu/ours", "plan/cpu/torchrl"
     }
-    assert info["cpu"]["candidates_per_iteration"] == {"ours": 20, "torchrl": 16}
+    assert info["cpu"]["candidates_per_iteration"] == {"ours": 16, "torchrl": 16}
