@@ -44,8 +44,16 @@ def random_return(run_dir: Path) -> float | None:
 
 def run_one(env: str, seed: int, steps: int, extra: list[str], out: Path) -> dict:
     run_dir = out / f"{env.replace('/', '_')}-s{seed}"
-    cmd = [sys.executable, str(ROOT / "recipes" / "tdmpc.py"), f"env={env}", f"seed={seed}",
-           f"steps={steps}", f"output_dir={run_dir}", "progress=false", *extra]
+    cmd = [
+        sys.executable,
+        str(ROOT / "recipes" / "tdmpc.py"),
+        f"env={env}",
+        f"seed={seed}",
+        f"steps={steps}",
+        f"output_dir={run_dir}",
+        "progress=false",
+        *extra,
+    ]
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     start = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True)
@@ -56,18 +64,25 @@ def run_one(env: str, seed: int, steps: int, extra: list[str], out: Path) -> dic
     curve = read_curve(run_dir, "return")
     success = read_curve(run_dir, "success")
     return {
-        "env": env, "seed": seed, "steps": steps, "overrides": extra,
+        "env": env,
+        "seed": seed,
+        "steps": steps,
+        "overrides": extra,
         "final_return": curve[-1][1] if curve else None,
         "best_return": max(v for _, v in curve) if curve else None,
         "final_success": success[-1][1] if success else None,
         "random_return": random_return(run_dir),
-        "curve": curve, "wall_s": round(wall, 1), "peak_rss_mb": round(peak_mb, 1),
+        "curve": curve,
+        "wall_s": round(wall, 1),
+        "peak_rss_mb": round(peak_mb, 1),
     }
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| env | seed | env steps | overrides | final return | success | random | wall (min) | peak RSS (MB) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| env | seed | env steps | overrides | final return | success | random | wall (min) | peak RSS (MB) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         success = "" if r["final_success"] is None else f"{100 * r['final_success']:.0f}%"
         lines.append(
@@ -79,7 +94,9 @@ def table(rows: list[dict]) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--envs", nargs="+", default=["dmc/cartpole-swingup"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2])
     parser.add_argument("--steps", type=int, default=100_000)
@@ -93,14 +110,24 @@ def main() -> None:
     for env in args.envs:
         for seed in args.seeds:
             row = run_one(env, seed, args.steps, args.extra, args.out)
-            payload["runs"] = [r for r in payload["runs"] if not (
-                r["env"] == env and r["seed"] == seed and r["steps"] == args.steps and r["overrides"] == args.extra)]
+            payload["runs"] = [
+                r
+                for r in payload["runs"]
+                if not (
+                    r["env"] == env
+                    and r["seed"] == seed
+                    and r["steps"] == args.steps
+                    and r["overrides"] == args.extra
+                )
+            ]
             payload["runs"].append(row)
             args.results.parent.mkdir(parents=True, exist_ok=True)
             args.results.write_text(json.dumps(payload, indent=1))
             print(table([row]), flush=True)
     md = args.results.with_suffix(".md")
-    md.write_text(f"# TD-MPC2 learning benchmark\n\nMachine: {payload['machine']}\n\n{table(payload['runs'])}\n")
+    md.write_text(
+        f"# TD-MPC2 learning benchmark\n\nMachine: {payload['machine']}\n\n{table(payload['runs'])}\n"
+    )
     print(table(payload["runs"]))
 
 

@@ -20,4 +20,6 @@ def machine_description() -> str:
     except (ValueError, OSError):
         mem_gib = float("nan")
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
-    return f"{os.cpu_count()} CPU cores ({cpu}), {mem_gib:.0f} GiB, {gpu}, torch {torch.__version__}"
+    return (
+        f"{os.cpu_count()} CPU cores ({cpu}), {mem_gib:.0f} GiB, {gpu}, torch {torch.__version__}"
+    )

@@ -68,10 +68,24 @@ NUM_THREADS = 2
 # TD-MPC2's 1M model and our cpu model (configs/tdmpc/model/{1M,cpu}.yaml). The Q dropout
 # is the same on both sides: torchrl's TdMpc2QEnsembleConfig default (0.01) at 1M, off at cpu.
 SIZES = {
-    "1M": TDMPCModelSize(latent_dim=128, enc_dim=256, mlp_dim=384, num_enc_layers=2, num_q=2,
-                         num_bins=101, q_dropout=0.01),
-    "cpu": TDMPCModelSize(latent_dim=64, enc_dim=128, mlp_dim=256, num_enc_layers=2, num_q=2,
-                          num_bins=101, q_dropout=0.0),
+    "1M": TDMPCModelSize(
+        latent_dim=128,
+        enc_dim=256,
+        mlp_dim=384,
+        num_enc_layers=2,
+        num_q=2,
+        num_bins=101,
+        q_dropout=0.01,
+    ),
+    "cpu": TDMPCModelSize(
+        latent_dim=64,
+        enc_dim=128,
+        mlp_dim=256,
+        num_enc_layers=2,
+        num_q=2,
+        num_bins=101,
+        q_dropout=0.0,
+    ),
 }
 PLANNERS = {  # each size's planner settings (num_policy_samples is torchrl's num_pi_trajs)
     "1M": {"num_samples": 512, "num_elites": 64, "iterations": 6, "num_policy_samples": 24},
@@ -110,8 +124,11 @@ class Side:
 def build_ours(size: TDMPCModelSize, planner_cfg: dict, batch: TensorDict) -> Side:
     wm = make_tdmpc_world_model("observation", [OBS_DIM], ACTION_DIM, size)
     updater = TDMPCUpdater(
-        TDMPCLoss(wm, discount=DISCOUNT), lr=LR, enc_lr_scale=ENC_LR_SCALE,
-        grad_clip=GRAD_CLIP, tau=TAU,
+        TDMPCLoss(wm, discount=DISCOUNT),
+        lr=LR,
+        enc_lr_scale=ENC_LR_SCALE,
+        grad_clip=GRAD_CLIP,
+        tau=TAU,
     )
     planner = LatentMPC(
         wm, RewardValueCost(wm, DISCOUNT), action_dim=ACTION_DIM, **PLAN_COMMON, **planner_cfg
@@ -144,23 +161,48 @@ def build_ours(size: TDMPCModelSize, planner_cfg: dict, batch: TensorDict) -> Si
 
 
 def build_torchrl(size: TDMPCModelSize, planner_cfg: dict, batch: TensorDict) -> Side:
-    world_model = instantiate(TdMpc2WorldModelConfig(
-        observation_dim=OBS_DIM, action_dim=ACTION_DIM, latent_dim=size.latent_dim,
-        encoder_dim=size.enc_dim, encoder_depth=max(size.num_enc_layers - 1, 1),
-        mlp_dim=size.mlp_dim, simnorm_dim=size.simnorm_group, num_bins=size.num_bins,
-    ))
-    policy_prior = instantiate(TdMpc2PolicyPriorConfig(
-        latent_dim=size.latent_dim, action_dim=ACTION_DIM, mlp_dim=size.mlp_dim,
-        log_std_min=size.log_std_min, log_std_max=size.log_std_max,
-    ))
-    q_ensemble = instantiate(TdMpc2QEnsembleConfig(
-        latent_dim=size.latent_dim, action_dim=ACTION_DIM, mlp_dim=size.mlp_dim,
-        num_q=size.num_q, num_bins=size.num_bins, vmin=size.vmin, vmax=size.vmax,
-        dropout=size.q_dropout,
-    ))
+    world_model = instantiate(
+        TdMpc2WorldModelConfig(
+            observation_dim=OBS_DIM,
+            action_dim=ACTION_DIM,
+            latent_dim=size.latent_dim,
+            encoder_dim=size.enc_dim,
+            encoder_depth=max(size.num_enc_layers - 1, 1),
+            mlp_dim=size.mlp_dim,
+            simnorm_dim=size.simnorm_group,
+            num_bins=size.num_bins,
+        )
+    )
+    policy_prior = instantiate(
+        TdMpc2PolicyPriorConfig(
+            latent_dim=size.latent_dim,
+            action_dim=ACTION_DIM,
+            mlp_dim=size.mlp_dim,
+            log_std_min=size.log_std_min,
+            log_std_max=size.log_std_max,
+        )
+    )
+    q_ensemble = instantiate(
+        TdMpc2QEnsembleConfig(
+            latent_dim=size.latent_dim,
+            action_dim=ACTION_DIM,
+            mlp_dim=size.mlp_dim,
+            num_q=size.num_q,
+            num_bins=size.num_bins,
+            vmin=size.vmin,
+            vmax=size.vmax,
+            dropout=size.q_dropout,
+        )
+    )
     loss = TdMpc2Loss(
-        world_model, policy_prior, q_ensemble, horizon=HORIZON, discount=DISCOUNT,
-        observation_key="observation", action_key="action", reward_key="reward",
+        world_model,
+        policy_prior,
+        q_ensemble,
+        horizon=HORIZON,
+        discount=DISCOUNT,
+        observation_key="observation",
+        action_key="action",
+        reward_key="reward",
         terminated_key="terminated",
     )
     # The optimisers of torchrl.trainers.algorithms.configs.trainers._make_tdmpc2_trainer.
@@ -172,7 +214,8 @@ def build_torchrl(size: TDMPCModelSize, planner_cfg: dict, batch: TensorDict) ->
     ]
     optimizer_model = torch.optim.Adam(
         [{"params": encoder_params, "lr": LR * ENC_LR_SCALE}, {"params": other_params, "lr": LR}],
-        lr=LR, weight_decay=0.0,
+        lr=LR,
+        weight_decay=0.0,
     )
     optimizer_actor = torch.optim.Adam(
         policy_prior.parameters(), lr=LR, eps=ACTOR_EPS, weight_decay=0.0
@@ -181,11 +224,17 @@ def build_torchrl(size: TDMPCModelSize, planner_cfg: dict, batch: TensorDict) ->
     # TdMpc2OptimizationStepper.step reads these attributes of the trainer (its defaults:
     # clip_grad_norm=True, clip_norm=20.0, local learner).
     trainer = SimpleNamespace(
-        loss_module=loss, clip_grad_norm=True, clip_norm=GRAD_CLIP,
-        process_group=None, target_net_updater=None,
+        loss_module=loss,
+        clip_grad_norm=True,
+        clip_norm=GRAD_CLIP,
+        process_group=None,
+        target_net_updater=None,
     )
     planner = TdMpc2Planner(
-        world_model, policy_prior, q_ensemble, discount=DISCOUNT,
+        world_model,
+        policy_prior,
+        q_ensemble,
+        discount=DISCOUNT,
         num_pi_trajs=planner_cfg["num_policy_samples"],
         **{k: v for k, v in planner_cfg.items() if k != "num_policy_samples"},
         **PLAN_COMMON,
@@ -254,7 +303,8 @@ def mish_row(inner: int) -> Row:
         fn(x).sum().backward()
 
     return Row(
-        "Mish fwd+bwd [768, 256]", "-",
+        "Mish fwd+bwd [768, 256]",
+        "-",
         ours=lambda: fwd_bwd(ours_mish, x_ours),
         torchrl=lambda: fwd_bwd(F.mish, x_torch),  # torchrl's MLPs use nn.Mish = F.mish
         inner=inner,
@@ -279,12 +329,24 @@ def build_rows(sizes: list[str], quick: bool) -> tuple[list[Row], dict]:
         }
         q_inner = 2 if quick else 5
         rows += [
-            Row(f"update (model + policy, B={BATCH}, T={HORIZON})", name, ours.update, theirs.update),
+            Row(
+                f"update (model + policy, B={BATCH}, T={HORIZON})", name, ours.update, theirs.update
+            ),
             Row("plan (1 obs)", name, ours.plan, theirs.plan),
-            Row(f"Q ensemble forward, no grad (B={BATCH * HORIZON})", name, ours.q_forward, theirs.q_forward,
-                inner=q_inner),
-            Row(f"Q ensemble forward + backward (B={BATCH * HORIZON})", name, ours.q_fwd_bwd, theirs.q_fwd_bwd,
-                inner=q_inner),
+            Row(
+                f"Q ensemble forward, no grad (B={BATCH * HORIZON})",
+                name,
+                ours.q_forward,
+                theirs.q_forward,
+                inner=q_inner,
+            ),
+            Row(
+                f"Q ensemble forward + backward (B={BATCH * HORIZON})",
+                name,
+                ours.q_fwd_bwd,
+                theirs.q_fwd_bwd,
+                inner=q_inner,
+            ),
         ]
     rows.append(mish_row(5 if quick else 20))
     return rows, info
@@ -351,21 +413,23 @@ def summarise(rows: list[Row]) -> list[dict]:
     for row in rows:
         o25, o50, o75 = quartiles(row.ours_times)
         t25, t50, t75 = quartiles(row.torchrl_times)
-        paired = [t / o for o, t in zip(row.ours_times, row.torchrl_times)]
-        out.append({
-            "what": row.what,
-            "size": row.size,
-            "ours_ms": 1e3 * o50,
-            "torchrl_ms": 1e3 * t50,
-            "speedup": t50 / o50,
-            "ours_iqr_ms": [1e3 * o25, 1e3 * o75],
-            "torchrl_iqr_ms": [1e3 * t25, 1e3 * t75],
-            "median_paired_ratio": statistics.median(paired),
-            "calls_per_sample": row.inner,
-            "samples": len(row.ours_times),
-            "ours_samples_ms": [round(1e3 * t, 3) for t in row.ours_times],
-            "torchrl_samples_ms": [round(1e3 * t, 3) for t in row.torchrl_times],
-        })
+        paired = [t / o for o, t in zip(row.ours_times, row.torchrl_times, strict=False)]
+        out.append(
+            {
+                "what": row.what,
+                "size": row.size,
+                "ours_ms": 1e3 * o50,
+                "torchrl_ms": 1e3 * t50,
+                "speedup": t50 / o50,
+                "ours_iqr_ms": [1e3 * o25, 1e3 * o75],
+                "torchrl_iqr_ms": [1e3 * t25, 1e3 * t75],
+                "median_paired_ratio": statistics.median(paired),
+                "calls_per_sample": row.inner,
+                "samples": len(row.ours_times),
+                "ours_samples_ms": [round(1e3 * t, 3) for t in row.ours_times],
+                "torchrl_samples_ms": [round(1e3 * t, 3) for t in row.torchrl_times],
+            }
+        )
     return out
 
 
@@ -473,12 +537,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--rounds", type=int, default=30, help="timed rounds (default 30)")
     parser.add_argument("--warmup", type=int, default=5, help="warm-up rounds (default 5)")
     parser.add_argument("--sizes", nargs="+", default=list(SIZES), choices=list(SIZES))
-    parser.add_argument("--quick", action="store_true",
-                        help="smoke run: 2 rounds after 1 warm-up; writes no results")
-    parser.add_argument("--profile", action="store_true",
-                        help="print a torch.profiler table per update/plan row; writes no results")
-    parser.add_argument("--note", default="",
-                        help="what else ran on the machine (stored in the results)")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="smoke run: 2 rounds after 1 warm-up; writes no results",
+    )
+    parser.add_argument(
+        "--profile",
+        action="store_true",
+        help="print a torch.profiler table per update/plan row; writes no results",
+    )
+    parser.add_argument(
+        "--note", default="", help="what else ran on the machine (stored in the results)"
+    )
     parser.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
     if args.quick:
@@ -502,8 +573,10 @@ def main(argv: list[str] | None = None) -> None:
         "rounds": args.rounds,
         "warmup": args.warmup,
         "note": args.note,
-        "command": "python benchmarks/throughput.py " + " ".join(
-            a if " " not in a else json.dumps(a) for a in (argv if argv is not None else sys.argv[1:])
+        "command": "python benchmarks/throughput.py "
+        + " ".join(
+            a if " " not in a else json.dumps(a)
+            for a in (argv if argv is not None else sys.argv[1:])
         ),
         "sizes": sizes_info,
         "sanity": checks,
@@ -513,9 +586,14 @@ def main(argv: list[str] | None = None) -> None:
     print(text)
     if not (args.quick or args.no_write):
         RESULTS.mkdir(parents=True, exist_ok=True)
-        (RESULTS / "throughput.json").write_text(json.dumps({"meta": meta, "rows": results}, indent=2) + "\n")
+        (RESULTS / "throughput.json").write_text(
+            json.dumps({"meta": meta, "rows": results}, indent=2) + "\n"
+        )
         (RESULTS / "throughput.md").write_text(text)
-        print("[throughput] wrote benchmarks/results/throughput.json and throughput.md", file=sys.stderr)
+        print(
+            "[throughput] wrote benchmarks/results/throughput.json and throughput.md",
+            file=sys.stderr,
+        )
 
 
 if __name__ == "__main__":

@@ -58,24 +58,37 @@ def build(cfg: DictConfig) -> OnlineLoop:
     torch.set_num_threads(cfg.num_threads)
     torch.set_flush_denormal(True)  # denormal Adam moments made CPU updates ~10% slower
     device = resolve_device(cfg.device)
-    env_kwargs = dict(obs_type=cfg.obs, action_repeat=cfg.action_repeat, image_size=cfg.image_size,
-                      frame_stack=cfg.frame_stack, device=str(device))
+    env_kwargs = dict(
+        obs_type=cfg.obs,
+        action_repeat=cfg.action_repeat,
+        image_size=cfg.image_size,
+        frame_stack=cfg.frame_stack,
+        device=str(device),
+    )
     env = make_env(cfg.env, seed=cfg.seed, **env_kwargs).append_transform(RewardSum())
     eval_env = make_env(cfg.env, seed=cfg.seed + 10_000, **env_kwargs)
     video_env = None
     if cfg.train.video_episodes > 0:
-        video_env = make_env(cfg.env, seed=cfg.seed + 20_000, record_pixels=cfg.obs == "state", **env_kwargs)
+        video_env = make_env(
+            cfg.env, seed=cfg.seed + 20_000, record_pixels=cfg.obs == "state", **env_kwargs
+        )
     episode_length = get_max_episode_steps(env)
     obs_key = "observation" if cfg.obs == "state" else "pixels"
     action_dim = env.action_spec.shape[-1]
 
     size = TDMPCModelSize(**{k: v for k, v in cfg.model.items() if k != "name"})
-    world_model = make_tdmpc_world_model(obs_key, env.observation_spec[obs_key].shape, action_dim, size)
+    world_model = make_tdmpc_world_model(
+        obs_key, env.observation_spec[obs_key].shape, action_dim, size
+    )
     world_model.to(device)
     discount = auto(cfg.loss.discount, tdmpc_discount(episode_length))
-    loss = TDMPCLoss(world_model, discount=discount, **{k: v for k, v in cfg.loss.items() if k != "discount"})
+    loss = TDMPCLoss(
+        world_model, discount=discount, **{k: v for k, v in cfg.loss.items() if k != "discount"}
+    )
     updater = TDMPCUpdater(loss, **cfg.optim)
-    planner = LatentMPC(world_model, RewardValueCost(world_model, discount), action_dim, **cfg.planner)
+    planner = LatentMPC(
+        world_model, RewardValueCost(world_model, discount), action_dim, **cfg.planner
+    )
 
     out = output_dir(cfg)
     seed_env_steps = auto(cfg.train.seed_steps, max(1000, 5 * episode_length) * cfg.action_repeat)
@@ -94,13 +107,31 @@ def build(cfg: DictConfig) -> OnlineLoop:
         log_every=cfg.train.log_every,
     )
     capacity = auto(cfg.train.buffer_capacity, cfg.steps // cfg.action_repeat + 1)
-    buffer = make_replay_buffer(capacity, slice_len=cfg.planner.horizon, batch_size=cfg.batch_size,
-                                storage_device=device)
-    meta = {"recipe": "tdmpc", "env": cfg.env, "obs": cfg.obs, "model": cfg.model.name,
-            "action_repeat": cfg.action_repeat, "horizon": cfg.planner.horizon}
+    buffer = make_replay_buffer(
+        capacity, slice_len=cfg.planner.horizon, batch_size=cfg.batch_size, storage_device=device
+    )
+    meta = {
+        "recipe": "tdmpc",
+        "env": cfg.env,
+        "obs": cfg.obs,
+        "model": cfg.model.name,
+        "action_repeat": cfg.action_repeat,
+        "horizon": cfg.planner.horizon,
+    }
     logger = make_logger(cfg.logger.backend, out, "logs", cfg.logger.wandb_mode, cfg.logger.project)
-    return OnlineLoop(env, eval_env, planner, buffer, updater, logger, out, loop_cfg, meta,
-                      video_env=video_env, progress=cfg.progress)
+    return OnlineLoop(
+        env,
+        eval_env,
+        planner,
+        buffer,
+        updater,
+        logger,
+        out,
+        loop_cfg,
+        meta,
+        video_env=video_env,
+        progress=cfg.progress,
+    )
 
 
 def run(cfg: DictConfig) -> list[dict[str, float]]:

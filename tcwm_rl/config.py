@@ -3,11 +3,9 @@ that name the bad key or option and list what is valid."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from pathlib import Path
-
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from collections.abc import Iterator
+from pathlib import Path
 
 from hydra import compose, initialize_config_dir
 from hydra.core.config_store import ConfigStore
@@ -53,15 +51,16 @@ def compose_config(
     config_dir = Path(config_dir).resolve()
     GlobalHydra.instance().clear()
     try:
-        with _only_hydra_entries_in_config_store(), initialize_config_dir(
-            config_dir=str(config_dir), version_base="1.3"
+        with (
+            _only_hydra_entries_in_config_store(),
+            initialize_config_dir(config_dir=str(config_dir), version_base="1.3"),
         ):
             base = compose(config_name)
             try:
                 cfg = compose(config_name, overrides=list(overrides))
             except (ConfigCompositionException, MissingConfigException) as err:
                 groups = _groups(config_dir)
-                keys = sorted(k for k in base.keys() if k not in groups)
+                keys = sorted(k for k in base if k not in groups)
                 options = "; ".join(f"{g}: {', '.join(v)}" for g, v in groups.items())
                 cause = err.__cause__ or err
                 raise ConfigError(

@@ -2,11 +2,11 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import pytest  # noqa: E402
-import torch  # noqa: E402
-from tensordict import TensorDict  # noqa: E402
+import pytest
+import torch
+from tensordict import TensorDict
 
-from tcwm_rl.models import TDMPCModelSize, make_tdmpc_world_model  # noqa: E402
+from tcwm_rl.models import TDMPCModelSize, make_tdmpc_world_model
 
 torch.set_num_threads(1)  # tiny models: OpenMP sync costs more than a second thread gives
 
@@ -24,8 +24,14 @@ def tiny_wm():
     return make_tdmpc_world_model("observation", [5], 2, TINY)
 
 
-def make_slice_batch(batch: int = 32, horizon: int = 3, obs_dim: int = 5, action_dim: int = 2,
-                     seed: int = 0, action_reward: bool = False) -> TensorDict:
+def make_slice_batch(
+    batch: int = 32,
+    horizon: int = 3,
+    obs_dim: int = 5,
+    action_dim: int = 2,
+    seed: int = 0,
+    action_reward: bool = False,
+) -> TensorDict:
     """A fixed batch of [B, T] transitions of a simple linear system with reward -|x|
     (or -|a - 0.5|^2 with ``action_reward``, whose best action is 0.5 everywhere)."""
     g = torch.Generator().manual_seed(seed)

@@ -17,11 +17,13 @@ def throughput(monkeypatch):
     from tcwm_rl.models import TDMPCModelSize
 
     monkeypatch.setitem(
-        throughput.SIZES, "cpu",
+        throughput.SIZES,
+        "cpu",
         TDMPCModelSize(latent_dim=16, enc_dim=32, mlp_dim=32, num_q=2, num_bins=21, q_dropout=0.01),
     )
     monkeypatch.setitem(
-        throughput.PLANNERS, "cpu",
+        throughput.PLANNERS,
+        "cpu",
         {"num_samples": 16, "num_elites": 4, "iterations": 2, "num_policy_samples": 4},
     )
     monkeypatch.setattr(throughput, "BATCH", 8)
@@ -41,6 +43,9 @@ def test_throughput_sanity_checks(throughput):
     rows, info = throughput.build_rows(["cpu"], quick=True)
     seen = throughput.sanity_check(rows)
     assert set(seen) == {
-        "update/cpu/ours", "update/cpu/torchrl", "plan/cpu/ours", "plan/cpu/torchrl"
+        "update/cpu/ours",
+        "update/cpu/torchrl",
+        "plan/cpu/ours",
+        "plan/cpu/torchrl",
     }
     assert info["cpu"]["candidates_per_iteration"] == {"ours": 16, "torchrl": 16}

@@ -1,9 +1,16 @@
 import pytest
 import torch
-
 from conftest import TINY, make_slice_batch
+
 from tcwm_rl.data import make_replay_buffer
-from tcwm_rl.loops import CheckpointError, OnlineLoop, OnlineLoopConfig, TDMPCUpdater, load_checkpoint, save_checkpoint
+from tcwm_rl.loops import (
+    CheckpointError,
+    OnlineLoop,
+    OnlineLoopConfig,
+    TDMPCUpdater,
+    load_checkpoint,
+    save_checkpoint,
+)
 from tcwm_rl.models import make_tdmpc_world_model
 from tcwm_rl.objectives import TDMPCLoss
 
@@ -15,8 +22,13 @@ def make_loop(tmp_path, seed: int) -> OnlineLoop:
     wm = make_tdmpc_world_model("observation", [5], 2, TINY)
     updater = TDMPCUpdater(TDMPCLoss(wm))
     buffer = make_replay_buffer(500, slice_len=3, batch_size=16)
-    cfg = OnlineLoopConfig(total_env_steps=100, action_repeat=2, max_episode_steps=50,
-                           seed_env_steps=10, pretrain_updates=1)
+    cfg = OnlineLoopConfig(
+        total_env_steps=100,
+        action_repeat=2,
+        max_episode_steps=50,
+        seed_env_steps=10,
+        pretrain_updates=1,
+    )
     return OnlineLoop(None, None, None, buffer, updater, None, tmp_path, cfg, META, progress=False)
 
 
@@ -43,7 +55,7 @@ def test_resume_gives_the_same_next_updates_as_an_uninterrupted_run(tmp_path):
     resumed.load()
     assert resumed.state.agent_steps == 123 and len(resumed.buffer) == len(first.buffer)
     resumed._update(2)
-    for a, b in zip(expected, params(resumed)):
+    for a, b in zip(expected, params(resumed), strict=False):
         assert torch.equal(a, b)
 
 
@@ -72,7 +84,9 @@ def test_incompatible_checkpoint_names_the_field_and_overwrites_nothing(tmp_path
     path = tmp_path / "checkpoint.pt"
     save_checkpoint(path, {"value": 1}, META)
     before = path.read_bytes()
-    with pytest.raises(CheckpointError, match=r"env='dmc/cartpole-swingup' but this run has env='mw/reach-v3'"):
+    with pytest.raises(
+        CheckpointError, match=r"env='dmc/cartpole-swingup' but this run has env='mw/reach-v3'"
+    ):
         load_checkpoint(path, {**META, "env": "mw/reach-v3"})
     path.write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="cannot be read"):

@@ -17,7 +17,9 @@ def test_default_config_is_cpu_scale():
     assert cfg.model.name == "cpu" and cfg.env == "dmc/cartpole-swingup" and cfg.obs == "state"
 
 
-@pytest.mark.parametrize("size,latent,samples", [("1M", 128, 512), ("5M", 512, 512), ("19M", 768, 512)])
+@pytest.mark.parametrize(
+    "size,latent,samples", [("1M", 128, 512), ("5M", 512, 512), ("19M", 768, 512)]
+)
 def test_paper_sizes_are_one_switch_away(size, latent, samples):
     cfg = compose_config(CONFIG_DIR, overrides=[f"model={size}"])
     assert cfg.model.latent_dim == latent and cfg.planner.num_samples == samples

@@ -12,11 +12,22 @@ sys.path.insert(0, str(ROOT / "recipes"))
 import tdmpc  # noqa: E402
 
 SHORT_RUN = [
-    "env=Pendulum-v1", "steps=4000", "seed=3", "progress=false",
-    "batch_size=128", "planner.num_samples=128", "planner.num_elites=16", "planner.iterations=3",
-    "planner.num_policy_samples=8", "train.seed_steps=1000", "train.pretrain_updates=300",
-    "train.eval_every=100000", "train.eval_episodes=2", "train.checkpoint_every=100000",
-    "train.video_episodes=0", "num_threads=1",
+    "env=Pendulum-v1",
+    "steps=4000",
+    "seed=3",
+    "progress=false",
+    "batch_size=128",
+    "planner.num_samples=128",
+    "planner.num_elites=16",
+    "planner.iterations=3",
+    "planner.num_policy_samples=8",
+    "train.seed_steps=1000",
+    "train.pretrain_updates=300",
+    "train.eval_every=100000",
+    "train.eval_episodes=2",
+    "train.checkpoint_every=100000",
+    "train.video_episodes=0",
+    "num_threads=1",
 ]
 
 
@@ -24,7 +35,9 @@ SHORT_RUN = [
 def test_short_run_beats_random_and_writes_its_outputs(tmp_path, capsys):
     cfg = compose_config(tdmpc.CONFIG_DIR, overrides=[*SHORT_RUN, f"output_dir={tmp_path}"])
     evals = tdmpc.run(cfg)
-    random_return = float((tmp_path / "logs" / "scalars" / "random" / "return.csv").read_text().split(",")[1])
+    random_return = float(
+        (tmp_path / "logs" / "scalars" / "random" / "return.csv").read_text().split(",")[1]
+    )
     assert evals[-1]["env_steps"] == 4000
     assert evals[-1]["return"] > random_return + 300, (evals, random_return)
     for name in ("config.yaml", "checkpoint.pt", "learning_curve.png"):

@@ -14,7 +14,9 @@ def test_csv_logger_writes_one_file_per_scalar(tmp_path):
 def test_wandb_logger_runs_offline(tmp_path, monkeypatch):
     pytest.importorskip("wandb")
     monkeypatch.setenv("WANDB_SILENT", "true")
-    logger = make_logger("wandb", tmp_path, "logs", wandb_mode="offline", wandb_project="tcwm_rl_test")
+    logger = make_logger(
+        "wandb", tmp_path, "logs", wandb_mode="offline", wandb_project="tcwm_rl_test"
+    )
     logger.log_scalar("eval/return", 1.0, step=1)
     logger.experiment.finish()
     assert any((tmp_path / "wandb").glob("offline-run-*"))

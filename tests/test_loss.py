@@ -1,8 +1,8 @@
 import pytest
 import torch
+from conftest import make_slice_batch
 from torchrl.objectives import SoftUpdate
 
-from conftest import make_slice_batch
 from tcwm_rl.loops import NonFiniteLossError, TDMPCUpdater
 from tcwm_rl.objectives import TDMPCLoss
 
@@ -91,7 +91,9 @@ def test_soft_update_moves_target_q_towards_online(tiny_wm, slice_batch):
             p.add_(1.0)
     before = [t.clone() for t in loss.target_qnet_params.values(True, True)]
     updater.step()
-    for b, t, p in zip(before, loss.target_qnet_params.values(True, True), loss.qnet_params.values(True, True)):
+    for b, t, p in zip(
+        before, loss.target_qnet_params.values(True, True), loss.qnet_params.values(True, True), strict=False
+    ):
         assert torch.allclose(t, 0.5 * b + 0.5 * p)
 
 

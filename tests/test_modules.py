@@ -18,7 +18,9 @@ from tcwm_rl.modules import (
 def test_mlp_blocks_are_linear_layernorm_mish():
     net = mlp(4, [8, 8], 3)
     kinds = [type(m).__name__ for m in net.modules()]
-    assert kinds.count("Linear") == 3 and kinds.count("LayerNorm") == 2 and kinds.count("Mish") == 2  # tcwm_rl.modules.Mish
+    assert (
+        kinds.count("Linear") == 3 and kinds.count("LayerNorm") == 2 and kinds.count("Mish") == 2
+    )  # tcwm_rl.modules.Mish
     assert net(torch.randn(7, 4)).shape == (7, 3)
 
 

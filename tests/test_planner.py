@@ -19,7 +19,9 @@ class Integrator(nn.Module):
 def integrator_model() -> LatentWorldModel:
     return LatentWorldModel(
         encoder=TensorDictModule(nn.Identity(), in_keys=["observation"], out_keys=["latent"]),
-        dynamics=TensorDictModule(Integrator(), in_keys=["latent", "action"], out_keys=[("next", "latent")]),
+        dynamics=TensorDictModule(
+            Integrator(), in_keys=["latent", "action"], out_keys=[("next", "latent")]
+        ),
     )
 
 
@@ -45,8 +47,16 @@ TARGET = torch.tensor([[0.5, -0.3], [0.2, 0.7], [-0.6, 0.1]])
 def test_planner_finds_the_optimum_of_a_quadratic_cost(schedule):
     torch.manual_seed(0)
     planner = LatentMPC(
-        integrator_model(), ActionQuadraticCost(TARGET), action_dim=2, horizon=3, num_samples=512,
-        num_elites=32, iterations=8, temperature=0.5, min_std=0.01, num_policy_samples=0,
+        integrator_model(),
+        ActionQuadraticCost(TARGET),
+        action_dim=2,
+        horizon=3,
+        num_samples=512,
+        num_elites=32,
+        iterations=8,
+        temperature=0.5,
+        min_std=0.01,
+        num_policy_samples=0,
         schedule=schedule,
     )
     td = TensorDict({"observation": torch.zeros(4, 2)}, batch_size=[4])
@@ -58,8 +68,16 @@ def test_planner_finds_the_optimum_of_a_quadratic_cost(schedule):
 
 
 def test_warm_start_shifts_the_previous_mean_and_resets_on_is_init():
-    planner = LatentMPC(integrator_model(), ActionQuadraticCost(TARGET), action_dim=2, horizon=3,
-                        num_samples=16, num_elites=4, iterations=1, num_policy_samples=0)
+    planner = LatentMPC(
+        integrator_model(),
+        ActionQuadraticCost(TARGET),
+        action_dim=2,
+        horizon=3,
+        num_samples=16,
+        num_elites=4,
+        iterations=1,
+        num_policy_samples=0,
+    )
     planner._prev_mean = torch.arange(2 * 3 * 2, dtype=torch.float32).reshape(2, 3, 2)
     mean = planner._initial_mean(2, None, "cpu")
     assert torch.equal(mean[:, :2], planner._prev_mean[:, 1:])
@@ -71,9 +89,17 @@ def test_warm_start_shifts_the_previous_mean_and_resets_on_is_init():
 
 
 def test_no_warm_start_starts_from_zero_every_call():
-    planner = LatentMPC(integrator_model(), ActionQuadraticCost(TARGET), action_dim=2, horizon=3,
-                        num_samples=16, num_elites=4, iterations=1, num_policy_samples=0,
-                        warm_start=False)
+    planner = LatentMPC(
+        integrator_model(),
+        ActionQuadraticCost(TARGET),
+        action_dim=2,
+        horizon=3,
+        num_samples=16,
+        num_elites=4,
+        iterations=1,
+        num_policy_samples=0,
+        warm_start=False,
+    )
     planner._prev_mean = torch.ones(1, 3, 2)
     assert torch.equal(planner._initial_mean(1, None, "cpu"), torch.zeros(1, 3, 2))
 
@@ -81,8 +107,16 @@ def test_no_warm_start_starts_from_zero_every_call():
 def test_cem_with_goal_latent_cost_reaches_goals_for_a_batch_of_envs():
     torch.manual_seed(0)
     planner = LatentMPC(
-        integrator_model(), GoalLatentCost("goal_latent", every_step=True), action_dim=2, horizon=3, num_samples=256,
-        num_elites=16, iterations=6, min_std=0.01, num_policy_samples=0, schedule="cem",
+        integrator_model(),
+        GoalLatentCost("goal_latent", every_step=True),
+        action_dim=2,
+        horizon=3,
+        num_samples=256,
+        num_elites=16,
+        iterations=6,
+        min_std=0.01,
+        num_policy_samples=0,
+        schedule="cem",
         context_keys=("goal_latent",),
     )
     goal = torch.tensor([[1.5, -0.8], [-2.0, 0.4], [0.3, 0.3]])
@@ -101,15 +135,31 @@ def test_mppi_subtracts_the_max_so_huge_returns_do_not_give_nan():
             td.set("cost", td.get("cost") * 1e6 - 1e9)
             return td
 
-    planner = LatentMPC(integrator_model(), HugeCost(TARGET), action_dim=2, horizon=3,
-                        num_samples=64, num_elites=8, iterations=3, num_policy_samples=0)
+    planner = LatentMPC(
+        integrator_model(),
+        HugeCost(TARGET),
+        action_dim=2,
+        horizon=3,
+        num_samples=64,
+        num_elites=8,
+        iterations=3,
+        num_policy_samples=0,
+    )
     action = planner(TensorDict({"observation": torch.zeros(2)}, batch_size=[]))["action"]
     assert action.shape == (2,) and torch.isfinite(action).all()
 
 
 def test_reward_value_cost_and_policy_samples_on_a_tdmpc_model(tiny_wm):
-    planner = LatentMPC(tiny_wm, RewardValueCost(tiny_wm, 0.99), action_dim=2, horizon=3,
-                        num_samples=32, num_elites=8, iterations=2, num_policy_samples=4)
+    planner = LatentMPC(
+        tiny_wm,
+        RewardValueCost(tiny_wm, 0.99),
+        action_dim=2,
+        horizon=3,
+        num_samples=32,
+        num_elites=8,
+        iterations=2,
+        num_policy_samples=4,
+    )
     td = TensorDict({"observation": torch.randn(3, 5)}, batch_size=[3])
     out = planner(td)
     assert out["action"].shape == (3, 2) and out["action"].abs().le(1).all()
@@ -139,10 +189,20 @@ def test_planning_runs_the_model_in_eval_mode_and_restores_it():
 
     wm = LatentWorldModel(
         encoder=TensorDictModule(nn.Identity(), in_keys=["observation"], out_keys=["latent"]),
-        dynamics=TensorDictModule(RecordingIntegrator(), in_keys=["latent", "action"], out_keys=[("next", "latent")]),
+        dynamics=TensorDictModule(
+            RecordingIntegrator(), in_keys=["latent", "action"], out_keys=[("next", "latent")]
+        ),
     ).train()
-    planner = LatentMPC(wm, ActionQuadraticCost(TARGET), action_dim=2, horizon=3, num_samples=16,
-                        num_elites=4, iterations=1, num_policy_samples=0)
+    planner = LatentMPC(
+        wm,
+        ActionQuadraticCost(TARGET),
+        action_dim=2,
+        horizon=3,
+        num_samples=16,
+        num_elites=4,
+        iterations=1,
+        num_policy_samples=0,
+    )
     planner(TensorDict({"observation": torch.zeros(2)}, batch_size=[]))
     assert seen and not any(seen)
     assert wm.training and wm.dynamics.module.training

@@ -15,22 +15,37 @@ sys.path.insert(0, str(ROOT / "recipes"))
 import tdmpc  # noqa: E402
 
 TINY_RUN = [
-    "env=Pendulum-v1", "progress=false", "batch_size=16", "model.latent_dim=16", "model.enc_dim=32",
-    "model.mlp_dim=32", "planner.num_samples=16", "planner.num_elites=4", "planner.iterations=1",
-    "planner.num_policy_samples=2", "train.seed_steps=200", "train.pretrain_updates=5",
-    "train.eval_every=400", "train.eval_episodes=1", "train.checkpoint_every=400",
-    "train.video_episodes=0", "num_threads=1",
+    "env=Pendulum-v1",
+    "progress=false",
+    "batch_size=16",
+    "model.latent_dim=16",
+    "model.enc_dim=32",
+    "model.mlp_dim=32",
+    "planner.num_samples=16",
+    "planner.num_elites=4",
+    "planner.iterations=1",
+    "planner.num_policy_samples=2",
+    "train.seed_steps=200",
+    "train.pretrain_updates=5",
+    "train.eval_every=400",
+    "train.eval_episodes=1",
+    "train.checkpoint_every=400",
+    "train.video_episodes=0",
+    "num_threads=1",
 ]
 
 
 def test_resume_continues_counters_buffer_and_trajectory_ids(tmp_path):
-    first = compose_config(tdmpc.CONFIG_DIR, overrides=[*TINY_RUN, "steps=400", f"output_dir={tmp_path}"])
+    first = compose_config(
+        tdmpc.CONFIG_DIR, overrides=[*TINY_RUN, "steps=400", f"output_dir={tmp_path}"]
+    )
     tdmpc.run(first)
     meta = {"recipe": "tdmpc", "env": "Pendulum-v1"}
     before = load_checkpoint(tmp_path / "checkpoint.pt", meta)
     assert before["loop"]["agent_steps"] == 200
     resumed = compose_config(
-        tdmpc.CONFIG_DIR, overrides=[*TINY_RUN, "steps=800", f"output_dir={tmp_path}", "resume=true"]
+        tdmpc.CONFIG_DIR,
+        overrides=[*TINY_RUN, "steps=800", f"output_dir={tmp_path}", "resume=true"],
     )
     evals = tdmpc.run(resumed)
     after = load_checkpoint(tmp_path / "checkpoint.pt", meta)
@@ -43,13 +58,23 @@ def test_resume_continues_counters_buffer_and_trajectory_ids(tmp_path):
 
 
 def test_resume_refuses_a_checkpoint_of_another_env(tmp_path):
-    cfg = compose_config(tdmpc.CONFIG_DIR, overrides=[*TINY_RUN, "steps=400", f"output_dir={tmp_path}"])
+    cfg = compose_config(
+        tdmpc.CONFIG_DIR, overrides=[*TINY_RUN, "steps=400", f"output_dir={tmp_path}"]
+    )
     tdmpc.run(cfg)
     stamp = (tmp_path / "checkpoint.pt").stat().st_mtime_ns
     other = compose_config(
         tdmpc.CONFIG_DIR,
-        overrides=[*TINY_RUN, "env=MountainCarContinuous-v0", "steps=800", f"output_dir={tmp_path}", "resume=true"],
+        overrides=[
+            *TINY_RUN,
+            "env=MountainCarContinuous-v0",
+            "steps=800",
+            f"output_dir={tmp_path}",
+            "resume=true",
+        ],
     )
-    with pytest.raises(Exception, match="env='Pendulum-v1' but this run has env='MountainCarContinuous-v0'"):
+    with pytest.raises(
+        Exception, match="env='Pendulum-v1' but this run has env='MountainCarContinuous-v0'"
+    ):
         tdmpc.run(other)
     assert (tmp_path / "checkpoint.pt").stat().st_mtime_ns == stamp

@@ -73,7 +73,7 @@ def load_checkpoint(path: str | Path, expected_meta: dict[str, Any]) -> dict[str
         )
     try:
         payload = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:  # noqa: BLE001 - any unpickling failure means "unreadable"
+    except Exception as err:
         raise CheckpointError(f"resume: checkpoint '{path}' cannot be read ({err}).") from err
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__

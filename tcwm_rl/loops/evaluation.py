@@ -63,11 +63,16 @@ def evaluate(
         policy.reset()
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         for episode in range(episodes):
-            rollout = env.rollout(max_steps, policy=policy, auto_reset=True, break_when_any_done=True)
+            rollout = env.rollout(
+                max_steps, policy=policy, auto_reset=True, break_when_any_done=True
+            )
             result.returns.append(float(rollout.get(("next", "reward")).sum()))
             success = rollout.get(("next", "success"), None)
             if success is not None:
                 result.successes.append(float(success.any()))
-            if video_dir is not None and episode < video_episodes and "pixels" in rollout.keys():
-                write_video(Path(video_dir) / f"{video_prefix}_ep{episode}.gif", frames_from_rollout(rollout))
+            if video_dir is not None and episode < video_episodes and "pixels" in rollout:
+                write_video(
+                    Path(video_dir) / f"{video_prefix}_ep{episode}.gif",
+                    frames_from_rollout(rollout),
+                )
     return result

@@ -30,7 +30,10 @@ def make_logger(
         except ImportError as err:  # pragma: no cover - depends on the extra
             raise ImportError("logger=wandb needs wandb: pip install 'tcwm_rl[wandb]'.") from err
         return WandbLogger(
-            exp_name=exp_name, save_dir=out_dir, project=wandb_project, offline=wandb_mode != "online"
+            exp_name=exp_name,
+            save_dir=out_dir,
+            project=wandb_project,
+            offline=wandb_mode != "online",
         )
     if backend == "tensorboard":
         from torchrl.record.loggers.tensorboard import TensorboardLogger

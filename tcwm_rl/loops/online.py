@@ -6,12 +6,11 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-import torch
-from tqdm.auto import tqdm
 from torchrl.collectors import Collector
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import EnvBase
 from torchrl.record.loggers import Logger
+from tqdm.auto import tqdm
 
 from tcwm_rl.data.replay import DEFAULT_TRAJ_KEY, buffer_snapshot, restore_buffer
 from tcwm_rl.loops.checkpoint import capture_rng, load_checkpoint, restore_rng, save_checkpoint
@@ -134,7 +133,9 @@ class OnlineLoop:
         return metrics
 
     def _evaluate(self) -> EvalResult:
-        result = evaluate(self.eval_env, self.policy, self.cfg.eval_episodes, self.cfg.max_episode_steps)
+        result = evaluate(
+            self.eval_env, self.policy, self.cfg.eval_episodes, self.cfg.max_episode_steps
+        )
         row = {"env_steps": self.env_steps, "return": result.mean_return}
         if result.success_rate is not None:
             row["success"] = result.success_rate
@@ -145,7 +146,9 @@ class OnlineLoop:
     def _collector(self) -> Collector:
         remaining = -(-self.cfg.total_env_steps // self.cfg.action_repeat) - self.state.agent_steps
         fpb = self.cfg.frames_per_batch
-        seed_left = max(0, self.cfg.seed_env_steps // self.cfg.action_repeat - self.state.agent_steps)
+        seed_left = max(
+            0, self.cfg.seed_env_steps // self.cfg.action_repeat - self.state.agent_steps
+        )
         return Collector(
             self.env,
             self.policy,
@@ -166,8 +169,11 @@ class OnlineLoop:
         seed_agent_steps = self.cfg.seed_env_steps // self.cfg.action_repeat
         total_agent_steps = -(-self.cfg.total_env_steps // self.cfg.action_repeat)
         bar = tqdm(
-            total=self.cfg.total_env_steps, initial=self.env_steps, disable=not self.progress,
-            desc="env steps", dynamic_ncols=True,
+            total=self.cfg.total_env_steps,
+            initial=self.env_steps,
+            disable=not self.progress,
+            desc="env steps",
+            dynamic_ncols=True,
         )
         collector = self._collector()
         try:
@@ -222,11 +228,18 @@ class OnlineLoop:
         steps = [int(r["env_steps"]) for r in self.state.evals]
         returns = [r["return"] for r in self.state.evals]
         plot_learning_curve(
-            steps, returns, self.out_dir / "learning_curve.png",
-            title=str(self.meta.get("env", "")), random_return=self.random_return,
+            steps,
+            returns,
+            self.out_dir / "learning_curve.png",
+            title=str(self.meta.get("env", "")),
+            random_return=self.random_return,
         )
         if self.video_env is not None and self.cfg.video_episodes > 0:
             evaluate(
-                self.video_env, self.policy, self.cfg.video_episodes, self.cfg.max_episode_steps,
-                video_dir=self.out_dir / "videos", video_episodes=self.cfg.video_episodes,
+                self.video_env,
+                self.policy,
+                self.cfg.video_episodes,
+                self.cfg.max_episode_steps,
+                video_dir=self.out_dir / "videos",
+                video_episodes=self.cfg.video_episodes,
             )

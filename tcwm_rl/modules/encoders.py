@@ -43,7 +43,9 @@ class RandomShift(nn.Module):
         arange = torch.linspace(-1.0 + eps, 1.0 - eps, h + 2 * self.pad, device=x.device)[:h]
         base = torch.stack(torch.meshgrid(arange, arange, indexing="xy"), dim=-1)
         shift = torch.randint(0, 2 * self.pad + 1, (n, 1, 1, 2), device=x.device) * (2 * eps)
-        return F.grid_sample(x, base.unsqueeze(0) + shift, padding_mode="zeros", align_corners=False)
+        return F.grid_sample(
+            x, base.unsqueeze(0) + shift, padding_mode="zeros", align_corners=False
+        )
 
 
 class ConvEncoder(nn.Module):
@@ -65,10 +67,14 @@ class ConvEncoder(nn.Module):
         super().__init__()
         self.augment = RandomShift(shift_pad)
         self.convs = nn.Sequential(
-            nn.Conv2d(in_channels, channels, 7, stride=2), nn.ReLU(),
-            nn.Conv2d(channels, channels, 5, stride=2), nn.ReLU(),
-            nn.Conv2d(channels, channels, 3, stride=2), nn.ReLU(),
-            nn.Conv2d(channels, channels, 3, stride=1), nn.Flatten(),
+            nn.Conv2d(in_channels, channels, 7, stride=2),
+            nn.ReLU(),
+            nn.Conv2d(channels, channels, 5, stride=2),
+            nn.ReLU(),
+            nn.Conv2d(channels, channels, 3, stride=2),
+            nn.ReLU(),
+            nn.Conv2d(channels, channels, 3, stride=1),
+            nn.Flatten(),
         )
         with torch.no_grad():
             conv_dim = self.convs(torch.zeros(1, in_channels, image_size, image_size)).shape[-1]

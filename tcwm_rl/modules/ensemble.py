@@ -67,12 +67,14 @@ class QEnsemble(nn.Module):
     ) -> None:
         super().__init__()
         if num_q < 2:
-            raise ValueError(f"QEnsemble needs num_q >= 2 (two are drawn for targets), got {num_q}.")
+            raise ValueError(
+                f"QEnsemble needs num_q >= 2 (two are drawn for targets), got {num_q}."
+            )
         if not hidden:
             raise ValueError("QEnsemble needs at least one hidden layer.")
         dims = [latent_dim + action_dim, *hidden]
         layers: list[nn.Module] = []
-        for i, (d_in, d_out) in enumerate(zip(dims[:-1], dims[1:])):
+        for i, (d_in, d_out) in enumerate(zip(dims[:-1], dims[1:], strict=False)):
             layers.append(EnsembleLinear(num_q, d_in, d_out))
             if i == 0 and dropout > 0:
                 layers.append(nn.Dropout(dropout))

@@ -75,7 +75,7 @@ def mlp(
     """
     layers: list[nn.Module] = []
     dims = [in_features, *hidden]
-    for i, (d_in, d_out) in enumerate(zip(dims[:-1], dims[1:])):
+    for i, (d_in, d_out) in enumerate(zip(dims[:-1], dims[1:], strict=False)):
         layers.append(NormedLinear(d_in, d_out, dropout=dropout if i == 0 else 0.0))
     if out_activation is None:
         layers.append(nn.Linear(dims[-1], out_features))

@@ -26,8 +26,8 @@ class TDMPCLoss(LossModule):
     ``q_scale``, ``entropy``, ...).
 
     The TD target is ``r + discount * (1 - terminated) * min Q_target(z', pi(z'))`` over two
-    drawn target members (evaluated without dropout); target Q-nets are ``target_qnet_params``, updated by TorchRL's
-    ``SoftUpdate(loss, tau=...)``. Each term is weighted by ``rho ** t`` over the horizon and
+    drawn target members (evaluated without dropout); target Q-nets are
+    ``target_qnet_params``, updated by TorchRL's ``SoftUpdate(loss, tau=...)``. Each term is weighted by ``rho ** t`` over the horizon and
     averaged over it. The policy term reads the model's latents detached and the Q-nets'
     parameters detached, so its gradient reaches the policy only.
     """
@@ -72,13 +72,23 @@ class TDMPCLoss(LossModule):
 
     @property
     def in_keys(self) -> list[NestedKey]:
-        keys = [*self.obs_keys, *[("next", k) if isinstance(k, str) else ("next", *k) for k in self.obs_keys]]
-        return [*keys, self.tensor_keys.action, self.tensor_keys.reward, self.tensor_keys.terminated]
+        keys = [
+            *self.obs_keys,
+            *[("next", k) if isinstance(k, str) else ("next", *k) for k in self.obs_keys],
+        ]
+        return [
+            *keys,
+            self.tensor_keys.action,
+            self.tensor_keys.reward,
+            self.tensor_keys.terminated,
+        ]
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
 
-    def _q(self, params: TensorDictBase, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def _q(
+        self, params: TensorDictBase, latent: torch.Tensor, action: torch.Tensor
+    ) -> torch.Tensor:
         with params.to_module(self.qnet):
             return self.qnet(latent, action)
 
@@ -123,7 +133,9 @@ class TDMPCLoss(LossModule):
         reward_ce = two_hot.cross_entropy(wm.reward_logits(zs, action), reward)  # [B, T, 1]
         reward_loss = (reward_ce.squeeze(-1).mean(0) * rho).mean()
         q_logits = self._q(self.qnet_params, zs, action)  # [B, T, E, bins]
-        value_ce = two_hot.cross_entropy(q_logits, td_target.unsqueeze(-2).expand(*q_logits.shape[:-1], 1))
+        value_ce = two_hot.cross_entropy(
+            q_logits, td_target.unsqueeze(-2).expand(*q_logits.shape[:-1], 1)
+        )
         value_loss = (value_ce.squeeze(-1).mean((0, 2)) * rho).mean()
 
         policy_loss, entropy = self._policy_loss(torch.stack(latents, 1).detach(), rho)
@@ -143,10 +155,15 @@ class TDMPCLoss(LossModule):
             batch_size=[],
         )
 
-    def _policy_loss(self, latents: torch.Tensor, rho: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _policy_loss(
+        self, latents: torch.Tensor, rho: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """``latents [B, T + 1, Z]`` (detached) -> (policy loss, mean entropy)."""
         action, _, _, log_prob = self.world_model.policy.module(latents)
-        q = reduce_q(self.world_model.two_hot.decode(self._q(self.qnet_params.detach(), latents, action)), "avg")
+        q = reduce_q(
+            self.world_model.two_hot.decode(self._q(self.qnet_params.detach(), latents, action)),
+            "avg",
+        )
         if self.training:
             self.q_scale.update(q[:, 0])
         q = self.q_scale(q)

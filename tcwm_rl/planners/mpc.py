@@ -23,8 +23,9 @@ class LatentMPC(TensorDictModuleBase):
     Per call (the world model in eval mode: no dropout or augmentation), encode, then score
     ``num_samples`` candidates per iteration: ``num_policy_samples`` policy-prior rollouts
     (drawn once per call) and Gaussian sequences around the warm-started mean (the previous
-    solution shifted by one step) for the rest, as in TD-MPC2; score them with ``cost`` (lower is better), refit mean/std on the
-    ``num_elites`` best for ``iterations`` rounds, std clamped to ``[min_std, max_std]``.
+    solution shifted by one step) for the rest, as in TD-MPC2; score them with ``cost``
+    (lower is better), refit mean/std on the ``num_elites`` best for ``iterations`` rounds,
+    std clamped to ``[min_std, max_std]``.
     ``schedule="mppi"``: softmax(-temperature * (cost - min cost)) weights (max-subtracted,
     so large returns cannot overflow); when exploring (TorchRL's RANDOM exploration type) the
     action is drawn from the elites by those weights plus std-scaled noise (TD-MPC2), under
@@ -112,8 +113,12 @@ class LatentMPC(TensorDictModuleBase):
                 z = self.world_model.next_latent(z, actions[-1])
         return torch.stack(actions, dim=-2)
 
-    def _score(self, latent: torch.Tensor, actions: torch.Tensor, context: TensorDict) -> torch.Tensor:
-        latents = self.world_model.rollout(latent.unsqueeze(1).expand(-1, actions.shape[1], -1), actions)
+    def _score(
+        self, latent: torch.Tensor, actions: torch.Tensor, context: TensorDict
+    ) -> torch.Tensor:
+        latents = self.world_model.rollout(
+            latent.unsqueeze(1).expand(-1, actions.shape[1], -1), actions
+        )
         td = TensorDict({"latent": latents, "action": actions}, batch_size=actions.shape[:2])
         for key, value in context.items():
             td.set(key, value.unsqueeze(1).expand(-1, actions.shape[1], *value.shape[1:]))
