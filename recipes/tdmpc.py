@@ -17,7 +17,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import RewardSum
 
-from tcwm_rl.config import compose_config
+from tcwm_rl.config import compose_config, resolve_device
 from tcwm_rl.data import make_replay_buffer
 from tcwm_rl.envs import get_max_episode_steps, make_env
 from tcwm_rl.loops import OnlineLoop, OnlineLoopConfig, TDMPCUpdater, make_logger
@@ -26,14 +26,6 @@ from tcwm_rl.objectives import TDMPCLoss
 from tcwm_rl.planners import LatentMPC, RewardValueCost
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs" / "tdmpc"
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name not in ("cpu", "cuda") and not name.startswith("cuda:"):
-        raise ValueError(f"device: unknown value {name!r}; valid: auto, cpu, cuda, cuda:N.")
-    return torch.device(name)
 
 
 def tdmpc_discount(episode_length: int) -> float:

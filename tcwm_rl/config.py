@@ -7,6 +7,7 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.config_store import ConfigStore
 from hydra.core.global_hydra import GlobalHydra
@@ -72,3 +73,12 @@ def compose_config(
         GlobalHydra.instance().clear()
     OmegaConf.set_readonly(cfg, True)
     return cfg
+
+
+def resolve_device(name: str) -> torch.device:
+    """``device`` config value -> torch device: ``auto`` picks CUDA when present."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name not in ("cpu", "cuda") and not name.startswith("cuda:"):
+        raise ValueError(f"device: unknown value {name!r}; valid: auto, cpu, cuda, cuda:N.")
+    return torch.device(name)

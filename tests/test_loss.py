@@ -92,7 +92,10 @@ def test_soft_update_moves_target_q_towards_online(tiny_wm, slice_batch):
     before = [t.clone() for t in loss.target_qnet_params.values(True, True)]
     updater.step()
     for b, t, p in zip(
-        before, loss.target_qnet_params.values(True, True), loss.qnet_params.values(True, True), strict=False
+        before,
+        loss.target_qnet_params.values(True, True),
+        loss.qnet_params.values(True, True),
+        strict=False,
     ):
         assert torch.allclose(t, 0.5 * b + 0.5 * p)
 

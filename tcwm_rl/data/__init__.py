@@ -1,5 +1,23 @@
-"""Replay buffers and datasets."""
+"""Replay buffers, offline datasets on disk and their collection."""
 
+from tcwm_rl.data.collect import (
+    POLICIES,
+    collect_dataset,
+    collect_episode,
+    default_dataset_dir,
+    get_policy,
+)
+from tcwm_rl.data.offline import (
+    CHECKED_FIELDS,
+    FORMAT_VERSION,
+    DatasetError,
+    DatasetMeta,
+    DatasetWriter,
+    OfflineDataset,
+    load_dataset,
+    make_window_buffer,
+    read_meta,
+)
 from tcwm_rl.data.replay import (
     DEFAULT_TRAJ_KEY,
     buffer_snapshot,
@@ -7,4 +25,23 @@ from tcwm_rl.data.replay import (
     restore_buffer,
 )
 
-__all__ = ["DEFAULT_TRAJ_KEY", "buffer_snapshot", "make_replay_buffer", "restore_buffer"]
+__all__ = [
+    "CHECKED_FIELDS",
+    "DEFAULT_TRAJ_KEY",
+    "FORMAT_VERSION",
+    "POLICIES",
+    "DatasetError",
+    "DatasetMeta",
+    "DatasetWriter",
+    "OfflineDataset",
+    "buffer_snapshot",
+    "collect_dataset",
+    "collect_episode",
+    "default_dataset_dir",
+    "get_policy",
+    "load_dataset",
+    "make_replay_buffer",
+    "make_window_buffer",
+    "read_meta",
+    "restore_buffer",
+]

@@ -17,12 +17,20 @@ from tcwm_rl.envs.factory import (
     make_env,
     parse_env_name,
 )
+from tcwm_rl.envs.goal import GOAL_ENVS, make_goal_env, make_goal_gym_env
+from tcwm_rl.envs.tworoom import TwoRoomEnv, TwoRoomGeometry, tworoom_expert
 
 __all__ = [
     "ENV_FAMILIES",
+    "GOAL_ENVS",
     "OBS_TYPES",
+    "TwoRoomEnv",
+    "TwoRoomGeometry",
     "get_action_repeat",
     "get_max_episode_steps",
     "make_env",
+    "make_goal_env",
+    "make_goal_gym_env",
     "parse_env_name",
+    "tworoom_expert",
 ]

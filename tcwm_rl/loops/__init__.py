@@ -8,25 +8,42 @@ from tcwm_rl.loops.checkpoint import (
     save_checkpoint,
 )
 from tcwm_rl.loops.evaluation import EvalResult, evaluate, write_video
+from tcwm_rl.loops.goal_eval import (
+    GoalEvalResult,
+    GoalTask,
+    RandomBlockPolicy,
+    evaluate_goal_reaching,
+    sample_goal_tasks,
+)
 from tcwm_rl.loops.logging import LOGGER_BACKENDS, make_logger
+from tcwm_rl.loops.offline import OfflineLoop, OfflineLoopConfig
 from tcwm_rl.loops.online import OnlineLoop, OnlineLoopConfig
-from tcwm_rl.loops.plot import plot_learning_curve
-from tcwm_rl.loops.updater import NonFiniteLossError, TDMPCUpdater
+from tcwm_rl.loops.plot import plot_goal_eval, plot_learning_curve
+from tcwm_rl.loops.updater import NonFiniteLossError, TDMPCUpdater, loss_terms
 
 __all__ = [
     "LOGGER_BACKENDS",
     "CheckpointError",
     "EvalResult",
+    "GoalEvalResult",
+    "GoalTask",
     "NonFiniteLossError",
+    "OfflineLoop",
+    "OfflineLoopConfig",
     "OnlineLoop",
     "OnlineLoopConfig",
+    "RandomBlockPolicy",
     "TDMPCUpdater",
     "capture_rng",
     "evaluate",
+    "evaluate_goal_reaching",
     "load_checkpoint",
+    "loss_terms",
     "make_logger",
+    "plot_goal_eval",
     "plot_learning_curve",
     "restore_rng",
+    "sample_goal_tasks",
     "save_checkpoint",
     "write_video",
 ]

@@ -9,6 +9,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
+from tcwm_rl.loops.goal_eval import GoalEvalResult
+
 
 def plot_learning_curve(
     steps: list[int],
@@ -27,6 +29,43 @@ def plot_learning_curve(
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend()
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def plot_goal_eval(
+    history: list[dict[str, float]],
+    planned: GoalEvalResult,
+    baseline: GoalEvalResult,
+    path: str | Path,
+    title: str,
+) -> Path:
+    """Training losses against updates, next to success rates (with 95% intervals) of the
+    planner and of the random policy on the same goal-reaching tasks."""
+    fig, (left, right) = plt.subplots(1, 2, figsize=(8, 3.2), dpi=120)
+    updates = [h["update"] for h in history]
+    for key in ("pred_mse", "sigreg"):
+        if history and key in history[0]:
+            left.plot(updates, [h[key] for h in history], label=key)
+    left.set_yscale("log")
+    left.set_xlabel("updates")
+    left.set_title("training")
+    left.grid(alpha=0.3)
+    left.legend()
+    rates = [planned.success_rate, baseline.success_rate]
+    intervals = [planned.confidence_interval, baseline.confidence_interval]
+    errors = [
+        [r - lo for r, (lo, _) in zip(rates, intervals, strict=True)],
+        [hi - r for r, (_, hi) in zip(rates, intervals, strict=True)],
+    ]
+    right.bar(["planner", "random"], rates, yerr=errors, color=["tab:blue", "tab:gray"], capsize=4)
+    right.set_ylim(0, 1)
+    right.set_ylabel("success rate")
+    right.set_title(f"{len(planned.successes)} episodes")
+    fig.suptitle(title)
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path)

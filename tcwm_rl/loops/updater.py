@@ -14,6 +14,19 @@ class NonFiniteLossError(RuntimeError):
     """A loss term became NaN or inf; the run stops and keeps its last good checkpoint."""
 
 
+def loss_terms(out: TensorDictBase, update: int) -> dict[str, torch.Tensor]:
+    """The ``loss_*`` entries of a loss output; raises ``NonFiniteLossError`` naming the
+    first NaN/inf term and the update it happened at."""
+    terms = {k: v for k, v in out.items() if k.startswith("loss_")}
+    for name, value in terms.items():
+        if not torch.isfinite(value):
+            raise NonFiniteLossError(
+                f"{name} became {value.item()} at update {update}; the run stops "
+                "here and keeps its last good checkpoint (try a lower lr or grad_clip)."
+            )
+    return terms
+
+
 class TDMPCUpdater:
     """Adam on the world model (encoder at ``lr * enc_lr_scale``) and a separate Adam on the
     policy prior, gradient-norm clipping, then ``SoftUpdate`` of the target Q-nets.
@@ -51,13 +64,7 @@ class TDMPCUpdater:
     def step(self, batch: TensorDictBase) -> dict[str, float]:
         self.loss.train()
         out = self.loss(batch)
-        terms = {k: v for k, v in out.items() if k.startswith("loss_")}
-        for name, value in terms.items():
-            if not torch.isfinite(value):
-                raise NonFiniteLossError(
-                    f"{name} became {value.item()} at update {self.num_updates}; the run stops "
-                    "here and keeps its last good checkpoint (try a lower lr or grad_clip)."
-                )
+        terms = loss_terms(out, self.num_updates)
         self.model_optim.zero_grad(set_to_none=True)
         self.policy_optim.zero_grad(set_to_none=True)
         sum(terms.values()).backward()

@@ -1,6 +1,14 @@
 """World models: a container of TensorDictModules with encode / step / rollout."""
 
+from tcwm_rl.models.lewm import LeWMModelSize, make_lewm_world_model
 from tcwm_rl.models.tdmpc import TDMPCModelSize, make_tdmpc_world_model
 from tcwm_rl.models.world_model import LatentWorldModel, reduce_q
 
-__all__ = ["LatentWorldModel", "TDMPCModelSize", "make_tdmpc_world_model", "reduce_q"]
+__all__ = [
+    "LatentWorldModel",
+    "LeWMModelSize",
+    "TDMPCModelSize",
+    "make_lewm_world_model",
+    "make_tdmpc_world_model",
+    "reduce_q",
+]

@@ -27,6 +27,11 @@ class LatentWorldModel(nn.Module):
     (``encode_obs``, ``next_latent``, ``rollout``, ``predict_reward``, ``q_logits``,
     ``policy_action``) that planners and losses use on their hot paths: they take any
     leading batch dims (env batch x candidates) and loop only over time.
+    ``history`` > 1 makes the dynamics window-aware (LeWM, TC-WM): its module is called as
+    ``dynamics(latents [..., h, Z], actions [..., h, A]) -> [..., h, Z]``, position ``i``
+    predicting the latent after ``i`` from latents and actions ``<= i`` (causal; losses use
+    every position, ``rollout`` the last of the last ``history``), and ``rollout`` takes the
+    observed past (``past_latents``, ``past_actions``) as context.
     Composes TensorDictModules instead of subclassing torchrl's ``WorldModel``: that class
     chains modules over one TensorDict and has no tensor-level rollout over candidate batches.
     """
@@ -41,8 +46,12 @@ class LatentWorldModel(nn.Module):
         decoder: TensorDictModule | None = None,
         proprio_head: TensorDictModule | None = None,
         two_hot: TwoHot | None = None,
+        history: int = 1,
     ) -> None:
         super().__init__()
+        if history < 1:
+            raise ValueError(f"LatentWorldModel: history must be >= 1, got {history}.")
+        self.history = history
         self.encoder, self.dynamics = encoder, dynamics
         self.reward, self.value, self.policy = reward, value, policy
         self.decoder, self.proprio_head = decoder, proprio_head
@@ -70,13 +79,43 @@ class LatentWorldModel(nn.Module):
     def next_latent(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.dynamics.module(latent, action)
 
-    def rollout(self, latent: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """``latent [..., Z]``, ``actions [..., T, A]`` -> latents ``[..., T + 1, Z]``
-        (the first is ``latent``); one batched dynamics call per time step."""
-        latents = [latent]
+    def rollout(
+        self,
+        latent: torch.Tensor,
+        actions: torch.Tensor,
+        past_latents: torch.Tensor | None = None,
+        past_actions: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """``latent [..., Z]``, ``actions [..., T, A]`` -> latents ``[..., T + 1, Z]`` (the
+        first is ``latent``); one batched dynamics call per time step.
+
+        With ``history`` > 1, ``past_latents [..., k, Z]`` and ``past_actions [..., k, A]``
+        (the ``k`` observed frames before ``latent`` and the actions taken from them) open
+        the window; each prediction sees the last ``history`` latents, imagined ones included.
+        """
+        if self.history == 1:
+            latents = [latent]
+            for t in range(actions.shape[-2]):
+                latents.append(self.next_latent(latents[-1], actions[..., t, :]))
+            return torch.stack(latents, dim=-2)
+        window_z = [] if past_latents is None else list(past_latents.unbind(-2))
+        window_a = [] if past_actions is None else list(past_actions.unbind(-2))
+        if len(window_z) != len(window_a):
+            raise ValueError(
+                f"rollout: past_latents has {len(window_z)} steps but past_actions has "
+                f"{len(window_a)}; give the action taken from each past frame."
+            )
+        window_z.append(latent)
+        out = [latent]
         for t in range(actions.shape[-2]):
-            latents.append(self.next_latent(latents[-1], actions[..., t, :]))
-        return torch.stack(latents, dim=-2)
+            window_a.append(actions[..., t, :])
+            z = self.next_latent(
+                torch.stack(window_z[-self.history :], dim=-2),
+                torch.stack(window_a[-self.history :], dim=-2),
+            )[..., -1, :]
+            window_z.append(z)
+            out.append(z)
+        return torch.stack(out, dim=-2)
 
     def reward_logits(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self._require("reward")(latent, action)

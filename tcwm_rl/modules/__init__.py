@@ -5,21 +5,30 @@ from tcwm_rl.modules.encoders import ConvEncoder, RandomShift, StateEncoder
 from tcwm_rl.modules.ensemble import EnsembleLayerNorm, EnsembleLinear, QEnsemble
 from tcwm_rl.modules.mlp import LatentActionMLP, Mish, NormedLinear, SimNorm, mlp, zero_last_layer_
 from tcwm_rl.modules.policy import TanhGaussianPolicy
+from tcwm_rl.modules.predictor import ActionConditionedPredictor, AdaLNZeroBlock
 from tcwm_rl.modules.two_hot import TwoHot
+from tcwm_rl.modules.vision import ImageEncoder, Projector, SmallConvNet, ViT, ViTBlock
 
 __all__ = [
+    "ActionConditionedPredictor",
+    "AdaLNZeroBlock",
     "ConvEncoder",
     "EnsembleLayerNorm",
     "EnsembleLinear",
+    "ImageEncoder",
     "LatentActionMLP",
     "Mish",
     "NormedLinear",
+    "Projector",
     "QEnsemble",
     "RandomShift",
     "SimNorm",
+    "SmallConvNet",
     "StateEncoder",
     "TanhGaussianPolicy",
     "TwoHot",
+    "ViT",
+    "ViTBlock",
     "mlp",
     "zero_last_layer_",
 ]

@@ -1,6 +1,8 @@
 """TorchRL LossModules of the recipes."""
 
+from tcwm_rl.objectives.jepa import JEPALoss
 from tcwm_rl.objectives.running_scale import RunningScale
+from tcwm_rl.objectives.sigreg import SIGReg
 from tcwm_rl.objectives.tdmpc import TDMPCLoss
 
-__all__ = ["RunningScale", "TDMPCLoss"]
+__all__ = ["JEPALoss", "RunningScale", "SIGReg", "TDMPCLoss"]

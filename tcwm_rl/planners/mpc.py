@@ -35,8 +35,16 @@ class LatentMPC(TensorDictModuleBase):
     TensorDict per candidate, skip the max-subtraction (NaN with large rewards) and start from
     mean 0 / std 1 on every call (no warm start).
 
-    Extra context for cost modules (e.g. ``goal_latent``) is passed through
-    ``context_keys``: those keys are read from the input and broadcast over candidates.
+    Extra context for cost modules is passed through ``context_keys``: those keys are read
+    from the input and broadcast over candidates. ``goal_keys`` (encoder in key -> goal
+    observation key, e.g. ``{"pixels": "goal_pixels"}``) makes the planner encode the goal
+    observation once per episode (at ``is_init`` or a new batch) and hand it to the cost as
+    ``goal_latent``.
+
+    With a window-aware world model (``world_model.history`` > 1, LeWM / TC-WM) the planner
+    keeps the latents of the frames it has seen this episode and the actions it returned,
+    and rolls candidates out from that context. Such a batch of envs must reset together
+    (``is_init`` all or none), as the goal-reaching evaluation does.
     """
 
     def __init__(
@@ -57,6 +65,7 @@ class LatentMPC(TensorDictModuleBase):
         action_low: float = -1.0,
         action_high: float = 1.0,
         context_keys: tuple[str, ...] = (),
+        goal_keys: dict[str, str] | None = None,
     ) -> None:
         super().__init__()
         if schedule not in SCHEDULES:
@@ -76,6 +85,15 @@ class LatentMPC(TensorDictModuleBase):
             raise ValueError("LatentMPC: horizon, iterations and num_samples must be >= 1.")
         if num_policy_samples and world_model.policy is None:
             raise ValueError("LatentMPC: num_policy_samples > 0 needs a world model with a policy.")
+        if num_policy_samples and world_model.history > 1:
+            raise ValueError("LatentMPC: policy samples need a history-1 (Markov) world model.")
+        goal_keys = dict(goal_keys or {})
+        missing = [k for k in world_model.encoder.in_keys if k not in goal_keys]
+        if goal_keys and missing:
+            raise ValueError(
+                f"LatentMPC: goal_keys must map every encoder in key {world_model.encoder.in_keys}"
+                f" to a goal observation key; missing {missing}."
+            )
         self.world_model, self.cost = world_model, cost
         self.action_dim, self.horizon = action_dim, horizon
         self.num_samples, self.num_elites, self.iterations = num_samples, num_elites, iterations
@@ -87,13 +105,62 @@ class LatentMPC(TensorDictModuleBase):
         )
         self.action_low, self.action_high = action_low, action_high
         self.context_keys = tuple(context_keys)
-        self.in_keys = [*world_model.encoder.in_keys, *self.context_keys]
+        self.goal_keys = goal_keys
+        self.in_keys = [*world_model.encoder.in_keys, *self.context_keys, *goal_keys.values()]
         self.out_keys = ["action"]
         self.register_buffer("_prev_mean", torch.zeros(0, horizon, action_dim), persistent=False)
+        self._goal_latent: torch.Tensor | None = None
+        self._past_latents: list[torch.Tensor] = []
+        self._past_actions: list[torch.Tensor] = []
 
     def reset(self) -> None:
-        """Forget the warm start of every env (call at the start of an evaluation)."""
+        """Forget the warm start, goal and history of every env (call at the start of an
+        evaluation)."""
         self._prev_mean = self._prev_mean.new_zeros(0, self.horizon, self.action_dim)
+        self._goal_latent = None
+        self._past_latents, self._past_actions = [], []
+
+    def _episode_context(
+        self, td: TensorDictBase, batch: int, is_init: torch.Tensor | None
+    ) -> TensorDict:
+        """Goal latent (encoded once per episode) and the past window, as cost/rollout
+        context; restarts them when the envs reset or the batch changes."""
+        restart = self._prev_mean.shape[0] != batch
+        if is_init is not None and self.world_model.history > 1:
+            flags = is_init.reshape(batch)
+            if flags.any() and not flags.all():
+                raise ValueError(
+                    "LatentMPC: with a history > 1 world model the envs of a batch must reset "
+                    "together (is_init all True or all False)."
+                )
+            restart = restart or bool(flags.all())
+        if restart:
+            self._past_latents, self._past_actions = [], []
+        context = td.select(*self.context_keys)
+        if self.goal_keys:
+            if restart or self._goal_latent is None or is_init is not None and is_init.any():
+                goal = self.world_model.encode_obs(
+                    *[td.get(self.goal_keys[k]) for k in self.world_model.encoder.in_keys]
+                )
+                if self._goal_latent is not None and self._goal_latent.shape == goal.shape:
+                    mask = is_init.reshape(batch, 1) if is_init is not None else True
+                    goal = torch.where(mask, goal, self._goal_latent)
+                self._goal_latent = goal
+            context.set("goal_latent", self._goal_latent)
+        return context
+
+    def _remember(self, latent: torch.Tensor, action: torch.Tensor) -> None:
+        """Append this step to the window context (window-aware models only)."""
+        if self.world_model.history == 1:
+            return
+        keep = self.world_model.history - 1
+        self._past_latents = [*self._past_latents, latent][-keep:]
+        self._past_actions = [*self._past_actions, action][-keep:]
+
+    def _past(self) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        if not self._past_latents:
+            return None, None
+        return torch.stack(self._past_latents, 1), torch.stack(self._past_actions, 1)
 
     def _initial_mean(self, batch: int, is_init: torch.Tensor | None, device) -> torch.Tensor:
         if not self.warm_start or self._prev_mean.shape[0] != batch:
@@ -116,8 +183,13 @@ class LatentMPC(TensorDictModuleBase):
     def _score(
         self, latent: torch.Tensor, actions: torch.Tensor, context: TensorDict
     ) -> torch.Tensor:
+        num = actions.shape[1]
+        past_z, past_a = (
+            None if p is None else p.unsqueeze(1).expand(-1, num, *p.shape[1:])
+            for p in self._past()
+        )
         latents = self.world_model.rollout(
-            latent.unsqueeze(1).expand(-1, actions.shape[1], -1), actions
+            latent.unsqueeze(1).expand(-1, num, -1), actions, past_z, past_a
         )
         td = TensorDict({"latent": latents, "action": actions}, batch_size=actions.shape[:2])
         for key, value in context.items():
@@ -139,7 +211,7 @@ class LatentMPC(TensorDictModuleBase):
         latent = self.world_model.encode(td.select(*self.world_model.encoder.in_keys)).get("latent")
         batch, device = latent.shape[0], latent.device
         is_init = td.get("is_init", None)
-        context = td.select(*self.context_keys)
+        context = self._episode_context(td, batch, is_init)
         mean = self._initial_mean(batch, is_init, device)
         std = torch.full_like(mean, self.max_std)
         policy_actions = self._policy_rollouts(latent) if self.num_policy_samples else None
@@ -174,7 +246,9 @@ class LatentMPC(TensorDictModuleBase):
             action = action + std[:, 0] * torch.randn_like(action)
         else:
             action = elites[:, 0, 0]  # topk sorts: the lowest-cost elite
-        return action.clamp(self.action_low, self.action_high)
+        action = action.clamp(self.action_low, self.action_high)
+        self._remember(latent, action)
+        return action
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         flat = td.reshape(-1) if td.batch_dims else td.unsqueeze(0)

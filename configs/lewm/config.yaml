@@ -1,0 +1,52 @@
+# LeWM recipe (recipes/lewm.py): collect (or reuse) an offline dataset, train the JEPA world
+# model on it, then evaluate goal-image planning with CEM. Every number lives here.
+# `model=` picks a scale: cpu (default, minutes on 2 CPU cores) or paper (LeWM's ViT-tiny at
+# 224 px, 6-layer predictor, CEM 300/30/30; GPU scale).
+defaults:
+  - model: cpu
+  - _self_
+
+env: tworoom                 # a goal env: tworoom
+seed: 1
+device: auto                 # auto | cpu | cuda
+num_threads: 2               # torch CPU threads
+output_dir: null             # null: runs/lewm/<env>-<model>-s<seed>
+resume: false
+progress: true
+
+dataset:
+  path: null                 # null: runs/datasets/<env>-<image_size>px-fs<frame_skip>-n<episodes>-s<seed>
+  episodes: 400              # collected when the folder does not hold a complete dataset
+  episode_steps: 20          # model steps per episode (x frame_skip env steps)
+  frame_skip: 5              # env actions per model step, concatenated (LeWM)
+  policy: null               # null: the env's default collection policy
+  seed: 0
+  holdout: 0.1               # fraction of episodes held out for evaluation
+
+loss:
+  sigreg_weight: 0.1         # lambda of SIGReg (LeWM: 0.09-0.1)
+  num_projections: 1024
+  num_knots: 17
+
+optim:
+  lr: 1.0e-3
+  weight_decay: 1.0e-3
+
+train:
+  steps: 1500                # gradient updates
+  log_every: 100
+  checkpoint_every: 500
+  grad_clip: 1.0
+
+eval:
+  episodes: 50               # LeWM protocol: 50 episodes
+  goal_offset: 25            # env steps from start to goal in the same held-out episode
+  budget: 50                 # env steps per episode
+  num_envs: 10               # envs planned for in one batch
+  videos: 3
+  seed: 0
+
+logger:
+  backend: csv               # csv | wandb | tensorboard
+  wandb_mode: offline        # offline | online
+  project: tcwm_rl

@@ -1,0 +1,26 @@
+# @package _global_
+# CPU scale: a small conv encoder at 64 px and a 2-layer AdaLN predictor; a cheap CEM.
+model:
+  name: cpu
+  encoder: conv
+  image_size: 64
+  latent_dim: 64
+  backbone_dim: 128
+  conv_channels: 32
+  projector_dim: 256
+  predictor_depth: 2
+  predictor_heads: 4
+  predictor_head_dim: 32
+  predictor_mlp_dim: 256
+  history: 3
+batch_size: 32               # windows of history + 1 model steps
+planner:
+  schedule: cem
+  horizon: 5                 # model steps (x frame_skip env steps)
+  num_samples: 200
+  num_elites: 20
+  iterations: 8
+  min_std: 0.05
+  max_std: 1.0
+  num_policy_samples: 0
+  warm_start: true

@@ -1,0 +1,35 @@
+# @package _global_
+# LeWM's released configuration: ViT-tiny (patch 14, 224 px, CLS 192) + BatchNorm projector,
+# 6-layer AdaLN-zero predictor (16 heads x 64, MLP 2048), history 3; CEM 300 / 30 / 30,
+# horizon 5; AdamW lr 5e-5, batch 128. GPU scale.
+model:
+  name: paper
+  encoder: vit
+  image_size: 224
+  latent_dim: 192
+  backbone_dim: 192
+  vit_patch: 14
+  vit_depth: 12
+  vit_heads: 3
+  projector_dim: 2048
+  predictor_depth: 6
+  predictor_heads: 16
+  predictor_head_dim: 64
+  predictor_mlp_dim: 2048
+  history: 3
+batch_size: 128
+optim:
+  lr: 5.0e-5
+  weight_decay: 1.0e-3
+train:
+  steps: 20000
+planner:
+  schedule: cem
+  horizon: 5
+  num_samples: 300
+  num_elites: 30
+  iterations: 30
+  min_std: 0.05
+  max_std: 1.0
+  num_policy_samples: 0
+  warm_start: true

@@ -1,0 +1,200 @@
+"""Collect an offline dataset from a goal environment with a per-env collection policy.
+
+Each episode draws its own RNG from ``(seed, episode index)``, so a collection resumed after
+a kill writes exactly the episodes an uninterrupted one would have.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+import torch
+from tensordict import TensorDict
+from tqdm import tqdm
+
+from tcwm_rl.data.offline import (
+    META_FILE,
+    DatasetError,
+    DatasetMeta,
+    DatasetWriter,
+    read_meta,
+)
+from tcwm_rl.envs.goal import make_goal_gym_env
+from tcwm_rl.envs.tworoom import tworoom_expert
+
+# policy(env, rng) -> one env action; a fresh policy per episode (it may keep state).
+CollectionPolicy = Callable[[gymnasium.Env, np.random.Generator], np.ndarray]
+
+
+def random_policy(env: gymnasium.Env, rng: np.random.Generator) -> np.ndarray:
+    """Uniform actions in the env's action box."""
+    space = env.action_space
+    return rng.uniform(space.low, space.high).astype(np.float32)
+
+
+class TwoRoomWanderingExpert:
+    """TwoRoom's noisy scripted expert: heads for a target (through the door when it lies in
+    the other room) and draws a new free target each time it gets within the success
+    radius, so the agent keeps moving for the whole episode (starts and goals 25 steps
+    apart in such data are rarely trivially close)."""
+
+    def __init__(self, noise: float = 0.3) -> None:
+        self.noise = noise
+        self.target: np.ndarray | None = None
+
+    def __call__(self, env: gymnasium.Env, rng: np.random.Generator) -> np.ndarray:
+        inner = env.unwrapped
+        state = inner.get_state()
+        if self.target is None:
+            self.target = inner.goal_state
+        if np.linalg.norm(state - self.target) < inner.success_radius:
+            self.target = inner.geometry.sample_free(rng)
+        return tworoom_expert(state, self.target, rng, self.noise, geometry=inner.geometry)
+
+
+# env name -> {policy name -> factory of a fresh per-episode policy}; the first is the default.
+POLICIES: dict[str, dict[str, Callable[[], CollectionPolicy]]] = {
+    "tworoom": {"expert": TwoRoomWanderingExpert, "random": lambda: random_policy},
+}
+
+
+def get_policy(env: str, policy: str | None) -> tuple[str, Callable[[], CollectionPolicy]]:
+    """(name, policy factory) for ``env``; ``policy=None`` picks the env's default."""
+    options = POLICIES.get(env, {"random": lambda: random_policy})
+    name = policy or next(iter(options))
+    if name not in options:
+        raise DatasetError(
+            f"collection policy {name!r} is not available for env {env!r}; valid: {list(options)}."
+        )
+    return name, options[name]
+
+
+def default_dataset_dir(
+    env: str, image_size: int, frame_skip: int, episodes: int, seed: int
+) -> Path:
+    """``runs/datasets/<env>-<image_size>px-fs<frame_skip>-n<episodes>-s<seed>``: where the
+    recipes collect and look for a dataset when no folder is given."""
+    return Path("runs") / "datasets" / f"{env}-{image_size}px-fs{frame_skip}-n{episodes}-s{seed}"
+
+
+def collect_episode(
+    env: gymnasium.Env,
+    make_policy: Callable[[], CollectionPolicy],
+    rng: np.random.Generator,
+    episode_steps: int,
+    frame_skip: int,
+    episode: int,
+) -> TensorDict:
+    """One episode of ``episode_steps`` model steps (``frame_skip`` env actions each) as
+    dataset rows (see ``tcwm_rl.data.offline``)."""
+    obs, _ = env.reset(seed=int(rng.integers(2**31)))
+    policy = make_policy()
+    pixels, proprio, state, actions = [], [], [], []
+    for _ in range(episode_steps):
+        pixels.append(np.ascontiguousarray(obs["pixels"].transpose(2, 0, 1)))
+        proprio.append(np.asarray(obs["proprio"], dtype=np.float32))
+        state.append(np.asarray(env.unwrapped.get_state(), dtype=np.float32))
+        block = []
+        for _ in range(frame_skip):
+            action = policy(env, rng)
+            obs, *_ = env.step(action)
+            block.append(np.asarray(action, dtype=np.float32))
+        actions.append(np.concatenate(block))
+    length = episode_steps
+    return TensorDict(
+        {
+            "pixels": torch.from_numpy(np.stack(pixels)),
+            "proprio": torch.from_numpy(np.stack(proprio)),
+            "state": torch.from_numpy(np.stack(state)),
+            "action": torch.from_numpy(np.stack(actions)),
+            "episode": torch.full((length,), episode, dtype=torch.int64),
+            "step": torch.arange(length, dtype=torch.int64),
+        },
+        batch_size=[length],
+    )
+
+
+def _check_resume(meta: DatasetMeta, wanted: DatasetMeta, path: Path) -> None:
+    for key in ("env", "image_size", "frame_skip", "episode_steps", "policy", "seed"):
+        have, want = getattr(meta, key), getattr(wanted, key)
+        if have != want:
+            raise DatasetError(
+                f"{path} holds a dataset with {key}={have!r}; this collection asks for "
+                f"{key}={want!r}. Resume with the same settings or pick another folder."
+            )
+    if wanted.target_episodes != meta.target_episodes:
+        raise DatasetError(
+            f"{path} was started for episodes={meta.target_episodes}, this run asks for "
+            f"episodes={wanted.target_episodes}; resume with the same number or use a new folder."
+        )
+
+
+def collect_dataset(
+    path: str | Path,
+    env: str,
+    episodes: int,
+    episode_steps: int = 20,
+    frame_skip: int = 5,
+    image_size: int = 64,
+    seed: int = 0,
+    policy: str | None = None,
+    progress: bool = True,
+) -> DatasetMeta:
+    """Collect (or resume collecting) ``episodes`` episodes of ``env`` into ``path``.
+
+    ``episode_steps`` model steps per episode, each a block of ``frame_skip`` env actions.
+    Returns the final metadata.
+    """
+    for name, value in (
+        ("episodes", episodes),
+        ("episode_steps", episode_steps),
+        ("frame_skip", frame_skip),
+    ):
+        if int(value) != value or value < 1:
+            raise DatasetError(f"{name} must be a positive integer, got {value!r}.")
+    path = Path(path)
+    policy_name, policy_fn = get_policy(env, policy)
+    gym_env = make_goal_gym_env(
+        env, image_size=image_size, seed=seed, max_episode_steps=episode_steps * frame_skip
+    )
+    space = gym_env.action_space
+    wanted = DatasetMeta(
+        env=env,
+        image_size=image_size,
+        frame_skip=frame_skip,
+        action_dim=int(np.prod(space.shape)),
+        action_low=float(np.min(space.low)),
+        action_high=float(np.max(space.high)),
+        episode_steps=episode_steps,
+        policy=policy_name,
+        seed=seed,
+        target_episodes=episodes,
+        capacity=episodes * episode_steps,
+    )
+    if (path / META_FILE).exists():
+        meta = read_meta(path)
+        _check_resume(meta, wanted, path)
+        writer = DatasetWriter.resume(path)
+    else:
+        first = collect_episode(
+            gym_env, policy_fn, np.random.default_rng([seed, 0]), 1, frame_skip, 0
+        )
+        writer = DatasetWriter.create(path, wanted, first[0])
+    bar = tqdm(
+        total=episodes,
+        initial=writer.meta.num_episodes,
+        desc=f"collect {env}",
+        disable=not progress,
+    )
+    with bar:
+        for index in range(writer.meta.num_episodes, episodes):
+            rng = np.random.default_rng([seed, index])
+            writer.append(
+                collect_episode(gym_env, policy_fn, rng, episode_steps, frame_skip, index)
+            )
+            bar.update(1)
+    gym_env.close()
+    return writer.meta

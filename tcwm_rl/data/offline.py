@@ -1,0 +1,224 @@
+"""Offline trajectory datasets on disk: one memory-mapped TensorDict of model steps plus a
+``meta.json``, written episode by episode so that a killed collection loses nothing and
+never leaves a folder that loads as complete.
+
+Layout of a dataset folder::
+
+    meta.json      env, image size, frame skip, action bounds, policy, seed, counts, version
+    steps/         tensordict memmap, batch [capacity]; rows [0, num_steps) are valid
+
+One row is one *model step*: ``pixels`` uint8 ``[3, H, W]`` (the frame at the block start),
+``proprio`` float32 ``[P]``, ``state`` float32 ``[S]`` (what the env resets to), ``action``
+float32 ``[frame_skip * A]`` (the block of env actions taken from that frame,
+concatenated), ``episode`` int64 and ``step`` int64 (model step within its episode).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import TensorDictReplayBuffer, TensorStorage
+from torchrl.data.replay_buffers import SliceSampler
+
+FORMAT_VERSION = 1
+META_FILE = "meta.json"
+STEPS_DIR = "steps"
+EPISODE_KEY = "episode"
+# Metadata fields a consumer may pin (``load_dataset(expect=...)``).
+CHECKED_FIELDS = ("env", "image_size", "frame_skip", "format_version")
+
+
+class DatasetError(ValueError):
+    """A dataset folder is missing, incomplete, empty or does not match the config."""
+
+
+@dataclass
+class DatasetMeta:
+    """What ``meta.json`` holds. ``num_episodes``/``num_steps`` count what is on disk;
+    ``target_episodes`` is what the collection was asked for (complete when equal)."""
+
+    env: str
+    image_size: int
+    frame_skip: int
+    action_dim: int  # per env step; a stored action block has frame_skip * action_dim
+    action_low: float
+    action_high: float
+    episode_steps: int  # model steps per episode
+    policy: str
+    seed: int
+    target_episodes: int
+    capacity: int  # rows allocated in steps/
+    num_episodes: int = 0
+    num_steps: int = 0
+    format_version: int = FORMAT_VERSION
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def complete(self) -> bool:
+        return self.num_episodes >= self.target_episodes
+
+
+def _write_json_atomic(path: Path, payload: dict) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("w") as f:
+        json.dump(payload, f, indent=1)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def read_meta(path: str | Path) -> DatasetMeta:
+    """The metadata of the dataset folder ``path`` (DatasetError if it is not one)."""
+    meta_path = Path(path) / META_FILE
+    if not meta_path.is_file():
+        raise DatasetError(
+            f"{path} is not a dataset folder: {META_FILE} is missing (make one with "
+            "`python recipes/collect.py env=<env> episodes=<N> out=<DIR>`)."
+        )
+    payload = json.loads(meta_path.read_text())
+    version = payload.get("format_version")
+    if version != FORMAT_VERSION:
+        raise DatasetError(
+            f"dataset {path}: format_version is {version}, this code reads {FORMAT_VERSION}; "
+            "collect it again with recipes/collect.py."
+        )
+    return DatasetMeta(**payload)
+
+
+class DatasetWriter:
+    """Appends whole episodes to a dataset folder; creates it or resumes it.
+
+    ``DatasetWriter.create(path, meta, example_row)`` allocates ``meta.capacity`` rows
+    shaped like ``example_row`` (a TensorDict with batch ``[]``); ``DatasetWriter.resume(path)``
+    reopens one. ``append(episode)`` writes the rows first and then ``meta.json``
+    (atomically), so the metadata never counts a row that is not on disk.
+    """
+
+    def __init__(self, path: Path, meta: DatasetMeta, steps: TensorDictBase) -> None:
+        self.path, self.meta, self.steps = path, meta, steps
+
+    @classmethod
+    def create(
+        cls, path: str | Path, meta: DatasetMeta, example_row: TensorDictBase
+    ) -> DatasetWriter:
+        path = Path(path)
+        if (path / META_FILE).exists():
+            raise DatasetError(f"{path} already holds a dataset; resume it or pick another folder.")
+        path.mkdir(parents=True, exist_ok=True)
+        steps = example_row.expand(meta.capacity).memmap_like(prefix=path / STEPS_DIR)
+        writer = cls(path, meta, steps)
+        writer._save_meta()
+        return writer
+
+    @classmethod
+    def resume(cls, path: str | Path) -> DatasetWriter:
+        path = Path(path)
+        meta = read_meta(path)
+        return cls(path, meta, TensorDict.load_memmap(path / STEPS_DIR))
+
+    def append(self, episode: TensorDictBase) -> None:
+        """Write one episode (batch ``[L]``); its ``episode`` ids must be ``num_episodes``."""
+        n, start = episode.shape[0], self.meta.num_steps
+        if start + n > self.meta.capacity:
+            raise DatasetError(
+                f"dataset {self.path}: capacity {self.meta.capacity} rows is full "
+                f"({start} used, episode of {n}); collect into a new folder."
+            )
+        self.steps[start : start + n] = episode
+        self.meta.num_steps += n
+        self.meta.num_episodes += 1
+        self._save_meta()
+
+    def _save_meta(self) -> None:
+        _write_json_atomic(self.path / META_FILE, asdict(self.meta))
+
+
+@dataclass
+class OfflineDataset:
+    """A loaded dataset: ``steps`` (the valid rows, memory-mapped) and its ``meta``."""
+
+    steps: TensorDictBase
+    meta: DatasetMeta
+
+    def episode_ids(self) -> torch.Tensor:
+        return torch.arange(self.meta.num_episodes)
+
+    def episode(self, index: int) -> TensorDictBase:
+        """The rows of episode ``index`` in order."""
+        start = index * self.meta.episode_steps
+        return self.steps[start : start + self.meta.episode_steps]
+
+    def split(self, holdout_fraction: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """(train, held-out) episode ids: the last ``holdout_fraction`` of the episodes are
+        held out (collection order is random, so this is a random split)."""
+        if not 0.0 <= holdout_fraction < 1.0:
+            raise DatasetError(f"holdout_fraction must be in [0, 1), got {holdout_fraction}.")
+        ids = self.episode_ids()
+        num_held = int(round(holdout_fraction * len(ids)))
+        if len(ids) - num_held < 1:
+            raise DatasetError(f"holdout_fraction={holdout_fraction} leaves no training episode.")
+        return ids[: len(ids) - num_held], ids[len(ids) - num_held :]
+
+    def rows_of(self, episodes: torch.Tensor) -> TensorDictBase:
+        """The rows of the given episode ids (fixed-length episodes, so a reshape)."""
+        length = self.meta.episode_steps
+        index = (episodes[:, None] * length + torch.arange(length)).reshape(-1)
+        return self.steps[index]
+
+
+def load_dataset(
+    path: str | Path, expect: dict[str, Any] | None = None, min_episode_steps: int = 1
+) -> OfflineDataset:
+    """Open the dataset folder ``path``.
+
+    ``expect`` pins metadata fields (any of ``CHECKED_FIELDS``, e.g. ``{"env": "tworoom",
+    "image_size": 64, "frame_skip": 5}``): a mismatch raises ``DatasetError`` naming the
+    field and both values. An incomplete (collection killed), empty, or too-short dataset
+    (episodes of fewer than ``min_episode_steps`` model steps, e.g. shorter than the
+    training window or the goal offset) raises too.
+    """
+    meta = read_meta(path)
+    for key, wanted in (expect or {}).items():
+        if key not in CHECKED_FIELDS:
+            raise DatasetError(f"load_dataset: cannot check {key!r}; checkable: {CHECKED_FIELDS}.")
+        have = getattr(meta, key)
+        if have != wanted:
+            raise DatasetError(
+                f"dataset {path} has {key}={have!r} but the config asks for {key}={wanted!r}; "
+                "collect a matching dataset or change the config."
+            )
+    if meta.num_episodes == 0:
+        raise DatasetError(f"dataset {path} is empty (0 episodes).")
+    if not meta.complete:
+        raise DatasetError(
+            f"dataset {path} is incomplete: {meta.num_episodes} of {meta.target_episodes} "
+            "episodes (its collection was stopped); run the same collect command again to "
+            "resume it."
+        )
+    if meta.episode_steps < min_episode_steps:
+        raise DatasetError(
+            f"dataset {path}: episodes have {meta.episode_steps} model steps, fewer than the "
+            f"{min_episode_steps} the training window / goal offset needs."
+        )
+    steps = TensorDict.load_memmap(Path(path) / STEPS_DIR)[: meta.num_steps]
+    return OfflineDataset(steps=steps, meta=meta)
+
+
+def make_window_buffer(
+    rows: TensorDictBase, window: int, batch_size: int
+) -> TensorDictReplayBuffer:
+    """A replay buffer over ``rows`` whose ``sample()`` gives ``[batch_size, window]``
+    windows of consecutive model steps of one episode (TorchRL ``SliceSampler`` on
+    ``episode``)."""
+    sampler = SliceSampler(
+        slice_len=window, traj_key=EPISODE_KEY, strict_length=True, output_layout="batch_time"
+    )
+    return TensorDictReplayBuffer(
+        storage=TensorStorage(rows), sampler=sampler, batch_size=batch_size * window
+    )

@@ -1,0 +1,70 @@
+"""Goal-conditioned pixel environments (observation + goal image): ``make_goal_env``.
+
+Each entry of :data:`GOAL_ENV_CONSTRUCTORS` builds a gymnasium env with a
+``spaces.Dict`` observation ``"pixels"``, ``"proprio"``, ``"goal_pixels"``,
+``"goal_proprio"``, an ``info["success"]`` and a ``max_episode_steps`` attribute.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium
+from torchrl.envs import Compose, GymWrapper, InitTracker, PermuteTransform, TransformedEnv
+
+from tcwm_rl.envs.metaworld import SuccessInfoReader
+from tcwm_rl.envs.tworoom import TwoRoomEnv
+
+GOAL_ENV_CONSTRUCTORS: dict[str, Callable[..., gymnasium.Env]] = {"tworoom": TwoRoomEnv}
+GOAL_ENVS: tuple[str, ...] = tuple(GOAL_ENV_CONSTRUCTORS)
+
+
+def make_goal_gym_env(
+    name: str, image_size: int = 64, seed: int | None = None, **kwargs: Any
+) -> gymnasium.Env:
+    """Builds the raw gymnasium env ``name`` (keyword arguments go to its constructor).
+
+    With a ``seed``, the env is reset once with it (seeding its RNG).
+
+    Raises:
+        ValueError: for a name not in :data:`GOAL_ENVS`, or a bad argument.
+    """
+    if name not in GOAL_ENV_CONSTRUCTORS:
+        raise ValueError(f"Unknown goal env name {name!r}; valid names: {list(GOAL_ENVS)}")
+    env = GOAL_ENV_CONSTRUCTORS[name](image_size=image_size, **kwargs)
+    if seed is not None:
+        env.reset(seed=seed)
+    return env
+
+
+def make_goal_env(
+    name: str, image_size: int = 64, seed: int = 0, device: str = "cpu", **kwargs: Any
+) -> TransformedEnv:
+    """Builds goal env ``name`` as a TorchRL env (keyword arguments go to its constructor).
+
+    TensorDict keys written (root after reset, under ``"next"`` after a step):
+    ``"pixels"`` and ``"goal_pixels"`` uint8 ``[3, H, W]``; ``"proprio"`` and
+    ``"goal_proprio"`` float32 ``[2]``; ``"success"`` bool ``[1]``; ``"reward"``
+    float32 ``[1]``; ``"done"``/``"terminated"``/``"truncated"`` bool ``[1]``;
+    ``"is_init"`` bool ``[1]``. Reads ``"action"`` float32 ``[2]`` in [-1, 1].
+
+    The returned env has plain attributes ``max_episode_steps``, ``action_repeat``
+    (1) and ``env_name``, as :func:`tcwm_rl.envs.make_env` sets them.
+
+    Raises:
+        ValueError: for a name not in :data:`GOAL_ENVS`, or a bad argument.
+    """
+    gym_env = make_goal_gym_env(name, image_size=image_size, **kwargs)
+    base = GymWrapper(gym_env, device=device)
+    base.set_info_dict_reader(SuccessInfoReader())
+    transforms = Compose(
+        PermuteTransform((-1, -3, -2), in_keys=["pixels", "goal_pixels"]), InitTracker()
+    )
+    env = TransformedEnv(base, transforms)
+    # Plain attributes on the base env; TransformedEnv forwards attribute access.
+    base.max_episode_steps = int(gym_env.max_episode_steps)
+    base.action_repeat = 1
+    base.env_name = name
+    env.set_seed(seed)
+    return env

@@ -1,0 +1,415 @@
+"""TwoRoom: a goal-conditioned point agent in two rooms joined by a door.
+
+The arena is the unit square ``[0, 1]^2`` (y up; image row 0 is y = 1) split by a
+vertical wall with a door gap. Rendering is plain numpy (a precomputed background
+plus a disc), so thousands of steps per second at 64 x 64. The goal is given as a
+position and as an image of the scene with the agent at the goal (no goal marker is
+drawn): the setting of planning to a goal image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+DEFAULT_MAX_SPEED = 0.05
+DEFAULT_SUCCESS_RADIUS = 0.08
+
+BACKGROUND_RGB = (235, 235, 228)
+WALL_RGB = (45, 45, 55)
+AGENT_RGB = (215, 50, 45)
+
+# Distance of the expert's door waypoints from the wall faces.
+_DOOR_OFFSET = 0.05
+
+
+@dataclass(frozen=True)
+class TwoRoomGeometry:
+    """Wall and door of the arena.
+
+    The wall is the open band ``wall_lo < x < wall_hi`` except the closed door
+    ``door_lo <= y <= door_hi``; the wall faces themselves are free space.
+
+    Raises:
+        ValueError: if the wall band or the door does not fit in ``[0, 1]``.
+    """
+
+    wall_x: float = 0.5
+    wall_thickness: float = 0.04
+    door_y: float = 0.5
+    door_height: float = 0.2
+
+    def __post_init__(self) -> None:
+        if not 0 < self.wall_thickness < 1:
+            raise ValueError(
+                f"wall_thickness must be in (0, 1) (e.g. the default 0.04), got {self.wall_thickness!r}"
+            )
+        if not (self.wall_lo > 0 and self.wall_hi < 1):
+            raise ValueError(
+                f"wall_x={self.wall_x!r} with wall_thickness={self.wall_thickness!r} puts the wall "
+                "outside the arena: need 0 < wall_x - wall_thickness / 2 and "
+                "wall_x + wall_thickness / 2 < 1 (e.g. wall_x=0.5)"
+            )
+        if not 0 < self.door_height <= 1:
+            raise ValueError(
+                f"door_height must be in (0, 1] (the arena is 1 high; default 0.2), got {self.door_height!r}"
+            )
+        if not (self.door_lo >= 0 and self.door_hi <= 1):
+            raise ValueError(
+                f"door_y={self.door_y!r} with door_height={self.door_height!r} puts the door outside "
+                f"the arena: door_y must be in [{self.door_height / 2}, {1 - self.door_height / 2}]"
+            )
+
+    @property
+    def wall_lo(self) -> float:
+        return self.wall_x - self.wall_thickness / 2
+
+    @property
+    def wall_hi(self) -> float:
+        return self.wall_x + self.wall_thickness / 2
+
+    @property
+    def door_lo(self) -> float:
+        return self.door_y - self.door_height / 2
+
+    @property
+    def door_hi(self) -> float:
+        return self.door_y + self.door_height / 2
+
+    def in_wall(self, pos: np.ndarray) -> bool:
+        """True if the position ``[x, y]`` is inside the wall (not the door)."""
+        x, y = float(pos[0]), float(pos[1])
+        return self.wall_lo < x < self.wall_hi and not self.door_lo <= y <= self.door_hi
+
+    def room(self, pos: np.ndarray) -> int:
+        """-1 for the left room, +1 for the right one (split at ``wall_x``)."""
+        return -1 if float(pos[0]) < self.wall_x else 1
+
+    def side(self, pos: np.ndarray) -> int:
+        """-1 left of the wall band, +1 right of it, 0 inside it (in the door)."""
+        x = float(pos[0])
+        if x <= self.wall_lo:
+            return -1
+        return 1 if x >= self.wall_hi else 0
+
+    def crosses_wall(self, start: np.ndarray, end: np.ndarray) -> bool:
+        """True if the segment ``start -> end`` passes through the wall."""
+        (x0, y0), (x1, y1) = start, end
+        dx = x1 - x0
+        if dx == 0:
+            if not self.wall_lo < x0 < self.wall_hi:
+                return False
+            ya, yb = y0, y1
+        else:
+            ta, tb = sorted(((self.wall_lo - x0) / dx, (self.wall_hi - x0) / dx))
+            ta, tb = max(ta, 0.0), min(tb, 1.0)
+            if ta >= tb:
+                return False
+            ya, yb = y0 + ta * (y1 - y0), y0 + tb * (y1 - y0)
+        return not (self.door_lo <= min(ya, yb) and max(ya, yb) <= self.door_hi)
+
+    def blocked_move(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+        """Where a move ``start -> end`` stops.
+
+        A move through the wall keeps its y and stops its x at the wall face on
+        the start's side; from inside the door, y is clipped to the door instead.
+        """
+        if not self.crosses_wall(start, end):
+            return end
+        side = self.side(start)
+        if side == 0:
+            return np.array([end[0], np.clip(end[1], self.door_lo, self.door_hi)])
+        return np.array([self.wall_lo if side < 0 else self.wall_hi, end[1]])
+
+    def sample_in_room(self, room: int, rng: np.random.Generator) -> np.ndarray:
+        """A uniform position in room ``room`` (-1 left, +1 right), outside the wall band."""
+        low, high = (0.0, self.wall_lo) if room < 0 else (self.wall_hi, 1.0)
+        return np.array([rng.uniform(low, high), rng.uniform(0.0, 1.0)])
+
+    def sample_free(self, rng: np.random.Generator) -> np.ndarray:
+        """A uniform position in free space outside the wall band (rooms by area)."""
+        left_share = self.wall_lo / (1 - self.wall_thickness)
+        return self.sample_in_room(-1 if rng.uniform() < left_share else 1, rng)
+
+
+DEFAULT_GEOMETRY = TwoRoomGeometry()
+
+
+def _check_positive(name: str, value: float, default: float) -> None:
+    if not value > 0:
+        raise ValueError(f"{name} must be > 0 (e.g. the default {default}), got {value!r}")
+
+
+class TwoRoomEnv(gymnasium.Env):
+    """Point agent in two rooms; reach a goal position given as an image.
+
+    Observation (``spaces.Dict``): ``"pixels"`` uint8 ``[H, W, 3]``, ``"proprio"``
+    float32 ``[2]`` (agent position), ``"goal_pixels"`` uint8 ``[H, W, 3]`` (the
+    scene with the agent at the goal), ``"goal_proprio"`` float32 ``[2]``.
+    Action: float32 ``[2]`` velocity in ``[-1, 1]``; the agent moves by
+    ``action * max_speed``, clipped to the arena and stopped by the wall.
+    Reward: minus the distance to the goal. ``terminated`` is always False;
+    ``truncated`` after ``max_episode_steps`` steps. ``info``: ``"success"``
+    (distance < ``success_radius``) and ``"state"`` (position copy).
+
+    Args:
+        image_size: rendered height = width (>= 8).
+        max_speed: displacement per step at full action.
+        success_radius: goal distance counted as success.
+        max_episode_steps: steps before ``truncated``.
+        cross_room_prob: probability that a reset draws start and goal in
+            different rooms.
+        agent_radius: radius of the drawn disc (rendering only; the agent is a point).
+        wall_x, wall_thickness, door_y, door_height: see :class:`TwoRoomGeometry`.
+        render_mode: ``"rgb_array"`` or None.
+
+    Raises:
+        ValueError: on a bad argument; the message names it and a valid value.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(
+        self,
+        image_size: int = 64,
+        max_speed: float = DEFAULT_MAX_SPEED,
+        success_radius: float = DEFAULT_SUCCESS_RADIUS,
+        max_episode_steps: int = 100,
+        cross_room_prob: float = 0.5,
+        agent_radius: float = 0.05,
+        wall_x: float = 0.5,
+        wall_thickness: float = 0.04,
+        door_y: float = 0.5,
+        door_height: float = 0.2,
+        render_mode: str | None = "rgb_array",
+    ):
+        if int(image_size) != image_size or image_size < 8:
+            raise ValueError(f"image_size must be an integer >= 8 (e.g. 64), got {image_size!r}")
+        if int(max_episode_steps) != max_episode_steps or max_episode_steps < 1:
+            raise ValueError(
+                f"max_episode_steps must be a positive integer (e.g. 100), got {max_episode_steps!r}"
+            )
+        _check_positive("max_speed", max_speed, DEFAULT_MAX_SPEED)
+        _check_positive("success_radius", success_radius, DEFAULT_SUCCESS_RADIUS)
+        _check_positive("agent_radius", agent_radius, 0.05)
+        if not 0 <= cross_room_prob <= 1:
+            raise ValueError(
+                f"cross_room_prob must be in [0, 1] (e.g. 0.5), got {cross_room_prob!r}"
+            )
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
+        self.geometry = TwoRoomGeometry(wall_x, wall_thickness, door_y, door_height)
+        self.image_size = int(image_size)
+        self.max_speed = float(max_speed)
+        self.success_radius = float(success_radius)
+        self.max_episode_steps = int(max_episode_steps)
+        self.cross_room_prob = float(cross_room_prob)
+        self.agent_radius = float(agent_radius)
+        self.render_mode = render_mode
+
+        size = self.image_size
+        image = spaces.Box(0, 255, (size, size, 3), np.uint8)
+        position = spaces.Box(0.0, 1.0, (2,), np.float32)
+        self.observation_space = spaces.Dict(
+            {"pixels": image, "proprio": position, "goal_pixels": image, "goal_proprio": position}
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+        # Pixel centres in arena coordinates (x right, y up).
+        self._xs = (np.arange(size) + 0.5) / size
+        self._ys = 1.0 - (np.arange(size) + 0.5) / size
+        self._background = self._render_background()
+        self._pos: np.ndarray | None = None
+        self._goal = np.zeros(2)
+        self._goal_pixels = self._background
+        self._steps = 0
+
+    # ------------------------------------------------------------------ rendering
+
+    def _render_background(self) -> np.ndarray:
+        """Background with the wall; a column is wall if it overlaps the wall band."""
+        g, size = self.geometry, self.image_size
+        cols = np.arange(size)
+        wall_cols = ((cols + 1) / size > g.wall_lo) & (cols / size < g.wall_hi)
+        wall_rows = (self._ys < g.door_lo) | (self._ys > g.door_hi)
+        image = np.empty((size, size, 3), np.uint8)
+        image[:] = BACKGROUND_RGB
+        image[wall_rows[:, None] & wall_cols[None, :]] = WALL_RGB
+        return image
+
+    def render_state(self, state: np.ndarray) -> np.ndarray:
+        """The scene with the agent at ``state`` (``[x, y]``): uint8 ``[H, W, 3]``."""
+        x, y = float(state[0]), float(state[1])
+        size, r = self.image_size, self.agent_radius
+        image = self._background.copy()
+        c0, c1 = max(0, int((x - r) * size)), min(size, int((x + r) * size) + 1)
+        r0, r1 = max(0, int((1 - y - r) * size)), min(size, int((1 - y + r) * size) + 1)
+        if c0 < c1 and r0 < r1:
+            dx2 = (self._xs[c0:c1] - x) ** 2
+            dy2 = (self._ys[r0:r1] - y) ** 2
+            image[r0:r1, c0:c1][dy2[:, None] + dx2[None, :] <= r * r] = AGENT_RGB
+        return image
+
+    def render(self) -> np.ndarray | None:
+        """The current frame (``render_mode="rgb_array"``), else None."""
+        if self.render_mode != "rgb_array":
+            return None
+        return self.render_state(self._require_reset())
+
+    # ------------------------------------------------------------------ state
+
+    def _require_reset(self) -> np.ndarray:
+        if self._pos is None:
+            raise RuntimeError("TwoRoomEnv: call reset() before step()/render()/get_state()")
+        return self._pos
+
+    def get_state(self) -> np.ndarray:
+        """Copy of the agent position ``[x, y]`` (float64)."""
+        return self._require_reset().copy()
+
+    @property
+    def goal_state(self) -> np.ndarray:
+        """Copy of the goal position ``[x, y]`` (float64)."""
+        self._require_reset()
+        return self._goal.copy()
+
+    @staticmethod
+    def is_success(
+        state: np.ndarray, goal_state: np.ndarray, radius: float = DEFAULT_SUCCESS_RADIUS
+    ) -> bool:
+        """True if ``state`` is strictly within ``radius`` of ``goal_state``.
+
+        Pass ``radius=env.success_radius`` for an env built with a non-default one.
+        """
+        diff = np.asarray(state, np.float64)[:2] - np.asarray(goal_state, np.float64)[:2]
+        return bool(np.hypot(diff[0], diff[1]) < radius)
+
+    def _check_position(self, name: str, value: Any) -> np.ndarray:
+        pos = np.asarray(value, np.float64)
+        if pos.shape != (2,) or not np.all((pos >= 0) & (pos <= 1)):
+            raise ValueError(
+                f"options[{name!r}] must be an [x, y] array in [0, 1]^2, got {value!r}"
+            )
+        if self.geometry.in_wall(pos):
+            g = self.geometry
+            raise ValueError(
+                f"options[{name!r}]={pos.tolist()} is inside the wall ({g.wall_lo} < x < {g.wall_hi} "
+                f"outside the door {g.door_lo} <= y <= {g.door_hi}); use x <= {g.wall_lo}, "
+                f"x >= {g.wall_hi}, or a y in the door"
+            )
+        return pos
+
+    def _draw_near(self, anchor: np.ndarray) -> np.ndarray:
+        """A position in the other room than ``anchor`` w.p. ``cross_room_prob``, else the same."""
+        room = self.geometry.room(anchor)
+        if self.np_random.uniform() < self.cross_room_prob:
+            room = -room
+        return self.geometry.sample_in_room(room, self.np_random)
+
+    # ------------------------------------------------------------------ gym API
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        pos = self._require_reset()
+        return {
+            "pixels": self.render_state(pos),
+            "proprio": pos.astype(np.float32),
+            "goal_pixels": self._goal_pixels.copy(),
+            "goal_proprio": self._goal.astype(np.float32),
+        }
+
+    def _info(self) -> dict[str, Any]:
+        pos = self._require_reset()
+        return {
+            "success": self.is_success(pos, self._goal, self.success_radius),
+            "state": pos.copy(),
+        }
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Draws (or sets) start and goal.
+
+        ``options`` may hold ``"state"`` and/or ``"goal_state"`` (``[x, y]``); a
+        missing one is drawn (in the other room w.p. ``cross_room_prob``).
+
+        Raises:
+            ValueError: for a given position outside ``[0, 1]^2`` or inside the wall.
+        """
+        super().reset(seed=seed)
+        options = options or {}
+        state = options.get("state")
+        goal = options.get("goal_state")
+        state = None if state is None else self._check_position("state", state)
+        goal = None if goal is None else self._check_position("goal_state", goal)
+        if state is None and goal is None:
+            state = self.geometry.sample_free(self.np_random)
+        if goal is None:
+            goal = self._draw_near(state)
+        elif state is None:
+            state = self._draw_near(goal)
+        self._pos, self._goal = state, goal
+        self._goal_pixels = self.render_state(goal)
+        self._steps = 0
+        return self._observation(), self._info()
+
+    def step(
+        self, action: np.ndarray
+    ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        """Moves the agent by ``clip(action, -1, 1) * max_speed`` (arena- and wall-limited)."""
+        pos = self._require_reset()
+        velocity = np.clip(np.asarray(action, np.float64).reshape(2), -1.0, 1.0)
+        target = np.clip(pos + velocity * self.max_speed, 0.0, 1.0)
+        self._pos = self.geometry.blocked_move(pos, target)
+        self._steps += 1
+        reward = -float(np.hypot(*(self._pos - self._goal)))
+        truncated = self._steps >= self.max_episode_steps
+        return self._observation(), reward, False, truncated, self._info()
+
+
+def _expert_waypoint(state: np.ndarray, goal: np.ndarray, geometry: TwoRoomGeometry) -> np.ndarray:
+    """The goal if the agent is in its room, else a point before / after the door."""
+    goal_room = geometry.room(goal)
+    side = geometry.side(state)
+    if side == goal_room:
+        return goal
+    half = geometry.wall_thickness / 2
+    door_exit = np.array([geometry.wall_x + goal_room * (half + _DOOR_OFFSET), geometry.door_y])
+    if side == 0:
+        return door_exit
+    face_distance = side * (state[0] - geometry.wall_x) - half
+    at_door = (
+        face_distance <= 1.5 * _DOOR_OFFSET
+        and abs(state[1] - geometry.door_y) <= geometry.door_height / 4
+    )
+    if at_door:
+        return door_exit
+    return np.array([geometry.wall_x + side * (half + _DOOR_OFFSET), geometry.door_y])
+
+
+def tworoom_expert(
+    state: np.ndarray,
+    goal: np.ndarray,
+    rng: np.random.Generator,
+    noise: float = 0.3,
+    max_speed: float = DEFAULT_MAX_SPEED,
+    geometry: TwoRoomGeometry = DEFAULT_GEOMETRY,
+) -> np.ndarray:
+    """Scripted noisy expert action (float32 ``[2]`` in ``[-1, 1]``) for data collection.
+
+    In the goal's room it heads straight for the goal; otherwise for a waypoint
+    just before the door (on its own side), then for one just past it. The action
+    reaches the waypoint in one step if it can (norm saturating at 1), plus
+    Gaussian noise of std ``noise``, clipped to ``[-1, 1]``.
+    """
+    state = np.asarray(state, np.float64)
+    waypoint = _expert_waypoint(state, np.asarray(goal, np.float64), geometry)
+    action = (waypoint - state) / max_speed
+    norm = float(np.linalg.norm(action))
+    if norm > 1:
+        action /= norm
+    action = action + noise * rng.standard_normal(2)
+    return np.clip(action, -1.0, 1.0).astype(np.float32)

@@ -1,0 +1,210 @@
+"""LeWM's goal-reaching evaluation: start at a random state of a held-out dataset episode,
+the goal is the state ``goal_offset`` env steps later in the same episode, act for
+``budget`` env steps, success by the environment's own criterion."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from tcwm_rl.data.offline import OfflineDataset
+from tcwm_rl.loops.evaluation import write_video
+
+
+@dataclass(frozen=True)
+class GoalTask:
+    """One evaluation episode: dataset ``episode``, start model ``step`` and the states."""
+
+    episode: int
+    step: int
+    start_state: np.ndarray
+    goal_state: np.ndarray
+
+
+@dataclass
+class GoalEvalResult:
+    successes: list[bool]
+    plan_seconds: list[float] = field(default_factory=list)
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean(self.successes))
+
+    @property
+    def confidence_interval(self) -> tuple[float, float]:
+        """Wilson 95% interval of the success rate."""
+        n, p, z = len(self.successes), self.success_rate, 1.96
+        centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+        half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+        return max(0.0, centre - half), min(1.0, centre + half)
+
+    @property
+    def median_plan_seconds(self) -> float | None:
+        return float(np.median(self.plan_seconds)) if self.plan_seconds else None
+
+    def summary(self) -> dict[str, float | int | None]:
+        low, high = self.confidence_interval
+        return {
+            "episodes": len(self.successes),
+            "success_rate": self.success_rate,
+            "ci_low": low,
+            "ci_high": high,
+            "median_plan_s": self.median_plan_seconds,
+        }
+
+
+def sample_goal_tasks(
+    dataset: OfflineDataset,
+    episodes: torch.Tensor,
+    num_tasks: int,
+    goal_offset: int,
+    seed: int = 0,
+) -> list[GoalTask]:
+    """``num_tasks`` (start, goal) pairs from the given dataset episodes: a random start
+    model step and the state exactly ``goal_offset`` env steps later in the same episode
+    (``goal_offset`` must be a multiple of the dataset's frame skip)."""
+    frame_skip, length = dataset.meta.frame_skip, dataset.meta.episode_steps
+    if goal_offset % frame_skip:
+        raise ValueError(
+            f"goal_offset ({goal_offset} env steps) must be a multiple of the dataset's "
+            f"frame_skip ({frame_skip})."
+        )
+    offset = goal_offset // frame_skip
+    if offset >= length:
+        raise ValueError(
+            f"goal_offset ({goal_offset} env steps = {offset} model steps) does not fit in "
+            f"episodes of {length} model steps."
+        )
+    if len(episodes) == 0:
+        raise ValueError("sample_goal_tasks: no episodes to draw from (held-out split is empty).")
+    rng = np.random.default_rng(seed)
+    tasks = []
+    for _ in range(num_tasks):
+        episode = int(episodes[rng.integers(len(episodes))])
+        step = int(rng.integers(length - offset))
+        rows = dataset.episode(episode)
+        tasks.append(
+            GoalTask(
+                episode,
+                step,
+                rows["state"][step].numpy().copy(),
+                rows["state"][step + offset].numpy().copy(),
+            )
+        )
+    return tasks
+
+
+class RandomBlockPolicy(TensorDictModuleBase):
+    """Uniform random action blocks in ``[low, high]``: the baseline of the protocol.
+    Writes ``action`` ``[B, action_dim]``; ``reset()`` is a no-op."""
+
+    in_keys = ["pixels"]
+    out_keys = ["action"]
+
+    def __init__(self, action_dim: int, low: float = -1.0, high: float = 1.0) -> None:
+        super().__init__()
+        self.action_dim, self.low, self.high = action_dim, low, high
+
+    def reset(self) -> None:
+        pass
+
+    def forward(self, td: TensorDict) -> TensorDict:
+        action = torch.rand(*td.batch_size, self.action_dim) * (self.high - self.low) + self.low
+        td.set("action", action)
+        return td
+
+
+def _stack_obs(observations: list[dict[str, np.ndarray]], is_init: bool) -> TensorDict:
+    def chw(key: str) -> torch.Tensor:
+        return torch.from_numpy(np.stack([o[key].transpose(2, 0, 1) for o in observations]))
+
+    batch = len(observations)
+    return TensorDict(
+        {
+            "pixels": chw("pixels"),
+            "goal_pixels": chw("goal_pixels"),
+            "proprio": torch.from_numpy(np.stack([o["proprio"] for o in observations])),
+            "goal_proprio": torch.from_numpy(np.stack([o["goal_proprio"] for o in observations])),
+            "is_init": torch.full((batch, 1), is_init),
+        },
+        batch_size=[batch],
+    )
+
+
+def evaluate_goal_reaching(
+    make_env: Callable[[], gymnasium.Env],
+    tasks: list[GoalTask],
+    policy: TensorDictModuleBase,
+    frame_skip: int,
+    budget: int = 50,
+    num_envs: int = 10,
+    video_dir: str | Path | None = None,
+    num_videos: int = 3,
+) -> GoalEvalResult:
+    """Run every task for ``budget`` env steps, ``num_envs`` at a time in lockstep.
+
+    ``policy`` (e.g. ``LatentMPC`` with ``GoalLatentCost``) reads ``pixels``,
+    ``goal_pixels`` (uint8 ``[B, 3, H, W]``), ``proprio``, ``goal_proprio`` and ``is_init``
+    and writes an action block ``action [B, frame_skip * A]``; its ``frame_skip`` env
+    actions are executed in turn. A task succeeds when the env's criterion holds at any
+    step of the budget; the env then stops moving (its further actions are not applied).
+    ``plan_seconds`` holds the time of each batched call divided by the number of envs in
+    it (the amortised time of one plan). Videos (start | goal | what happened) of the first ``num_videos`` tasks go to
+    ``video_dir`` as GIFs.
+    """
+    if budget % frame_skip:
+        raise ValueError(f"budget ({budget}) must be a multiple of frame_skip ({frame_skip}).")
+    envs = [make_env() for _ in range(min(num_envs, len(tasks)))]
+    result = GoalEvalResult(successes=[])
+    for first in range(0, len(tasks), len(envs)):
+        chunk = tasks[first : first + len(envs)]
+        active = envs[: len(chunk)]
+        obs = [
+            env.reset(options={"state": t.start_state, "goal_state": t.goal_state})[0]
+            for env, t in zip(active, chunk, strict=True)
+        ]
+        frames = [[o["pixels"]] for o in obs]
+        goals = [o["goal_pixels"] for o in obs]
+        done = np.zeros(len(chunk), dtype=bool)
+        policy.reset()
+        for block in range(budget // frame_skip):
+            td = _stack_obs(obs, is_init=block == 0)
+            start = time.perf_counter()
+            with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+                actions = policy(td).get("action").numpy()
+            result.plan_seconds.append((time.perf_counter() - start) / len(chunk))
+            for i, env in enumerate(active):
+                for a in actions[i].reshape(frame_skip, -1):
+                    if done[i]:
+                        break
+                    obs[i], _, _, _, info = env.step(a)
+                    done[i] = bool(info["success"])
+                frames[i].append(obs[i]["pixels"])
+        result.successes.extend(done.tolist())
+        if video_dir is not None:
+            for i in range(len(chunk)):
+                if first + i < num_videos:
+                    _write_task_video(
+                        Path(video_dir) / f"task{first + i:03d}.gif", frames[i], goals[i]
+                    )
+    for env in envs:
+        env.close()
+    return result
+
+
+def _write_task_video(path: Path, frames: list[np.ndarray], goal: np.ndarray) -> None:
+    """Each frame shows start | goal | current, side by side."""
+    start = frames[0]
+    tiles = [np.concatenate([start, goal, f], axis=1) for f in frames]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_video(path, np.stack(tiles), fps=4)

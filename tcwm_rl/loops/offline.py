@@ -1,0 +1,135 @@
+"""The offline loop: replay buffer over a dataset -> loss -> optimiser, with logging,
+atomic checkpoints and exact resume."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+from torchrl.data import TensorDictReplayBuffer
+from torchrl.objectives import LossModule
+from torchrl.record.loggers import Logger
+from tqdm import tqdm
+
+from tcwm_rl.loops.checkpoint import capture_rng, load_checkpoint, restore_rng, save_checkpoint
+from tcwm_rl.loops.updater import loss_terms
+
+
+@dataclass
+class OfflineLoopConfig:
+    """``steps`` gradient updates; log every ``log_every``, checkpoint every
+    ``checkpoint_every`` (and at the end); gradient-norm clip ``grad_clip`` (0: off)."""
+
+    steps: int = 2000
+    log_every: int = 100
+    checkpoint_every: int = 1000
+    grad_clip: float = 1.0
+    progress: bool = True
+
+
+class OfflineLoop:
+    """Trains ``loss`` (any LossModule returning ``loss_*`` terms) on ``buffer.sample()``.
+
+    Each update: sample a batch (moved to ``device``), sum the ``loss_*`` terms (a NaN or
+    inf term raises ``NonFiniteLossError``; the last checkpoint stays), backward, clip,
+    ``optimizer.step()``. Scalars of the loss output go to ``logger`` under ``train/``.
+    The checkpoint (``output_dir/checkpoint.pt``) holds the loss's modules, the optimiser,
+    the update count and the RNG state, so ``run(resume=True)`` continues exactly;
+    ``meta`` is stored with it and must match on resume.
+    """
+
+    def __init__(
+        self,
+        loss: LossModule,
+        buffer: TensorDictReplayBuffer,
+        optimizer: torch.optim.Optimizer,
+        config: OfflineLoopConfig,
+        output_dir: str | Path,
+        logger: Logger | None = None,
+        meta: dict[str, Any] | None = None,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        self.loss, self.buffer, self.optimizer = loss, buffer, optimizer
+        self.config, self.logger, self.meta = config, logger, dict(meta or {})
+        self.output_dir, self.device = Path(output_dir), torch.device(device)
+        self.num_updates = 0
+        self.history: list[dict[str, float]] = []
+        self._saved_at = -1
+
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.output_dir / "checkpoint.pt"
+
+    def update(self) -> dict[str, float]:
+        """One gradient step; returns the loss output's scalars (and ``grad_norm``)."""
+        self.loss.train()
+        batch = self.buffer.sample().to(self.device)
+        out = self.loss(batch)
+        terms = loss_terms(out, self.num_updates)
+        self.optimizer.zero_grad(set_to_none=True)
+        sum(terms.values()).backward()
+        params = [p for group in self.optimizer.param_groups for p in group["params"]]
+        clip = self.config.grad_clip if self.config.grad_clip > 0 else math.inf
+        grad_norm = float(nn.utils.clip_grad_norm_(params, clip))
+        self.optimizer.step()
+        self.num_updates += 1
+        metrics = {k: float(v.detach()) for k, v in out.items()}
+        metrics["grad_norm"] = grad_norm
+        return metrics
+
+    def run(self, resume: bool = False) -> dict[str, float]:
+        """Train up to ``config.steps`` updates; returns the last update's scalars."""
+        if resume:
+            self.load()
+        metrics: dict[str, float] = {}
+        bar = tqdm(
+            total=self.config.steps,
+            initial=self.num_updates,
+            desc="train",
+            disable=not self.config.progress,
+        )
+        with bar:
+            while self.num_updates < self.config.steps:
+                metrics = self.update()
+                bar.update(1)
+                if self.num_updates % self.config.log_every == 0:
+                    self._log(metrics)
+                    bar.set_postfix(
+                        {k: f"{v:.3g}" for k, v in metrics.items() if k.startswith("loss_")}
+                    )
+                if self.num_updates % self.config.checkpoint_every == 0:
+                    self.save()
+        if self._saved_at != self.num_updates:
+            self.save()
+        return metrics
+
+    def _log(self, metrics: dict[str, float]) -> None:
+        self.history.append({"update": self.num_updates, **metrics})
+        if self.logger is not None:
+            for key, value in metrics.items():
+                self.logger.log_scalar(f"train/{key}", value, step=self.num_updates)
+
+    def save(self) -> Path:
+        state = {
+            "loss": self.loss.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "num_updates": self.num_updates,
+            "history": self.history,
+            "rng": capture_rng(),
+        }
+        path = save_checkpoint(self.checkpoint_path, state, self.meta)
+        self._saved_at = self.num_updates
+        return path
+
+    def load(self) -> None:
+        state = load_checkpoint(self.checkpoint_path, self.meta)
+        self.loss.load_state_dict(state["loss"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.num_updates = state["num_updates"]
+        self.history = list(state["history"])
+        restore_rng(state["rng"])
+        self._saved_at = self.num_updates

@@ -1,0 +1,125 @@
+"""Image encoders of the JEPA recipes: a small conv net (CPU scale) or a ViT (paper scale),
+then LeWM's projector MLP with BatchNorm.
+
+``ImageEncoder(backbone, projector)``: uint8 frames ``[..., 3, H, W]`` -> embeddings
+``[..., latent_dim]`` (any leading dims; frames are scaled to [-1, 1] here, never in the
+buffer).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+class SmallConvNet(nn.Module):
+    """Four strided 3x3 convs (GELU) and a Linear: ``[N, 3, H, W]`` -> ``[N, out_dim]``."""
+
+    def __init__(self, image_size: int = 64, channels: int = 32, out_dim: int = 128) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        in_ch = 3
+        for i in range(4):
+            out_ch = channels * (2 ** min(i, 2))
+            layers += [nn.Conv2d(in_ch, out_ch, 3, stride=2, padding=1), nn.GELU()]
+            in_ch = out_ch
+        self.convs = nn.Sequential(*layers, nn.Flatten())
+        with torch.no_grad():
+            flat = self.convs(torch.zeros(1, 3, image_size, image_size)).shape[-1]
+        self.head = nn.Linear(flat, out_dim)
+        self.out_dim = out_dim
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head(self.convs(x))
+
+
+class ViTBlock(nn.Module):
+    """Pre-norm transformer block: MHSA (fused QKV, SDPA) and a GELU MLP, both residual."""
+
+    def __init__(self, dim: int, num_heads: int, mlp_ratio: float = 4.0) -> None:
+        super().__init__()
+        if dim % num_heads:
+            raise ValueError(
+                f"ViTBlock: dim ({dim}) must be a multiple of num_heads ({num_heads})."
+            )
+        self.num_heads = num_heads
+        self.norm1, self.norm2 = nn.LayerNorm(dim), nn.LayerNorm(dim)
+        self.qkv, self.proj = nn.Linear(dim, 3 * dim), nn.Linear(dim, dim)
+        hidden = int(dim * mlp_ratio)
+        self.mlp = nn.Sequential(nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, dim))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        n, t, d = x.shape
+        q, k, v = self.qkv(self.norm1(x)).view(n, t, 3, self.num_heads, -1).permute(2, 0, 3, 1, 4)
+        attn = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(n, t, d)
+        x = x + self.proj(attn)
+        return x + self.mlp(self.norm2(x))
+
+
+class ViT(nn.Module):
+    """Vision transformer returning the final CLS token: ``[N, 3, H, W]`` -> ``[N, dim]``.
+
+    ViT-tiny (LeWM's paper scale): ``image_size=224, patch_size=14, dim=192, depth=12,
+    num_heads=3``.
+    """
+
+    def __init__(
+        self,
+        image_size: int = 224,
+        patch_size: int = 14,
+        dim: int = 192,
+        depth: int = 12,
+        num_heads: int = 3,
+    ) -> None:
+        super().__init__()
+        if image_size % patch_size:
+            raise ValueError(
+                f"ViT: image_size ({image_size}) must be a multiple of patch_size ({patch_size})."
+            )
+        self.patch = nn.Conv2d(3, dim, patch_size, stride=patch_size)
+        num_patches = (image_size // patch_size) ** 2
+        self.cls = nn.Parameter(torch.zeros(1, 1, dim))
+        self.pos = nn.Parameter(torch.randn(1, num_patches + 1, dim) * 0.02)
+        self.blocks = nn.Sequential(*[ViTBlock(dim, num_heads) for _ in range(depth)])
+        self.norm = nn.LayerNorm(dim)
+        self.out_dim = dim
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        tokens = self.patch(x).flatten(2).transpose(1, 2)
+        tokens = torch.cat([self.cls.expand(len(x), -1, -1), tokens], dim=1) + self.pos
+        return self.norm(self.blocks(tokens))[:, 0]
+
+
+class Projector(nn.Module):
+    """LeWM's projector: Linear -> BatchNorm1d -> GELU -> Linear, on ``[N, in_dim]``."""
+
+    def __init__(self, in_dim: int, hidden_dim: int, out_dim: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Linear(in_dim, hidden_dim),
+            nn.BatchNorm1d(hidden_dim),
+            nn.GELU(),
+            nn.Linear(hidden_dim, out_dim),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+class ImageEncoder(nn.Module):
+    """uint8 frames ``[..., 3, H, W]`` -> ``projector(backbone(frames))`` ``[..., latent_dim]``."""
+
+    def __init__(self, backbone: nn.Module, projector: nn.Module, image_size: int) -> None:
+        super().__init__()
+        self.backbone, self.projector, self.image_size = backbone, projector, image_size
+
+    def forward(self, pixels: torch.Tensor) -> torch.Tensor:
+        if pixels.shape[-3:] != (3, self.image_size, self.image_size):
+            raise ValueError(
+                f"ImageEncoder: expected frames [..., 3, {self.image_size}, {self.image_size}], "
+                f"got {list(pixels.shape)}."
+            )
+        lead = pixels.shape[:-3]
+        x = pixels.reshape(-1, *pixels.shape[-3:]).float().div(127.5).sub(1.0)
+        return self.projector(self.backbone(x)).reshape(*lead, -1)

@@ -1,0 +1,83 @@
+"""JEPALoss: LeWorldModel's objective as a TorchRL LossModule."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from tensordict import NestedKey, TensorDict, TensorDictBase
+from torch.nn import functional as F
+from torchrl.objectives import LossModule
+
+from tcwm_rl.diagnostics import effective_rank
+from tcwm_rl.models.world_model import LatentWorldModel
+from tcwm_rl.objectives.sigreg import SIGReg
+
+
+class JEPALoss(LossModule):
+    """Next-embedding prediction + ``sigreg_weight`` x SIGReg, trained end to end.
+
+    Reads windows ``[B, W]`` of consecutive model steps: the encoder's observation key(s)
+    (``pixels``) and ``action`` (the action block taken from each frame). Encodes all ``W``
+    frames (``z [B, W, Z]``), predicts with the window dynamics from the first ``W - 1``
+    latents and actions, and returns ``loss_pred`` (MSE of the predictions to ``z[:, 1:]``,
+    gradients into encoder *and* predictor: no stop-gradient, no EMA target),
+    ``loss_sigreg`` (SIGReg of ``z`` per time step over the batch, weighted) and detached
+    diagnostics ``pred_mse``, ``sigreg``, ``effective_rank`` (of the first frame's
+    embeddings) and ``latent_std``.
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        action: NestedKey = "action"
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+
+    def __init__(
+        self,
+        world_model: LatentWorldModel,
+        sigreg_weight: float = 0.1,
+        sigreg: SIGReg | None = None,
+    ) -> None:
+        super().__init__()
+        if world_model.history < 2:
+            raise ValueError(
+                "JEPALoss needs a window-aware world model (history >= 2), got history="
+                f"{world_model.history}."
+            )
+        if sigreg_weight < 0:
+            raise ValueError(f"JEPALoss: sigreg_weight must be >= 0, got {sigreg_weight}.")
+        self.world_model = world_model
+        self.sigreg = sigreg if sigreg is not None else SIGReg()
+        self.sigreg_weight = sigreg_weight
+        self.obs_keys = list(world_model.encoder.in_keys)
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        return [*self.obs_keys, self.tensor_keys.action]
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        if td.batch_dims != 2 or td.batch_size[1] < 2:
+            raise ValueError(
+                f"JEPALoss expects windows with batch_size [B, W >= 2], got {list(td.batch_size)}."
+            )
+        wm = self.world_model
+        z = wm.encode_obs(*[td.get(k) for k in self.obs_keys])  # [B, W, Z]
+        actions = td.get(self.tensor_keys.action)
+        pred = wm.next_latent(z[:, :-1], actions[:, :-1])  # [B, W - 1, Z]
+        pred_mse = F.mse_loss(pred, z[:, 1:])
+        sigreg = self.sigreg(z)
+        return TensorDict(
+            {
+                "loss_pred": pred_mse,
+                "loss_sigreg": self.sigreg_weight * sigreg,
+                "pred_mse": pred_mse.detach(),
+                "sigreg": sigreg.detach(),
+                "effective_rank": effective_rank(z[:, 0]),
+                "latent_std": z.detach().std(0).mean(),
+            },
+            batch_size=[],
+        )

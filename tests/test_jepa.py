@@ -1,0 +1,104 @@
+"""LeWM's world model and JEPALoss: shapes, gradients, and a short training run on a
+TwoRoom dataset collected by the project's own code."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from tcwm_rl.data import collect_dataset, load_dataset, make_window_buffer
+from tcwm_rl.diagnostics import effective_rank
+from tcwm_rl.loops import OfflineLoop, OfflineLoopConfig
+from tcwm_rl.models import LeWMModelSize, make_lewm_world_model, make_tdmpc_world_model
+from tcwm_rl.models.tdmpc import TDMPCModelSize
+from tcwm_rl.objectives import JEPALoss, SIGReg
+
+IMAGE = 32
+BLOCK = 10  # frame skip 5 x 2-D actions
+SIZE = LeWMModelSize(image_size=IMAGE, latent_dim=32, backbone_dim=64, conv_channels=8)
+
+
+def windows(batch=6, window=4):
+    return TensorDict(
+        {
+            "pixels": torch.randint(0, 255, (batch, window, 3, IMAGE, IMAGE), dtype=torch.uint8),
+            "action": torch.rand(batch, window, BLOCK) * 2 - 1,
+        },
+        batch_size=[batch, window],
+    )
+
+
+@pytest.mark.parametrize("encoder", ["conv", "vit"])
+def test_lewm_world_model_shapes(encoder):
+    size = LeWMModelSize(
+        encoder=encoder,
+        image_size=28,
+        latent_dim=16,
+        backbone_dim=24,
+        vit_patch=14,
+        vit_depth=1,
+        vit_heads=2,
+        conv_channels=4,
+    )
+    wm = make_lewm_world_model(BLOCK, size).eval()
+    z = wm.encode_obs(torch.zeros(2, 3, 3, 28, 28, dtype=torch.uint8))
+    assert z.shape == (2, 3, 16)
+    pred = wm.next_latent(z, torch.zeros(2, 3, BLOCK))
+    assert pred.shape == (2, 3, 16)
+    rollout = wm.rollout(z[:, -1], torch.zeros(2, 5, BLOCK), z[:, :2], torch.zeros(2, 2, BLOCK))
+    assert rollout.shape == (2, 6, 16)
+    with pytest.raises(ValueError, match=r"\[\.\.\., 3, 28, 28\]"):
+        wm.encode_obs(torch.zeros(2, 3, 32, 32, dtype=torch.uint8))
+
+
+def test_jepa_loss_terms_and_gradients_reach_encoder_and_predictor():
+    torch.manual_seed(0)
+    wm = make_lewm_world_model(BLOCK, SIZE)
+    loss = JEPALoss(wm, sigreg_weight=0.1, sigreg=SIGReg(64))
+    out = loss(windows())
+    assert {"loss_pred", "loss_sigreg", "pred_mse", "sigreg", "effective_rank"} <= set(out.keys())
+    assert torch.isclose(out["loss_sigreg"], 0.1 * out["sigreg"])
+    (out["loss_pred"] + out["loss_sigreg"]).backward()
+    for name in ("encoder", "dynamics"):
+        grads = [p.grad for p in getattr(wm, name).parameters() if p.requires_grad]
+        assert any(g is not None and g.abs().sum() > 0 for g in grads), name
+
+
+def test_jepa_loss_rejects_markov_models_and_bad_batches():
+    tdmpc = make_tdmpc_world_model("observation", [3], 1, TDMPCModelSize(16, 16, 16, num_q=2))
+    with pytest.raises(ValueError, match="history >= 2"):
+        JEPALoss(tdmpc)
+    loss = JEPALoss(make_lewm_world_model(BLOCK, SIZE))
+    with pytest.raises(ValueError, match=r"\[B, W >= 2\]"):
+        loss(windows()[:, 0])
+    with pytest.raises(ValueError, match="sigreg_weight"):
+        JEPALoss(make_lewm_world_model(BLOCK, SIZE), sigreg_weight=-1.0)
+
+
+def test_effective_rank_bounds():
+    torch.manual_seed(0)
+    assert effective_rank(torch.randn(512, 8)) > 7.5
+    assert effective_rank(torch.ones(64, 8)) == 1.0
+    assert effective_rank(torch.randn(64, 1) @ torch.randn(1, 8)) < 1.1
+
+
+def test_short_training_lowers_prediction_loss_and_keeps_rank(tmp_path):
+    torch.manual_seed(0)
+    data = tmp_path / "data"
+    collect_dataset(data, "tworoom", episodes=24, episode_steps=8, image_size=IMAGE, progress=False)
+    dataset = load_dataset(data)
+    wm = make_lewm_world_model(BLOCK, SIZE)
+    loss = JEPALoss(wm, sigreg_weight=0.1, sigreg=SIGReg(256))
+    buffer = make_window_buffer(dataset.steps, window=4, batch_size=32)
+    loop = OfflineLoop(
+        loss,
+        buffer,
+        torch.optim.AdamW(loss.parameters(), lr=1e-3),
+        OfflineLoopConfig(steps=150, log_every=10, checkpoint_every=1000, progress=False),
+        tmp_path / "run",
+    )
+    loop.run()
+    first = sum(h["pred_mse"] for h in loop.history[:2]) / 2
+    last = sum(h["pred_mse"] for h in loop.history[-3:]) / 3
+    assert last < 0.6 * first
+    assert loop.history[-1]["effective_rank"] > 4.0  # no collapse: SIGReg keeps it spread
+    assert (tmp_path / "run" / "checkpoint.pt").is_file()

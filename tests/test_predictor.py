@@ -1,0 +1,103 @@
+import pytest
+import torch
+from torch import nn
+
+from tcwm_rl.modules import ActionConditionedPredictor, AdaLNZeroBlock
+
+SMALL = {"depth": 2, "num_heads": 4, "head_dim": 8, "mlp_dim": 64, "max_history": 6}
+
+
+def randomise_modulation_(module: nn.Module, std: float = 0.2) -> None:
+    """Move every AdaLN-zero block off its zero init, so the blocks stop being the identity."""
+    for block in module.modules():
+        if isinstance(block, AdaLNZeroBlock):
+            nn.init.normal_(block.modulation[-1].weight, std=std)
+            nn.init.normal_(block.modulation[-1].bias, std=std)
+
+
+def make_predictor(**kwargs) -> ActionConditionedPredictor:
+    torch.manual_seed(0)
+    predictor = ActionConditionedPredictor(10, 3, **{**SMALL, **kwargs})
+    randomise_modulation_(predictor)
+    return predictor
+
+
+@pytest.mark.parametrize("lead", [(), (5,), (2, 3)])
+def test_output_shapes_for_any_leading_dims(lead: tuple[int, ...]):
+    predictor = make_predictor()
+    latents, actions = torch.randn(*lead, 4, 10), torch.randn(*lead, 4, 3)
+    assert predictor(latents, actions).shape == (*lead, 4, 10)
+    assert predictor.predict_next(latents, actions).shape == (*lead, 10)
+
+
+def test_adaln_zero_block_is_identity_at_init():
+    torch.manual_seed(0)
+    block = AdaLNZeroBlock(16, num_heads=2, head_dim=8, mlp_dim=32, cond_dim=5)
+    x, c = torch.randn(3, 4, 16), torch.randn(3, 4, 5)
+    assert torch.equal(block(x, c), x)
+    randomise_modulation_(block)
+    assert not torch.allclose(block(x, c), x)
+
+
+def test_default_config_is_lewm_sized():
+    predictor = ActionConditionedPredictor(192, 2)
+    assert len(predictor.blocks) == 6
+    block = predictor.blocks[0]
+    assert (block.num_heads, block.head_dim) == (16, 64)
+    assert block.mlp[0].out_features == 2048
+    assert predictor.input_proj.out_features == 16 * 64
+    assert ActionConditionedPredictor(192, 2, model_dim=192).input_proj.out_features == 192
+
+
+@pytest.mark.parametrize("perturb", ["latent", "action"])
+def test_predictor_is_causal_over_time(perturb: str):
+    predictor = make_predictor()
+    latents, actions = torch.randn(4, 6, 10), torch.randn(4, 6, 3)
+    base = predictor(latents, actions)
+    t = 2
+    if perturb == "latent":
+        latents = latents.clone()
+        latents[:, t] += torch.randn(4, 10)
+    else:
+        actions = actions.clone()
+        actions[:, t] += torch.randn(4, 3)
+    out = predictor(latents, actions)
+    torch.testing.assert_close(out[:, :t], base[:, :t], rtol=0, atol=1e-6)
+    change = (out[:, t:] - base[:, t:]).abs().amax(dim=(0, 2))  # per position >= t
+    assert (change > 1e-3).all(), change
+
+
+def test_gradients_reach_every_parameter():
+    predictor = make_predictor()
+    steps = predictor.max_history  # every positional embedding row is used
+    latents, actions = torch.randn(4, steps, 10), torch.randn(4, steps, 3)
+    loss = (predictor(latents, actions) - torch.randn(4, steps, 10)).square().mean()
+    loss.backward()
+    for name, param in predictor.named_parameters():
+        assert param.grad is not None and param.grad.abs().sum() > 0, name
+
+
+def test_too_long_history_and_mismatched_inputs_raise():
+    predictor = make_predictor()
+    with pytest.raises(ValueError, match="max_history=6"):
+        predictor(torch.randn(2, 7, 10), torch.randn(2, 7, 3))
+    with pytest.raises(ValueError, match="action_dim=3"):
+        predictor(torch.randn(2, 4, 10), torch.randn(2, 4, 2))
+    with pytest.raises(ValueError, match="latent_dim=10"):
+        predictor(torch.randn(2, 4, 9), torch.randn(2, 4, 3))
+
+
+def test_predict_next_equals_last_position_of_forward():
+    predictor = make_predictor()
+    latents, actions = torch.randn(2, 3, 5, 10), torch.randn(2, 3, 5, 3)
+    torch.testing.assert_close(
+        predictor.predict_next(latents, actions), predictor(latents, actions)[..., -1, :]
+    )
+
+
+def test_dropout_is_active_in_training_only():
+    predictor = make_predictor(dropout=0.5)
+    latents, actions = torch.randn(2, 4, 10), torch.randn(2, 4, 3)
+    assert not torch.allclose(predictor(latents, actions), predictor(latents, actions))
+    predictor.eval()
+    torch.testing.assert_close(predictor(latents, actions), predictor(latents, actions))
