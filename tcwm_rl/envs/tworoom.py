@@ -85,6 +85,20 @@ class TwoRoomGeometry:
         x, y = float(pos[0]), float(pos[1])
         return self.wall_lo < x < self.wall_hi and not self.door_lo <= y <= self.door_hi
 
+    def snap_free(self, pos: np.ndarray, tol: float = 1e-5) -> np.ndarray:
+        """``pos`` moved onto the nearest wall face or door edge when it lies inside the wall
+        by less than ``tol`` (a face position stored as float32 rounds into the wall)."""
+        if not self.in_wall(pos):
+            return pos
+        x, y = float(pos[0]), float(pos[1])
+        for face in (self.wall_lo, self.wall_hi):
+            if abs(x - face) < tol:
+                return np.array([face, y])
+        for edge in (self.door_lo, self.door_hi):
+            if abs(y - edge) < tol:
+                return np.array([x, edge])
+        return pos
+
     def room(self, pos: np.ndarray) -> int:
         """-1 for the left room, +1 for the right one (split at ``wall_x``)."""
         return -1 if float(pos[0]) < self.wall_x else 1
@@ -294,6 +308,7 @@ class TwoRoomEnv(gymnasium.Env):
             raise ValueError(
                 f"options[{name!r}] must be an [x, y] array in [0, 1]^2, got {value!r}"
             )
+        pos = self.geometry.snap_free(pos)
         if self.geometry.in_wall(pos):
             g = self.geometry
             raise ValueError(

@@ -1,0 +1,367 @@
+"""Offline datasets on disk (tcwm_rl.data.offline) and their collection (tcwm_rl.data.collect,
+recipes/collect.py): round trip, determinism, resume after a kill, mismatch errors, window
+sampling and the TwoRoom wandering expert."""
+
+import importlib.util
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from tcwm_rl.data.collect import collect_dataset
+from tcwm_rl.data.offline import (
+    META_FILE,
+    STEPS_DIR,
+    DatasetError,
+    DatasetWriter,
+    load_dataset,
+    make_window_buffer,
+    read_meta,
+)
+from tcwm_rl.envs.tworoom import TwoRoomEnv
+
+ROOT = Path(__file__).resolve().parent.parent
+IMAGE_SIZE = 16
+FRAME_SKIP = 5
+EPISODES = 5
+EPISODE_STEPS = 6
+COLLECT = dict(
+    env="tworoom",
+    episodes=EPISODES,
+    episode_steps=EPISODE_STEPS,
+    frame_skip=FRAME_SKIP,
+    image_size=IMAGE_SIZE,
+    seed=7,
+    progress=False,
+)
+ROW_KEYS = {"pixels", "proprio", "state", "action", "episode", "step"}
+
+
+class SimulatedKill(Exception):
+    """Stands in for the process being killed at a chosen point of the collection."""
+
+
+@pytest.fixture(scope="module")
+def reference_dir(tmp_path_factory):
+    """Folder A: the dataset of COLLECT collected in one uninterrupted run (do not modify)."""
+    path = tmp_path_factory.mktemp("reference") / "data"
+    collect_dataset(path, **COLLECT)
+    return path
+
+
+@pytest.fixture(scope="module")
+def reference(reference_dir):
+    return load_dataset(reference_dir)
+
+
+def assert_same_rows(dataset, other):
+    assert set(dataset.steps.keys()) == set(other.steps.keys()) == ROW_KEYS
+    assert dataset.steps.batch_size == other.steps.batch_size
+    for key in ROW_KEYS:
+        assert torch.equal(dataset.steps[key], other.steps[key]), key
+
+
+def assert_incomplete(path, num_episodes):
+    meta = read_meta(path)
+    assert (meta.num_episodes, meta.num_steps) == (num_episodes, num_episodes * EPISODE_STEPS)
+    with pytest.raises(DatasetError, match="incomplete"):
+        load_dataset(path)
+
+
+# ---------------------------------------------------------------------------- round trip
+
+
+def test_round_trip_rows_have_the_documented_layout(reference):
+    steps, meta = reference.steps, reference.meta
+    assert (meta.num_episodes, meta.num_steps) == (EPISODES, EPISODES * EPISODE_STEPS)
+    assert (meta.action_dim, meta.action_low, meta.action_high) == (2, -1.0, 1.0)
+    assert meta.policy == "expert"
+    assert steps.batch_size == torch.Size([EPISODES * EPISODE_STEPS])
+    assert set(steps.keys()) == ROW_KEYS
+    expected = {
+        "pixels": (torch.uint8, (3, IMAGE_SIZE, IMAGE_SIZE)),
+        "proprio": (torch.float32, (2,)),
+        "state": (torch.float32, (2,)),
+        "action": (torch.float32, (FRAME_SKIP * 2,)),
+        "episode": (torch.int64, ()),
+        "step": (torch.int64, ()),
+    }
+    for key, (dtype, shape) in expected.items():
+        assert steps[key].dtype == dtype, key
+        assert steps[key].shape[1:] == shape, key
+    assert steps["action"].abs().max() <= 1.0
+    assert torch.equal(steps["proprio"], steps["state"])
+
+
+def test_round_trip_episodes_are_ordered_and_the_agent_moves(reference):
+    for index in range(EPISODES):
+        rows = reference.episode(index)
+        assert torch.equal(rows["episode"], torch.full((EPISODE_STEPS,), index))
+        assert torch.equal(rows["step"], torch.arange(EPISODE_STEPS))
+        changed = (rows["pixels"][1:] != rows["pixels"][:1]).flatten(1).any(1)
+        assert changed.any(), f"episode {index}: every frame equals the first"
+
+
+def test_replaying_a_stored_action_block_from_its_state_reaches_the_next_state(reference):
+    env = TwoRoomEnv(image_size=IMAGE_SIZE)
+    for index in range(EPISODES):
+        rows = reference.episode(index)
+        for k in range(EPISODE_STEPS - 1):
+            obs, _ = env.reset(options={"state": rows["state"][k].numpy()})
+            np.testing.assert_array_equal(obs["pixels"].transpose(2, 0, 1), rows["pixels"][k])
+            for action in rows["action"][k].numpy().reshape(FRAME_SKIP, 2):
+                env.step(action)
+            np.testing.assert_allclose(env.get_state(), rows["state"][k + 1], atol=1e-6)
+
+
+# ---------------------------------------------------------------- determinism and resume
+
+
+def test_collection_is_deterministic(tmp_path, reference):
+    collect_dataset(tmp_path / "again", **COLLECT)
+    assert_same_rows(load_dataset(tmp_path / "again"), reference)
+
+
+def test_resume_after_a_kill_between_episodes_gives_the_uninterrupted_data(
+    tmp_path, monkeypatch, reference
+):
+    path = tmp_path / "killed"
+    original_append = DatasetWriter.append
+
+    def append_then_die_before_the_third(writer, episode):
+        if writer.meta.num_episodes == 2:
+            raise SimulatedKill
+        original_append(writer, episode)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(DatasetWriter, "append", append_then_die_before_the_third)
+        with pytest.raises(SimulatedKill):
+            collect_dataset(path, **COLLECT)
+    assert_incomplete(path, num_episodes=2)
+
+    meta = collect_dataset(path, **COLLECT)
+    assert meta.complete
+    resumed = load_dataset(path)
+    assert resumed.meta == reference.meta
+    assert_same_rows(resumed, reference)
+
+
+def _die_after_writing_rows(monkeypatch):
+    """The third episode's rows reach disk, then the process dies before meta.json is saved."""
+    original_save = DatasetWriter._save_meta
+
+    def save_unless_third_episode(writer):
+        if writer.meta.num_episodes == 3:
+            raise SimulatedKill
+        original_save(writer)
+
+    monkeypatch.setattr(DatasetWriter, "_save_meta", save_unless_third_episode)
+
+
+def _die_after_writing_half_the_rows(monkeypatch):
+    """The process dies halfway through writing the third episode's rows."""
+    original_append = DatasetWriter.append
+
+    def append_half_of_the_third(writer, episode):
+        if writer.meta.num_episodes == 2:
+            start, half = writer.meta.num_steps, episode.shape[0] // 2
+            writer.steps[start : start + half] = episode[:half]
+            raise SimulatedKill
+        original_append(writer, episode)
+
+    monkeypatch.setattr(DatasetWriter, "append", append_half_of_the_third)
+
+
+@pytest.mark.parametrize("kill", [_die_after_writing_rows, _die_after_writing_half_the_rows])
+def test_a_kill_inside_an_episode_write_counts_only_complete_episodes(
+    tmp_path, monkeypatch, reference, kill
+):
+    path = tmp_path / "killed"
+    with monkeypatch.context() as patch:
+        kill(patch)
+        with pytest.raises(SimulatedKill):
+            collect_dataset(path, **COLLECT)
+    assert_incomplete(path, num_episodes=2)
+    on_disk = TensorDict.load_memmap(path / STEPS_DIR)
+    assert on_disk["episode"][2 * EPISODE_STEPS] == 2  # the kill did hit the third write
+
+    collect_dataset(path, **COLLECT)
+    assert_same_rows(load_dataset(path), reference)
+
+
+# ---------------------------------------------------------------------------- mismatches
+
+
+@pytest.mark.parametrize(
+    ("field", "wanted", "have"),
+    [("env", "pusht", "tworoom"), ("image_size", 64, IMAGE_SIZE), ("frame_skip", 3, FRAME_SKIP)],
+)
+def test_load_with_a_mismatching_expectation_names_the_field_and_both_values(
+    reference_dir, field, wanted, have
+):
+    with pytest.raises(DatasetError) as error:
+        load_dataset(reference_dir, expect={field: wanted})
+    assert f"{field}={have!r}" in str(error.value)
+    assert f"{field}={wanted!r}" in str(error.value)
+
+
+def test_load_with_matching_expectations_succeeds(reference_dir):
+    expect = {"env": "tworoom", "image_size": IMAGE_SIZE, "frame_skip": FRAME_SKIP}
+    assert load_dataset(reference_dir, expect=expect).meta.num_episodes == EPISODES
+
+
+def test_load_with_an_unknown_expect_field_raises(reference_dir):
+    with pytest.raises(DatasetError, match="'seed'.*checkable"):
+        load_dataset(reference_dir, expect={"seed": 7})
+
+
+def test_load_of_another_format_version_raises(tmp_path, reference_dir):
+    payload = json.loads((reference_dir / META_FILE).read_text())
+    payload["format_version"] += 1
+    (tmp_path / META_FILE).write_text(json.dumps(payload))
+    with pytest.raises(DatasetError, match="format_version"):
+        load_dataset(tmp_path)
+
+
+def test_load_of_a_folder_without_meta_points_to_the_collect_command(tmp_path):
+    with pytest.raises(DatasetError) as error:
+        load_dataset(tmp_path)
+    assert META_FILE in str(error.value)
+    assert "recipes/collect.py" in str(error.value)
+
+
+def test_load_with_episodes_shorter_than_needed_raises(reference_dir):
+    assert load_dataset(reference_dir, min_episode_steps=EPISODE_STEPS).meta.complete
+    with pytest.raises(DatasetError, match=f"{EPISODE_STEPS} model steps"):
+        load_dataset(reference_dir, min_episode_steps=EPISODE_STEPS + 1)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("frame_skip", 3),
+        ("seed", 8),
+        ("episodes", EPISODES + 2),
+        ("image_size", 32),
+        ("episode_steps", EPISODE_STEPS + 1),
+        ("policy", "random"),
+    ],
+)
+def test_resume_with_other_settings_names_the_field(tmp_path, reference_dir, field, value):
+    path = tmp_path / "copy"
+    shutil.copytree(reference_dir, path)
+    with pytest.raises(DatasetError) as error:
+        collect_dataset(path, **{**COLLECT, field: value})
+    assert f"{field}={value!r}" in str(error.value)
+    assert_same_rows(load_dataset(path), load_dataset(reference_dir))
+
+
+def test_unknown_collection_policy_lists_the_valid_ones(tmp_path):
+    with pytest.raises(DatasetError, match=r"'greedy'.*\['expert', 'random'\]"):
+        collect_dataset(tmp_path / "data", **{**COLLECT, "policy": "greedy"})
+    assert not (tmp_path / "data").exists()
+
+
+@pytest.mark.parametrize("episodes", [0, -2])
+def test_non_positive_episodes_raises(tmp_path, episodes):
+    with pytest.raises(DatasetError, match="episodes must be a positive integer"):
+        collect_dataset(tmp_path / "data", **{**COLLECT, "episodes": episodes})
+    assert not (tmp_path / "data").exists()
+
+
+# ------------------------------------------------------------------- windows and split
+
+
+def test_window_buffer_samples_consecutive_steps_of_the_given_episodes(reference):
+    torch.manual_seed(0)
+    ids = torch.tensor([0, 2, 3])
+    buffer = make_window_buffer(reference.rows_of(ids), window=4, batch_size=8)
+    seen = set()
+    for _ in range(5):
+        batch = buffer.sample()
+        assert batch.batch_size == torch.Size([8, 4])
+        for window in batch.unbind(0):
+            episode = int(window["episode"][0])
+            assert torch.equal(window["episode"], torch.full((4,), episode))
+            assert torch.equal(window["step"].diff(), torch.ones(3, dtype=torch.int64))
+            rows = reference.episode(episode)[window["step"]]
+            assert torch.equal(window["pixels"], rows["pixels"])
+            assert torch.equal(window["action"], rows["action"])
+            seen.add(episode)
+    assert seen == {0, 2, 3}
+
+
+@pytest.mark.parametrize(("fraction", "num_held"), [(0.0, 0), (0.25, 1), (0.35, 2)])
+def test_split_is_a_disjoint_cover_with_a_rounded_holdout(reference, fraction, num_held):
+    train, held = reference.split(fraction)
+    assert len(held) == num_held
+    assert set(train.tolist()).isdisjoint(held.tolist())
+    assert sorted(train.tolist() + held.tolist()) == list(range(EPISODES))
+
+
+@pytest.mark.parametrize("fraction", [-0.1, 1.0, 0.95])
+def test_split_with_a_bad_fraction_raises(reference, fraction):
+    with pytest.raises(DatasetError, match="holdout_fraction"):
+        reference.split(fraction)
+
+
+# --------------------------------------------------------------------------------- CLI
+
+
+def _load_collect_recipe():
+    spec = importlib.util.spec_from_file_location("collect_recipe", ROOT / "recipes" / "collect.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_collect_cli_writes_a_loadable_dataset_and_a_rerun_keeps_it(tmp_path, capsys):
+    recipe = _load_collect_recipe()
+    argv = [
+        "env=tworoom",
+        "episodes=2",
+        "episode_steps=4",
+        "image_size=16",
+        f"out={tmp_path}",
+        "progress=false",
+    ]
+    recipe.main(argv)
+    assert "2 episodes, 8 model steps" in capsys.readouterr().out
+    dataset = load_dataset(tmp_path, expect={"env": "tworoom", "image_size": 16})
+    assert dataset.steps.batch_size == torch.Size([8])
+    assert dataset.steps["pixels"].shape[1:] == (3, 16, 16)
+    before = dataset.steps.clone()
+
+    recipe.main(argv)
+    after = load_dataset(tmp_path).steps
+    assert all(torch.equal(before[key], after[key]) for key in ROW_KEYS)
+
+
+# ------------------------------------------------------------------ the wandering expert
+
+
+def test_wandering_expert_moves_much_more_than_a_random_policy(tmp_path):
+    def mean_displacement_over_5_model_steps(policy):
+        settings = {**COLLECT, "episodes": 4, "episode_steps": 10, "policy": policy}
+        collect_dataset(tmp_path / policy, **settings)
+        state = load_dataset(tmp_path / policy).steps["state"].reshape(4, 10, 2)
+        return (state[:, 5:] - state[:, :5]).norm(dim=-1).mean().item()
+
+    expert = mean_displacement_over_5_model_steps("expert")
+    random = mean_displacement_over_5_model_steps("random")
+    assert expert > 1.5 * random
+
+
+# ------------------------------------------------------------------------- known bugs
+
+
+def test_every_stored_state_is_a_valid_reset_state(tmp_path):
+    settings = {**COLLECT, "episodes": 8, "episode_steps": 10, "seed": 3, "policy": "random"}
+    collect_dataset(tmp_path / "data", **settings)
+    env = TwoRoomEnv(image_size=IMAGE_SIZE)
+    for state in load_dataset(tmp_path / "data").steps["state"].numpy():
+        env.reset(options={"state": state})
