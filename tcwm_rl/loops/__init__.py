@@ -13,6 +13,7 @@ from tcwm_rl.loops.goal_eval import (
     GoalTask,
     RandomBlockPolicy,
     evaluate_goal_reaching,
+    run_goal_evaluation,
     sample_goal_tasks,
 )
 from tcwm_rl.loops.logging import LOGGER_BACKENDS, make_logger
@@ -43,6 +44,7 @@ __all__ = [
     "plot_goal_eval",
     "plot_learning_curve",
     "restore_rng",
+    "run_goal_evaluation",
     "sample_goal_tasks",
     "save_checkpoint",
     "write_video",

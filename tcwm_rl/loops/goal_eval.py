@@ -4,6 +4,7 @@ the goal is the state ``goal_offset`` env steps later in the same episode, act f
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections.abc import Callable
@@ -150,12 +151,13 @@ def evaluate_goal_reaching(
     num_envs: int = 10,
     video_dir: str | Path | None = None,
     num_videos: int = 3,
+    device: str | torch.device = "cpu",
 ) -> GoalEvalResult:
     """Run every task for ``budget`` env steps, ``num_envs`` at a time in lockstep.
 
     ``policy`` (e.g. ``LatentMPC`` with ``GoalLatentCost``) reads ``pixels``,
     ``goal_pixels`` (uint8 ``[B, 3, H, W]``), ``proprio``, ``goal_proprio`` and ``is_init``
-    and writes an action block ``action [B, frame_skip * A]``; its ``frame_skip`` env
+    (on ``device``) and writes an action block ``action [B, frame_skip * A]``; its ``frame_skip`` env
     actions are executed in turn. A task succeeds when the env's criterion holds at any
     step of the budget; the env then stops moving (its further actions are not applied).
     ``plan_seconds`` holds the time of each batched call divided by the number of envs in
@@ -178,10 +180,10 @@ def evaluate_goal_reaching(
         done = np.zeros(len(chunk), dtype=bool)
         policy.reset()
         for block in range(budget // frame_skip):
-            td = _stack_obs(obs, is_init=block == 0)
+            td = _stack_obs(obs, is_init=block == 0).to(device)
             start = time.perf_counter()
             with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-                actions = policy(td).get("action").numpy()
+                actions = policy(td).get("action").cpu().numpy()
             result.plan_seconds.append((time.perf_counter() - start) / len(chunk))
             for i, env in enumerate(active):
                 for a in actions[i].reshape(frame_skip, -1):
@@ -208,3 +210,35 @@ def _write_task_video(path: Path, frames: list[np.ndarray], goal: np.ndarray) ->
     tiles = [np.concatenate([start, goal, f], axis=1) for f in frames]
     path.parent.mkdir(parents=True, exist_ok=True)
     write_video(path, np.stack(tiles), fps=4)
+
+
+def run_goal_evaluation(
+    make_env: Callable[[], gymnasium.Env],
+    tasks: list[GoalTask],
+    planner: TensorDictModuleBase,
+    baseline: TensorDictModuleBase,
+    frame_skip: int,
+    out_dir: str | Path,
+    budget: int = 50,
+    num_envs: int = 10,
+    num_videos: int = 3,
+    train_history: list[dict[str, float]] | None = None,
+    title: str = "goal reaching",
+    device: str | torch.device = "cpu",
+) -> dict:
+    """The protocol for ``planner`` and for ``baseline`` on the same ``tasks``; writes
+    ``eval.json`` (both summaries), ``summary.png`` and the planner's videos to ``out_dir``
+    and returns the report."""
+    from tcwm_rl.loops.plot import plot_goal_eval
+
+    out_dir = Path(out_dir)
+    common = dict(frame_skip=frame_skip, budget=budget, num_envs=num_envs, device=device)
+    planned = evaluate_goal_reaching(
+        make_env, tasks, planner, video_dir=out_dir / "videos", num_videos=num_videos, **common
+    )
+    reference = evaluate_goal_reaching(make_env, tasks, baseline, **common)
+    report = {"planner": planned.summary(), "random": reference.summary(), "budget": budget}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "eval.json").write_text(json.dumps(report, indent=1))
+    plot_goal_eval(train_history or [], planned, reference, out_dir / "summary.png", title)
+    return report

@@ -1,15 +1,17 @@
-"""Learning-curve figure from the evaluation history."""
+"""Figures: the online learning curve and the goal-reaching evaluation summary."""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from tcwm_rl.loops.goal_eval import GoalEvalResult
+if TYPE_CHECKING:
+    from tcwm_rl.loops.goal_eval import GoalEvalResult
 
 
 def plot_learning_curve(
@@ -54,7 +56,8 @@ def plot_goal_eval(
     left.set_xlabel("updates")
     left.set_title("training")
     left.grid(alpha=0.3)
-    left.legend()
+    if history:
+        left.legend()
     rates = [planned.success_rate, baseline.success_rate]
     intervals = [planned.confidence_interval, baseline.confidence_interval]
     errors = [

@@ -1,0 +1,100 @@
+"""recipes/lewm.py and recipes/evaluate.py end to end at a tiny scale: collect, train,
+resume, evaluate, and the errors a user meets first."""
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from tcwm_rl.config import ConfigError, compose_config
+from tcwm_rl.data import DatasetError
+from tcwm_rl.goal_recipe import prepare_dataset
+from tcwm_rl.loops import CheckpointError, load_checkpoint
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "recipes"))
+import evaluate  # noqa: E402
+import lewm  # noqa: E402
+
+TINY = [
+    "num_threads=1",
+    "progress=false",
+    "model.image_size=32",
+    "model.latent_dim=16",
+    "model.backbone_dim=32",
+    "model.conv_channels=4",
+    "model.projector_dim=32",
+    "model.predictor_heads=2",
+    "model.predictor_head_dim=8",
+    "model.predictor_mlp_dim=32",
+    "batch_size=8",
+    "dataset.episodes=10",
+    "dataset.episode_steps=8",
+    "loss.num_projections=64",
+    "train.log_every=5",
+    "train.checkpoint_every=10",
+    "planner.num_samples=32",
+    "planner.num_elites=4",
+    "planner.iterations=2",
+    "eval.episodes=4",
+    "eval.num_envs=2",
+    "eval.videos=1",
+]
+
+
+def tiny_cfg(tmp_path: Path, *extra: str):
+    overrides = [*TINY, f"dataset.path={tmp_path / 'data'}", f"output_dir={tmp_path / 'run'}"]
+    return compose_config(lewm.CONFIG_DIR, overrides=[*overrides, *extra])
+
+
+def test_lewm_collects_trains_resumes_and_evaluates(tmp_path):
+    report = lewm.run(tiny_cfg(tmp_path, "train.steps=10"))
+    run = tmp_path / "run"
+    for name in ("config.yaml", "checkpoint.pt", "eval.json", "summary.png"):
+        assert (run / name).is_file(), name
+    assert list((run / "videos").glob("*.gif"))
+    assert (tmp_path / "data" / "meta.json").is_file()  # collected on the way
+    saved = json.loads((run / "eval.json").read_text())
+    assert saved["planner"]["episodes"] == saved["random"]["episodes"] == 4
+    assert 0.0 <= report["planner"]["success_rate"] <= 1.0
+    assert saved["planner"]["median_plan_s"] > 0
+
+    first = load_checkpoint(run / "checkpoint.pt", {"recipe": "lewm"})
+    lewm.run(tiny_cfg(tmp_path, "train.steps=20", "resume=true"))
+    resumed = load_checkpoint(run / "checkpoint.pt", {"recipe": "lewm"})
+    assert first["num_updates"] == 10 and resumed["num_updates"] == 20
+
+    again = evaluate.run([f"run={run}", f"out={tmp_path / 'eval'}", "eval.episodes=2"])
+    assert again["planner"]["episodes"] == 2
+    assert (tmp_path / "eval" / "eval.json").is_file()
+
+
+def test_resume_without_a_checkpoint_fails_before_writing(tmp_path):
+    with pytest.raises(FileNotFoundError, match="resume=true"):
+        lewm.run(tiny_cfg(tmp_path, "resume=true"))
+    assert not (tmp_path / "run").exists()
+
+
+def test_dataset_of_another_env_or_size_is_refused(tmp_path):
+    prepare_dataset(tiny_cfg(tmp_path))
+    with pytest.raises(DatasetError, match="image_size=32.*image_size=64"):
+        prepare_dataset(tiny_cfg(tmp_path, "model.image_size=64"))
+
+
+def test_evaluate_errors_name_what_is_wrong(tmp_path):
+    with pytest.raises(ConfigError, match="run="):
+        evaluate.run(["eval.episodes=2"])
+    with pytest.raises(ConfigError, match="config.yaml"):
+        evaluate.run([f"run={tmp_path}"])
+    lewm.run(tiny_cfg(tmp_path, "train.steps=2", "eval.episodes=1"))
+    with pytest.raises(ConfigError, match="planner.nope"):
+        evaluate.run([f"run={tmp_path / 'run'}", "planner.nope=3"])
+    (tmp_path / "run" / "checkpoint.pt").unlink()
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        evaluate.run([f"run={tmp_path / 'run'}"])
+
+
+def test_unknown_env_is_refused_at_start(tmp_path):
+    with pytest.raises((ValueError, DatasetError), match="tworoom"):
+        lewm.run(tiny_cfg(tmp_path, "env=nowhere"))
