@@ -29,6 +29,17 @@ class PointDynamics(nn.Module):
         return latent + 0.1 * action
 
 
+class TanhLinearDynamics(nn.Module):
+    """A window dynamics with matmuls (what autocast changes)."""
+
+    def __init__(self, latent: int, action: int) -> None:
+        super().__init__()
+        self.net = nn.Linear(latent + action, latent)
+
+    def forward(self, latents: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.net(torch.cat([latents, actions], -1)))
+
+
 def point_world_model(history: int) -> LatentWorldModel:
     dynamics = WindowPointDynamics() if history > 1 else PointDynamics()
     return LatentWorldModel(
@@ -78,6 +89,26 @@ def test_cem_reaches_the_goal_latent_of_a_known_model(history):
         assert action.abs().max() <= 1.0
         state = state + 0.1 * action  # the true system is the model
     assert ((state - goal).norm(dim=-1) < 0.1 * start_dist).all()
+
+
+def test_bf16_autocast_planning_matches_float32_closely():
+    torch.manual_seed(0)
+    wm = LatentWorldModel(
+        encoder=TensorDictModule(nn.Linear(LATENT, 16), in_keys=["pixels"], out_keys=["latent"]),
+        dynamics=TensorDictModule(
+            TanhLinearDynamics(16, ACTION), in_keys=["latent", "action"], out_keys=["next"]
+        ),
+        history=3,
+    )
+    state, goal = torch.zeros(3, LATENT), torch.randn(3, LATENT)
+    actions = {}
+    for dtype in (None, "bfloat16"):
+        torch.manual_seed(1)
+        actions[dtype] = cem(wm, autocast_dtype=dtype)(obs(state, goal, True)).get("action")
+    assert actions["bfloat16"].dtype == torch.float32
+    assert (actions["bfloat16"] - actions[None]).abs().max() < 0.25
+    with pytest.raises(ValueError, match="autocast_dtype"):
+        cem(wm, autocast_dtype="int8")
 
 
 def test_window_rollout_matches_the_dynamics_on_the_full_sequence():

@@ -10,6 +10,7 @@ from torchrl.envs.utils import ExplorationType, exploration_type
 from tcwm_rl.models.world_model import LatentWorldModel
 
 SCHEDULES = ("mppi", "cem")
+AUTOCAST_DTYPES = {None: None, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
 
 class LatentMPC(TensorDictModuleBase):
@@ -34,6 +35,9 @@ class LatentMPC(TensorDictModuleBase):
     Written instead of torchrl's ``MPPIPlanner``/``CEMPlanner``: those copy the whole input
     TensorDict per candidate, skip the max-subtraction (NaN with large rewards) and start from
     mean 0 / std 1 on every call (no warm start).
+
+    ``autocast_dtype="bfloat16"`` plans under ``torch.autocast`` (matmuls in bf16: about 2x
+    faster on CPUs with AMX / avx512_bf16; costs are compared in float32).
 
     Extra context for cost modules is passed through ``context_keys``: those keys are read
     from the input and broadcast over candidates. ``goal_keys`` (encoder in key -> goal
@@ -66,6 +70,7 @@ class LatentMPC(TensorDictModuleBase):
         action_high: float = 1.0,
         context_keys: tuple[str, ...] = (),
         goal_keys: dict[str, str] | None = None,
+        autocast_dtype: str | None = None,
     ) -> None:
         super().__init__()
         if schedule not in SCHEDULES:
@@ -87,6 +92,11 @@ class LatentMPC(TensorDictModuleBase):
             raise ValueError("LatentMPC: num_policy_samples > 0 needs a world model with a policy.")
         if num_policy_samples and world_model.history > 1:
             raise ValueError("LatentMPC: policy samples need a history-1 (Markov) world model.")
+        if autocast_dtype not in AUTOCAST_DTYPES:
+            raise ValueError(
+                f"LatentMPC: autocast_dtype must be one of {list(AUTOCAST_DTYPES)}, "
+                f"got {autocast_dtype!r}."
+            )
         goal_keys = dict(goal_keys or {})
         missing = [k for k in world_model.encoder.in_keys if k not in goal_keys]
         if goal_keys and missing:
@@ -106,6 +116,7 @@ class LatentMPC(TensorDictModuleBase):
         self.action_low, self.action_high = action_low, action_high
         self.context_keys = tuple(context_keys)
         self.goal_keys = goal_keys
+        self.autocast_dtype = AUTOCAST_DTYPES[autocast_dtype]
         self.in_keys = [*world_model.encoder.in_keys, *self.context_keys, *goal_keys.values()]
         self.out_keys = ["action"]
         self.register_buffer("_prev_mean", torch.zeros(0, horizon, action_dim), persistent=False)
@@ -194,7 +205,7 @@ class LatentMPC(TensorDictModuleBase):
         td = TensorDict({"latent": latents, "action": actions}, batch_size=actions.shape[:2])
         for key, value in context.items():
             td.set(key, value.unsqueeze(1).expand(-1, actions.shape[1], *value.shape[1:]))
-        cost = self.cost(td).get("cost")
+        cost = self.cost(td).get("cost").float()
         return torch.nan_to_num(cost, nan=float("inf"), posinf=float("inf"))
 
     @torch.no_grad()
@@ -202,8 +213,12 @@ class LatentMPC(TensorDictModuleBase):
         """``td`` with batch ``[B]`` -> first actions ``[B, A]`` (updates the warm start)."""
         mode = self.world_model.training
         self.world_model.eval()
+        device_type = next(self.world_model.parameters(), torch.empty(0)).device.type
         try:
-            return self._plan(td)
+            with torch.autocast(
+                device_type, dtype=self.autocast_dtype, enabled=self.autocast_dtype is not None
+            ):
+                return self._plan(td)
         finally:
             self.world_model.train(mode)
 

@@ -1,0 +1,239 @@
+"""LeWM planning speed: one CEM plan at LeWM's released configuration (300 samples, top 30,
+30 iterations, horizon 5 model steps, action blocks of 5 x 2-D actions, history 3, latent
+192, 6-layer AdaLN-zero predictor with 16 heads x 64 and MLP 2048), ours (``LatentMPC`` +
+``GoalLatentCost``, fp32 and bf16 autocast) next to the reference implementation's model
+(stable-worldmodel's ``LeWM.get_cost``, called once per CEM iteration as its ``CEMSolver``
+does), plus one plan at our CPU scale.
+
+    pip install --no-deps stable-worldmodel==0.1.1 einops   # the reference, without its deps
+    python benchmarks/lewm_planning.py --note "idle machine"
+    python benchmarks/lewm_planning.py --quick               # smoke run, writes nothing
+
+Everything runs in one process; each round times every row once, alternating which side
+goes first, and a ratio is the ratio of two medians. The reference's modules are loaded
+from its files (``wm/lewm/module.py`` and ``lewm.py`` need only torch and einops), its
+encoder is skipped (it runs once per plan and is negligible; both sides start from a given
+embedding). Results: ``benchmarks/results/lewm_planning.{json,md}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from types import ModuleType
+
+import torch
+from machine import machine_description
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from tcwm_rl.models import LatentWorldModel, LeWMModelSize, make_lewm_world_model
+from tcwm_rl.modules import ActionConditionedPredictor
+from tcwm_rl.planners import GoalLatentCost, LatentMPC
+
+RESULTS = Path(__file__).resolve().parent / "results"
+LATENT, BLOCK, HISTORY = 192, 10, 3
+PAPER_CEM = {"num_samples": 300, "num_elites": 30, "iterations": 30, "horizon": 5}
+
+
+def load_reference() -> tuple[ModuleType, ModuleType]:
+    """stable-worldmodel's LeWM ``module.py`` and ``lewm.py``, loaded from their files."""
+    spec = importlib.util.find_spec("stable_worldmodel")
+    if spec is None or not spec.submodule_search_locations:
+        sys.exit(
+            "the reference is not installed: pip install --no-deps stable-worldmodel==0.1.1 einops"
+        )
+    root = Path(next(iter(spec.submodule_search_locations))) / "wm" / "lewm"
+    modules = []
+    for name in ("module", "lewm"):
+        file_spec = importlib.util.spec_from_file_location(
+            f"reference_lewm_{name}", root / f"{name}.py"
+        )
+        module = importlib.util.module_from_spec(file_spec)
+        file_spec.loader.exec_module(module)
+        modules.append(module)
+    return modules[0], modules[1]
+
+
+def reference_plan(iterations: int, samples: int, elites: int, horizon: int) -> Callable[[], None]:
+    """The reference model at the released sizes; one call = one CEM plan for one env."""
+    module, lewm = load_reference()
+    predictor = module.Predictor(
+        num_frames=HISTORY,
+        depth=6,
+        heads=16,
+        mlp_dim=2048,
+        input_dim=LATENT,
+        hidden_dim=LATENT,
+        output_dim=LATENT,
+        dim_head=64,
+    )
+    model = lewm.LeWM(
+        encoder=None,
+        predictor=predictor,
+        action_encoder=module.Embedder(input_dim=BLOCK, emb_dim=LATENT),
+        pred_proj=module.MLP(LATENT, 2048, LATENT, norm_fn=nn.BatchNorm1d),
+    ).eval()
+    emb, goal = torch.randn(1, 1, LATENT), torch.randn(1, 1, LATENT)
+
+    @torch.inference_mode()
+    def plan() -> None:
+        mean = torch.zeros(1, horizon, BLOCK)
+        std = torch.ones(1, horizon, BLOCK)
+        for _ in range(iterations):
+            candidates = mean[:, None] + std[:, None] * torch.randn(1, samples, horizon, BLOCK)
+            info = {
+                "pixels": torch.zeros(1, samples, 1, 1),
+                "goal": torch.zeros(1, samples, 1, 1),
+                "emb": emb[:, None].expand(1, samples, 1, LATENT),
+                "goal_emb": goal[:, None].expand(1, samples, 1, LATENT),
+            }
+            cost = model.get_cost(info, candidates)
+            elite = candidates[0, cost[0].topk(elites, largest=False).indices]
+            mean, std = elite.mean(0, keepdim=True), elite.std(0, keepdim=True)
+
+    return plan
+
+
+def our_paper_model() -> LatentWorldModel:
+    predictor = ActionConditionedPredictor(
+        LATENT,
+        BLOCK,
+        depth=6,
+        num_heads=16,
+        head_dim=64,
+        mlp_dim=2048,
+        max_history=HISTORY,
+        model_dim=LATENT,
+    )
+    return LatentWorldModel(
+        encoder=TensorDictModule(nn.Identity(), in_keys=["pixels"], out_keys=["latent"]),
+        dynamics=TensorDictModule(predictor, in_keys=["latent", "action"], out_keys=["next"]),
+        history=HISTORY,
+    ).eval()
+
+
+def our_plan(
+    world_model: LatentWorldModel,
+    obs: torch.Tensor,
+    goal: torch.Tensor,
+    cem: dict,
+    autocast_dtype: str | None = None,
+) -> Callable[[], None]:
+    planner = LatentMPC(
+        world_model,
+        GoalLatentCost(),
+        BLOCK,
+        schedule="cem",
+        num_policy_samples=0,
+        max_std=1.0,
+        goal_keys={"pixels": "goal_pixels"},
+        autocast_dtype=autocast_dtype,
+        **cem,
+    )
+    td = TensorDict(
+        {"pixels": obs, "goal_pixels": goal, "is_init": torch.ones(1, 1, dtype=torch.bool)}, [1]
+    )
+    return lambda: planner(td.clone())
+
+
+def build_rows(quick: bool) -> dict[str, Callable[[], None]]:
+    cem = dict(PAPER_CEM, iterations=3) if quick else PAPER_CEM
+    paper = our_paper_model()
+    emb, goal = torch.randn(1, LATENT), torch.randn(1, LATENT)
+    cpu_model = make_lewm_world_model(BLOCK, LeWMModelSize()).eval()
+    frame = torch.randint(0, 255, (1, 3, 64, 64), dtype=torch.uint8)
+    cpu_cem = {"num_samples": 200, "num_elites": 20, "iterations": 8, "horizon": 5}
+    return {
+        "reference (stable-worldmodel), fp32": reference_plan(
+            cem["iterations"], cem["num_samples"], cem["num_elites"], cem["horizon"]
+        ),
+        "ours, fp32": our_plan(paper, emb, goal, cem),
+        "ours, bf16 autocast": our_plan(paper, emb, goal, cem, "bfloat16"),
+        "ours, cpu scale (64 px conv, 2-layer predictor, CEM 200/20/8), fp32": our_plan(
+            cpu_model, frame, frame.clone(), cpu_cem
+        ),
+    }
+
+
+def measure(rows: dict[str, Callable[[], None]], rounds: int) -> dict[str, list[float]]:
+    times: dict[str, list[float]] = {name: [] for name in rows}
+    names = list(rows)
+    for name in names:  # warm-up
+        rows[name]()
+    for r in range(rounds):
+        for name in names if r % 2 == 0 else names[::-1]:
+            start = time.perf_counter()
+            rows[name]()
+            times[name].append(time.perf_counter() - start)
+        print(f"round {r + 1}/{rounds}", {k: f"{v[-1]:.2f}s" for k, v in times.items()}, flush=True)
+    return times
+
+
+def markdown(payload: dict) -> str:
+    ref = payload["rows"]["reference (stable-worldmodel), fp32"]["median_s"]
+    lines = [
+        "# LeWM planning speed: one CEM plan",
+        "",
+        f"Machine: {payload['machine']}; {payload['threads']} threads.",
+        "",
+        f"Note: {payload['note']}",
+        "",
+        f"Medians over {payload['rounds']} rounds in one process, rows alternating order. "
+        f"Command: `{payload['command']}`",
+        "",
+        "| plan | median s | min-max s | reference / this (speed-up) |",
+        "|---|---:|---:|---:|",
+    ]
+    for name, row in payload["rows"].items():
+        paper = "cpu scale" not in name
+        ratio = f"{ref / row['median_s']:.2f}x" if paper else "-"
+        lines.append(
+            f"| {name} | {row['median_s']:.2f} | {min(row['times']):.2f}-{max(row['times']):.2f} "
+            f"| {ratio} |"
+        )
+    lines += [
+        "",
+        f"Paper-scale rows: {PAPER_CEM['num_samples']} samples, top {PAPER_CEM['num_elites']}, "
+        f"{PAPER_CEM['iterations']} iterations, horizon {PAPER_CEM['horizon']} model steps, "
+        f"action block {BLOCK}, history {HISTORY}, latent {LATENT}; one env. Both sides start "
+        "from a given embedding (the encoder runs once per plan on either side).",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--quick", action="store_true", help="3 CEM iterations, 1 round, no files")
+    parser.add_argument("--note", default="")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    rows = build_rows(args.quick)
+    times = measure(rows, 1 if args.quick else args.rounds)
+    payload = {
+        "machine": machine_description(),
+        "threads": args.threads,
+        "rounds": len(next(iter(times.values()))),
+        "note": args.note,
+        "command": "python benchmarks/lewm_planning.py " + " ".join(argv or sys.argv[1:]),
+        "rows": {k: {"median_s": statistics.median(v), "times": v} for k, v in times.items()},
+    }
+    print(markdown(payload))
+    if not args.quick:
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        (RESULTS / "lewm_planning.json").write_text(json.dumps(payload, indent=1))
+        (RESULTS / "lewm_planning.md").write_text(markdown(payload))
+
+
+if __name__ == "__main__":
+    main()
