@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 from pathlib import Path
 
 import torch
@@ -45,7 +46,9 @@ def run(cfg: DictConfig) -> dict:
             f"resume=true but '{out / 'checkpoint.pt'}' does not exist; run without resume or "
             "set output_dir to the folder of the run to continue."
         )
+    start = time.perf_counter()
     dataset = prepare_dataset(cfg)
+    dataset_s = time.perf_counter() - start
     train_eps, _ = dataset.split(cfg.dataset.holdout)
     block_dim = dataset.meta.action_dim * dataset.meta.frame_skip
     world_model = build_lewm_world_model(cfg, block_dim).to(device)
@@ -74,10 +77,13 @@ def run(cfg: DictConfig) -> dict:
         meta={"recipe": "lewm", "env": cfg.env, "model": cfg.model.name},
         device=device,
     )
+    start = time.perf_counter()
     last = loop.run(resume=cfg.resume)
+    train_s = time.perf_counter() - start
 
     report = evaluate_planner(cfg, world_model, dataset, out, loop.history)
     report["train_updates"], report["final_train"] = loop.num_updates, last
+    report["dataset_s"], report["train_s"] = round(dataset_s, 1), round(train_s, 1)
     (out / "eval.json").write_text(json.dumps(report, indent=1))
     planner, random = report["planner"], report["random"]
     print(

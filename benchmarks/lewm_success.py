@@ -1,0 +1,122 @@
+"""LeWM success benchmark: recipes/lewm.py per env and seed at CPU scale (collect, train,
+LeWM's goal-reaching protocol), with the random policy's success on the same tasks, the
+time to collect and to train, time per plan and peak memory.
+
+    python benchmarks/lewm_success.py --envs tworoom --seeds 1
+    python benchmarks/lewm_success.py --envs tworoom --seeds 1 2 --extra train.steps=3000
+
+Each run is a subprocess of the recipe (its own output folder under --out); rows merge into
+``benchmarks/results/lewm_success.json`` and a Markdown table. The issue's budget per env: a dataset
+collected in at most 15 minutes, training in at most 60 minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from machine import machine_description
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "benchmarks" / "results"
+
+
+def run_one(env: str, seed: int, extra: list[str], out: Path) -> dict:
+    run_dir = out / f"{env}-s{seed}"
+    cmd = [
+        sys.executable,
+        str(ROOT / "recipes" / "lewm.py"),
+        f"env={env}",
+        f"seed={seed}",
+        f"output_dir={run_dir}",
+        "progress=false",
+        *extra,
+    ]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    start = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - start
+    peak_mb = max(before, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr[-3000:]}")
+    report = json.loads((run_dir / "eval.json").read_text())
+    return {
+        "env": env,
+        "seed": seed,
+        "overrides": extra,
+        "success": report["planner"]["success_rate"],
+        "ci": [report["planner"]["ci_low"], report["planner"]["ci_high"]],
+        "random_success": report["random"]["success_rate"],
+        "episodes": report["planner"]["episodes"],
+        "plan_s": report["planner"]["median_plan_s"],
+        "dataset_s": report["dataset_s"],
+        "train_s": report["train_s"],
+        "train_updates": report["train_updates"],
+        "wall_s": round(wall, 1),
+        "peak_rss_mb": round(peak_mb, 1),
+    }
+
+
+def table(rows: list[dict]) -> str:
+    lines = [
+        "| env | seed | overrides | success (95% CI) | random | episodes | plan ms | "
+        "dataset min | train min (updates) | wall min | peak RSS MB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['env']} | {r['seed']} | {' '.join(r['overrides'])} | "
+            f"{100 * r['success']:.0f}% ({100 * r['ci'][0]:.0f}-{100 * r['ci'][1]:.0f}) | "
+            f"{100 * r['random_success']:.0f}% | {r['episodes']} | {1000 * r['plan_s']:.0f} | "
+            f"{r['dataset_s'] / 60:.1f} | {r['train_s'] / 60:.1f} ({r['train_updates']}) | "
+            f"{r['wall_s'] / 60:.1f} | {r['peak_rss_mb']:.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--envs", nargs="+", default=["tworoom"])
+    parser.add_argument("--seeds", nargs="+", type=int, default=[1])
+    parser.add_argument("--extra", nargs="*", default=[], help="recipe overrides, key=value")
+    parser.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_lewm")
+    parser.add_argument("--results", type=Path, default=RESULTS / "lewm_success.json")
+    parser.add_argument("--note", default="")
+    args = parser.parse_args()
+    payload = {"machine": machine_description(), "runs": []}
+    if args.results.is_file():
+        payload = json.loads(args.results.read_text())
+    for env in args.envs:
+        for seed in args.seeds:
+            row = run_one(env, seed, args.extra, args.out)
+            row["note"] = args.note
+            payload["runs"] = [
+                r
+                for r in payload["runs"]
+                if not (r["env"] == env and r["seed"] == seed and r["overrides"] == args.extra)
+            ]
+            payload["runs"].append(row)
+            args.results.parent.mkdir(parents=True, exist_ok=True)
+            args.results.write_text(json.dumps(payload, indent=1))
+            print(table([row]), flush=True)
+    notes = "".join(
+        f"\n- {r['env']} s{r['seed']}: {r['note']}" for r in payload["runs"] if r["note"]
+    )
+    args.results.with_suffix(".md").write_text(
+        f"# LeWM goal-reaching benchmark (CPU scale)\n\nMachine: {payload['machine']}\n\n"
+        "LeWM's protocol: 50 episodes from held-out dataset states, goal 25 env steps later, "
+        f"budget 50 env steps.\n\n{table(payload['runs'])}\n"
+        + (f"\nNotes:{notes}\n" if notes else "")
+    )
+    print(table(payload["runs"]))
+
+
+if __name__ == "__main__":
+    main()
