@@ -24,7 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 from tcwm_rl.config import compose_config, resolve_device
 from tcwm_rl.data import make_window_buffer
 from tcwm_rl.goal_recipe import build_lewm_world_model, evaluate_planner, prepare_dataset
-from tcwm_rl.loops import OfflineLoop, OfflineLoopConfig, make_logger
+from tcwm_rl.loops import OfflineLoop, OfflineLoopConfig, make_logger, recalibrate_batchnorm
 from tcwm_rl.objectives import JEPALoss, SIGReg
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs" / "lewm"
@@ -79,6 +79,10 @@ def run(cfg: DictConfig) -> dict:
     )
     start = time.perf_counter()
     last = loop.run(resume=cfg.resume)
+    recalibrate_batchnorm(
+        world_model.encoder.module, dataset.rows_of(train_eps)["pixels"].to(device)
+    )
+    loop.save()  # the recalibrated statistics are what evaluate.py loads
     train_s = time.perf_counter() - start
 
     report = evaluate_planner(cfg, world_model, dataset, out, loop.history)

@@ -7,7 +7,7 @@ from tensordict import TensorDict
 
 from tcwm_rl.data import collect_dataset, load_dataset, make_window_buffer
 from tcwm_rl.diagnostics import effective_rank
-from tcwm_rl.loops import OfflineLoop, OfflineLoopConfig
+from tcwm_rl.loops import OfflineLoop, OfflineLoopConfig, recalibrate_batchnorm
 from tcwm_rl.models import LeWMModelSize, make_lewm_world_model, make_tdmpc_world_model
 from tcwm_rl.models.tdmpc import TDMPCModelSize
 from tcwm_rl.objectives import JEPALoss, SIGReg
@@ -102,3 +102,23 @@ def test_short_training_lowers_prediction_loss_and_keeps_rank(tmp_path):
     assert last < 0.6 * first
     assert loop.history[-1]["effective_rank"] > 4.0  # no collapse: SIGReg keeps it spread
     assert (tmp_path / "run" / "checkpoint.pt").is_file()
+
+
+def test_batchnorm_recalibration_makes_eval_embeddings_match_training_ones():
+    torch.manual_seed(0)
+    encoder = make_lewm_world_model(BLOCK, SIZE).encoder.module
+    frames = torch.randint(0, 255, (64, 3, IMAGE, IMAGE), dtype=torch.uint8)
+    with torch.no_grad():
+        train_mode = encoder.train()(frames)
+    for m in encoder.modules():
+        if isinstance(m, torch.nn.BatchNorm1d):  # stale statistics, as after a fast training
+            m.running_mean.fill_(3.0)
+            m.running_var.fill_(0.01)
+    with torch.no_grad():
+        stale = encoder.eval()(frames)
+    scale = train_mode.var()
+    assert (stale - train_mode).pow(2).mean() > 0.3 * scale
+    assert recalibrate_batchnorm(encoder, frames, batch_size=64) == 1
+    assert not encoder.training
+    with torch.no_grad():
+        assert (encoder(frames) - train_mode).pow(2).mean() < 1e-3 * scale

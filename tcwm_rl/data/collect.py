@@ -23,6 +23,7 @@ from tcwm_rl.data.offline import (
     read_meta,
 )
 from tcwm_rl.envs.goal import make_goal_gym_env
+from tcwm_rl.envs.pusht import PushTScriptedPolicy
 from tcwm_rl.envs.tworoom import tworoom_expert
 
 # policy(env, rng) -> one env action; a fresh policy per episode (it may keep state).
@@ -58,6 +59,8 @@ class TwoRoomWanderingExpert:
 # env name -> {policy name -> factory of a fresh per-episode policy}; the first is the default.
 POLICIES: dict[str, dict[str, Callable[[], CollectionPolicy]]] = {
     "tworoom": {"expert": TwoRoomWanderingExpert, "random": lambda: random_policy},
+    "pusht": {"scripted": PushTScriptedPolicy, "random": lambda: random_policy},
+    "reacher": {"random": lambda: random_policy},
 }
 
 

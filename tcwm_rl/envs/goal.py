@@ -14,9 +14,15 @@ import gymnasium
 from torchrl.envs import Compose, GymWrapper, InitTracker, PermuteTransform, TransformedEnv
 
 from tcwm_rl.envs.metaworld import SuccessInfoReader
+from tcwm_rl.envs.pusht import PushTGoalEnv
+from tcwm_rl.envs.reacher import ReacherGoalEnv
 from tcwm_rl.envs.tworoom import TwoRoomEnv
 
-GOAL_ENV_CONSTRUCTORS: dict[str, Callable[..., gymnasium.Env]] = {"tworoom": TwoRoomEnv}
+GOAL_ENV_CONSTRUCTORS: dict[str, Callable[..., gymnasium.Env]] = {
+    "tworoom": TwoRoomEnv,
+    "pusht": PushTGoalEnv,
+    "reacher": ReacherGoalEnv,
+}
 GOAL_ENVS: tuple[str, ...] = tuple(GOAL_ENV_CONSTRUCTORS)
 
 
@@ -45,7 +51,8 @@ def make_goal_env(
 
     TensorDict keys written (root after reset, under ``"next"`` after a step):
     ``"pixels"`` and ``"goal_pixels"`` uint8 ``[3, H, W]``; ``"proprio"`` and
-    ``"goal_proprio"`` float32 ``[2]``; ``"success"`` bool ``[1]``; ``"reward"``
+    ``"goal_proprio"`` float32 ``[P]`` (``P`` = 2 for tworoom and pusht, 6 for
+    reacher); ``"success"`` bool ``[1]``; ``"reward"``
     float32 ``[1]``; ``"done"``/``"terminated"``/``"truncated"`` bool ``[1]``;
     ``"is_init"`` bool ``[1]``. Reads ``"action"`` float32 ``[2]`` in [-1, 1].
 

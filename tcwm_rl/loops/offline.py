@@ -133,3 +133,27 @@ class OfflineLoop:
         self.history = list(state["history"])
         restore_rng(state["rng"])
         self._saved_at = self.num_updates
+
+
+@torch.no_grad()
+def recalibrate_batchnorm(module: nn.Module, frames: torch.Tensor, batch_size: int = 256) -> int:
+    """Recompute every BatchNorm's running statistics of ``module`` as the exact average
+    over ``frames`` (fed through ``module`` in train mode, no gradients), then leave it in
+    eval mode; returns the number of BatchNorm layers reset.
+
+    Running averages with momentum lag behind an encoder that is still changing fast, and
+    eval-mode embeddings then drift away from the training-mode ones the predictor learnt
+    on (seen on TwoRoom: latent norm 65 in eval vs 8 in training); an exact pass fixes it.
+    """
+    norms = [m for m in module.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    momenta = [m.momentum for m in norms]
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative average
+    module.train()
+    for start in range(0, len(frames), batch_size):
+        module(frames[start : start + batch_size])
+    for m, momentum in zip(norms, momenta, strict=True):
+        m.momentum = momentum
+    module.eval()
+    return len(norms)

@@ -1,0 +1,250 @@
+"""Reacher as a goal env: bring dm_control's two-link arm to a joint configuration
+given as an image.
+
+Physics is dm_control's ``suite.load("reacher", "easy")`` (0.02 s per step, torque
+control, contacts disabled); its task (a random target sphere, sparse reward) is not
+used. The goal is a joint configuration; the target sphere is made invisible in the
+model, so a goal image is just the arm at the goal. Frames come from the top-down
+camera 0 (``"fixed"``) of a second ``Physics`` sharing the model, set to the state to
+draw, so the live simulation is never touched by rendering.
+
+State ``[q_shoulder, q_wrist, dq_shoulder, dq_wrist]`` (rad, rad/s): dm_control's
+full physics state (qpos, qvel; there are no actuator activations). Success: the
+fingertip (the ``"finger"`` sphere) strictly within ``success_radius`` (default 0.05,
+the easy target's radius; dm_control's own reward is 1 within 0.05 + 0.01 of the
+target centre) of the fingertip at the goal's joint angles.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium
+import numpy as np
+from dm_control import suite
+from dm_control.mujoco import Physics
+from gymnasium import spaces
+
+from tcwm_rl.envs.rendering import keep_egl_display_at_exit
+
+DEFAULT_SUCCESS_RADIUS = 0.05
+# dm_control's wrist joint range; the shoulder is unlimited.
+WRIST_LIMIT = math.radians(160.0)
+
+
+def _make_current(physics: Physics) -> None:
+    """Re-binds ``physics``' GL context (see ``tcwm_rl.envs.dmc.RebindGLContext``)."""
+    if physics._contexts is None:  # not rendered yet: the first render binds it
+        return
+    gl = physics.contexts.gl
+    with gl.make_current() as ctx:
+        ctx.call(gl._platform_make_current)
+
+
+def reacher_proprio(state: np.ndarray) -> np.ndarray:
+    """float32 ``[cos q0, sin q0, cos q1, sin q1, dq0, dq1]`` of a state (winding-free)."""
+    state = np.asarray(state, np.float64)
+    q, dq = state[:2], state[2:4]
+    return np.concatenate([np.stack([np.cos(q), np.sin(q)], -1).reshape(4), dq]).astype(np.float32)
+
+
+class ReacherGoalEnv(gymnasium.Env):
+    """dm_control reacher; reach a goal joint configuration given as an image.
+
+    Observation (``spaces.Dict``): ``"pixels"`` uint8 ``[H, W, 3]``, ``"proprio"``
+    float32 ``[6]`` (:func:`reacher_proprio`: cos/sin of both joints, both joint
+    velocities), ``"goal_pixels"`` uint8 ``[H, W, 3]`` (the arm at the goal),
+    ``"goal_proprio"`` float32 ``[6]`` (the goal state's).
+    Action: float32 ``[2]`` joint torques in ``[-1, 1]`` (dm_control's controls).
+    Reward: minus the fingertip distance to the goal's fingertip. ``terminated`` is
+    always False; ``truncated`` after ``max_episode_steps`` steps. ``info``:
+    ``"success"`` (:meth:`is_success`) and ``"state"``.
+
+    Args:
+        image_size: rendered height = width (>= 8).
+        success_radius: fingertip distance to the goal's counted as success (m).
+        max_episode_steps: steps before ``truncated``.
+        camera_id: dm_control camera for the frames (0: top-down ``"fixed"``).
+        render_mode: ``"rgb_array"`` or None.
+
+    Raises:
+        ValueError: on a bad argument; the message names it and a valid value.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        image_size: int = 64,
+        success_radius: float = DEFAULT_SUCCESS_RADIUS,
+        max_episode_steps: int = 100,
+        camera_id: int = 0,
+        render_mode: str | None = "rgb_array",
+    ):
+        if int(image_size) != image_size or image_size < 8:
+            raise ValueError(f"image_size must be an integer >= 8 (e.g. 64), got {image_size!r}")
+        if not success_radius > 0:
+            raise ValueError(
+                f"success_radius must be > 0 (e.g. the default {DEFAULT_SUCCESS_RADIUS}), "
+                f"got {success_radius!r}"
+            )
+        if int(max_episode_steps) != max_episode_steps or max_episode_steps < 1:
+            raise ValueError(
+                f"max_episode_steps must be a positive integer (e.g. 100), got {max_episode_steps!r}"
+            )
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
+        self._physics: Physics = suite.load("reacher", "easy").physics
+        if int(camera_id) != camera_id or not 0 <= camera_id < self._physics.model.ncam:
+            raise ValueError(
+                f"camera_id must be an integer in [0, {self._physics.model.ncam}) "
+                f"(0: the top-down camera), got {camera_id!r}"
+            )
+        self.image_size = int(image_size)
+        self.success_radius = float(success_radius)
+        self.max_episode_steps = int(max_episode_steps)
+        self.camera_id = int(camera_id)
+        self.render_mode = render_mode
+
+        size = self.image_size
+        image = spaces.Box(0, 255, (size, size, 3), np.uint8)
+        proprio = spaces.Box(-np.inf, np.inf, (6,), np.float32)
+        self.observation_space = spaces.Dict(
+            {"pixels": image, "proprio": proprio, "goal_pixels": image, "goal_proprio": proprio}
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+        self._physics.named.model.geom_rgba["target", 3] = 0.0  # hide the task's target
+        self._canvas = self._physics.copy(share_model=True)
+        self._rendered = False
+        self._goal = np.zeros(4)
+        self._goal_fingertip = np.zeros(2)
+        self._goal_pixels = np.zeros((size, size, 3), np.uint8)
+        self._started = False
+        self._steps = 0
+
+    # ------------------------------------------------------------------ state
+
+    def _require_reset(self) -> None:
+        if not self._started:
+            raise RuntimeError("ReacherGoalEnv: call reset() before step()/render()/get_state()")
+
+    def get_state(self) -> np.ndarray:
+        """``[q_shoulder, q_wrist, dq_shoulder, dq_wrist]`` (float64 copy)."""
+        self._require_reset()
+        return self._physics.get_state()
+
+    @property
+    def goal_state(self) -> np.ndarray:
+        """Copy of the goal state (same layout as :meth:`get_state`)."""
+        self._require_reset()
+        return self._goal.copy()
+
+    def _set_canvas(self, state: np.ndarray) -> None:
+        self._canvas.set_state(np.asarray(state, np.float64))
+        self._canvas.forward()
+
+    def fingertip(self, state: np.ndarray) -> np.ndarray:
+        """World ``[x, y]`` of the fingertip at ``state``'s joint angles."""
+        self._set_canvas(state)
+        return self._canvas.named.data.geom_xpos["finger", :2].copy()
+
+    def is_success(self, state: np.ndarray, goal_state: np.ndarray) -> bool:
+        """True if ``state``'s fingertip is strictly within ``success_radius`` of the goal's."""
+        distance = np.linalg.norm(self.fingertip(state) - self.fingertip(goal_state))
+        return bool(distance < self.success_radius)
+
+    def render_state(self, state: np.ndarray) -> np.ndarray:
+        """The arm at ``state`` (target hidden): uint8 ``[H, W, 3]``."""
+        self._set_canvas(state)
+        _make_current(self._canvas)
+        size = self.image_size
+        image = self._canvas.render(size, size, camera_id=self.camera_id)
+        if not self._rendered:  # the first render created the EGL exit hook
+            keep_egl_display_at_exit()
+            self._rendered = True
+        return image
+
+    def render(self) -> np.ndarray | None:
+        """The current frame (``render_mode="rgb_array"``), else None."""
+        if self.render_mode != "rgb_array":
+            return None
+        return self.render_state(self.get_state())
+
+    @staticmethod
+    def _check_state(name: str, value: Any) -> np.ndarray:
+        state = np.asarray(value, np.float64)
+        if state.shape != (4,) or not np.all(np.isfinite(state)):
+            raise ValueError(
+                f"options[{name!r}] must be a finite [q_shoulder, q_wrist, dq_shoulder, "
+                f"dq_wrist] array (rad, rad/s), got {value!r}"
+            )
+        return state
+
+    def _sample_state(self) -> np.ndarray:
+        """Joint angles as dm_control draws them (shoulder uniform, wrist in its range), at rest."""
+        rng = self.np_random
+        return np.array(
+            [rng.uniform(-math.pi, math.pi), rng.uniform(-WRIST_LIMIT, WRIST_LIMIT), 0, 0]
+        )
+
+    # ------------------------------------------------------------------ gym API
+
+    def _observation(self, state: np.ndarray) -> dict[str, np.ndarray]:
+        return {
+            "pixels": self.render_state(state),
+            "proprio": reacher_proprio(state),
+            "goal_pixels": self._goal_pixels.copy(),
+            "goal_proprio": reacher_proprio(self._goal),
+        }
+
+    def _goal_distance(self, state: np.ndarray) -> float:
+        return float(np.linalg.norm(self.fingertip(state) - self._goal_fingertip))
+
+    def _info(self, state: np.ndarray, distance: float) -> dict[str, Any]:
+        return {"success": distance < self.success_radius, "state": state}
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Sets (or draws, at rest) the start state and the goal state.
+
+        ``options`` may hold ``"state"`` and/or ``"goal_state"`` (4-vectors, float32
+        accepted); a missing one is drawn independently. Only the goal's joint angles
+        matter for the goal image and success; its velocities go into ``goal_proprio``.
+
+        Raises:
+            ValueError: for a state of the wrong shape or not finite.
+        """
+        super().reset(seed=seed)
+        options = options or {}
+        state, goal = options.get("state"), options.get("goal_state")
+        state = self._sample_state() if state is None else self._check_state("state", state)
+        goal = self._sample_state() if goal is None else self._check_state("goal_state", goal)
+        with self._physics.reset_context():
+            self._physics.set_state(state)
+        self._started = True
+        self._goal = goal
+        self._goal_fingertip = self.fingertip(goal)
+        self._goal_pixels = self.render_state(goal)
+        self._steps = 0
+        state = self.get_state()
+        return self._observation(state), self._info(state, self._goal_distance(state))
+
+    def step(
+        self, action: np.ndarray
+    ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        """Applies ``clip(action, -1, 1)`` as joint torques for one physics step (0.02 s)."""
+        self._require_reset()
+        self._physics.set_control(np.clip(np.asarray(action, np.float64).reshape(2), -1.0, 1.0))
+        self._physics.step()
+        self._steps += 1
+        state = self.get_state()
+        distance = self._goal_distance(state)
+        truncated = self._steps >= self.max_episode_steps
+        return self._observation(state), -distance, False, truncated, self._info(state, distance)
+
+    def close(self) -> None:
+        for physics in (self._canvas, self._physics):
+            physics.free()

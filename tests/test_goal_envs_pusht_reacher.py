@@ -1,0 +1,295 @@
+"""Tests for the PushT and Reacher goal envs (tcwm_rl.envs.pusht / tcwm_rl.envs.reacher)."""
+
+import math
+
+import numpy as np
+import pygame
+import pytest
+from gymnasium.utils.env_checker import check_env
+from torchrl.envs.utils import check_env_specs
+
+from tcwm_rl.data import POLICIES, collect_dataset, load_dataset
+from tcwm_rl.envs import GOAL_ENVS, make_goal_env, make_goal_gym_env
+from tcwm_rl.envs.pusht import (
+    PushTGoalEnv,
+    PushTScriptedPolicy,
+    block_center,
+    reset_to_state_arg,
+)
+from tcwm_rl.envs.reacher import ReacherGoalEnv, reacher_proprio
+
+SIZE = 32
+PROPRIO_DIM = {"pusht": 2, "reacher": 6}
+
+
+@pytest.fixture(scope="module")
+def pusht() -> PushTGoalEnv:
+    return PushTGoalEnv(image_size=SIZE)
+
+
+@pytest.fixture(scope="module")
+def reacher() -> ReacherGoalEnv:
+    env = ReacherGoalEnv(image_size=SIZE)
+    yield env
+    env.close()
+
+
+@pytest.fixture(params=["pusht", "reacher"])
+def env(request, pusht, reacher):
+    return {"pusht": pusht, "reacher": reacher}[request.param]
+
+
+def _name(env) -> str:
+    return "pusht" if isinstance(env, PushTGoalEnv) else "reacher"
+
+
+def _advance(env, steps: int, seed: int = 0) -> np.ndarray:
+    """Random actions for ``steps`` steps from a seeded reset; returns the state reached."""
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    for _ in range(steps):
+        env.step(rng.uniform(-1, 1, 2).astype(np.float32))
+    return env.get_state()
+
+
+def test_registered():
+    assert {"pusht", "reacher"} <= set(GOAL_ENVS)
+    assert list(POLICIES["pusht"]) == ["scripted", "random"]
+    assert list(POLICIES["reacher"]) == ["random"]
+    assert isinstance(make_goal_gym_env("pusht", image_size=SIZE), PushTGoalEnv)
+
+
+def test_observation_keys_dtypes_shapes(env):
+    obs, info = env.reset(seed=0)
+    dim = PROPRIO_DIM[_name(env)]
+    assert set(obs) == {"pixels", "proprio", "goal_pixels", "goal_proprio"}
+    for key in ("pixels", "goal_pixels"):
+        assert obs[key].dtype == np.uint8 and obs[key].shape == (SIZE, SIZE, 3)
+    for key in ("proprio", "goal_proprio"):
+        assert obs[key].dtype == np.float32 and obs[key].shape == (dim,)
+    assert env.observation_space.contains(obs)
+    assert isinstance(info["success"], bool)
+    np.testing.assert_array_equal(info["state"], env.get_state())
+    obs, reward, terminated, truncated, info = env.step(np.zeros(2, np.float32))
+    assert env.observation_space.contains(obs)
+    assert isinstance(reward, float) and reward <= 0
+    assert terminated is False and truncated is False
+    assert isinstance(info["success"], bool)
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")  # no registry spec; reacher's unbounded qvel
+def test_gymnasium_env_checker(env):
+    check_env(env)
+
+
+def test_reset_to_state_reproduces_it(env):
+    state = _advance(env, 15)
+    goal = _advance(env, 5, seed=1)
+    for given in (state, state.astype(np.float32)):
+        obs, info = env.reset(options={"state": given, "goal_state": goal})
+        np.testing.assert_allclose(env.get_state(), given, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(obs["pixels"], env.render_state(given))
+        np.testing.assert_array_equal(obs["goal_pixels"], env.render_state(goal))
+        np.testing.assert_array_equal(env.goal_state, goal)
+        np.testing.assert_array_equal(info["state"], env.get_state())
+    # The next step from the reset state matches the pixels of the state it reaches.
+    obs, *_ = env.step(np.array([0.5, -0.5], np.float32))
+    np.testing.assert_array_equal(obs["pixels"], env.render_state(env.get_state()))
+
+
+def test_goal_drawn_when_missing(env):
+    obs, _ = env.reset(seed=3)
+    np.testing.assert_array_equal(obs["goal_pixels"], env.render_state(env.goal_state))
+    assert not np.array_equal(env.goal_state, env.get_state())
+
+
+@pytest.mark.parametrize("name", ["pusht", "reacher"])
+def test_torchrl_wrapper_specs(name):
+    env = make_goal_env(name, image_size=16, seed=0)
+    check_env_specs(env)
+    td = env.rollout(3)
+    assert td["next", "pixels"].shape == (3, 3, 16, 16)
+    assert td["next", "proprio"].shape == (3, PROPRIO_DIM[name])
+    assert td["next", "success"].shape == (3, 1)
+
+
+@pytest.mark.parametrize("name", ["pusht", "reacher"])
+def test_collect_dataset_rows_are_reset_states(tmp_path, name, pusht, reacher):
+    meta = collect_dataset(
+        tmp_path / name, name, episodes=2, episode_steps=4, image_size=SIZE, progress=False
+    )
+    assert meta.num_episodes == 2 and meta.policy == next(iter(POLICIES[name]))
+    rows = load_dataset(tmp_path / name).steps
+    env = {"pusht": pusht, "reacher": reacher}[name]
+    for index in (0, 3, 5):
+        state = rows["state"][index].numpy()
+        assert state.dtype == np.float32
+        obs, _ = env.reset(options={"state": state, "goal_state": rows["state"][-1].numpy()})
+        np.testing.assert_allclose(env.get_state(), state, atol=1e-5)
+        np.testing.assert_allclose(obs["proprio"], rows["proprio"][index].numpy(), atol=1e-5)
+
+
+def test_bad_arguments_name_the_field(env):
+    cls = type(env)
+    with pytest.raises(ValueError, match="image_size"):
+        cls(image_size=4)
+    with pytest.raises(ValueError, match="max_episode_steps"):
+        cls(max_episode_steps=0)
+    size = env.get_state().shape[0]
+    with pytest.raises(ValueError, match="'state'"):
+        env.reset(options={"state": np.zeros(size + 1)})
+    with pytest.raises(ValueError, match="'goal_state'"):
+        env.reset(options={"goal_state": np.full(size, np.nan)})
+
+
+# ---------------------------------------------------------------------------- PushT
+
+
+def test_pusht_reset_to_state_reference_points(pusht):
+    """gym-pusht's reset_to_state reads (300, 300) at angle 0.5 back as (321.6, 305.5);
+    ours reads back what was given."""
+    state = np.array([100.0, 100.0, 300.0, 300.0, 0.5])
+    pusht.reset(options={"state": state})
+    np.testing.assert_allclose(pusht.get_state(), state, atol=1e-9)
+    np.testing.assert_allclose(
+        reset_to_state_arg(state)[2:4] - state[2:4],
+        block_center(state) - block_center(np.r_[state[:4], 0.0]),
+    )
+    np.testing.assert_allclose(block_center(np.r_[state[:4], 0.0]), [300.0, 345.0])
+
+
+def test_pusht_angle_wrapped_and_round_trips(pusht):
+    pusht.reset(options={"state": [100.0, 100.0, 250.0, 250.0, -0.5]})
+    state = pusht.get_state()
+    assert state[4] == pytest.approx(2 * math.pi - 0.5)
+    pusht.reset(options={"state": state})
+    np.testing.assert_allclose(pusht.get_state(), state, atol=1e-9)
+
+
+def test_pusht_render_is_gym_pusht_frame_without_goal_zone():
+    env = PushTGoalEnv(image_size=512)
+    _advance(env, 5)
+    theirs = pygame.surfarray.array3d(env._pusht._draw()).transpose(1, 0, 2)
+    mine = env.render()
+    goal_zone = np.all(theirs == pygame.Color("LightGreen")[:3], axis=-1)
+    assert goal_zone.any()
+    np.testing.assert_array_equal(mine[~goal_zone], theirs[~goal_zone])
+    assert not np.all(mine == pygame.Color("LightGreen")[:3], axis=-1).any()
+
+
+def test_pusht_actions_are_relative_moves(pusht):
+    start = np.array([200.0, 200.0, 400.0, 400.0, 0.0])
+    pusht.reset(options={"state": start})
+    pusht.step(np.zeros(2, np.float32))
+    np.testing.assert_allclose(pusht.get_state()[:2], start[:2], atol=1e-9)
+    for _ in range(5):
+        pusht.step(np.array([1.0, 0.0], np.float32))
+    moved = pusht.get_state()[:2] - start[:2]
+    assert 0 < moved[0] <= 5 * pusht.max_delta and abs(moved[1]) < 1e-6
+
+
+@pytest.mark.parametrize(
+    ("offset", "angle", "success"),
+    [
+        (19.0, 0.0, True),
+        (21.0, 0.0, False),
+        (0.0, math.pi / 9 - 0.01, True),
+        (0.0, math.pi / 9 + 0.01, False),
+        (0.0, -(math.pi / 9 - 0.01), True),
+        (0.0, 2 * math.pi - (math.pi / 9 - 0.01), True),  # wrapped to -(pi/9 - 0.01)
+        (19.0, math.pi / 9 - 0.01, True),
+    ],
+)
+def test_pusht_success_boundaries(pusht, offset, angle, success):
+    goal = np.array([400.0, 100.0, 250.0, 250.0, 6.2])
+    direction = np.array([0.6, 0.8])
+    state = np.r_[100.0, 400.0, goal[2:4] + offset * direction, goal[4] + angle]
+    assert PushTGoalEnv.is_success(state, goal) is success
+    _, info = pusht.reset(options={"state": state, "goal_state": goal})
+    assert info["success"] is success  # the agent position does not matter
+
+
+def test_pusht_success_with_agent_counts_the_agent_distance():
+    goal = np.array([400.0, 100.0, 250.0, 250.0, 0.0])
+    state = goal + np.array([12.0, 0.0, 0.0, 12.0, 0.0])  # joint distance 12 * sqrt(2) ~ 17
+    assert PushTGoalEnv.is_success(state, goal, with_agent=True)
+    far = goal + np.array([15.0, 0.0, 0.0, 15.0, 0.0])  # ~21.2 px jointly, 15 px for the block
+    assert PushTGoalEnv.is_success(far, goal) and not PushTGoalEnv.is_success(
+        far, goal, with_agent=True
+    )
+    env = PushTGoalEnv(image_size=8, success_with_agent=True)
+    assert env.reset(options={"state": far, "goal_state": goal})[1]["success"] is False
+
+
+def test_pusht_scripted_policy_moves_the_block_more_than_random(pusht):
+    rng = np.random.default_rng(0)
+    moves = {"scripted": [], "random": []}
+    for name, factory in POLICIES["pusht"].items():
+        for seed in range(4):
+            pusht.reset(seed=seed)
+            policy = factory()
+            start = block_center(pusht.get_state())
+            for _ in range(100):
+                pusht.step(policy(pusht, rng))
+            moves[name].append(np.linalg.norm(block_center(pusht.get_state()) - start))
+    assert POLICIES["pusht"]["scripted"] is PushTScriptedPolicy
+    assert np.mean(moves["scripted"]) > 60.0
+    assert np.mean(moves["scripted"]) > 3 * np.mean(moves["random"])
+
+
+def test_pusht_bad_thresholds_raise():
+    for field in ("max_delta", "success_distance", "success_angle"):
+        with pytest.raises(ValueError, match=field):
+            PushTGoalEnv(**{field: 0.0})
+
+
+# ---------------------------------------------------------------------------- Reacher
+
+
+def _rotated_by_fingertip_distance(env: ReacherGoalEnv, goal: np.ndarray, distance: float):
+    """``goal`` with the shoulder turned so that the fingertip moves ``distance`` away."""
+    radius = float(np.linalg.norm(env.fingertip(goal)))
+    turn = 2 * math.asin(distance / (2 * radius))
+    return goal + np.array([turn, 0.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize(("distance", "success"), [(0.049, True), (0.051, False)])
+def test_reacher_success_boundary(reacher, distance, success):
+    goal = np.array([0.3, 1.0, 0.0, 0.0])
+    state = _rotated_by_fingertip_distance(reacher, goal, distance)
+    gap = np.linalg.norm(reacher.fingertip(state) - reacher.fingertip(goal))
+    assert gap == pytest.approx(distance)
+    assert reacher.is_success(state, goal) is success
+    _, info = reacher.reset(options={"state": state, "goal_state": goal})
+    assert info["success"] is success
+
+
+def test_reacher_success_ignores_velocity_and_winding(reacher):
+    goal = np.array([0.3, 1.0, 0.0, 0.0])
+    assert reacher.is_success(goal + np.array([2 * math.pi, 0.0, 5.0, -5.0]), goal)
+    np.testing.assert_allclose(
+        reacher_proprio(goal + [2 * math.pi, 0, 0, 0]), reacher_proprio(goal), atol=1e-6
+    )
+
+
+def test_reacher_fingertip_is_the_two_link_chain(reacher):
+    q = np.array([0.7, -1.2])
+    expected = 0.12 * np.array([np.cos(q[0]), np.sin(q[0])]) + 0.12 * np.array(
+        [np.cos(q.sum()), np.sin(q.sum())]
+    )
+    np.testing.assert_allclose(reacher.fingertip(np.r_[q, 0.0, 0.0]), expected, atol=1e-9)
+
+
+def test_reacher_proprio_layout(reacher):
+    state = _advance(reacher, 10)
+    obs, _ = reacher.reset(options={"state": state})
+    q, dq = state[:2], state[2:]
+    expected = [np.cos(q[0]), np.sin(q[0]), np.cos(q[1]), np.sin(q[1]), dq[0], dq[1]]
+    np.testing.assert_allclose(obs["proprio"], expected, atol=1e-6)
+
+
+def test_reacher_bad_arguments_raise():
+    with pytest.raises(ValueError, match="success_radius"):
+        ReacherGoalEnv(success_radius=0.0)
+    with pytest.raises(ValueError, match="camera_id"):
+        ReacherGoalEnv(camera_id=99)
