@@ -7,6 +7,7 @@ from tcwm_rl.data.collect import (
     default_dataset_dir,
     get_policy,
 )
+from tcwm_rl.data.embeddings import cache_embeddings, load_cached_embeddings
 from tcwm_rl.data.offline import (
     CHECKED_FIELDS,
     FORMAT_VERSION,
@@ -35,10 +36,12 @@ __all__ = [
     "DatasetWriter",
     "OfflineDataset",
     "buffer_snapshot",
+    "cache_embeddings",
     "collect_dataset",
     "collect_episode",
     "default_dataset_dir",
     "get_policy",
+    "load_cached_embeddings",
     "load_dataset",
     "make_replay_buffer",
     "make_window_buffer",

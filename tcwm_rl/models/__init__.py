@@ -1,14 +1,17 @@
 """World models: a container of TensorDictModules with encode / step / rollout."""
 
 from tcwm_rl.models.lewm import LeWMModelSize, make_lewm_world_model
+from tcwm_rl.models.tcwm import TCWMModelSize, make_tcwm_world_model
 from tcwm_rl.models.tdmpc import TDMPCModelSize, make_tdmpc_world_model
 from tcwm_rl.models.world_model import LatentWorldModel, reduce_q
 
 __all__ = [
     "LatentWorldModel",
     "LeWMModelSize",
+    "TCWMModelSize",
     "TDMPCModelSize",
     "make_lewm_world_model",
+    "make_tcwm_world_model",
     "make_tdmpc_world_model",
     "reduce_q",
 ]

@@ -3,6 +3,12 @@ TensorDictModules with explicit keys)."""
 
 from tcwm_rl.modules.encoders import ConvEncoder, RandomShift, StateEncoder
 from tcwm_rl.modules.ensemble import EnsembleLayerNorm, EnsembleLinear, QEnsemble
+from tcwm_rl.modules.frozen import (
+    FROZEN_BACKENDS,
+    FrozenEncoder,
+    frozen_encoder_module,
+    make_frozen_encoder,
+)
 from tcwm_rl.modules.mlp import LatentActionMLP, Mish, NormedLinear, SimNorm, mlp, zero_last_layer_
 from tcwm_rl.modules.policy import TanhGaussianPolicy
 from tcwm_rl.modules.predictor import ActionConditionedPredictor, AdaLNZeroBlock
@@ -10,11 +16,13 @@ from tcwm_rl.modules.two_hot import TwoHot
 from tcwm_rl.modules.vision import ImageEncoder, Projector, SmallConvNet, ViT, ViTBlock
 
 __all__ = [
+    "FROZEN_BACKENDS",
     "ActionConditionedPredictor",
     "AdaLNZeroBlock",
     "ConvEncoder",
     "EnsembleLayerNorm",
     "EnsembleLinear",
+    "FrozenEncoder",
     "ImageEncoder",
     "LatentActionMLP",
     "Mish",
@@ -29,6 +37,8 @@ __all__ = [
     "TwoHot",
     "ViT",
     "ViTBlock",
+    "frozen_encoder_module",
+    "make_frozen_encoder",
     "mlp",
     "zero_last_layer_",
 ]
