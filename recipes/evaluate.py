@@ -1,10 +1,11 @@
-"""Evaluate a trained goal-reaching world model (a ``recipes/lewm.py`` run) with LeWM's
+"""Evaluate a trained goal-reaching world model (a ``recipes/lewm.py`` or ``recipes/tcwm.py`` run) with LeWM's
 protocol: 50 episodes, each starting at a random state of a held-out dataset episode with
 the goal 25 env steps later in the same episode, 50 env steps of budget, success by the
 env's own criterion; a random policy on the same tasks alongside.
 
     python recipes/evaluate.py run=runs/lewm/tworoom-cpu-s1
     python recipes/evaluate.py run=runs/lewm/tworoom-cpu-s1 eval.episodes=100 planner.iterations=16
+    python recipes/evaluate.py run=runs/tcwm/tworoom-cpu-s1
 
 ``run=`` is the run's output folder (its config.yaml and checkpoint.pt); any other
 ``key=value`` overrides that config (eval.*, planner.*). Writes eval.json, summary.png and
@@ -20,7 +21,8 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from tcwm_rl.config import ConfigError, resolve_device
-from tcwm_rl.goal_recipe import build_lewm_world_model, evaluate_planner, prepare_dataset
+from tcwm_rl.data import OfflineDataset
+from tcwm_rl.goal_recipe import build_world_model, evaluate_planner, prepare_dataset
 from tcwm_rl.loops import load_checkpoint
 from tcwm_rl.models import LatentWorldModel
 
@@ -58,9 +60,10 @@ def load_run_config(run_dir: Path, overrides: list[str]) -> DictConfig:
     return OmegaConf.merge(cfg, OmegaConf.from_dotlist(overrides))
 
 
-def load_world_model(cfg: DictConfig, run_dir: Path, action_dim: int) -> LatentWorldModel:
+def load_world_model(cfg: DictConfig, run_dir: Path, dataset: OfflineDataset) -> LatentWorldModel:
+    """The run's world model (``cfg.recipe``) with its checkpoint's weights."""
     state = load_checkpoint(run_dir / "checkpoint.pt", {"env": cfg.env, "model": cfg.model.name})
-    world_model = build_lewm_world_model(cfg, action_dim)
+    world_model = build_world_model(cfg, dataset)
     prefix = "world_model."
     weights = {k[len(prefix) :]: v for k, v in state["loss"].items() if k.startswith(prefix)}
     world_model.load_state_dict(weights)
@@ -73,8 +76,7 @@ def run(argv: list[str]) -> dict:
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.num_threads)
     dataset = prepare_dataset(cfg, collect=False)
-    action_dim = dataset.meta.action_dim * dataset.meta.frame_skip
-    world_model = load_world_model(cfg, run_dir, action_dim).to(resolve_device(cfg.device))
+    world_model = load_world_model(cfg, run_dir, dataset).to(resolve_device(cfg.device))
     report = evaluate_planner(cfg, world_model, dataset, out or run_dir / "evaluate")
     planner, random = report["planner"], report["random"]
     print(

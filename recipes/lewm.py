@@ -23,7 +23,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from tcwm_rl.config import compose_config, resolve_device
 from tcwm_rl.data import make_window_buffer
-from tcwm_rl.goal_recipe import build_lewm_world_model, evaluate_planner, prepare_dataset
+from tcwm_rl.goal_recipe import build_world_model, evaluate_planner, prepare_dataset
 from tcwm_rl.loops import OfflineLoop, OfflineLoopConfig, make_logger, recalibrate_batchnorm
 from tcwm_rl.objectives import JEPALoss, SIGReg
 
@@ -50,8 +50,7 @@ def run(cfg: DictConfig) -> dict:
     dataset = prepare_dataset(cfg)
     dataset_s = time.perf_counter() - start
     train_eps, _ = dataset.split(cfg.dataset.holdout)
-    block_dim = dataset.meta.action_dim * dataset.meta.frame_skip
-    world_model = build_lewm_world_model(cfg, block_dim).to(device)
+    world_model = build_world_model(cfg, dataset).to(device)
     loss = JEPALoss(
         world_model,
         sigreg_weight=cfg.loss.sigreg_weight,

@@ -1,6 +1,6 @@
-"""Pieces shared by the goal-reaching recipes (``recipes/lewm.py`` and
-``recipes/evaluate.py``): the dataset folder of a config, the world model of a config, the
-CEM goal planner and the evaluation protocol run."""
+"""Pieces shared by the goal-reaching recipes (``recipes/lewm.py``, ``recipes/tcwm.py`` and
+``recipes/evaluate.py``): the dataset folder of a config, the world model of a config
+(``cfg.recipe``: lewm or tcwm), the CEM goal planner and the evaluation protocol run."""
 
 from __future__ import annotations
 
@@ -18,8 +18,17 @@ from tcwm_rl.data import (
 )
 from tcwm_rl.envs import make_goal_gym_env
 from tcwm_rl.loops import RandomBlockPolicy, run_goal_evaluation, sample_goal_tasks
-from tcwm_rl.models import LatentWorldModel, LeWMModelSize, make_lewm_world_model
+from tcwm_rl.models import (
+    LatentWorldModel,
+    LeWMModelSize,
+    TCWMModelSize,
+    make_lewm_world_model,
+    make_tcwm_world_model,
+)
+from tcwm_rl.modules import FrozenEncoder, make_frozen_encoder
 from tcwm_rl.planners import GoalLatentCost, LatentMPC
+
+GOAL_RECIPES = ("lewm", "tcwm")
 
 
 def dataset_dir(cfg: DictConfig) -> Path:
@@ -60,21 +69,53 @@ def prepare_dataset(cfg: DictConfig, collect: bool = True) -> OfflineDataset:
     )
 
 
-def build_lewm_world_model(cfg: DictConfig, action_dim: int) -> LatentWorldModel:
-    size = LeWMModelSize(**{k: v for k, v in cfg.model.items() if k != "name"})
-    return make_lewm_world_model(action_dim, size)
+def block_dim(dataset: OfflineDataset) -> int:
+    """Size of one model step's action: ``frame_skip`` env actions, concatenated."""
+    return dataset.meta.action_dim * dataset.meta.frame_skip
+
+
+def build_frozen_encoder(cfg: DictConfig) -> FrozenEncoder:
+    f = cfg.frozen
+    return make_frozen_encoder(f.backend, f.output, f.input_size, f.weights_path)
+
+
+def build_world_model(
+    cfg: DictConfig, dataset: OfflineDataset, frozen: FrozenEncoder | None = None
+) -> LatentWorldModel:
+    """The world model of ``cfg.recipe`` (``lewm``: trained encoder; ``tcwm``: ``frozen``, or
+    the config's frozen encoder, under the task-centric projection) for ``dataset``."""
+    recipe = cfg.get("recipe", "lewm")
+    fields = {k: v for k, v in cfg.model.items() if k not in ("name", "image_size")}
+    if recipe == "lewm":
+        size = LeWMModelSize(image_size=cfg.model.image_size, **fields)
+        return make_lewm_world_model(block_dim(dataset), size)
+    if recipe == "tcwm":
+        frozen = frozen if frozen is not None else build_frozen_encoder(cfg)
+        proprio_dim = dataset.steps["proprio"].shape[-1]
+        embed_dim = int(torch.Size(frozen.out_shape).numel())
+        return make_tcwm_world_model(
+            frozen, embed_dim, proprio_dim, block_dim(dataset), TCWMModelSize(**fields)
+        )
+    raise ValueError(f"recipe must be one of {GOAL_RECIPES}, got {recipe!r}.")
 
 
 def build_goal_planner(
     cfg: DictConfig, world_model: LatentWorldModel, action_dim: int
 ) -> LatentMPC:
-    """``cfg.planner`` (CEM by default) toward the goal image's latent, encoded once per
-    episode."""
+    """``cfg.planner`` (CEM by default) toward the goal's latent, encoded once per episode
+    from the goal observation of every encoder key (``pixels`` -> ``goal_pixels``, ...);
+    ``cfg.cost.proprio_weight`` > 0 adds the predicted-proprio term (TC-WM)."""
+    weight = float(cfg.get("cost", {}).get("proprio_weight", 0.0))
+    cost = GoalLatentCost(
+        proprio_head=world_model.proprio_head.module if weight > 0 else None,
+        proprio_weight=weight,
+    )
     return LatentMPC(
         world_model,
-        GoalLatentCost(),
+        cost,
         action_dim,
-        goal_keys={"pixels": "goal_pixels"},
+        goal_keys={k: f"goal_{k}" for k in world_model.encoder.in_keys},
+        context_keys=("goal_proprio",) if weight > 0 else (),
         **cfg.planner,
     )
 
@@ -90,7 +131,6 @@ def evaluate_planner(
     policy; writes eval.json, summary.png and videos under ``out_dir``."""
     _, held_out = dataset.split(cfg.dataset.holdout)
     meta = dataset.meta
-    block_dim = meta.action_dim * meta.frame_skip
     tasks = sample_goal_tasks(
         dataset, held_out, cfg.eval.episodes, cfg.eval.goal_offset, seed=cfg.eval.seed
     )
@@ -99,8 +139,8 @@ def evaluate_planner(
         report = run_goal_evaluation(
             lambda: make_goal_gym_env(cfg.env, image_size=cfg.model.image_size),
             tasks,
-            build_goal_planner(cfg, world_model, block_dim),
-            RandomBlockPolicy(block_dim, meta.action_low, meta.action_high),
+            build_goal_planner(cfg, world_model, block_dim(dataset)),
+            RandomBlockPolicy(block_dim(dataset), meta.action_low, meta.action_high),
             meta.frame_skip,
             out_dir,
             budget=cfg.eval.budget,

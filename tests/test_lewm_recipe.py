@@ -98,3 +98,42 @@ def test_evaluate_errors_name_what_is_wrong(tmp_path):
 def test_unknown_env_is_refused_at_start(tmp_path):
     with pytest.raises((ValueError, DatasetError), match="tworoom"):
         lewm.run(tiny_cfg(tmp_path, "env=nowhere"))
+
+
+def test_tcwm_recipe_trains_on_cached_embeddings_and_evaluate_reloads_it(tmp_path):
+    import tcwm
+
+    tiny = [
+        "num_threads=1",
+        "progress=false",
+        "frozen.input_size=32",
+        "model.image_size=32",
+        "model.latent_dim=16",
+        "model.aligned_dim=4",
+        "model.proprio_embed_dim=8",
+        "model.predictor_heads=2",
+        "model.predictor_head_dim=8",
+        "model.predictor_mlp_dim=32",
+        "model.proprio_head_dim=16",
+        "batch_size=8",
+        "dataset.episodes=10",
+        "dataset.episode_steps=8",
+        "train.steps=6",
+        "train.log_every=3",
+        "planner.num_samples=32",
+        "planner.num_elites=4",
+        "planner.iterations=2",
+        "cost.proprio_weight=1.0",
+        "eval.episodes=2",
+        "eval.num_envs=2",
+        "eval.videos=0",
+        f"dataset.path={tmp_path / 'data'}",
+        f"output_dir={tmp_path / 'run'}",
+    ]
+    report = tcwm.run(compose_config(tcwm.CONFIG_DIR, overrides=tiny))
+    assert report["planner"]["episodes"] == 2 and report["train_updates"] == 6
+    assert list((tmp_path / "data" / "embeddings").iterdir())  # the frozen embeddings' cache
+    history = json.loads((tmp_path / "run" / "eval.json").read_text())["final_train"]
+    assert {"loss_dyn_z", "loss_dyn_s", "loss_align", "loss_rec"} <= set(history)
+    again = evaluate.run([f"run={tmp_path / 'run'}", f"out={tmp_path / 'eval'}", "eval.episodes=2"])
+    assert again["planner"]["episodes"] == 2

@@ -6,7 +6,8 @@ defaults:
   - model: cpu
   - _self_
 
-env: tworoom                 # a goal env: tworoom
+recipe: lewm                 # which world model the shared goal-recipe code builds (recipes/evaluate.py reads it)
+env: tworoom                 # a goal env: tworoom | pusht | reacher
 seed: 1
 device: auto                 # auto | cpu | cuda
 num_threads: 2               # torch CPU threads

@@ -165,11 +165,14 @@ class OfflineDataset:
             raise DatasetError(f"holdout_fraction={holdout_fraction} leaves no training episode.")
         return ids[: len(ids) - num_held], ids[len(ids) - num_held :]
 
-    def rows_of(self, episodes: torch.Tensor) -> TensorDictBase:
-        """The rows of the given episode ids (fixed-length episodes, so a reshape)."""
+    def row_index(self, episodes: torch.Tensor) -> torch.Tensor:
+        """Row numbers of the given episode ids, in order (fixed-length episodes)."""
         length = self.meta.episode_steps
-        index = (episodes[:, None] * length + torch.arange(length)).reshape(-1)
-        return self.steps[index]
+        return (episodes[:, None] * length + torch.arange(length)).reshape(-1)
+
+    def rows_of(self, episodes: torch.Tensor) -> TensorDictBase:
+        """The rows of the given episode ids."""
+        return self.steps[self.row_index(episodes)]
 
 
 def load_dataset(

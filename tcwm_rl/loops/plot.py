@@ -49,14 +49,14 @@ def plot_goal_eval(
     planner and of the random policy on the same goal-reaching tasks."""
     fig, (left, right) = plt.subplots(1, 2, figsize=(8, 3.2), dpi=120)
     updates = [h["update"] for h in history]
-    for key in ("pred_mse", "sigreg"):
-        if history and key in history[0]:
-            left.plot(updates, [h[key] for h in history], label=key)
+    keys = [k for k in (history[0] if history else {}) if k.endswith("_mse") or k == "sigreg"]
+    for key in keys:
+        left.plot(updates, [h[key] for h in history], label=key)
     left.set_yscale("log")
     left.set_xlabel("updates")
     left.set_title("training")
     left.grid(alpha=0.3)
-    if history:
+    if keys:
         left.legend()
     rates = [planned.success_rate, baseline.success_rate]
     intervals = [planned.confidence_interval, baseline.confidence_interval]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torch import nn
 
 from tcwm_rl.models.world_model import LatentWorldModel
 
@@ -42,14 +43,31 @@ class GoalLatentCost(TensorDictModuleBase):
 
     Reads ``latent`` ``[..., S, T + 1, Z]`` and ``goal_key`` ``[..., S, Z]``; writes ``cost``
     ``[..., S]``: ``||z_T - g||^2`` (``every_step=False``) or the mean over ``t = 1..T``.
+    With a ``proprio_head`` (latent -> proprio) and ``proprio_weight`` > 0 it adds
+    ``proprio_weight * ||proprio_head(z_T) - goal_proprio||^2``, reading ``goal_proprio_key``
+    (TC-WM's optional proprio term; the planner must pass that key as context).
     """
 
     out_keys = ["cost"]
 
-    def __init__(self, goal_key: str = "goal_latent", every_step: bool = False) -> None:
+    def __init__(
+        self,
+        goal_key: str = "goal_latent",
+        every_step: bool = False,
+        proprio_head: nn.Module | None = None,
+        proprio_weight: float = 0.0,
+        goal_proprio_key: str = "goal_proprio",
+    ) -> None:
         super().__init__()
+        if proprio_weight < 0 or (proprio_weight > 0 and proprio_head is None):
+            raise ValueError(
+                f"GoalLatentCost: proprio_weight must be >= 0 and > 0 only with a proprio_head; "
+                f"got {proprio_weight} with proprio_head={proprio_head is not None}."
+            )
         self.goal_key, self.every_step = goal_key, every_step
-        self.in_keys = ["latent", goal_key]
+        self.proprio_head, self.proprio_weight = proprio_head, proprio_weight
+        self.goal_proprio_key = goal_proprio_key
+        self.in_keys = ["latent", goal_key] + ([goal_proprio_key] if proprio_weight > 0 else [])
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         latents, goal = td.get("latent"), td.get(self.goal_key)
@@ -57,5 +75,9 @@ class GoalLatentCost(TensorDictModuleBase):
             cost = (latents[..., 1:, :] - goal.unsqueeze(-2)).pow(2).sum(-1).mean(-1)
         else:
             cost = (latents[..., -1, :] - goal).pow(2).sum(-1)
+        if self.proprio_weight > 0:
+            predicted = self.proprio_head(latents[..., -1, :])
+            goal_proprio = td.get(self.goal_proprio_key)
+            cost = cost + self.proprio_weight * (predicted - goal_proprio).pow(2).sum(-1)
         td.set("cost", cost)
         return td

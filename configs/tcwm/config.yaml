@@ -1,0 +1,59 @@
+# TC-WM recipe (recipes/tcwm.py): collect (or reuse) the same offline dataset as LeWM, embed
+# every frame once with a frozen visual encoder (cached next to the dataset), train the
+# task-centric projection + dynamics, then evaluate goal-image planning with the shared CEM.
+# `model=` picks a scale: cpu (default) or paper (frozen DINOv2 ViT-S/14, latent 256; GPU).
+defaults:
+  - model: cpu
+  - _self_
+
+recipe: tcwm                 # which world model the shared goal-recipe code builds
+env: tworoom                 # a goal env: tworoom | pusht | reacher
+seed: 1
+device: auto                 # auto | cpu | cuda
+num_threads: 2
+output_dir: null             # null: runs/tcwm/<env>-<model>-<projection>-s<seed>
+resume: false
+progress: true
+
+dataset:                     # the same datasets as LeWM (a dataset made once serves both)
+  path: null
+  episodes: 400
+  episode_steps: 20
+  frame_skip: 5
+  policy: null
+  seed: 0
+  holdout: 0.1
+
+loss:
+  dyn_z_coef: 1.0            # L_dyn^z: latent dynamics
+  dyn_s_coef: 1.0            # L_dyn^s: next proprio from the predicted latent
+  align_coef: 0.1            # lambda_align: InfoNCE(z^s, proprio); 0 = the no-alignment ablation
+  rec_coef: 1.0              # lambda_rec: reconstruct the frozen embedding; 0 = no reconstruction
+  temperature: 0.01
+  stop_grad_target: true
+
+optim:
+  lr: 1.0e-3
+  weight_decay: 1.0e-3
+
+train:
+  steps: 1500
+  log_every: 100
+  checkpoint_every: 500
+  grad_clip: 1.0
+
+cost:
+  proprio_weight: 0.0        # > 0 adds ||proprio_head(z_T) - goal_proprio||^2 to the goal cost
+
+eval:
+  episodes: 50
+  goal_offset: 25
+  budget: 50
+  num_envs: 10
+  videos: 3
+  seed: 0
+
+logger:
+  backend: csv
+  wandb_mode: offline
+  project: tcwm_rl

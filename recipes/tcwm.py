@@ -1,0 +1,122 @@
+"""TC-WM recipe: a frozen visual foundation encoder, one learned linear projection to a
+compact latent (a proprio-aligned slice z^s and a context slice z^c), a linear decoder of the
+frozen embedding and transformer dynamics, planned toward a goal image with the shared CEM.
+
+    python recipes/tcwm.py                                     # TwoRoom, CPU scale
+    python recipes/tcwm.py model.projection=random             # ablations: random | mlp projection,
+    python recipes/tcwm.py loss.align_coef=0                   #   no alignment,
+    python recipes/tcwm.py loss.rec_coef=0                     #   no reconstruction
+    python recipes/tcwm.py model=paper frozen.weights_path=dinov2_vits14_pretrain.pth device=cuda
+
+Every setting is in configs/tcwm/. The dataset is LeWM's (collected first when its folder
+does not hold a complete one); frozen embeddings are computed once per frame and cached
+under the dataset folder. Writes config.yaml, CSV metrics, checkpoint.pt, eval.json, a
+summary figure and episode videos to the output folder.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict
+
+from tcwm_rl.config import compose_config, resolve_device
+from tcwm_rl.data import cache_embeddings, make_window_buffer
+from tcwm_rl.goal_recipe import (
+    build_frozen_encoder,
+    build_world_model,
+    dataset_dir,
+    evaluate_planner,
+    prepare_dataset,
+)
+from tcwm_rl.loops import OfflineLoop, OfflineLoopConfig, make_logger
+from tcwm_rl.objectives import TCWMLoss
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs" / "tcwm"
+
+
+def output_dir(cfg: DictConfig) -> Path:
+    if cfg.output_dir is not None:
+        return Path(cfg.output_dir)
+    return Path("runs") / "tcwm" / f"{cfg.env}-{cfg.model.name}-{cfg.model.projection}-s{cfg.seed}"
+
+
+def training_rows(dataset, embeddings: torch.Tensor, episodes: torch.Tensor) -> TensorDict:
+    """The rows of ``episodes`` with their cached ``embedding`` (flattened) instead of pixels."""
+    index = dataset.row_index(episodes)
+    rows = dataset.steps[index].exclude("pixels")
+    rows.set("embedding", embeddings[index].reshape(len(index), -1))
+    return rows
+
+
+def run(cfg: DictConfig) -> dict:
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.num_threads)
+    device = resolve_device(cfg.device)
+    out = output_dir(cfg)
+    if cfg.resume and not (out / "checkpoint.pt").is_file():
+        raise FileNotFoundError(
+            f"resume=true but '{out / 'checkpoint.pt'}' does not exist; run without resume or "
+            "set output_dir to the folder of the run to continue."
+        )
+    start = time.perf_counter()
+    dataset = prepare_dataset(cfg)
+    frozen = build_frozen_encoder(cfg)
+    embeddings = cache_embeddings(dataset, frozen, dataset_dir(cfg), progress=cfg.progress)
+    dataset_s = time.perf_counter() - start
+    train_eps, _ = dataset.split(cfg.dataset.holdout)
+    world_model = build_world_model(cfg, dataset, frozen).to(device)
+    loss = TCWMLoss(world_model, **cfg.loss)
+    params = [p for p in loss.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(params, **cfg.optim)
+    out.mkdir(parents=True, exist_ok=True)
+    if not cfg.resume:
+        (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
+    loop = OfflineLoop(
+        loss,
+        make_window_buffer(
+            training_rows(dataset, embeddings, train_eps), cfg.model.history + 1, cfg.batch_size
+        ),
+        optimizer,
+        OfflineLoopConfig(
+            steps=cfg.train.steps,
+            log_every=cfg.train.log_every,
+            checkpoint_every=cfg.train.checkpoint_every,
+            grad_clip=cfg.train.grad_clip,
+            progress=cfg.progress,
+        ),
+        out,
+        make_logger(cfg.logger.backend, out, "logs", cfg.logger.wandb_mode, cfg.logger.project),
+        meta={"recipe": "tcwm", "env": cfg.env, "model": cfg.model.name},
+        device=device,
+    )
+    start = time.perf_counter()
+    last = loop.run(resume=cfg.resume)
+    train_s = time.perf_counter() - start
+
+    report = evaluate_planner(cfg, world_model, dataset, out, loop.history)
+    report["train_updates"], report["final_train"] = loop.num_updates, last
+    report["dataset_s"], report["train_s"] = round(dataset_s, 1), round(train_s, 1)
+    (out / "eval.json").write_text(json.dumps(report, indent=1))
+    planner, random = report["planner"], report["random"]
+    print(
+        f"[tcwm] {cfg.env} (model={cfg.model.name}, projection={cfg.model.projection}): success "
+        f"{100 * planner['success_rate']:.0f}% (95% CI {100 * planner['ci_low']:.0f}-"
+        f"{100 * planner['ci_high']:.0f}%) over {planner['episodes']} episodes; random policy "
+        f"{100 * random['success_rate']:.0f}%; {1000 * planner['median_plan_s']:.0f} ms per "
+        f"plan. Outputs in {out}"
+    )
+    return report
+
+
+def main(argv: list[str] | None = None) -> None:
+    run(compose_config(CONFIG_DIR, "config", sys.argv[1:] if argv is None else argv))
+
+
+if __name__ == "__main__":
+    main()
