@@ -54,12 +54,12 @@ def test_throughput_sanity_checks(throughput):
 def test_lewm_benchmark_runs_the_recipe_and_writes_a_row(tmp_path, monkeypatch):
     monkeypatch.syspath_prepend(str(BENCHMARKS))
     monkeypatch.syspath_prepend(str(BENCHMARKS.parent / "tests"))
-    import lewm_success as lewm_benchmark
+    import goal_success
     from test_lewm_recipe import TINY
 
     extra = [*TINY, f"dataset.path={tmp_path / 'data'}", "train.steps=4", "eval.episodes=2"]
-    row = lewm_benchmark.run_one("tworoom", 1, extra, tmp_path / "runs")
+    row = goal_success.run_one("lewm", "tworoom", 1, extra, tmp_path / "runs")
     assert row["episodes"] == 2 and 0.0 <= row["success"] <= 1.0
     assert row["train_updates"] == 4 and row["dataset_s"] > 0
-    assert "| tworoom | 1 |" in lewm_benchmark.table([row])
-    sys.modules.pop("lewm_success", None)
+    assert "| lewm |  | tworoom | 1 |" in goal_success.table([row])
+    sys.modules.pop("goal_success", None)

@@ -1,13 +1,16 @@
-"""LeWM success benchmark: recipes/lewm.py per env and seed at CPU scale (collect, train,
-LeWM's goal-reaching protocol), with the random policy's success on the same tasks, the
-time to collect and to train, time per plan and peak memory.
+"""Goal-reaching success benchmark: recipes/lewm.py or recipes/tcwm.py per env and seed at
+CPU scale (collect, train, LeWM's goal-reaching protocol), with the random policy's success
+on the same tasks, the time to collect and to train, time per plan and peak memory.
 
-    python benchmarks/lewm_success.py --envs tworoom --seeds 1
-    python benchmarks/lewm_success.py --envs tworoom --seeds 1 2 --extra train.steps=3000
+    python benchmarks/goal_success.py --recipe lewm --envs tworoom --seeds 1
+    python benchmarks/goal_success.py --recipe lewm --envs tworoom --extra train.steps=3000
+    python benchmarks/goal_success.py --recipe tcwm --envs tworoom --ablations
 
-Each run is a subprocess of the recipe (its own output folder under --out); rows merge into
-``benchmarks/results/lewm_success.json`` and a Markdown table. The issue's budget per env: a dataset
-collected in at most 15 minutes, training in at most 60 minutes.
+``--ablations`` (tcwm) runs TC-WM's variants one after another: full, no alignment, no
+reconstruction, random projection, MLP projection. Each run is a subprocess of the recipe
+(its own output folder under --out); rows merge into
+``benchmarks/results/<recipe>_success.json`` and a Markdown table. The issues' budget per
+env: a dataset collected in at most 15 minutes, training in at most 60 minutes.
 """
 
 from __future__ import annotations
@@ -26,11 +29,23 @@ ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"
 
 
-def run_one(env: str, seed: int, extra: list[str], out: Path) -> dict:
-    run_dir = out / f"{env}-s{seed}"
+RECIPES = ("lewm", "tcwm")
+ABLATIONS = {
+    "full": [],
+    "no alignment": ["loss.align_coef=0"],
+    "no reconstruction": ["loss.rec_coef=0"],
+    "random projection": ["model.projection=random"],
+    "MLP projection": ["model.projection=mlp"],
+}
+
+
+def run_one(
+    recipe: str, env: str, seed: int, extra: list[str], out: Path, variant: str = ""
+) -> dict:
+    run_dir = out / recipe / f"{env}-s{seed}{'-' + variant.replace(' ', '_') if variant else ''}"
     cmd = [
         sys.executable,
-        str(ROOT / "recipes" / "lewm.py"),
+        str(ROOT / "recipes" / f"{recipe}.py"),
         f"env={env}",
         f"seed={seed}",
         f"output_dir={run_dir}",
@@ -46,6 +61,8 @@ def run_one(env: str, seed: int, extra: list[str], out: Path) -> dict:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr[-3000:]}")
     report = json.loads((run_dir / "eval.json").read_text())
     return {
+        "recipe": recipe,
+        "variant": variant,
         "env": env,
         "seed": seed,
         "overrides": extra,
@@ -64,13 +81,14 @@ def run_one(env: str, seed: int, extra: list[str], out: Path) -> dict:
 
 def table(rows: list[dict]) -> str:
     lines = [
-        "| env | seed | overrides | success (95% CI) | random | episodes | plan ms | "
-        "dataset min | train min (updates) | wall min | peak RSS MB |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| recipe | variant | env | seed | overrides | success (95% CI) | random | episodes | "
+        "plan ms | dataset min | train min (updates) | wall min | peak RSS MB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['env']} | {r['seed']} | {' '.join(r['overrides'])} | "
+            f"| {r.get('recipe', 'lewm')} | {r.get('variant', '')} | {r['env']} | {r['seed']} | "
+            f"{' '.join(r['overrides'])} | "
             f"{100 * r['success']:.0f}% ({100 * r['ci'][0]:.0f}-{100 * r['ci'][1]:.0f}) | "
             f"{100 * r['random_success']:.0f}% | {r['episodes']} | {1000 * r['plan_s']:.0f} | "
             f"{r['dataset_s'] / 60:.1f} | {r['train_s'] / 60:.1f} ({r['train_updates']}) | "
@@ -83,29 +101,37 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
+    parser.add_argument("--recipe", choices=RECIPES, default="lewm")
+    parser.add_argument("--ablations", action="store_true", help="tcwm: run its five variants")
     parser.add_argument("--envs", nargs="+", default=["tworoom"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[1])
     parser.add_argument("--extra", nargs="*", default=[], help="recipe overrides, key=value")
-    parser.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_lewm")
-    parser.add_argument("--results", type=Path, default=RESULTS / "lewm_success.json")
+    parser.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_goal")
+    parser.add_argument("--results", type=Path, default=None, help="<recipe>_success.json")
     parser.add_argument("--note", default="")
     args = parser.parse_args()
+    if args.ablations and args.recipe != "tcwm":
+        parser.error("--ablations is for --recipe tcwm")
+    args.results = args.results or RESULTS / f"{args.recipe}_success.json"
+    variants = ABLATIONS if args.ablations else {"": []}
     payload = {"machine": machine_description(), "runs": []}
     if args.results.is_file():
         payload = json.loads(args.results.read_text())
     for env in args.envs:
         for seed in args.seeds:
-            row = run_one(env, seed, args.extra, args.out)
-            row["note"] = args.note
-            payload["runs"] = [
-                r
-                for r in payload["runs"]
-                if not (r["env"] == env and r["seed"] == seed and r["overrides"] == args.extra)
-            ]
-            payload["runs"].append(row)
-            args.results.parent.mkdir(parents=True, exist_ok=True)
-            args.results.write_text(json.dumps(payload, indent=1))
-            print(table([row]), flush=True)
+            for variant, overrides in variants.items():
+                extra = [*args.extra, *overrides]
+                row = run_one(args.recipe, env, seed, extra, args.out, variant)
+                row["note"] = args.note
+                payload["runs"] = [
+                    r
+                    for r in payload["runs"]
+                    if not (r["env"] == env and r["seed"] == seed and r["overrides"] == extra)
+                ]
+                payload["runs"].append(row)
+                args.results.parent.mkdir(parents=True, exist_ok=True)
+                args.results.write_text(json.dumps(payload, indent=1))
+                print(table([row]), flush=True)
     notes = "".join(
         f"\n- {r['env']} s{r['seed']}: {r['note']}" for r in payload["runs"] if r["note"]
     )
