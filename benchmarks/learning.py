@@ -61,6 +61,19 @@ def run_one(env: str, seed: int, steps: int, extra: list[str], out: Path) -> dic
     peak_mb = max(before, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr[-3000:]}")
+    return summarize(env, seed, steps, extra, run_dir, round(wall, 1), round(peak_mb, 1))
+
+
+def summarize(
+    env: str,
+    seed: int,
+    steps: int,
+    extra: list[str],
+    run_dir: Path,
+    wall_s: float | None = None,
+    peak_rss_mb: float | None = None,
+) -> dict:
+    """The row of a finished (or resumed-and-finished) run folder, from its CSV logs."""
     curve = read_curve(run_dir, "return")
     success = read_curve(run_dir, "success")
     return {
@@ -73,22 +86,27 @@ def run_one(env: str, seed: int, steps: int, extra: list[str], out: Path) -> dic
         "final_success": success[-1][1] if success else None,
         "random_return": random_return(run_dir),
         "curve": curve,
-        "wall_s": round(wall, 1),
-        "peak_rss_mb": round(peak_mb, 1),
+        "wall_s": wall_s,
+        "peak_rss_mb": peak_rss_mb,
     }
+
+
+def fmt(value: float | None, scale: float, spec: str) -> str:
+    return "-" if value is None else format(value * scale, spec)
 
 
 def table(rows: list[dict]) -> str:
     lines = [
-        "| env | seed | env steps | overrides | final return | success | random | wall (min) | peak RSS (MB) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| env | seed | env steps | overrides | final return | success | random | eval curve (env steps: return) | wall (min) | peak RSS (MB) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         success = "" if r["final_success"] is None else f"{100 * r['final_success']:.0f}%"
         lines.append(
             f"| {r['env']} | {r['seed']} | {r['steps']} | {' '.join(r['overrides'])} | "
             f"{r['final_return']:.1f} | {success} | {r['random_return']:.1f} | "
-            f"{r['wall_s'] / 60:.1f} | {r['peak_rss_mb']:.0f} |"
+            f"{', '.join(f'{s // 1000}k: {v:.0f}' for s, v in r['curve'])} | "
+            f"{fmt(r['wall_s'], 1 / 60, '.1f')} | {fmt(r['peak_rss_mb'], 1, '.0f')} |"
         )
     return "\n".join(lines)
 
@@ -103,13 +121,23 @@ def main() -> None:
     parser.add_argument("--extra", nargs="*", default=[], help="recipe overrides, key=value")
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_learning")
     parser.add_argument("--results", type=Path, default=RESULTS / "learning.json")
+    parser.add_argument(
+        "--from-run",
+        type=Path,
+        default=None,
+        help="summarize this finished run folder (e.g. one continued with resume=true) "
+        "instead of starting runs; needs exactly one --envs and --seeds",
+    )
     args = parser.parse_args()
     payload = {"machine": machine_description(), "runs": []}
     if args.results.is_file():
         payload = json.loads(args.results.read_text())
     for env in args.envs:
         for seed in args.seeds:
-            row = run_one(env, seed, args.steps, args.extra, args.out)
+            if args.from_run is not None:
+                row = summarize(env, seed, args.steps, args.extra, args.from_run)
+            else:
+                row = run_one(env, seed, args.steps, args.extra, args.out)
             payload["runs"] = [
                 r
                 for r in payload["runs"]
