@@ -3,7 +3,9 @@
 192, 6-layer AdaLN-zero predictor with 16 heads x 64 and MLP 2048), ours (``LatentMPC`` +
 ``GoalLatentCost``, fp32 and bf16 autocast) next to the reference implementation's model
 (stable-worldmodel's ``LeWM.get_cost``, called once per CEM iteration as its ``CEMSolver``
-does), plus one plan at our CPU scale.
+does), plus one plan at our CPU scale and one training step at paper scale (JEPALoss +
+AdamW, ViT-tiny at 224 px, batch 16 windows of 4 frames, fp32; the reference's published
+anchor on this CPU is ~4.9 s, shared/FACTS).
 
     pip install --no-deps stable-worldmodel==0.1.1 einops   # the reference, without its deps
     python benchmarks/lewm_planning.py --note "idle machine"
@@ -36,6 +38,7 @@ from torch import nn
 
 from tcwm_rl.models import LatentWorldModel, LeWMModelSize, make_lewm_world_model
 from tcwm_rl.modules import ActionConditionedPredictor
+from tcwm_rl.objectives import JEPALoss
 from tcwm_rl.planners import GoalLatentCost, LatentMPC
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -144,6 +147,38 @@ def our_plan(
     return lambda: planner(td.clone())
 
 
+def paper_train_step(batch: int = 16) -> Callable[[], None]:
+    """One JEPALoss + AdamW step of the paper-scale LeWM model (ViT-tiny, 224 px)."""
+    size = LeWMModelSize(
+        encoder="vit",
+        image_size=224,
+        latent_dim=LATENT,
+        backbone_dim=192,
+        projector_dim=2048,
+        predictor_depth=6,
+        predictor_heads=16,
+        predictor_head_dim=64,
+        predictor_mlp_dim=2048,
+    )
+    loss = JEPALoss(make_lewm_world_model(BLOCK, size), sigreg_weight=0.09)
+    optimizer = torch.optim.AdamW(loss.parameters(), lr=5e-5)
+    window = TensorDict(
+        {
+            "pixels": torch.randint(0, 255, (batch, HISTORY + 1, 3, 224, 224), dtype=torch.uint8),
+            "action": torch.rand(batch, HISTORY + 1, BLOCK) * 2 - 1,
+        },
+        [batch, HISTORY + 1],
+    )
+
+    def step() -> None:
+        out = loss(window)
+        optimizer.zero_grad()
+        (out["loss_pred"] + out["loss_sigreg"]).backward()
+        optimizer.step()
+
+    return step
+
+
 def build_rows(quick: bool) -> dict[str, Callable[[], None]]:
     cem = dict(PAPER_CEM, iterations=3) if quick else PAPER_CEM
     paper = our_paper_model()
@@ -159,6 +194,9 @@ def build_rows(quick: bool) -> dict[str, Callable[[], None]]:
         "ours, bf16 autocast": our_plan(paper, emb, goal, cem, "bfloat16"),
         "ours, cpu scale (64 px conv, 2-layer predictor, CEM 200/20/8), fp32": our_plan(
             cpu_model, frame, frame.clone(), cpu_cem
+        ),
+        "ours, training step at paper scale (batch 16 x 4 frames, 224 px), fp32": (
+            paper_train_step(2 if quick else 16)
         ),
     }
 
@@ -189,11 +227,11 @@ def markdown(payload: dict) -> str:
         f"Medians over {payload['rounds']} rounds in one process, rows alternating order. "
         f"Command: `{payload['command']}`",
         "",
-        "| plan | median s | min-max s | reference / this (speed-up) |",
+        "| row | median s | min-max s | reference / this (speed-up) |",
         "|---|---:|---:|---:|",
     ]
     for name, row in payload["rows"].items():
-        paper = "cpu scale" not in name
+        paper = "cpu scale" not in name and "training" not in name
         ratio = f"{ref / row['median_s']:.2f}x" if paper else "-"
         lines.append(
             f"| {name} | {row['median_s']:.2f} | {min(row['times']):.2f}-{max(row['times']):.2f} "
