@@ -7,7 +7,7 @@ defaults:
   - _self_
 
 recipe: tcwm                 # which world model the shared goal-recipe code builds
-env: tworoom                 # a goal env: tworoom | pusht | reacher
+env: tworoom                 # a goal env: tworoom | pusht | reacher | cube (cube renders ~5 steps/s on CPU: GPU scale)
 seed: 1
 device: auto                 # auto | cpu | cuda
 num_threads: 2

@@ -22,6 +22,7 @@ from tcwm_rl.data.offline import (
     DatasetWriter,
     read_meta,
 )
+from tcwm_rl.envs.cube import CubeScriptedPusher
 from tcwm_rl.envs.goal import make_goal_gym_env
 from tcwm_rl.envs.pusht import PushTScriptedPolicy
 from tcwm_rl.envs.tworoom import tworoom_expert
@@ -61,6 +62,7 @@ POLICIES: dict[str, dict[str, Callable[[], CollectionPolicy]]] = {
     "tworoom": {"expert": TwoRoomWanderingExpert, "random": lambda: random_policy},
     "pusht": {"scripted": PushTScriptedPolicy, "random": lambda: random_policy},
     "reacher": {"random": lambda: random_policy},
+    "cube": {"scripted": CubeScriptedPusher, "random": lambda: random_policy},
 }
 
 

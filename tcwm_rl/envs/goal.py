@@ -13,6 +13,7 @@ from typing import Any
 import gymnasium
 from torchrl.envs import Compose, GymWrapper, InitTracker, PermuteTransform, TransformedEnv
 
+from tcwm_rl.envs.cube import CubeGoalEnv
 from tcwm_rl.envs.metaworld import SuccessInfoReader
 from tcwm_rl.envs.pusht import PushTGoalEnv
 from tcwm_rl.envs.reacher import ReacherGoalEnv
@@ -22,6 +23,7 @@ GOAL_ENV_CONSTRUCTORS: dict[str, Callable[..., gymnasium.Env]] = {
     "tworoom": TwoRoomEnv,
     "pusht": PushTGoalEnv,
     "reacher": ReacherGoalEnv,
+    "cube": CubeGoalEnv,
 }
 GOAL_ENVS: tuple[str, ...] = tuple(GOAL_ENV_CONSTRUCTORS)
 
@@ -52,9 +54,10 @@ def make_goal_env(
     TensorDict keys written (root after reset, under ``"next"`` after a step):
     ``"pixels"`` and ``"goal_pixels"`` uint8 ``[3, H, W]``; ``"proprio"`` and
     ``"goal_proprio"`` float32 ``[P]`` (``P`` = 2 for tworoom and pusht, 6 for
-    reacher); ``"success"`` bool ``[1]``; ``"reward"``
+    reacher and cube); ``"success"`` bool ``[1]``; ``"reward"``
     float32 ``[1]``; ``"done"``/``"terminated"``/``"truncated"`` bool ``[1]``;
-    ``"is_init"`` bool ``[1]``. Reads ``"action"`` float32 ``[2]`` in [-1, 1].
+    ``"is_init"`` bool ``[1]``. Reads ``"action"`` float32 ``[A]`` in [-1, 1] (``A`` = 5
+    for cube, else 2).
 
     The returned env has plain attributes ``max_episode_steps``, ``action_repeat``
     (1) and ``env_name``, as :func:`tcwm_rl.envs.make_env` sets them.
