@@ -81,6 +81,7 @@ def summarize(
         "seed": seed,
         "steps": steps,
         "overrides": extra,
+        "env_steps_reached": curve[-1][0] if curve else 0,
         "final_return": curve[-1][1] if curve else None,
         "best_return": max(v for _, v in curve) if curve else None,
         "final_success": success[-1][1] if success else None,
@@ -89,6 +90,12 @@ def summarize(
         "wall_s": wall_s,
         "peak_rss_mb": peak_rss_mb,
     }
+
+
+def reached(row: dict) -> str:
+    """``steps``, or ``reached of steps (stopped)`` for a run that did not finish."""
+    got = row.get("env_steps_reached", row["steps"])
+    return str(row["steps"]) if got >= row["steps"] else f"{got} of {row['steps']} (stopped)"
 
 
 def fmt(value: float | None, scale: float, spec: str) -> str:
@@ -103,7 +110,7 @@ def table(rows: list[dict]) -> str:
     for r in rows:
         success = "" if r["final_success"] is None else f"{100 * r['final_success']:.0f}%"
         lines.append(
-            f"| {r['env']} | {r['seed']} | {r['steps']} | {' '.join(r['overrides'])} | "
+            f"| {r['env']} | {r['seed']} | {reached(r)} | {' '.join(r['overrides'])} | "
             f"{r['final_return']:.1f} | {success} | {r['random_return']:.1f} | "
             f"{', '.join(f'{s // 1000}k: {v:.0f}' for s, v in r['curve'])} | "
             f"{fmt(r['wall_s'], 1 / 60, '.1f')} | {fmt(r['peak_rss_mb'], 1, '.0f')} |"
