@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import shlex
 import statistics
 import sys
 import time
@@ -263,7 +264,7 @@ def main(argv: list[str] | None = None) -> None:
         "threads": args.threads,
         "rounds": len(next(iter(times.values()))),
         "note": args.note,
-        "command": "python benchmarks/lewm_planning.py " + " ".join(argv or sys.argv[1:]),
+        "command": shlex.join(["python", "benchmarks/lewm_planning.py", *(argv or sys.argv[1:])]),
         "rows": {k: {"median_s": statistics.median(v), "times": v} for k, v in times.items()},
     }
     print(markdown(payload))
