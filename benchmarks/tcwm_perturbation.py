@@ -112,6 +112,8 @@ def main(argv: list[str] | None = None) -> None:
             f"| {k} | {v['corr_with_motion']:.2f} | {100 * v['share_on_moving_quarter']:.0f}% |\n"
             for k, v in summary.items()
         )
+        + "\nEach heat map in the figure is scaled to its own min-max; the share column says how "
+        "uneven a map really is (25% = uniform over the 4 quarters).\n"
         + "\n![perturbation](tcwm_perturbation.png)\n"
     )
     print(json.dumps(summary))
