@@ -4,10 +4,13 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
+from torchrl.data import TensorDictReplayBuffer
+from torchrl.objectives import LossModule
 
 from tcwm_rl.data import (
     OfflineDataset,
@@ -17,7 +20,14 @@ from tcwm_rl.data import (
     read_meta,
 )
 from tcwm_rl.envs import make_goal_gym_env
-from tcwm_rl.loops import RandomBlockPolicy, run_goal_evaluation, sample_goal_tasks
+from tcwm_rl.loops import (
+    OfflineLoop,
+    OfflineLoopConfig,
+    RandomBlockPolicy,
+    make_logger,
+    run_goal_evaluation,
+    sample_goal_tasks,
+)
 from tcwm_rl.models import (
     LatentWorldModel,
     LeWMModelSize,
@@ -151,3 +161,70 @@ def evaluate_planner(
             device=next(world_model.parameters()).device,
         )
     return {"env": cfg.env, "model": cfg.model.name, **report}
+
+
+def check_resume(cfg: DictConfig, out: Path) -> None:
+    """``resume=true`` needs the run folder's checkpoint; fail before anything is written."""
+    if cfg.resume and not (out / "checkpoint.pt").is_file():
+        raise FileNotFoundError(
+            f"resume=true but '{out / 'checkpoint.pt'}' does not exist; run without resume or "
+            "set output_dir to the folder of the run to continue."
+        )
+
+
+def make_offline_loop(
+    cfg: DictConfig,
+    loss: LossModule,
+    optimizer: torch.optim.Optimizer,
+    buffer: TensorDictReplayBuffer,
+    out: Path,
+    device: torch.device,
+) -> OfflineLoop:
+    """The config's offline loop (``cfg.train``, ``cfg.logger``), checkpointing to ``out``
+    with the recipe, env and model size as the checkpoint's identity; writes config.yaml
+    unless resuming."""
+    out.mkdir(parents=True, exist_ok=True)
+    if not cfg.resume:
+        (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
+    return OfflineLoop(
+        loss,
+        buffer,
+        optimizer,
+        OfflineLoopConfig(
+            steps=cfg.train.steps,
+            log_every=cfg.train.log_every,
+            checkpoint_every=cfg.train.checkpoint_every,
+            grad_clip=cfg.train.grad_clip,
+            progress=cfg.progress,
+        ),
+        out,
+        make_logger(cfg.logger.backend, out, "logs", cfg.logger.wandb_mode, cfg.logger.project),
+        meta={"recipe": cfg.recipe, "env": cfg.env, "model": cfg.model.name},
+        device=device,
+    )
+
+
+def evaluate_and_report(
+    cfg: DictConfig,
+    world_model: LatentWorldModel,
+    dataset: OfflineDataset,
+    loop: OfflineLoop,
+    last: dict[str, float],
+    out: Path,
+    seconds: dict[str, float],
+) -> dict:
+    """Run the protocol, write ``eval.json`` (with the training summary and ``seconds``, e.g.
+    dataset and training times) and print one line next to the random policy's success."""
+    report = evaluate_planner(cfg, world_model, dataset, out, loop.history)
+    report["train_updates"], report["final_train"] = loop.num_updates, last
+    report.update({f"{k}_s": round(v, 1) for k, v in seconds.items()})
+    (out / "eval.json").write_text(json.dumps(report, indent=1))
+    planner, random = report["planner"], report["random"]
+    print(
+        f"[{cfg.recipe}] {cfg.env} (model={cfg.model.name}): success "
+        f"{100 * planner['success_rate']:.0f}% (95% CI {100 * planner['ci_low']:.0f}-"
+        f"{100 * planner['ci_high']:.0f}%) over {planner['episodes']} episodes; random policy "
+        f"{100 * random['success_rate']:.0f}%; {1000 * planner['median_plan_s']:.0f} ms per "
+        f"plan. Outputs in {out}"
+    )
+    return report
