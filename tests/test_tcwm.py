@@ -430,3 +430,32 @@ def test_training_aligns_the_aligned_slice_with_proprio():
     aligned, unaligned = train_r2(0.1), train_r2(0.0)
     assert aligned > 0.85
     assert aligned > unaligned + 0.2
+
+
+def test_reconstruction_sensitivity_finds_the_patches_a_slice_decodes_to():
+    from tensordict.nn import TensorDictModule
+
+    from tcwm_rl.diagnostics import reconstruction_sensitivity
+    from tcwm_rl.models import LatentWorldModel
+
+    class Encoder(torch.nn.Module):  # latent = [pixels mean ; proprio]: 1 + 2 features
+        def forward(self, pixels, proprio):
+            return torch.cat([pixels.float().mean((-3, -2, -1))[:, None], proprio], -1)
+
+    decoder = torch.nn.Linear(3, 4 * 2, bias=False)  # 4 patches x 2 channels
+    with torch.no_grad():
+        decoder.weight.zero_()
+        decoder.weight[0:2, 0] = 1.0  # feature 0 (context) -> patch 0
+        decoder.weight[6:8, 1:3] = 1.0  # features 1-2 (aligned) -> patch 3
+    wm = LatentWorldModel(
+        encoder=TensorDictModule(Encoder(), in_keys=["pixels", "proprio"], out_keys=["latent"]),
+        dynamics=TensorDictModule(torch.nn.Identity(), in_keys=["latent"], out_keys=["next"]),
+        decoder=TensorDictModule(decoder, in_keys=["latent"], out_keys=["rec"]),
+    )
+    pixels = torch.randint(0, 255, (5, 3, 4, 4), dtype=torch.uint8)
+    proprio = torch.rand(5, 2)
+    aligned = reconstruction_sensitivity(wm, pixels, proprio, slice(1, 3), grid=4)
+    context = reconstruction_sensitivity(wm, pixels, proprio, slice(0, 1), grid=4)
+    assert aligned.shape == (5, 4)
+    assert torch.all(aligned[:, :3] == 0) and torch.all(aligned[:, 3] > 0)
+    assert torch.all(context[:, 1:] == 0) and torch.all(context[:, 0] > 0)

@@ -1,4 +1,4 @@
-"""Where a latent slice acts: perturb it and measure how the decoded embedding changes."""
+"""Where a latent slice acts: change it and measure how the decoded embedding changes."""
 
 from __future__ import annotations
 
@@ -14,12 +14,12 @@ def reconstruction_sensitivity(
     proprio: torch.Tensor,
     latent_slice: slice,
     grid: int,
-    scale: float = 1.0,
-    samples: int = 16,
+    donors: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Change of the decoded frozen embedding per patch when ``latent_slice`` of the latent
-    is perturbed: ``[B, grid]`` (mean over ``samples`` Gaussian perturbations of
-    ``scale`` x the slice's std over the batch, the L2 norm of the change of each patch).
+    """Change of the decoded frozen embedding per patch when ``latent_slice`` of each
+    frame's latent is replaced by that of a donor frame: ``[B, grid]`` (the L2 norm of the
+    change of each patch). ``donors[i]`` is frame ``i``'s donor (default: the batch rolled
+    by one), so the perturbation stays on the data's own latent values.
 
     Reads ``pixels [B, 3, H, W]`` and ``proprio [B, P]``; needs a world model whose
     ``decoder`` maps the latent back to a patch-grid embedding of ``grid`` patches (TC-WM
@@ -28,11 +28,8 @@ def reconstruction_sensitivity(
         raise ValueError("reconstruction_sensitivity needs a world model with a decoder.")
     decoder = world_model.decoder.module
     z = world_model.encode_obs(pixels, proprio)
+    donors = torch.roll(torch.arange(len(z)), 1) if donors is None else donors
+    swapped = z.clone()
+    swapped[:, latent_slice] = z[donors, latent_slice]
     base = decoder(z).reshape(len(z), grid, -1)
-    std = z[:, latent_slice].std(0, keepdim=True)
-    change = torch.zeros(len(z), grid)
-    for _ in range(samples):
-        perturbed = z.clone()
-        perturbed[:, latent_slice] += scale * std * torch.randn_like(perturbed[:, latent_slice])
-        change += (decoder(perturbed).reshape(len(z), grid, -1) - base).norm(dim=-1)
-    return change / samples
+    return (decoder(swapped).reshape(len(z), grid, -1) - base).norm(dim=-1)
