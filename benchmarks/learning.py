@@ -128,6 +128,7 @@ def main() -> None:
     parser.add_argument("--extra", nargs="*", default=[], help="recipe overrides, key=value")
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_learning")
     parser.add_argument("--results", type=Path, default=RESULTS / "learning.json")
+    parser.add_argument("--note", default="", help="how the rows were run (shared machine, ...)")
     parser.add_argument(
         "--from-run",
         type=Path,
@@ -145,6 +146,7 @@ def main() -> None:
                 row = summarize(env, seed, args.steps, args.extra, args.from_run)
             else:
                 row = run_one(env, seed, args.steps, args.extra, args.out)
+            row["note"] = args.note
             payload["runs"] = [
                 r
                 for r in payload["runs"]
@@ -160,8 +162,12 @@ def main() -> None:
             args.results.write_text(json.dumps(payload, indent=1))
             print(table([row]), flush=True)
     md = args.results.with_suffix(".md")
+    notes = "".join(
+        f"\n- {r['env']} s{r['seed']}: {r['note']}" for r in payload["runs"] if r.get("note")
+    )
     md.write_text(
         f"# TD-MPC2 learning benchmark\n\nMachine: {payload['machine']}\n\n{table(payload['runs'])}\n"
+        + (f"\nNotes:{notes}\n" if notes else "")
     )
     print(table(payload["runs"]))
 
