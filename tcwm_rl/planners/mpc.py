@@ -36,7 +36,7 @@ class LatentMPC(TensorDictModuleBase):
     TensorDict per candidate, skip the max-subtraction (NaN with large rewards) and start from
     mean 0 / std 1 on every call (no warm start).
 
-    ``autocast_dtype="bfloat16"`` plans under ``torch.autocast`` (matmuls in bf16: about 2x
+    ``autocast_dtype="bfloat16"`` plans under ``torch.autocast`` (matmuls in bf16: 1.6-2.1x
     faster on CPUs with AMX / avx512_bf16; costs are compared in float32).
 
     Extra context for cost modules is passed through ``context_keys``: those keys are read

@@ -33,4 +33,4 @@ planner:
   max_std: 1.0
   num_policy_samples: 0
   warm_start: true
-  autocast_dtype: null       # bfloat16: plan with bf16 matmuls (~2x faster on AMX CPUs)
+  autocast_dtype: null       # bfloat16: plan with bf16 matmuls (1.6x at 2 threads, 2.1x at 1 on an AMX CPU)
