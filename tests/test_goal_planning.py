@@ -101,10 +101,14 @@ def test_bf16_autocast_planning_matches_float32_closely():
         history=3,
     )
     state, goal = torch.zeros(3, LATENT), torch.randn(3, LATENT)
+    seen = set()
+    wm.dynamics.module.net.register_forward_hook(lambda m, i, out: seen.add(out.dtype))
     actions = {}
     for dtype in (None, "bfloat16"):
+        seen.clear()
         torch.manual_seed(1)
         actions[dtype] = cem(wm, autocast_dtype=dtype)(obs(state, goal, True)).get("action")
+        assert seen == {torch.bfloat16 if dtype else torch.float32}  # the matmuls' precision
     assert actions["bfloat16"].dtype == torch.float32
     assert (actions["bfloat16"] - actions[None]).abs().max() < 0.25
     with pytest.raises(ValueError, match="autocast_dtype"):

@@ -59,6 +59,7 @@ class OfflineLoop:
         self.num_updates = 0
         self.history: list[dict[str, float]] = []
         self._saved_at = -1
+        self._params = [p for group in optimizer.param_groups for p in group["params"]]
 
     @property
     def checkpoint_path(self) -> Path:
@@ -72,9 +73,8 @@ class OfflineLoop:
         terms = loss_terms(out, self.num_updates)
         self.optimizer.zero_grad(set_to_none=True)
         sum(terms.values()).backward()
-        params = [p for group in self.optimizer.param_groups for p in group["params"]]
         clip = self.config.grad_clip if self.config.grad_clip > 0 else math.inf
-        grad_norm = float(nn.utils.clip_grad_norm_(params, clip))
+        grad_norm = float(nn.utils.clip_grad_norm_(self._params, clip))
         self.optimizer.step()
         self.num_updates += 1
         metrics = {k: float(v.detach()) for k, v in out.items()}
