@@ -217,7 +217,7 @@ def evaluate_and_report(
     dataset and training times) and print one line next to the random policy's success."""
     report = evaluate_planner(cfg, world_model, dataset, out, loop.history)
     report["train_updates"], report["final_train"] = loop.num_updates, last
-    report.update({f"{k}_s": round(v, 1) for k, v in seconds.items()})
+    report.update({f"{k}_s": round(v, 3) for k, v in seconds.items()})
     (out / "eval.json").write_text(json.dumps(report, indent=1))
     planner, random = report["planner"], report["random"]
     print(
