@@ -86,7 +86,8 @@ def block_dim(dataset: OfflineDataset) -> int:
 
 def build_frozen_encoder(cfg: DictConfig) -> FrozenEncoder:
     f = cfg.frozen
-    return make_frozen_encoder(f.backend, f.output, f.input_size, f.weights_path)
+    stride = f.get("feature_stride")  # runs from before the option have none
+    return make_frozen_encoder(f.backend, f.output, f.input_size, f.weights_path, stride)
 
 
 def build_world_model(

@@ -1,6 +1,7 @@
 """Smoke test of benchmarks/throughput.py at a tiny size: both sides build, plan, update and
 the report comes out (no timing claims, nothing written)."""
 
+import json
 import sys
 from pathlib import Path
 
@@ -63,3 +64,32 @@ def test_lewm_benchmark_runs_the_recipe_and_writes_a_row(tmp_path, monkeypatch):
     assert row["train_updates"] == 4 and row["dataset_s"] > 0
     assert "| lewm |  | tworoom | 1 |" in goal_success.table([row])
     sys.modules.pop("goal_success", None)
+
+
+def test_tcwm_perturbation_maps_a_grid_run(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    monkeypatch.syspath_prepend(str(BENCHMARKS.parent / "tests"))
+    monkeypatch.syspath_prepend(str(BENCHMARKS.parent / "recipes"))
+    import tcwm
+    import tcwm_perturbation
+    from test_lewm_recipe import TCWM_TINY
+
+    from tcwm_rl.config import compose_config
+
+    run = tmp_path / "run"
+    overrides = [*TCWM_TINY, "frozen.output=grid", "frozen.feature_stride=8"]
+    overrides += [f"dataset.path={tmp_path / 'data'}", f"output_dir={run}", "eval.episodes=1"]
+    tcwm.run(compose_config(tcwm.CONFIG_DIR, overrides=overrides))
+    tcwm_perturbation.main(["--run", str(run), "--out", str(tmp_path / "out"), "--tag", "t"])
+    result = json.loads((tmp_path / "out" / "tcwm_perturbation_t.json").read_text())
+    assert result["grid"] == [4, 4] and result["pairs"] > 0
+    maps = result["maps"]
+    assert set(maps) == {"frozen embedding (reference)", "whole latent", "z^s", "z^c"}
+    assert maps["whole latent"]["relative_size"] == pytest.approx(1.0)
+    assert all(0.0 <= m["share_on_moving_region"] <= 1.0 for m in maps.values())
+    # a stride-8 map is local: the frame's real change lies on the cells the agent crossed
+    reference = maps["frozen embedding (reference)"]["share_on_moving_region"]
+    assert reference > result["uniform_share_on_moving_region"]
+    assert (tmp_path / "out" / "tcwm_perturbation_t.png").is_file()
+    assert "| z^s |" in (tmp_path / "out" / "tcwm_perturbation_t.md").read_text()
+    sys.modules.pop("tcwm_perturbation", None)

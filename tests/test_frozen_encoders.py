@@ -71,6 +71,32 @@ def test_pooled_and_grid_shapes_with_leading_dims(effnet):
         effnet(x.float())
 
 
+def test_efficientnet_earlier_feature_maps_are_local():
+    x = torch.randint(
+        0, 256, (1, 3, 64, 64), dtype=torch.uint8, generator=torch.Generator().manual_seed(0)
+    )
+    y = x.clone()
+    y[..., 40:56, 40:56] = 0  # a change inside the bottom-right quadrant only
+    share = {}
+    for stride, channels, side in ((32, 1280, 2), (16, 112, 4), (8, 40, 8)):
+        encoder = make_frozen_encoder("efficientnet_lite0", "grid", 64, feature_stride=stride)
+        assert encoder.out_shape == (side * side, channels) and encoder.grid_hw == (side, side)
+        assert encoder.feature_stride == stride
+        change = (encoder(x) - encoder(y)).norm(dim=-1).reshape(side, side)
+        share[stride] = float(change[side // 2 :, side // 2 :].sum() / change.sum())
+    # the head's cells see the whole frame; the stride-8 cells see their own neighbourhood
+    assert share[8] > 0.75 and share[8] > share[16] > share[32]
+    pooled = make_frozen_encoder("efficientnet_lite0", "pooled", 64, feature_stride=16)
+    assert pooled.out_shape == (112,)
+
+
+def test_unavailable_feature_stride_names_the_valid_ones():
+    with pytest.raises(ValueError, match=r"feature_stride 4 .*\[32, 16, 8\]"):
+        make_frozen_encoder("efficientnet_lite0", feature_stride=4)
+    with pytest.raises(ValueError, match=r"feature_stride 16 .*\[14\]"):
+        make_frozen_encoder("dinov2_vits14", feature_stride=16)
+
+
 def test_efficientnet_loads_offline_and_separates_images(effnet):
     assert effnet.weights_path == efficientnet_weights_file() and effnet.weights_path.is_file()
     black = torch.zeros(3, 32, 32, dtype=torch.uint8)
@@ -238,7 +264,7 @@ def test_cached_embeddings_equal_live_ones_and_are_reused(dataset_path):
     assert not calls and torch.equal(again, cached)
     assert torch.equal(load_cached_embeddings(dataset_path, encoder), cached)
     (folder,) = (dataset_path / "embeddings").iterdir()
-    assert folder.name.startswith("efficientnet_lite0-pooled-96-efficientnet-lite0-57934424-")
+    assert folder.name.startswith("efficientnet_lite0-pooled-96-s32-efficientnet-lite0-57934424-")
     meta = json.loads((folder / "meta.json").read_text())
     assert meta["num_steps"] == 8 and meta["out_shape"] == [1280] and meta["weights"]["sha1"]
 
@@ -265,6 +291,12 @@ def test_mismatching_cache_is_rebuilt_never_reused(dataset_path, tmp_path):
     rebuilt = cache_embeddings(load_dataset(dataset_path), other, dataset_path, progress=False)
     assert torch.allclose(rebuilt, other(load_dataset(dataset_path).steps["pixels"][:]), atol=1e-5)
     assert len(list((dataset_path / "embeddings").iterdir())) == 2
+
+    # another feature map of the same weights: another cache as well
+    stride16 = make_frozen_encoder("efficientnet_lite0", feature_stride=16)
+    assert load_cached_embeddings(dataset_path, stride16) is None
+    cache_embeddings(load_dataset(dataset_path), stride16, dataset_path, progress=False)
+    assert len(list((dataset_path / "embeddings").iterdir())) == 3
 
 
 def test_half_written_cache_is_never_loaded(dataset_path):

@@ -42,6 +42,32 @@ TINY = [
     "eval.videos=1",
 ]
 
+TCWM_TINY = [
+    "num_threads=1",
+    "progress=false",
+    "frozen.input_size=32",
+    "model.image_size=32",
+    "model.latent_dim=16",
+    "model.aligned_dim=4",
+    "model.proprio_embed_dim=8",
+    "model.predictor_heads=2",
+    "model.predictor_head_dim=8",
+    "model.predictor_mlp_dim=32",
+    "model.proprio_head_dim=16",
+    "batch_size=8",
+    "dataset.episodes=10",
+    "dataset.episode_steps=8",
+    "train.steps=6",
+    "train.log_every=3",
+    "planner.num_samples=32",
+    "planner.num_elites=4",
+    "planner.iterations=2",
+    "cost.proprio_weight=1.0",
+    "eval.episodes=2",
+    "eval.num_envs=2",
+    "eval.videos=0",
+]
+
 
 def tiny_cfg(tmp_path: Path, *extra: str):
     overrides = [*TINY, f"dataset.path={tmp_path / 'data'}", f"output_dir={tmp_path / 'run'}"]
@@ -104,29 +130,7 @@ def test_tcwm_recipe_trains_on_cached_embeddings_and_evaluate_reloads_it(tmp_pat
     import tcwm
 
     tiny = [
-        "num_threads=1",
-        "progress=false",
-        "frozen.input_size=32",
-        "model.image_size=32",
-        "model.latent_dim=16",
-        "model.aligned_dim=4",
-        "model.proprio_embed_dim=8",
-        "model.predictor_heads=2",
-        "model.predictor_head_dim=8",
-        "model.predictor_mlp_dim=32",
-        "model.proprio_head_dim=16",
-        "batch_size=8",
-        "dataset.episodes=10",
-        "dataset.episode_steps=8",
-        "train.steps=6",
-        "train.log_every=3",
-        "planner.num_samples=32",
-        "planner.num_elites=4",
-        "planner.iterations=2",
-        "cost.proprio_weight=1.0",
-        "eval.episodes=2",
-        "eval.num_envs=2",
-        "eval.videos=0",
+        *TCWM_TINY,
         f"dataset.path={tmp_path / 'data'}",
         f"output_dir={tmp_path / 'run'}",
     ]

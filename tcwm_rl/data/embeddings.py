@@ -3,9 +3,9 @@ per frame, not once per epoch.
 
 Layout, inside the dataset folder::
 
-    embeddings/<backend>-<output>-<input_size>-<weights stem>-<sha1[:8]>/
-        meta.json   backend, output, input_size, out_shape, weights (file, bytes, sha1),
-                    num_steps, the dataset's meta.json, format_version
+    embeddings/<backend>-<output>-<input_size>[-s<feature_stride>]-<weights stem>-<sha1[:8]>/
+        meta.json   backend, output, input_size, feature_stride, out_shape, weights (file,
+                    bytes, sha1), num_steps, the dataset's meta.json, format_version
         data/       tensordict memmap: ``embedding`` float32 ``[num_steps, *out_shape]``,
                     row ``i`` = ``encoder(steps["pixels"][i])``
 
@@ -67,6 +67,7 @@ def _expected_meta(encoder: FrozenEncoder, dataset_meta: dict[str, Any]) -> dict
         "backend": encoder.backend,
         "output": encoder.output,
         "input_size": encoder.input_size,
+        "feature_stride": encoder.feature_stride,
         "out_shape": list(encoder.out_shape),
         "weights": _weights_identity(encoder),
         "num_steps": dataset_meta["num_steps"],
@@ -77,6 +78,8 @@ def _expected_meta(encoder: FrozenEncoder, dataset_meta: dict[str, Any]) -> dict
 
 def _cache_dir(dataset_path: Path, meta: dict[str, Any]) -> Path:
     name = f"{meta['backend']}-{meta['output']}-{meta['input_size']}"
+    if meta["feature_stride"] is not None:
+        name += f"-s{meta['feature_stride']}"
     if meta["weights"] is not None:
         name += f"-{Path(meta['weights']['file']).stem}-{meta['weights']['sha1'][:8]}"
     return dataset_path / EMBEDDINGS_DIR / name

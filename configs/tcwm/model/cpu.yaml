@@ -6,6 +6,7 @@ frozen:
   output: pooled               # pooled | grid (the last feature map as patches)
   input_size: 96
   weights_path: null           # dinov2_vits14: the .pth file; lewm: a LeWM run's checkpoint.pt
+  feature_stride: null         # efficientnet_lite0: 32 (null: the last map) | 16 | 8
 model:
   name: cpu
   image_size: 64               # dataset frames; the frozen encoder resizes to frozen.input_size

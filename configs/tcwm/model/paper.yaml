@@ -6,6 +6,7 @@ frozen:
   output: grid
   input_size: 224
   weights_path: null           # set to dinov2_vits14_pretrain.pth
+  feature_stride: null         # dinov2_vits14: 14 (its patch size)
 model:
   name: paper
   image_size: 224
