@@ -6,15 +6,18 @@ changes. z^s should act on the agent and the object it moves.
     python recipes/tcwm.py frozen.output=grid frozen.feature_stride=8 output_dir=runs/tcwm_grid
     python benchmarks/tcwm_perturbation.py --run runs/tcwm_grid
 
-Needs a run trained with ``frozen.output=grid``; a local feature map (EfficientNet-Lite0
-``feature_stride`` 8, or DINOv2 patches) is what makes "where" meaningful: the cells of
-EfficientNet's last map each see the whole frame. The *moving region* of a pair is every
-grid cell holding a pixel that differs from the frames' median background, in the frame or
-in its donor (the agent and what it pushes; env-agnostic). Reported for the frozen
-embedding's own change from frame to donor (the reference), the whole latent swapped, and
-each slice swapped: the share of the change that falls on the moving region (uniform is the
-region's share of cells) and the size of the change relative to swapping the whole latent.
-Writes ``benchmarks/results/tcwm_perturbation.{json,md,png}`` (``--tag`` adds a suffix).
+Needs a run trained with ``frozen.output=grid`` on TwoRoom or PushT; a local feature map
+(EfficientNet-Lite0 ``feature_stride`` 8, or DINOv2 patches) is what makes "where"
+meaningful: the cells of EfficientNet's last map each see the whole frame. Regions come
+from the pixels: the *agent's cells* hold a pixel off the frames' median background near the
+agent's position (from proprio), in the frame or its donor; the *object's cells* hold one
+farther from the agent (PushT's T block; TwoRoom has none). Reported for the frozen
+embedding's own change from frame to donor (the reference), the whole latent swapped, each
+slice swapped alone, and the swap split by ``ContextSplit`` (z^s with the part of z^c it
+linearly predicts, then only the rest of z^c; the two add up to the whole swap): the share
+of the change on each region (uniform is the region's share of cells) and the size of the
+change relative to swapping the whole latent. Writes
+``benchmarks/results/tcwm_perturbation.{json,md,png}`` (``--tag`` adds a suffix).
 """
 
 from __future__ import annotations
@@ -36,11 +39,17 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "recipes"))
 import evaluate  # noqa: E402
 
-from tcwm_rl.diagnostics import reconstruction_sensitivity  # noqa: E402
+from tcwm_rl.diagnostics import ContextSplit, decoded_change, swap_slice  # noqa: E402
 from tcwm_rl.goal_recipe import prepare_dataset  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
 FOREGROUND_THRESHOLD = 60.0  # summed |RGB - background| (0..765) that counts as "not background"
+AGENT_RADIUS = 0.08  # image fraction around the agent's centre that counts as the agent
+# The agent's centre in the image (fractions, x right, y down) from each env's proprio.
+AGENT_POSITION = {
+    "tworoom": lambda p: torch.stack([p[:, 0], 1 - p[:, 1]], -1),  # proprio y points up
+    "pusht": lambda p: p[:, :2],  # proprio = agent position / arena size, y down
+}
 
 
 def frame_pairs(episode: torch.Tensor, gap: int, limit: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -53,20 +62,45 @@ def frame_pairs(episode: torch.Tensor, gap: int, limit: int) -> tuple[torch.Tens
     return first, first + gap
 
 
-def moving_region(pixels: torch.Tensor, grid_hw: tuple[int, int]) -> torch.Tensor:
-    """``[N, cells]`` bool: grid cells with a pixel away from the median background."""
+def moving_regions(
+    pixels: torch.Tensor, agent_xy: torch.Tensor, grid_hw: tuple[int, int]
+) -> dict[str, torch.Tensor]:
+    """``{"agent", "object"}`` -> ``[N, cells]`` bool: grid cells holding a pixel away from the
+    frames' median background within ``AGENT_RADIUS`` of the agent (``agent_xy [N, 2]``,
+    image fractions, x right, y down), and cells holding one farther away (what it moves)."""
     frames = pixels.float()
-    away = (frames - frames.median(0).values).abs().sum(1, keepdim=True) > FOREGROUND_THRESHOLD
-    return F.adaptive_max_pool2d(away.float(), grid_hw).flatten(1) > 0
+    away = (frames - frames.median(0).values).abs().sum(1) > FOREGROUND_THRESHOLD  # [N, H, W]
+    height, width = away.shape[-2:]
+    ys = (torch.arange(height) + 0.5) / height
+    xs = (torch.arange(width) + 0.5) / width
+    dx = xs[None, None, :] - agent_xy[:, 0, None, None]
+    dy = ys[None, :, None] - agent_xy[:, 1, None, None]
+    near = dx**2 + dy**2 < AGENT_RADIUS**2
+
+    def cells(mask: torch.Tensor) -> torch.Tensor:
+        return F.adaptive_max_pool2d(mask[:, None].float(), grid_hw).flatten(1) > 0
+
+    return {"agent": cells(away & near), "object": cells(away & ~near)}
 
 
-def summarise(change: torch.Tensor, region: torch.Tensor, reference: torch.Tensor) -> dict:
-    """``change [N, cells]``: share on ``region`` and mean size relative to ``reference``."""
+def pair_regions(regions: dict[str, torch.Tensor], frames, donors) -> dict[str, torch.Tensor]:
+    """A pair's regions: the agent's cells in either frame; the object's, minus the agent's."""
+    agent = regions["agent"][frames] | regions["agent"][donors]
+    obj = (regions["object"][frames] | regions["object"][donors]) & ~agent
+    return {"agent": agent, "object": obj}
+
+
+def summarise(
+    change: torch.Tensor, regions: dict[str, torch.Tensor], reference: torch.Tensor
+) -> dict:
+    """``change [N, cells]``: its share on each region and its mean size relative to
+    ``reference``."""
     total = change.sum(1).clamp_min(1e-12)
-    return {
-        "share_on_moving_region": float(((change * region).sum(1) / total).mean()),
-        "relative_size": float(change.sum(1).mean() / reference.sum(1).mean().clamp_min(1e-12)),
+    shares = {
+        f"share_on_{k}": float(((change * r).sum(1) / total).mean()) for k, r in regions.items()
     }
+    size = float(change.sum(1).mean() / reference.sum(1).mean().clamp_min(1e-12))
+    return {**shares, "relative_size": size}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -74,6 +108,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--run", type=Path, required=True)
     parser.add_argument("--pairs", type=int, default=256, help="held-out frame pairs analysed")
     parser.add_argument("--gap", type=int, default=2, help="model steps from frame to donor")
+    parser.add_argument(
+        "--fit-frames",
+        type=int,
+        default=4000,
+        help="training frames the context split is fitted on",
+    )
     parser.add_argument("--tag", default="", help="suffix of the result files")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
@@ -86,7 +126,7 @@ def main(argv: list[str] | None = None) -> None:
     encoder = world_model.encoder.module
     grid_hw = tuple(encoder.frozen.grid_hw)
     cells = grid_hw[0] * grid_hw[1]
-    _, held_out = dataset.split(cfg.dataset.holdout)
+    train_eps, held_out = dataset.split(cfg.dataset.holdout)
     rows = dataset.rows_of(held_out)
     frames, donors = frame_pairs(rows["episode"], args.gap, args.pairs)
     pixels = rows["pixels"][torch.cat([frames, donors])]
@@ -94,21 +134,38 @@ def main(argv: list[str] | None = None) -> None:
     n = len(frames)
     donor_of = torch.cat([torch.arange(n, 2 * n), torch.arange(n)])  # frame <-> donor
     projection = encoder.projection
-    parts = {
-        "whole latent": slice(0, projection.latent_dim),
-        "z^s": projection.aligned_slice,
-        "z^c": projection.context_slice,
-    }
-    maps = {
-        name: reconstruction_sensitivity(world_model, pixels, proprio, part, cells, donor_of)[:n]
-        for name, part in parts.items()
-    }
+    aligned, context = projection.aligned_slice, projection.context_slice
+    train_rows = dataset.rows_of(train_eps)
+    fit_rows = train_rows[:: max(1, len(train_rows) // args.fit_frames)][: args.fit_frames]
     with torch.no_grad():
         embedding = encoder.embed(pixels).reshape(2 * n, cells, -1)
+        latents = world_model.encode_obs(pixels, proprio)
+        fit = world_model.encode_obs(fit_rows["pixels"], fit_rows["proprio"])
+    split = ContextSplit.fit(fit, aligned, context)
+    perturbed = {
+        "whole latent": latents[donor_of],
+        "z^s": swap_slice(latents, donor_of, aligned),
+        "z^c": swap_slice(latents, donor_of, context),
+        "z^s + the context it predicts": split.swap_aligned(latents, donor_of),
+        "z^c residual": split.swap_residual(latents, donor_of),
+    }
+    maps = {
+        name: decoded_change(world_model, latents, swapped, cells)[:n]
+        for name, swapped in perturbed.items()
+    }
     maps = {"frozen embedding (reference)": (embedding[n:] - embedding[:n]).norm(dim=-1), **maps}
-    region_all = moving_region(rows["pixels"], grid_hw)
-    region = region_all[frames] | region_all[donors]
-    summary = {name: summarise(m, region, maps["whole latent"]) for name, m in maps.items()}
+    with torch.no_grad():
+        decoded = world_model.decoder.module(latents).reshape(embedding.shape)
+    residual = ((decoded - embedding) ** 2).sum()
+    reconstruction_r2 = float(1 - residual / ((embedding - embedding.mean(0)) ** 2).sum())
+    if cfg.env not in AGENT_POSITION:
+        sys.exit(
+            f"tcwm_perturbation: the agent's image position is known for "
+            f"{sorted(AGENT_POSITION)}, not {cfg.env!r}."
+        )
+    agent_xy = AGENT_POSITION[cfg.env](rows["proprio"])
+    regions = pair_regions(moving_regions(rows["pixels"], agent_xy, grid_hw), frames, donors)
+    summary = {name: summarise(m, regions, maps["whole latent"]) for name, m in maps.items()}
     payload = {
         "machine": machine_description(),
         "run": str(args.run),
@@ -117,7 +174,9 @@ def main(argv: list[str] | None = None) -> None:
         "grid": list(grid_hw),
         "pairs": n,
         "gap": args.gap,
-        "uniform_share_on_moving_region": float(region.float().mean()),
+        "uniform_share": {k: float(r.float().mean()) for k, r in regions.items()},
+        "context_explained_by_aligned": split.explained(latents),
+        "reconstruction_r2": reconstruction_r2,
         "maps": summary,
     }
     stem = "tcwm_perturbation" + (f"_{args.tag}" if args.tag else "")
@@ -132,7 +191,9 @@ def plot(path: Path, pixels: torch.Tensor, n: int, maps: dict, grid_hw: tuple[in
     """Three example pairs (rows): the frame, its donor, then each change map over the frame."""
     examples = [0, n // 3, 2 * n // 3]
     columns = ["frame", "donor", *maps]
-    fig, axes = plt.subplots(len(examples), len(columns), figsize=(2 * len(columns), 6), dpi=110)
+    fig, axes = plt.subplots(
+        len(examples), len(columns), figsize=(1.8 * len(columns), 5.6), dpi=110
+    )
     for row, i in enumerate(examples):
         frame = pixels[i].permute(1, 2, 0).numpy()
         extent = (0, frame.shape[1], frame.shape[0], 0)
@@ -144,7 +205,7 @@ def plot(path: Path, pixels: torch.Tensor, n: int, maps: dict, grid_hw: tuple[in
                 heat = maps[title][i].reshape(grid_hw).numpy()
                 ax.imshow(heat, cmap="magma", alpha=0.6, extent=extent, vmin=0, vmax=vmax)
             if row == 0:
-                ax.set_title(title.replace(" (reference)", "\n(reference)"), fontsize=8)
+                ax.set_title(title.replace(" (", "\n(").replace(" + ", "\n+ "), fontsize=7)
             ax.axis("off")
     fig.tight_layout()
     fig.savefig(path)
@@ -160,14 +221,21 @@ def report(payload: dict, cfg, run: Path, stem: str) -> str:
         f"{frozen.output} at {frozen.input_size} px, feature stride "
         f"{frozen.get('feature_stride') or 'last map'}, grid {grid[0]}x{grid[1]}), "
         f"{payload['pairs']} held-out frame pairs {payload['gap']} model steps apart.\n\n"
-        "Each frame's slice is replaced by its donor's (the same episode, later); the moving "
-        "region (cells where either frame differs from the background) holds "
-        f"{100 * payload['uniform_share_on_moving_region']:.0f}% of the cells, the share a "
-        "change spread uniformly would put there.\n\n"
-        "| change map | share on the moving region | size (whole latent = 1) |\n"
-        "|---|---:|---:|\n"
+        "Each frame's slice is replaced by its donor's (the same episode, later). The agent's "
+        "cells (a pixel off the background near the agent, in the frame or its donor) hold "
+        f"{100 * payload['uniform_share']['agent']:.0f}% of the cells and the object's (off "
+        f"the background, away from the agent) {100 * payload['uniform_share']['object']:.0f}"
+        "%: the shares a change spread uniformly would put there. The decoder reconstructs the held-out "
+        f"frames' embedding with R^2 {payload['reconstruction_r2']:.2f}; z^s linearly "
+        f"predicts {100 * payload['context_explained_by_aligned']:.0f}% of z^c's variance, "
+        "and where it predicts much of it the raw swaps of z^s and z^c partly cancel in the "
+        "decoder (sizes above 1): the split rows (z^s with the context it predicts; the rest "
+        "of z^c) are then the ones to read.\n\n"
+        "| change map | share on the agent's cells | share on the object's cells | "
+        "size (whole latent = 1) |\n|---|---:|---:|---:|\n"
         + "".join(
-            f"| {k} | {100 * v['share_on_moving_region']:.0f}% | {v['relative_size']:.2f} |\n"
+            f"| {k} | {100 * v['share_on_agent']:.0f}% | {100 * v['share_on_object']:.0f}% | "
+            f"{v['relative_size']:.2f} |\n"
             for k, v in payload["maps"].items()
         )
         + "\nIn the figure the maps of one pair (a row) share one colour scale from 0, so a "

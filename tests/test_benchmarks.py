@@ -84,12 +84,22 @@ def test_tcwm_perturbation_maps_a_grid_run(tmp_path, monkeypatch):
     result = json.loads((tmp_path / "out" / "tcwm_perturbation_t.json").read_text())
     assert result["grid"] == [4, 4] and result["pairs"] > 0
     maps = result["maps"]
-    assert set(maps) == {"frozen embedding (reference)", "whole latent", "z^s", "z^c"}
+    assert set(maps) == {
+        "frozen embedding (reference)",
+        "whole latent",
+        "z^s",
+        "z^c",
+        "z^s + the context it predicts",
+        "z^c residual",
+    }
     assert maps["whole latent"]["relative_size"] == pytest.approx(1.0)
-    assert all(0.0 <= m["share_on_moving_region"] <= 1.0 for m in maps.values())
+    assert all(0.0 <= m["share_on_agent"] <= 1.0 for m in maps.values())
     # a stride-8 map is local: the frame's real change lies on the cells the agent crossed
-    reference = maps["frozen embedding (reference)"]["share_on_moving_region"]
-    assert reference > result["uniform_share_on_moving_region"]
+    reference = maps["frozen embedding (reference)"]["share_on_agent"]
+    assert reference > 2 * result["uniform_share"]["agent"]
+    # the split swaps add up to the whole one (the decoder is linear): no bigger change
+    split = maps["z^s + the context it predicts"]["relative_size"]
+    assert split + maps["z^c residual"]["relative_size"] >= 1.0 - 1e-4
     assert (tmp_path / "out" / "tcwm_perturbation_t.png").is_file()
     assert "| z^s |" in (tmp_path / "out" / "tcwm_perturbation_t.md").read_text()
     sys.modules.pop("tcwm_perturbation", None)

@@ -459,3 +459,26 @@ def test_reconstruction_sensitivity_finds_the_patches_a_slice_decodes_to():
     assert aligned.shape == (5, 4)
     assert torch.all(aligned[:, :3] == 0) and torch.all(aligned[:, 3] > 0)
     assert torch.all(context[:, 1:] == 0) and torch.all(context[:, 0] > 0)
+
+
+def test_context_split_moves_the_predicted_context_with_the_aligned_slice():
+    from tcwm_rl.diagnostics import ContextSplit, swap_slice
+
+    g = torch.Generator().manual_seed(0)
+    aligned = torch.randn(500, 3, generator=g)
+    mixing = torch.randn(3, 4, generator=g)
+    own = 0.1 * torch.randn(500, 4, generator=g)  # what only the context holds
+    latents = torch.cat([aligned, aligned @ mixing + 2.0 + own], dim=1)
+    split = ContextSplit.fit(latents, slice(0, 3), slice(3, 7))
+    assert torch.allclose(split.weight[:3], mixing, atol=0.05)
+    assert split.explained(latents) > 0.99
+    donors = torch.roll(torch.arange(500), 7)
+    with_context = split.swap_aligned(latents, donors)
+    rest = split.swap_residual(latents, donors)
+    # the aligned swap carries the predicted context; the residual swap moves only `own`
+    assert torch.allclose(with_context[:, :3], latents[donors, :3])
+    assert torch.allclose(rest[:, 3:] - latents[:, 3:], own[donors] - own, atol=0.03)
+    # together they are the whole swap
+    total = (with_context - latents) + (rest - latents)
+    assert torch.allclose(total, latents[donors] - latents, atol=1e-4)
+    assert torch.equal(swap_slice(latents, donors, slice(0, 3))[:, 3:], latents[:, 3:])
