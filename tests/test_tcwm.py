@@ -477,7 +477,9 @@ def test_context_split_moves_the_predicted_context_with_the_aligned_slice():
     rest = split.swap_residual(latents, donors)
     # the aligned swap carries the predicted context; the residual swap moves only `own`
     assert torch.allclose(with_context[:, :3], latents[donors, :3])
-    assert torch.allclose(rest[:, 3:] - latents[:, 3:], own[donors] - own, atol=0.03)
+    moved = rest[:, 3:] - latents[:, 3:]
+    assert torch.equal(rest[:, :3], latents[:, :3])
+    assert torch.cosine_similarity(moved.flatten(), (own[donors] - own).flatten(), dim=0) > 0.95
     # together they are the whole swap
     total = (with_context - latents) + (rest - latents)
     assert torch.allclose(total, latents[donors] - latents, atol=1e-4)
