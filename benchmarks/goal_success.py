@@ -24,8 +24,10 @@ import time
 from pathlib import Path
 
 from machine import machine_description
+from results_file import merge_row
 
 ROOT = Path(__file__).resolve().parent.parent
+RECIPE_NAMES = {"lewm": "LeWM", "tcwm": "TC-WM"}
 RESULTS = ROOT / "benchmarks" / "results"
 
 
@@ -123,20 +125,18 @@ def main() -> None:
                 extra = [*args.extra, *overrides]
                 row = run_one(args.recipe, env, seed, extra, args.out, variant)
                 row["note"] = args.note
-                payload["runs"] = [
-                    r
-                    for r in payload["runs"]
-                    if not (r["env"] == env and r["seed"] == seed and r["overrides"] == extra)
-                ]
-                payload["runs"].append(row)
-                args.results.parent.mkdir(parents=True, exist_ok=True)
-                args.results.write_text(json.dumps(payload, indent=1))
+
+                def same(r: dict, env: str = env, seed: int = seed, extra=extra) -> bool:
+                    return r["env"] == env and r["seed"] == seed and r["overrides"] == extra
+
+                payload = merge_row(args.results, row, same)
                 print(table([row]), flush=True)
     notes = "".join(
         f"\n- {r['env']} s{r['seed']}: {r['note']}" for r in payload["runs"] if r["note"]
     )
     args.results.with_suffix(".md").write_text(
-        f"# LeWM goal-reaching benchmark (CPU scale)\n\nMachine: {payload['machine']}\n\n"
+        f"# {RECIPE_NAMES[args.recipe]} goal-reaching benchmark (CPU scale)\n\n"
+        f"Machine: {payload['machine']}\n\n"
         "LeWM's protocol: 50 episodes from held-out dataset states, goal 25 env steps later, "
         f"budget 50 env steps.\n\n{table(payload['runs'])}\n"
         + (f"\nNotes:{notes}\n" if notes else "")

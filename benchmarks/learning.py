@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 from machine import machine_description
+from results_file import merge_row
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"
@@ -147,19 +148,16 @@ def main() -> None:
             else:
                 row = run_one(env, seed, args.steps, args.extra, args.out)
             row["note"] = args.note
-            payload["runs"] = [
-                r
-                for r in payload["runs"]
-                if not (
+
+            def same(r: dict, env: str = env, seed: int = seed) -> bool:
+                return (
                     r["env"] == env
                     and r["seed"] == seed
                     and r["steps"] == args.steps
                     and r["overrides"] == args.extra
                 )
-            ]
-            payload["runs"].append(row)
-            args.results.parent.mkdir(parents=True, exist_ok=True)
-            args.results.write_text(json.dumps(payload, indent=1))
+
+            payload = merge_row(args.results, row, same)
             print(table([row]), flush=True)
     md = args.results.with_suffix(".md")
     notes = "".join(

@@ -1,0 +1,27 @@
+"""A benchmark's JSON results file: rows merged in as each run ends, written atomically."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+from machine import machine_description
+
+
+def merge_row(path: Path, row: dict, same: Callable[[dict], bool]) -> dict:
+    """Read ``path`` afresh (another benchmark process may have added rows since this one
+    started), drop the rows ``same`` matches, append ``row``, write the file atomically and
+    return the payload ``{"machine", "runs"}``."""
+    payload = {"machine": machine_description(), "runs": []}
+    if path.is_file():
+        payload = json.loads(path.read_text())
+    payload["runs"] = [r for r in payload["runs"] if not same(r)] + [row]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        f.write(json.dumps(payload, indent=1))
+    os.replace(tmp, path)
+    return payload
