@@ -54,6 +54,24 @@ def training_rows(dataset, embeddings: torch.Tensor, episodes: torch.Tensor) -> 
     return rows
 
 
+def make_optimizer(
+    loss: TCWMLoss, world_model: torch.nn.Module, optim: DictConfig
+) -> torch.optim.Optimizer:
+    """AdamW over every trainable parameter; the projection's map at ``optim.projection_lr``
+    when set. Adam moves each weight by about lr per step, so the latent moves by about
+    lr x the input's L1 norm: a wide patch-grid input needs a smaller step than the pooled one."""
+    settings = {k: v for k, v in optim.items() if k != "projection_lr"}
+    projection = {id(p) for p in world_model.encoder.module.projection.map.parameters()}
+    trainable = [p for p in loss.parameters() if p.requires_grad]
+    groups = [
+        {"params": [p for p in trainable if id(p) not in projection]},
+        {"params": [p for p in trainable if id(p) in projection]},
+    ]
+    if optim.get("projection_lr") is not None:
+        groups[1]["lr"] = optim.projection_lr
+    return torch.optim.AdamW([g for g in groups if g["params"]], **settings)
+
+
 def run(cfg: DictConfig) -> dict:
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.num_threads)
@@ -68,8 +86,7 @@ def run(cfg: DictConfig) -> dict:
     train_eps, _ = dataset.split(cfg.dataset.holdout)
     world_model = build_world_model(cfg, dataset, frozen).to(device)
     loss = TCWMLoss(world_model, **cfg.loss)
-    params = [p for p in loss.parameters() if p.requires_grad]
-    optimizer = torch.optim.AdamW(params, **cfg.optim)
+    optimizer = make_optimizer(loss, world_model, cfg.optim)
     buffer = make_window_buffer(
         training_rows(dataset, embeddings, train_eps), cfg.model.history + 1, cfg.batch_size
     )

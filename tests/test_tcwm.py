@@ -484,3 +484,25 @@ def test_context_split_moves_the_predicted_context_with_the_aligned_slice():
     total = (with_context - latents) + (rest - latents)
     assert torch.allclose(total, latents[donors] - latents, atol=1e-4)
     assert torch.equal(swap_slice(latents, donors, slice(0, 3))[:, 3:], latents[:, 3:])
+
+
+def test_tcwm_optimizer_gives_the_projection_map_its_own_lr(monkeypatch):
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parent.parent / "recipes"))
+    from tcwm import make_optimizer
+
+    wm = make_wm()
+    loss = TCWMLoss(wm)
+    trainable = {id(p) for p in loss.parameters() if p.requires_grad}
+    optim = OmegaConf.create({"lr": 1e-3, "weight_decay": 0.0, "projection_lr": 5e-5})
+    groups = make_optimizer(loss, wm, optim).param_groups
+    assert [g["lr"] for g in groups] == [1e-3, 5e-5]
+    assert {id(p) for p in groups[1]["params"]} == {
+        id(p) for p in wm.encoder.module.projection.map.parameters()
+    }
+    assert {id(p) for g in groups for p in g["params"]} == trainable  # nothing left out
+    same = make_optimizer(loss, wm, OmegaConf.create({"lr": 1e-3, "projection_lr": None}))
+    assert all(g["lr"] == 1e-3 for g in same.param_groups)

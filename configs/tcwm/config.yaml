@@ -35,6 +35,7 @@ loss:
 optim:
   lr: 1.0e-3
   weight_decay: 1.0e-3
+  projection_lr: null        # the projection map's lr (null: lr); a patch grid wants less, e.g. 5e-5
 
 train:
   steps: 1500
