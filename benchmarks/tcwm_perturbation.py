@@ -171,6 +171,15 @@ def main(argv: list[str] | None = None) -> None:
         "run": str(args.run),
         "env": cfg.env,
         "frozen": dict(cfg.frozen),
+        "training": {
+            "latent_dim": cfg.model.latent_dim,
+            "aligned_dim": cfg.model.aligned_dim,
+            "updates": cfg.train.steps,
+            "dataset_episodes": cfg.dataset.episodes,
+            "lr": cfg.optim.lr,
+            "projection_lr": cfg.optim.get("projection_lr"),
+            "align_coef": cfg.loss.align_coef,
+        },
         "grid": list(grid_hw),
         "pairs": n,
         "gap": args.gap,
@@ -221,6 +230,7 @@ def report(payload: dict, cfg, run: Path, stem: str) -> str:
         f"{frozen.output} at {frozen.input_size} px, feature stride "
         f"{frozen.get('feature_stride') or 'last map'}, grid {grid[0]}x{grid[1]}), "
         f"{payload['pairs']} held-out frame pairs {payload['gap']} model steps apart.\n\n"
+        "Model: " + ", ".join(f"{k} {v}" for k, v in payload["training"].items()) + ".\n\n"
         "Each frame's slice is replaced by its donor's (the same episode, later). The agent's "
         "cells (a pixel off the background near the agent, in the frame or its donor) hold "
         f"{100 * payload['uniform_share']['agent']:.0f}% of the cells and the object's (off "
