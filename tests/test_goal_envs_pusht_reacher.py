@@ -8,7 +8,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from torchrl.envs.utils import check_env_specs
 
-from tcwm_rl.data import POLICIES, collect_dataset, load_dataset
+from tcwm_rl.data import POLICIES, CorrelatedRandomPolicy, collect_dataset, load_dataset
 from tcwm_rl.envs import GOAL_ENVS, make_goal_env, make_goal_gym_env
 from tcwm_rl.envs.pusht import (
     PushTGoalEnv,
@@ -55,7 +55,7 @@ def _advance(env, steps: int, seed: int = 0) -> np.ndarray:
 def test_registered():
     assert {"pusht", "reacher"} <= set(GOAL_ENVS)
     assert list(POLICIES["pusht"]) == ["scripted", "random"]
-    assert list(POLICIES["reacher"]) == ["random"]
+    assert list(POLICIES["reacher"]) == ["correlated", "random"]
     assert isinstance(make_goal_gym_env("pusht", image_size=SIZE), PushTGoalEnv)
 
 
@@ -235,6 +235,30 @@ def test_pusht_scripted_policy_moves_the_block_more_than_random(pusht):
     assert POLICIES["pusht"]["scripted"] is PushTScriptedPolicy
     assert np.mean(moves["scripted"]) > 60.0
     assert np.mean(moves["scripted"]) > 3 * np.mean(moves["random"])
+
+
+def test_reacher_correlated_policy_sweeps_farther_than_random(reacher):
+    rng = np.random.default_rng(0)
+    sweep = {"correlated": [], "random": []}
+    actions = []
+    for name, factory in POLICIES["reacher"].items():
+        for seed in range(2):
+            reacher.reset(seed=seed)
+            policy = factory()
+            start = reacher.fingertip(reacher.get_state())
+            for _ in range(25):  # the protocol's goal offset
+                action = policy(reacher, rng)
+                assert reacher.action_space.contains(action)
+                if name == "correlated":
+                    actions.append(action)
+                reacher.step(action)
+            sweep[name].append(np.linalg.norm(reacher.fingertip(reacher.get_state()) - start))
+    assert POLICIES["reacher"]["correlated"] is CorrelatedRandomPolicy
+    lagged = np.stack(actions)
+    assert np.corrcoef(lagged[:-1, 0], lagged[1:, 0])[0, 1] > 0.7  # actions persist
+    assert np.mean(sweep["correlated"]) > 2 * np.mean(sweep["random"])
+    with pytest.raises(ValueError, match="rho"):
+        CorrelatedRandomPolicy(rho=1.0)
 
 
 def test_pusht_bad_thresholds_raise():

@@ -2,6 +2,7 @@
 
 from tcwm_rl.data.collect import (
     POLICIES,
+    CorrelatedRandomPolicy,
     collect_dataset,
     collect_episode,
     default_dataset_dir,
@@ -31,6 +32,7 @@ __all__ = [
     "DEFAULT_TRAJ_KEY",
     "FORMAT_VERSION",
     "POLICIES",
+    "CorrelatedRandomPolicy",
     "DatasetError",
     "DatasetMeta",
     "DatasetWriter",

@@ -37,6 +37,29 @@ def random_policy(env: gymnasium.Env, rng: np.random.Generator) -> np.ndarray:
     return rng.uniform(space.low, space.high).astype(np.float32)
 
 
+class CorrelatedRandomPolicy:
+    """Random actions that persist: ``a_t = clip(rho * a_{t-1} + sqrt(1 - rho^2) * s * eps)``
+    with ``eps ~ N(0, 1)`` and ``s`` the action box's half-width, so a joint keeps pushing the
+    same way for ~``1 / (1 - rho)`` steps and the arm sweeps wide instead of jittering in place
+    (with uniform actions most Reacher starts are still within reach of the goal 25 steps
+    later)."""
+
+    def __init__(self, rho: float = 0.95) -> None:
+        if not 0.0 <= rho < 1.0:
+            raise ValueError(f"CorrelatedRandomPolicy: rho must be in [0, 1), got {rho!r}.")
+        self.rho = rho
+        self.action: np.ndarray | None = None
+
+    def __call__(self, env: gymnasium.Env, rng: np.random.Generator) -> np.ndarray:
+        low, high = env.action_space.low, env.action_space.high
+        centre, half = (high + low) / 2, (high - low) / 2
+        if self.action is None:
+            self.action = rng.uniform(low, high)
+        noise = np.sqrt(1 - self.rho**2) * half * rng.standard_normal(low.shape)
+        self.action = np.clip(centre + self.rho * (self.action - centre) + noise, low, high)
+        return self.action.astype(np.float32)
+
+
 class TwoRoomWanderingExpert:
     """TwoRoom's noisy scripted expert: heads for a target (through the door when it lies in
     the other room) and draws a new free target each time it gets within the success
@@ -61,7 +84,7 @@ class TwoRoomWanderingExpert:
 POLICIES: dict[str, dict[str, Callable[[], CollectionPolicy]]] = {
     "tworoom": {"expert": TwoRoomWanderingExpert, "random": lambda: random_policy},
     "pusht": {"scripted": PushTScriptedPolicy, "random": lambda: random_policy},
-    "reacher": {"random": lambda: random_policy},
+    "reacher": {"correlated": CorrelatedRandomPolicy, "random": lambda: random_policy},
     "cube": {"scripted": CubeScriptedPusher, "random": lambda: random_policy},
 }
 
