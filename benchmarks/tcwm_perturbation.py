@@ -103,6 +103,41 @@ def summarise(
     return {**shares, "relative_size": size}
 
 
+@torch.no_grad()
+def change_maps(world_model, pixels: torch.Tensor, proprio: torch.Tensor, fit_rows) -> tuple:
+    """``pixels``/``proprio`` hold ``n`` frames then their ``n`` donors. Returns the per-cell
+    change maps ``{name: [n, cells]}`` (the frozen embedding's own change, then each swap,
+    ``ContextSplit`` fitted on ``fit_rows``) and ``{"context_explained_by_aligned",
+    "reconstruction_r2"}`` over the analysed frames."""
+    encoder = world_model.encoder.module
+    cells = int(torch.Size(encoder.frozen.grid_hw).numel())
+    n = len(pixels) // 2
+    donor_of = torch.cat([torch.arange(n, 2 * n), torch.arange(n)])  # frame <-> donor
+    aligned, context = encoder.projection.aligned_slice, encoder.projection.context_slice
+    embedding = encoder.embed(pixels).reshape(2 * n, cells, -1)
+    latents = world_model.encode_obs(pixels, proprio)
+    fit = world_model.encode_obs(fit_rows["pixels"], fit_rows["proprio"])
+    split = ContextSplit.fit(fit, aligned, context)
+    perturbed = {
+        "whole latent": latents[donor_of],
+        "z^s": swap_slice(latents, donor_of, aligned),
+        "z^c": swap_slice(latents, donor_of, context),
+        "z^s + the context it predicts": split.swap_aligned(latents, donor_of),
+        "z^c residual": split.swap_residual(latents, donor_of),
+    }
+    maps = {"frozen embedding (reference)": (embedding[n:] - embedding[:n]).norm(dim=-1)}
+    for name, swapped in perturbed.items():
+        maps[name] = decoded_change(world_model, latents, swapped, cells)[:n]
+    decoded = world_model.decoder.module(latents).reshape(embedding.shape)
+    residual = ((decoded - embedding) ** 2).sum()
+    total = ((embedding - embedding.mean(0)) ** 2).sum()
+    stats = {
+        "context_explained_by_aligned": split.explained(latents),
+        "reconstruction_r2": float(1 - residual / total),
+    }
+    return maps, stats
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--run", type=Path, required=True)
@@ -121,48 +156,23 @@ def main(argv: list[str] | None = None) -> None:
     cfg = evaluate.load_run_config(args.run, [])
     if cfg.frozen.output != "grid":
         sys.exit(f"{args.run} was trained with frozen.output={cfg.frozen.output}; need grid.")
-    dataset = prepare_dataset(cfg, collect=False)
-    world_model = evaluate.load_world_model(cfg, args.run, dataset).eval()
-    encoder = world_model.encoder.module
-    grid_hw = tuple(encoder.frozen.grid_hw)
-    cells = grid_hw[0] * grid_hw[1]
-    train_eps, held_out = dataset.split(cfg.dataset.holdout)
-    rows = dataset.rows_of(held_out)
-    frames, donors = frame_pairs(rows["episode"], args.gap, args.pairs)
-    pixels = rows["pixels"][torch.cat([frames, donors])]
-    proprio = rows["proprio"][torch.cat([frames, donors])]
-    n = len(frames)
-    donor_of = torch.cat([torch.arange(n, 2 * n), torch.arange(n)])  # frame <-> donor
-    projection = encoder.projection
-    aligned, context = projection.aligned_slice, projection.context_slice
-    train_rows = dataset.rows_of(train_eps)
-    fit_rows = train_rows[:: max(1, len(train_rows) // args.fit_frames)][: args.fit_frames]
-    with torch.no_grad():
-        embedding = encoder.embed(pixels).reshape(2 * n, cells, -1)
-        latents = world_model.encode_obs(pixels, proprio)
-        fit = world_model.encode_obs(fit_rows["pixels"], fit_rows["proprio"])
-    split = ContextSplit.fit(fit, aligned, context)
-    perturbed = {
-        "whole latent": latents[donor_of],
-        "z^s": swap_slice(latents, donor_of, aligned),
-        "z^c": swap_slice(latents, donor_of, context),
-        "z^s + the context it predicts": split.swap_aligned(latents, donor_of),
-        "z^c residual": split.swap_residual(latents, donor_of),
-    }
-    maps = {
-        name: decoded_change(world_model, latents, swapped, cells)[:n]
-        for name, swapped in perturbed.items()
-    }
-    maps = {"frozen embedding (reference)": (embedding[n:] - embedding[:n]).norm(dim=-1), **maps}
-    with torch.no_grad():
-        decoded = world_model.decoder.module(latents).reshape(embedding.shape)
-    residual = ((decoded - embedding) ** 2).sum()
-    reconstruction_r2 = float(1 - residual / ((embedding - embedding.mean(0)) ** 2).sum())
     if cfg.env not in AGENT_POSITION:
         sys.exit(
             f"tcwm_perturbation: the agent's image position is known for "
             f"{sorted(AGENT_POSITION)}, not {cfg.env!r}."
         )
+    dataset = prepare_dataset(cfg, collect=False)
+    world_model = evaluate.load_world_model(cfg, args.run, dataset).eval()
+    grid_hw = tuple(world_model.encoder.module.frozen.grid_hw)
+    train_eps, held_out = dataset.split(cfg.dataset.holdout)
+    rows = dataset.rows_of(held_out)
+    frames, donors = frame_pairs(rows["episode"], args.gap, args.pairs)
+    pixels = rows["pixels"][torch.cat([frames, donors])]
+    proprio = rows["proprio"][torch.cat([frames, donors])]
+    fit_rows = dataset.rows_of(train_eps)
+    fit_rows = fit_rows[:: max(1, len(fit_rows) // args.fit_frames)][: args.fit_frames]
+    maps, stats = change_maps(world_model, pixels, proprio, fit_rows)
+    n = len(frames)
     agent_xy = AGENT_POSITION[cfg.env](rows["proprio"])
     regions = pair_regions(moving_regions(rows["pixels"], agent_xy, grid_hw), frames, donors)
     summary = {name: summarise(m, regions, maps["whole latent"]) for name, m in maps.items()}
@@ -184,8 +194,7 @@ def main(argv: list[str] | None = None) -> None:
         "pairs": n,
         "gap": args.gap,
         "uniform_share": {k: float(r.float().mean()) for k, r in regions.items()},
-        "context_explained_by_aligned": split.explained(latents),
-        "reconstruction_r2": reconstruction_r2,
+        **stats,
         "maps": summary,
     }
     stem = "tcwm_perturbation" + (f"_{args.tag}" if args.tag else "")
