@@ -61,14 +61,14 @@ def make_optimizer(
     when set. Adam moves each weight by about lr per step, so the latent moves by about
     lr x the input's L1 norm: a wide patch-grid input needs a smaller step than the pooled one."""
     settings = {k: v for k, v in optim.items() if k != "projection_lr"}
-    projection = {id(p) for p in world_model.encoder.module.projection.map.parameters()}
     trainable = [p for p in loss.parameters() if p.requires_grad]
+    if optim.get("projection_lr") is None:  # one group, as runs from before the option
+        return torch.optim.AdamW(trainable, **settings)
+    projection = {id(p) for p in world_model.encoder.module.projection.map.parameters()}
     groups = [
         {"params": [p for p in trainable if id(p) not in projection]},
-        {"params": [p for p in trainable if id(p) in projection]},
+        {"params": [p for p in trainable if id(p) in projection], "lr": optim.projection_lr},
     ]
-    if optim.get("projection_lr") is not None:
-        groups[1]["lr"] = optim.projection_lr
     return torch.optim.AdamW([g for g in groups if g["params"]], **settings)
 
 

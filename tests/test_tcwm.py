@@ -505,4 +505,4 @@ def test_tcwm_optimizer_gives_the_projection_map_its_own_lr(monkeypatch):
     }
     assert {id(p) for g in groups for p in g["params"]} == trainable  # nothing left out
     same = make_optimizer(loss, wm, OmegaConf.create({"lr": 1e-3, "projection_lr": None}))
-    assert all(g["lr"] == 1e-3 for g in same.param_groups)
+    assert [g["lr"] for g in same.param_groups] == [1e-3]
