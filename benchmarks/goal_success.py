@@ -23,7 +23,6 @@ import sys
 import time
 from pathlib import Path
 
-from machine import machine_description
 from results_file import merge_row
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -116,9 +115,6 @@ def main() -> None:
         parser.error("--ablations is for --recipe tcwm")
     args.results = args.results or RESULTS / f"{args.recipe}_success.json"
     variants = ABLATIONS if args.ablations else {"": []}
-    payload = {"machine": machine_description(), "runs": []}
-    if args.results.is_file():
-        payload = json.loads(args.results.read_text())
     for env in args.envs:
         for seed in args.seeds:
             for variant, overrides in variants.items():

@@ -12,14 +12,12 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import resource
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-from machine import machine_description
 from results_file import merge_row
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -138,9 +136,6 @@ def main() -> None:
         "instead of starting runs; needs exactly one --envs and --seeds",
     )
     args = parser.parse_args()
-    payload = {"machine": machine_description(), "runs": []}
-    if args.results.is_file():
-        payload = json.loads(args.results.read_text())
     for env in args.envs:
         for seed in args.seeds:
             if args.from_run is not None:
