@@ -101,3 +101,61 @@ def test_dropout_is_active_in_training_only():
     assert not torch.allclose(predictor(latents, actions), predictor(latents, actions))
     predictor.eval()
     torch.testing.assert_close(predictor(latents, actions), predictor(latents, actions))
+
+
+def test_block_extend_with_cache_equals_the_causal_forward():
+    torch.manual_seed(0)
+    block = AdaLNZeroBlock(16, num_heads=2, head_dim=8, mlp_dim=32, cond_dim=5)
+    randomise_modulation_(block)
+    x, c = torch.randn(3, 5, 16), torch.randn(3, 5, 5)
+    full = block(x, c)
+    head, cache = block.extend(x[:, :2], c[:, :2])  # two positions at once, then one by one
+    outs = [head]
+    for t in range(2, 5):
+        out, cache = block.extend(x[:, t : t + 1], c[:, t : t + 1], cache)
+        outs.append(out)
+    torch.testing.assert_close(torch.cat(outs, dim=1), full)
+    assert cache[0].shape == (3, 2, 5, 8)
+    tail, _ = block.extend(x[:, 3:], c[:, 3:], block.extend(x[:, :3], c[:, :3])[1])
+    torch.testing.assert_close(tail, full[:, 3:])  # several new positions after a cache
+    last, _ = block.extend(x, c, last_only=True)
+    torch.testing.assert_close(last, full[:, -1:])
+
+
+def windowed_loop(predictor, latent, actions, past_latents, past_actions, history):
+    """The reference rollout: the predictor on each window of the last ``history`` latents."""
+    window_z = [] if past_latents is None else list(past_latents.unbind(-2))
+    window_a = [] if past_actions is None else list(past_actions.unbind(-2))
+    window_z.append(latent)
+    for t in range(actions.shape[-2]):
+        window_a.append(actions[..., t, :])
+        z = torch.stack(window_z[-history:], dim=-2)
+        window_z.append(predictor(z, torch.stack(window_a[-history:], dim=-2))[..., -1, :])
+    return torch.stack(window_z[-actions.shape[-2] - 1 :], dim=-2)
+
+
+@pytest.mark.parametrize("history", [1, 2, 3, 6])
+@pytest.mark.parametrize("past", [0, 1, 3])
+@pytest.mark.parametrize("steps", [1, 5])
+def test_rollout_window_equals_the_windowed_loop(history: int, past: int, steps: int):
+    predictor = make_predictor().eval()
+    latent, actions = torch.randn(2, 4, 10), torch.randn(2, 4, steps, 3)
+    past_z = torch.randn(2, 4, past, 10) if past else None
+    past_a = torch.randn(2, 4, past, 3) if past else None
+    out = predictor.rollout_window(latent, actions, past_z, past_a, history)
+    assert out.shape == (2, 4, steps + 1, 10)
+    torch.testing.assert_close(
+        out, windowed_loop(predictor, latent, actions, past_z, past_a, history)
+    )
+
+
+def test_rollout_window_rejects_bad_shapes():
+    predictor = make_predictor()
+    with pytest.raises(ValueError, match="max_history=6"):
+        predictor.rollout_window(torch.randn(2, 10), torch.randn(2, 3, 3), None, None, 7)
+    with pytest.raises(ValueError, match="action_dim=3"):
+        predictor.rollout_window(torch.randn(2, 10), torch.randn(2, 3, 2), None, None, 3)
+    with pytest.raises(ValueError, match="leading dims"):
+        predictor.rollout_window(
+            torch.randn(2, 10), torch.randn(2, 3, 3), torch.randn(4, 2, 10), torch.randn(4, 2, 3), 3
+        )

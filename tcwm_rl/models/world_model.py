@@ -92,6 +92,8 @@ class LatentWorldModel(nn.Module):
         With ``history`` > 1, ``past_latents [..., k, Z]`` and ``past_actions [..., k, A]``
         (the ``k`` observed frames before ``latent`` and the actions taken from them) open
         the window; each prediction sees the last ``history`` latents, imagined ones included.
+        A dynamics module with ``rollout_window`` (``ActionConditionedPredictor``: a
+        key/value cache) runs that loop itself; the loop below is the reference it matches.
         """
         if self.history == 1:
             latents = [latent]
@@ -105,6 +107,9 @@ class LatentWorldModel(nn.Module):
                 f"rollout: past_latents has {len(window_z)} steps but past_actions has "
                 f"{len(window_a)}; give the action taken from each past frame."
             )
+        rollout_window = getattr(self.dynamics.module, "rollout_window", None)
+        if rollout_window is not None:  # the transformer predictor's cached loop, same result
+            return rollout_window(latent, actions, past_latents, past_actions, self.history)
         window_z.append(latent)
         out = [latent]
         for t in range(actions.shape[-2]):

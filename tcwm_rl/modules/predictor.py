@@ -46,19 +46,47 @@ class AdaLNZeroBlock(nn.Module):
         nn.init.zeros_(self.modulation[-1].weight)
         nn.init.zeros_(self.modulation[-1].bias)
 
-    def attention(self, h: torch.Tensor) -> torch.Tensor:
-        """Causal multi-head self-attention, ``[B, T, dim] -> [B, T, dim]``."""
-        b, t, _ = h.shape
-        qkv = self.qkv(h).view(b, t, 3, self.num_heads, self.head_dim).permute(2, 0, 3, 1, 4)
-        out = F.scaled_dot_product_attention(
-            *qkv.unbind(0), dropout_p=self.dropout if self.training else 0.0, is_causal=True
-        )  # [B, H, T, head_dim]
-        return self.attn_out(out.transpose(1, 2).reshape(b, t, -1))
-
     def forward(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        return self.extend(x, c)[0]
+
+    def extend(
+        self,
+        x: torch.Tensor,
+        c: torch.Tensor,
+        past: tuple[torch.Tensor, torch.Tensor] | None = None,
+        last_only: bool = False,
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """The block on ``n`` positions ``x, c [B, n, *]`` that follow ``past`` (this block's
+        keys and values of the ``m`` earlier positions, ``[B, heads, m, head_dim]`` each, or
+        None): returns their outputs ``[B, n, dim]`` (``[B, 1, dim]``, the last position's,
+        with ``last_only``) and the keys and values of all ``m + n`` positions (a cache that
+        lets the next call process only a new position)."""
         shift_a, scale_a, gate_a, shift_m, scale_m, gate_m = self.modulation(c).chunk(6, dim=-1)
-        x = x + gate_a * self.attention(torch.addcmul(shift_a, self.norm1(x), 1 + scale_a))
-        return x + gate_m * self.mlp(torch.addcmul(shift_m, self.norm2(x), 1 + scale_m))
+        b, n, _ = x.shape
+        h = torch.addcmul(shift_a, self.norm1(x), 1 + scale_a)
+        qkv = self.qkv(h).view(b, n, 3, self.num_heads, self.head_dim).permute(2, 0, 3, 1, 4)
+        q, k, v = qkv.unbind(0)  # [B, heads, n, head_dim]
+        if past is not None:
+            k, v = torch.cat([past[0], k], dim=2), torch.cat([past[1], v], dim=2)
+        if last_only:
+            q, x, gate_a, shift_m, scale_m, gate_m = (
+                t[..., -1:, :] for t in (q, x, gate_a, shift_m, scale_m, gate_m)
+            )
+        queries, keys = q.shape[2], k.shape[2]
+        mask = None  # one query at the last position, or a square causal window: no mask
+        if 1 < queries < keys:  # queries at positions keys - queries ... keys - 1
+            mask = torch.ones(queries, keys, dtype=torch.bool, device=x.device).tril(keys - queries)
+        out = F.scaled_dot_product_attention(
+            q,
+            k,
+            v,
+            attn_mask=mask,
+            dropout_p=self.dropout if self.training else 0.0,
+            is_causal=queries == keys and queries > 1,
+        )  # [B, heads, queries, head_dim]
+        x = x + gate_a * self.attn_out(out.transpose(1, 2).reshape(b, queries, -1))
+        x = x + gate_m * self.mlp(torch.addcmul(shift_m, self.norm2(x), 1 + scale_m))
+        return x, (k, v)
 
 
 class ActionConditionedPredictor(nn.Module):
@@ -107,8 +135,7 @@ class ActionConditionedPredictor(nn.Module):
         self.norm = nn.LayerNorm(width)
         self.projector = nn.Linear(width, latent_dim)
 
-    def _trunk(self, latents: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """Validated inputs -> final hidden states ``[B, T, width]`` (leading dims flattened)."""
+    def _check(self, latents: torch.Tensor, actions: torch.Tensor, steps: int) -> None:
         if latents.dim() < 2 or latents.shape[-1] != self.latent_dim:
             raise ValueError(
                 f"latents must be [..., T, latent_dim={self.latent_dim}], "
@@ -119,26 +146,99 @@ class ActionConditionedPredictor(nn.Module):
                 f"actions must be [..., T, action_dim={self.action_dim}] with the latents' "
                 f"leading dims {tuple(latents.shape[:-1])}, got shape {tuple(actions.shape)}."
             )
-        steps = latents.shape[-2]
         if steps > self.max_history:
             raise ValueError(
                 f"T={steps} time steps exceed max_history={self.max_history}: pass at most "
                 f"{self.max_history} steps (e.g. the last ones) or build with a larger max_history."
             )
+
+    def _hidden(
+        self,
+        latents: torch.Tensor,
+        actions: torch.Tensor,
+        first: int = 0,
+        cache: list | None = None,
+        last_only: bool = False,
+    ) -> tuple[torch.Tensor, list]:
+        """``latents [B, n, Z]``, ``actions [B, n, A]`` at window positions ``first ...``
+        (after the ``cache`` of the earlier ones, or None) -> final hidden states
+        ``[B, n or 1, width]`` and the per-block key/value cache of the whole window."""
+        x = self.input_proj(latents) + self.pos_embedding[first : first + latents.shape[1]]
+        c = self.action_embed(actions)
+        new_cache = []
+        for i, block in enumerate(self.blocks):
+            last = last_only and i == len(self.blocks) - 1
+            x, kv = block.extend(x, c, None if cache is None else cache[i], last_only=last)
+            new_cache.append(kv)
+        return x, new_cache
+
+    def _head(self, hidden: torch.Tensor) -> torch.Tensor:
+        return self.projector(self.norm(hidden))
+
+    def _window_hidden(
+        self, latents: torch.Tensor, actions: torch.Tensor, last_only: bool = False
+    ) -> torch.Tensor:
+        """Checked ``[..., T, *]`` inputs -> final hidden states ``[B, T or 1, width]``."""
+        steps = latents.shape[-2] if latents.dim() >= 2 else 0
+        self._check(latents, actions, steps)
         batch = latents.shape[:-2].numel()
-        x = latents.reshape(batch, steps, self.latent_dim)
-        x = self.input_proj(x) + self.pos_embedding[:steps]
-        c = self.action_embed(actions.reshape(batch, steps, self.action_dim))
-        for block in self.blocks:
-            x = block(x, c)
-        return x
+        return self._hidden(
+            latents.reshape(batch, steps, self.latent_dim),
+            actions.reshape(batch, steps, self.action_dim),
+            last_only=last_only,
+        )[0]
 
     def forward(self, latents: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """``[..., T, latent_dim]``, ``[..., T, action_dim]`` -> ``[..., T, latent_dim]``."""
-        out = self.projector(self.norm(self._trunk(latents, actions)))
-        return out.view(latents.shape)
+        return self._head(self._window_hidden(latents, actions)).view(latents.shape)
 
     def predict_next(self, latents: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """The last position's prediction only, ``[..., latent_dim]`` (the next latent)."""
-        out = self.projector(self.norm(self._trunk(latents, actions)[:, -1]))
-        return out.view(*latents.shape[:-2], self.latent_dim)
+        hidden = self._window_hidden(latents, actions, last_only=True)
+        return self._head(hidden[:, -1]).view(*latents.shape[:-2], self.latent_dim)
+
+    def rollout_window(
+        self,
+        latent: torch.Tensor,
+        actions: torch.Tensor,
+        past_latents: torch.Tensor | None,
+        past_actions: torch.Tensor | None,
+        history: int,
+    ) -> torch.Tensor:
+        """``LatentWorldModel.rollout`` over windows of the last ``history`` latents, with the
+        same result as calling ``predict_next`` on each window (``latent [..., Z]``,
+        ``actions [..., T, A]``, the observed ``past_* [..., k, *]`` or None -> ``[..., T + 1,
+        Z]``), but cheaper: while the window still grows (it starts at the first frame) each
+        step runs only the new position against the blocks' cached keys and values, and the
+        last block runs only the position whose prediction is kept."""
+        lead, steps = latent.shape[:-1], actions.shape[-2]
+        self._check(latent.unsqueeze(-2), actions[..., -1:, :], history)
+        batch = lead.numel()
+        frames = [latent.reshape(batch, 1, self.latent_dim)]
+        taken = [actions.reshape(batch, steps, self.action_dim)]
+        if past_latents is not None:
+            self._check(past_latents, past_actions, 0)
+            if past_latents.shape[:-2] != lead:
+                raise ValueError(
+                    f"past_latents must be [..., k, latent_dim] with the latent's leading dims "
+                    f"{tuple(lead)}, got shape {tuple(past_latents.shape)}."
+                )
+            frames.insert(0, past_latents.reshape(batch, -1, self.latent_dim))
+            taken.insert(0, past_actions.reshape(batch, -1, self.action_dim))
+        latents, action_seq = list(torch.cat(frames, dim=1).unbind(1)), torch.cat(taken, dim=1)
+        out, cache = [latents[-1]], None
+        for _ in range(steps):
+            seen = len(latents)
+            first = max(0, seen - history)
+            new = seen - 1 if cache is not None else first  # a cache means first == 0
+            hidden, kv = self._hidden(
+                torch.stack(latents[new:], dim=1),
+                action_seq[:, new:seen],
+                first=new - first,
+                cache=cache,
+                last_only=True,
+            )
+            cache = kv if seen < history else None  # the next window starts at frame 0 too
+            latents.append(self._head(hidden[:, -1]))
+            out.append(latents[-1])
+        return torch.stack(out, dim=1).view(*lead, steps + 1, self.latent_dim)
