@@ -159,3 +159,14 @@ def test_rollout_window_rejects_bad_shapes():
         predictor.rollout_window(
             torch.randn(2, 10), torch.randn(2, 3, 3), torch.randn(4, 2, 10), torch.randn(4, 2, 3), 3
         )
+
+
+def test_rollout_window_runs_a_broadcast_past_like_the_expanded_one():
+    predictor = make_predictor().eval()
+    latent, actions = torch.randn(2, 4, 10), torch.randn(2, 4, 5, 3)
+    past_z, past_a = torch.randn(2, 1, 3, 10), torch.randn(2, 1, 3, 3)  # one past per env
+    expanded = (past_z.expand(2, 4, 3, 10), past_a.expand(2, 4, 3, 3))
+    torch.testing.assert_close(
+        predictor.rollout_window(latent, actions, past_z, past_a, 3),
+        windowed_loop(predictor, latent, actions, *expanded, 3),
+    )

@@ -90,7 +90,8 @@ class LatentWorldModel(nn.Module):
         first is ``latent``); one batched dynamics call per time step.
 
         With ``history`` > 1, ``past_latents [..., k, Z]`` and ``past_actions [..., k, A]``
-        (the ``k`` observed frames before ``latent`` and the actions taken from them) open
+        (the ``k`` observed frames before ``latent`` and the actions taken from them; leading
+        dims that broadcast to the latent's, e.g. one past per env for all candidates) open
         the window; each prediction sees the last ``history`` latents, imagined ones included.
         A dynamics module with ``rollout_window`` (``ActionConditionedPredictor``: a
         key/value cache) runs that loop itself; the loop below is the reference it matches.
@@ -100,16 +101,22 @@ class LatentWorldModel(nn.Module):
             for t in range(actions.shape[-2]):
                 latents.append(self.next_latent(latents[-1], actions[..., t, :]))
             return torch.stack(latents, dim=-2)
-        window_z = [] if past_latents is None else list(past_latents.unbind(-2))
-        window_a = [] if past_actions is None else list(past_actions.unbind(-2))
-        if len(window_z) != len(window_a):
+        if (past_latents is None) != (past_actions is None) or (
+            past_latents is not None and past_latents.shape[-2] != past_actions.shape[-2]
+        ):
+            shapes = [None if p is None else tuple(p.shape) for p in (past_latents, past_actions)]
             raise ValueError(
-                f"rollout: past_latents has {len(window_z)} steps but past_actions has "
-                f"{len(window_a)}; give the action taken from each past frame."
+                f"rollout: give past_latents and past_actions together, with the same number "
+                f"of steps (the action taken from each past frame); got shapes {shapes}."
             )
         rollout_window = getattr(self.dynamics.module, "rollout_window", None)
         if rollout_window is not None:  # the transformer predictor's cached loop, same result
             return rollout_window(latent, actions, past_latents, past_actions, self.history)
+        window_z, window_a = [], []
+        if past_latents is not None:
+            lead = latent.shape[:-1]
+            window_z = list(past_latents.expand(*lead, *past_latents.shape[-2:]).unbind(-2))
+            window_a = list(past_actions.expand(*lead, *past_actions.shape[-2:]).unbind(-2))
         window_z.append(latent)
         out = [latent]
         for t in range(actions.shape[-2]):

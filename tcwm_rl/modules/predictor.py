@@ -207,38 +207,60 @@ class ActionConditionedPredictor(nn.Module):
     ) -> torch.Tensor:
         """``LatentWorldModel.rollout`` over windows of the last ``history`` latents, with the
         same result as calling ``predict_next`` on each window (``latent [..., Z]``,
-        ``actions [..., T, A]``, the observed ``past_* [..., k, *]`` or None -> ``[..., T + 1,
-        Z]``), but cheaper: while the window still grows (it starts at the first frame) each
+        ``actions [..., T, A]``, the observed ``past_* [..., k, *]`` (leading dims that
+        broadcast to the latent's, e.g. one past per env for all its candidates) or None ->
+        ``[..., T + 1, Z]``), but cheaper: past frames at a window's start run once at the
+        past's own batch, while the window still grows (it starts at the first frame) each
         step runs only the new position against the blocks' cached keys and values, and the
         last block runs only the position whose prediction is kept."""
         lead, steps = latent.shape[:-1], actions.shape[-2]
         self._check(latent.unsqueeze(-2), actions[..., -1:, :], history)
-        batch = lead.numel()
-        frames = [latent.reshape(batch, 1, self.latent_dim)]
-        taken = [actions.reshape(batch, steps, self.action_dim)]
+        batch, past = lead.numel(), 0
         if past_latents is not None:
             self._check(past_latents, past_actions, 0)
-            if past_latents.shape[:-2] != lead:
+            past_lead, past = past_latents.shape[:-2], past_latents.shape[-2]
+            if not _broadcasts(past_lead, lead):
                 raise ValueError(
-                    f"past_latents must be [..., k, latent_dim] with the latent's leading dims "
-                    f"{tuple(lead)}, got shape {tuple(past_latents.shape)}."
+                    f"past_latents must be [..., k, latent_dim] with leading dims that broadcast "
+                    f"to the latent's {tuple(lead)}, got shape {tuple(past_latents.shape)}."
                 )
-            frames.insert(0, past_latents.reshape(batch, -1, self.latent_dim))
-            taken.insert(0, past_actions.reshape(batch, -1, self.action_dim))
-        latents, action_seq = list(torch.cat(frames, dim=1).unbind(1)), torch.cat(taken, dim=1)
-        out, cache = [latents[-1]], None
-        for _ in range(steps):
-            seen = len(latents)
+            past_z = past_latents.reshape(-1, past, self.latent_dim)
+            past_a = past_actions.reshape(-1, past, self.action_dim)
+        taken = actions.reshape(batch, steps, self.action_dim)
+        latents = [latent.reshape(batch, self.latent_dim)]  # frame past + i
+        cache = None
+        for t in range(steps):
+            seen = past + 1 + t
             first = max(0, seen - history)
-            new = seen - 1 if cache is not None else first  # a cache means first == 0
+            if cache is not None:  # a cache means the window grew: it starts at frame 0
+                new = seen - 1
+            else:
+                shared = max(0, past - first)  # observed frames, the same for every candidate
+                if shared:
+                    _, kv = self._hidden(
+                        past_z[:, first:past], past_a[:, first:past], last_only=True
+                    )
+                    cache = [tuple(_broadcast(x, past_lead, lead) for x in pair) for pair in kv]
+                new = first + shared
             hidden, kv = self._hidden(
-                torch.stack(latents[new:], dim=1),
-                action_seq[:, new:seen],
+                torch.stack(latents[new - past :], dim=1),
+                taken[:, new - past : t + 1],
                 first=new - first,
                 cache=cache,
                 last_only=True,
             )
             cache = kv if seen < history else None  # the next window starts at frame 0 too
             latents.append(self._head(hidden[:, -1]))
-            out.append(latents[-1])
-        return torch.stack(out, dim=1).view(*lead, steps + 1, self.latent_dim)
+        return torch.stack(latents, dim=1).view(*lead, steps + 1, self.latent_dim)
+
+
+def _broadcast(x: torch.Tensor, lead: torch.Size, target: torch.Size) -> torch.Tensor:
+    """``x [lead.numel(), *rest]`` -> ``[target.numel(), *rest]``, broadcasting ``lead``."""
+    rest = x.shape[1:]
+    return x.view(*lead, *rest).expand(*target, *rest).reshape(-1, *rest)
+
+
+def _broadcasts(shape: torch.Size, target: torch.Size) -> bool:
+    return len(shape) <= len(target) and all(
+        a in (1, b) for a, b in zip(reversed(shape), reversed(target), strict=False)
+    )

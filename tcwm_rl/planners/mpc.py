@@ -195,10 +195,7 @@ class LatentMPC(TensorDictModuleBase):
         self, latent: torch.Tensor, actions: torch.Tensor, context: TensorDict
     ) -> torch.Tensor:
         num = actions.shape[1]
-        past_z, past_a = (
-            None if p is None else p.unsqueeze(1).expand(-1, num, *p.shape[1:])
-            for p in self._past()
-        )
+        past_z, past_a = (None if p is None else p.unsqueeze(1) for p in self._past())
         latents = self.world_model.rollout(
             latent.unsqueeze(1).expand(-1, num, -1), actions, past_z, past_a
         )
