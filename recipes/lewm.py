@@ -27,6 +27,7 @@ from tcwm_rl.goal_recipe import (
     check_resume,
     evaluate_and_report,
     make_offline_loop,
+    offline_loop_config,
     prepare_dataset,
 )
 from tcwm_rl.loops import recalibrate_batchnorm
@@ -47,6 +48,7 @@ def run(cfg: DictConfig) -> dict:
     device = resolve_device(cfg.device)
     out = output_dir(cfg)
     check_resume(cfg, out)
+    loop_config = offline_loop_config(cfg)
     start = time.perf_counter()
     dataset = prepare_dataset(cfg)
     dataset_s = time.perf_counter() - start
@@ -59,7 +61,7 @@ def run(cfg: DictConfig) -> dict:
     )
     optimizer = torch.optim.AdamW(loss.parameters(), **cfg.optim)
     buffer = make_window_buffer(dataset.rows_of(train_eps), cfg.model.history + 1, cfg.batch_size)
-    loop = make_offline_loop(cfg, loss, optimizer, buffer, out, device)
+    loop = make_offline_loop(cfg, loop_config, loss, optimizer, buffer, out, device)
     start = time.perf_counter()
     last = loop.run(resume=cfg.resume)
     recalibrate_batchnorm(

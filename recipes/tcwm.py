@@ -33,6 +33,7 @@ from tcwm_rl.goal_recipe import (
     dataset_dir,
     evaluate_and_report,
     make_offline_loop,
+    offline_loop_config,
     prepare_dataset,
 )
 from tcwm_rl.objectives import TCWMLoss
@@ -78,6 +79,7 @@ def run(cfg: DictConfig) -> dict:
     device = resolve_device(cfg.device)
     out = output_dir(cfg)
     check_resume(cfg, out)
+    loop_config = offline_loop_config(cfg)
     start = time.perf_counter()
     dataset = prepare_dataset(cfg)
     frozen = build_frozen_encoder(cfg)
@@ -90,7 +92,7 @@ def run(cfg: DictConfig) -> dict:
     buffer = make_window_buffer(
         training_rows(dataset, embeddings, train_eps), cfg.model.history + 1, cfg.batch_size
     )
-    loop = make_offline_loop(cfg, loss, optimizer, buffer, out, device)
+    loop = make_offline_loop(cfg, loop_config, loss, optimizer, buffer, out, device)
     start = time.perf_counter()
     last = loop.run(resume=cfg.resume)
     train_s = time.perf_counter() - start

@@ -173,17 +173,31 @@ def check_resume(cfg: DictConfig, out: Path) -> None:
         )
 
 
+def offline_loop_config(cfg: DictConfig) -> OfflineLoopConfig:
+    """The loop settings of ``cfg.train`` (checked here, so a bad value fails at start)."""
+    return OfflineLoopConfig(
+        steps=cfg.train.steps,
+        log_every=cfg.train.log_every,
+        checkpoint_every=cfg.train.checkpoint_every,
+        grad_clip=cfg.train.grad_clip,
+        progress=cfg.progress,
+        lr_schedule=cfg.train.lr_schedule,
+        warmup_steps=cfg.train.warmup_steps,
+    )
+
+
 def make_offline_loop(
     cfg: DictConfig,
+    loop_config: OfflineLoopConfig,
     loss: LossModule,
     optimizer: torch.optim.Optimizer,
     buffer: TensorDictReplayBuffer,
     out: Path,
     device: torch.device,
 ) -> OfflineLoop:
-    """The config's offline loop (``cfg.train``, ``cfg.logger``), checkpointing to ``out``
-    with the recipe, env and model size as the checkpoint's identity; writes config.yaml
-    unless resuming."""
+    """The offline loop (``loop_config``, ``cfg.logger``), checkpointing to ``out`` with the
+    recipe, env and model size as the checkpoint's identity; writes config.yaml unless
+    resuming."""
     out.mkdir(parents=True, exist_ok=True)
     if not cfg.resume:
         (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
@@ -191,13 +205,7 @@ def make_offline_loop(
         loss,
         buffer,
         optimizer,
-        OfflineLoopConfig(
-            steps=cfg.train.steps,
-            log_every=cfg.train.log_every,
-            checkpoint_every=cfg.train.checkpoint_every,
-            grad_clip=cfg.train.grad_clip,
-            progress=cfg.progress,
-        ),
+        loop_config,
         out,
         make_logger(cfg.logger.backend, out, "logs", cfg.logger.wandb_mode, cfg.logger.project),
         meta={"recipe": cfg.recipe, "env": cfg.env, "model": cfg.model.name},

@@ -122,3 +122,47 @@ def test_batchnorm_recalibration_makes_eval_embeddings_match_training_ones():
     assert not encoder.training
     with torch.no_grad():
         assert (encoder(frames) - train_mode).pow(2).mean() < 1e-3 * scale
+
+
+def test_lr_schedule_factors_and_bad_values():
+    cosine = OfflineLoopConfig(steps=100, lr_schedule="cosine", warmup_steps=10)
+    factors = [cosine.lr_factor(u) for u in range(100)]
+    assert factors[0] == pytest.approx(0.1) and factors[9] == pytest.approx(1.0, abs=0.03)
+    assert max(factors) <= 1.0 and factors[-1] < 0.01
+    assert all(a >= b for a, b in zip(factors[9:], factors[10:], strict=False))  # decays
+    assert OfflineLoopConfig(steps=100).lr_factor(50) == 1.0
+    with pytest.raises(ValueError, match="train.lr_schedule.*cosine"):
+        OfflineLoopConfig(lr_schedule="step")
+    with pytest.raises(ValueError, match="train.warmup_steps"):
+        OfflineLoopConfig(warmup_steps=-1)
+
+
+def test_scheduled_lr_resumes_exactly(tmp_path):
+    """A cosine run stopped and resumed makes the same updates as an uninterrupted one."""
+    torch.manual_seed(0)
+    data = tmp_path / "data"
+    collect_dataset(data, "tworoom", episodes=6, episode_steps=6, image_size=IMAGE, progress=False)
+    dataset = load_dataset(data)
+
+    def loop(out: str) -> OfflineLoop:
+        torch.manual_seed(1)
+        loss = JEPALoss(make_lewm_world_model(BLOCK, SIZE), sigreg=SIGReg(64))
+        config = OfflineLoopConfig(
+            steps=6, log_every=1, progress=False, lr_schedule="cosine", warmup_steps=2
+        )
+        buffer = make_window_buffer(dataset.steps, window=4, batch_size=8)
+        optimizer = torch.optim.AdamW(loss.parameters(), lr=1e-3)
+        return OfflineLoop(loss, buffer, optimizer, config, tmp_path / out)
+
+    whole = loop("whole")
+    whole.run()
+    part = loop("part")
+    for _ in range(3):  # stopped after 3 of the 6 updates
+        part.update()
+    part.save()
+    resumed = loop("part")
+    resumed.run(resume=True)
+    assert [h["lr_factor"] for h in resumed.history] == [h["lr_factor"] for h in whole.history[3:]]
+    assert resumed.optimizer.param_groups[0]["lr"] == whole.optimizer.param_groups[0]["lr"]
+    for a, b in zip(resumed.loss.parameters(), whole.loss.parameters(), strict=True):
+        torch.testing.assert_close(a, b)

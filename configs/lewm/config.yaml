@@ -38,6 +38,8 @@ train:
   log_every: 100
   checkpoint_every: 500
   grad_clip: 1.0
+  lr_schedule: constant       # constant | cosine (to 0 at train.steps)
+  warmup_steps: 0            # linear lr warm-up over the first updates
 
 eval:
   episodes: 50               # LeWM protocol: 50 episodes

@@ -42,6 +42,8 @@ train:
   log_every: 100
   checkpoint_every: 500
   grad_clip: 1.0
+  lr_schedule: constant       # constant | cosine (to 0 at train.steps)
+  warmup_steps: 0            # linear lr warm-up over the first updates
 
 cost:
   proprio_weight: 0.0        # > 0 adds ||proprio_head(z_T) - goal_proprio||^2 to the goal cost

@@ -18,17 +18,38 @@ from tqdm import tqdm
 from tcwm_rl.loops.checkpoint import capture_rng, load_checkpoint, restore_rng, save_checkpoint
 from tcwm_rl.loops.updater import loss_terms
 
+LR_SCHEDULES = ("constant", "cosine")
+
 
 @dataclass
 class OfflineLoopConfig:
     """``steps`` gradient updates; log every ``log_every``, checkpoint every
-    ``checkpoint_every`` (and at the end); gradient-norm clip ``grad_clip`` (0: off)."""
+    ``checkpoint_every`` (and at the end); gradient-norm clip ``grad_clip`` (0: off);
+    learning rate ``lr_schedule`` (``constant``, or ``cosine`` from each group's lr to 0 at
+    ``steps``) after a linear warm-up over ``warmup_steps``."""
 
     steps: int = 2000
     log_every: int = 100
     checkpoint_every: int = 1000
     grad_clip: float = 1.0
     progress: bool = True
+    lr_schedule: str = "constant"
+    warmup_steps: int = 0
+
+    def __post_init__(self) -> None:
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(
+                f"train.lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}."
+            )
+        if self.warmup_steps < 0:
+            raise ValueError(f"train.warmup_steps must be >= 0, got {self.warmup_steps}.")
+
+    def lr_factor(self, update: int) -> float:
+        """The multiplier of each group's base lr for update number ``update`` (0-based)."""
+        warmup = min(1.0, (update + 1) / self.warmup_steps) if self.warmup_steps else 1.0
+        if self.lr_schedule == "cosine":
+            return warmup * 0.5 * (1.0 + math.cos(math.pi * min(update / self.steps, 1.0)))
+        return warmup
 
 
 class OfflineLoop:
@@ -60,6 +81,7 @@ class OfflineLoop:
         self.history: list[dict[str, float]] = []
         self._saved_at = -1
         self._params = [p for group in optimizer.param_groups for p in group["params"]]
+        self._base_lrs = [group["lr"] for group in optimizer.param_groups]
 
     @property
     def checkpoint_path(self) -> Path:
@@ -75,10 +97,14 @@ class OfflineLoop:
         sum(terms.values()).backward()
         clip = self.config.grad_clip if self.config.grad_clip > 0 else math.inf
         grad_norm = float(nn.utils.clip_grad_norm_(self._params, clip))
+        factor = self.config.lr_factor(self.num_updates)  # a function of the count: resumes exactly
+        for group, base in zip(self.optimizer.param_groups, self._base_lrs, strict=True):
+            group["lr"] = base * factor
         self.optimizer.step()
         self.num_updates += 1
         metrics = {k: float(v.detach()) for k, v in out.items()}
         metrics["grad_norm"] = grad_norm
+        metrics["lr_factor"] = factor
         return metrics
 
     def run(self, resume: bool = False) -> dict[str, float]:
