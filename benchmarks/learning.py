@@ -32,8 +32,9 @@ def read_curve(run_dir: Path, name: str) -> list[tuple[int, float]]:
         return [(int(float(step)), float(value)) for step, value in csv.reader(f)]
 
 
-def random_return(run_dir: Path) -> float | None:
-    path = run_dir / "logs" / "scalars" / "random" / "return.csv"
+def random_scalar(run_dir: Path, name: str) -> float | None:
+    """The random policy's ``return`` or ``success`` (logged once at the start of a run)."""
+    path = run_dir / "logs" / "scalars" / "random" / f"{name}.csv"
     if not path.is_file():
         return None
     with path.open() as f:
@@ -84,7 +85,8 @@ def summarize(
         "final_return": curve[-1][1] if curve else None,
         "best_return": max(v for _, v in curve) if curve else None,
         "final_success": success[-1][1] if success else None,
-        "random_return": random_return(run_dir),
+        "random_return": random_scalar(run_dir, "return"),
+        "random_success": random_scalar(run_dir, "success"),
         "curve": curve,
         "wall_s": wall_s,
         "peak_rss_mb": peak_rss_mb,
@@ -108,9 +110,12 @@ def table(rows: list[dict]) -> str:
     ]
     for r in rows:
         success = "" if r["final_success"] is None else f"{100 * r['final_success']:.0f}%"
+        random = f"{r['random_return']:.1f}"
+        if r.get("random_success") is not None:
+            random += f" ({100 * r['random_success']:.0f}% success)"
         lines.append(
             f"| {r['env']} | {r['seed']} | {reached(r)} | {' '.join(r['overrides'])} | "
-            f"{r['final_return']:.1f} | {success} | {r['random_return']:.1f} | "
+            f"{r['final_return']:.1f} | {success} | {random} | "
             f"{', '.join(f'{s // 1000}k: {v:.0f}' for s, v in r['curve'])} | "
             f"{fmt(r['wall_s'], 1 / 60, '.1f')} | {fmt(r['peak_rss_mb'], 1, '.0f')} |"
         )

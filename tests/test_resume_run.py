@@ -78,3 +78,22 @@ def test_resume_refuses_a_checkpoint_of_another_env(tmp_path):
     ):
         tdmpc.run(other)
     assert (tmp_path / "checkpoint.pt").stat().st_mtime_ns == stamp
+
+
+def test_a_success_env_logs_the_random_policys_success_and_the_benchmark_reads_it(
+    tmp_path, monkeypatch
+):
+    cfg = compose_config(
+        tdmpc.CONFIG_DIR,
+        overrides=[*TINY_RUN, "env=mw/reach-v3", "steps=400", f"output_dir={tmp_path}"],
+    )
+    tdmpc.run(cfg)
+    random_dir = tmp_path / "logs" / "scalars" / "random"
+    assert {p.name for p in random_dir.iterdir()} == {"return.csv", "success.csv"}
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import learning
+
+    row = learning.summarize("mw/reach-v3", 1, 400, [], tmp_path)
+    assert row["random_success"] in (0.0, 1.0)  # one evaluation episode
+    assert row["final_success"] is not None
+    assert "% success)" in learning.table([row])

@@ -162,10 +162,14 @@ class OnlineLoop:
         if resume:
             self.load()
         else:
-            self.random_return = evaluate(
+            baseline = evaluate(
                 self.eval_env, None, self.cfg.eval_episodes, self.cfg.max_episode_steps
-            ).mean_return
-            self._log({"return": self.random_return}, "random")
+            )
+            self.random_return = baseline.mean_return
+            scalars = {"return": self.random_return}
+            if baseline.success_rate is not None:
+                scalars["success"] = baseline.success_rate
+            self._log(scalars, "random")
         seed_agent_steps = self.cfg.seed_env_steps // self.cfg.action_repeat
         total_agent_steps = -(-self.cfg.total_env_steps // self.cfg.action_repeat)
         bar = tqdm(
