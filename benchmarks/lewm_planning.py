@@ -1,7 +1,8 @@
 """LeWM planning speed: one CEM plan at LeWM's released configuration (300 samples, top 30,
 30 iterations, horizon 5 model steps, action blocks of 5 x 2-D actions, history 3, latent
 192, 6-layer AdaLN-zero predictor with 16 heads x 64 and MLP 2048), ours (``LatentMPC`` +
-``GoalLatentCost``, fp32 and bf16 autocast) next to the reference implementation's model
+``GoalLatentCost``, fp32 and bf16 autocast; its rollout is the predictor's cached
+``rollout_window``) next to the reference implementation's model
 (stable-worldmodel's ``LeWM.get_cost``, called once per CEM iteration as its ``CEMSolver``
 does), plus one plan at our CPU scale and one training step at paper scale (JEPALoss +
 AdamW, ViT-tiny at 224 px, batch 16 windows of 4 frames, fp32; the reference's published
