@@ -10,6 +10,7 @@ from torch import nn
 
 from tcwm_rl.data import collect_dataset, load_dataset
 from tcwm_rl.envs import make_goal_gym_env, tworoom_expert
+from tcwm_rl.envs.tworoom import DEFAULT_SUCCESS_RADIUS
 from tcwm_rl.loops import RandomBlockPolicy, evaluate_goal_reaching, sample_goal_tasks
 from tcwm_rl.models import LatentWorldModel
 from tcwm_rl.planners import GoalLatentCost, LatentMPC
@@ -250,6 +251,16 @@ def test_protocol_separates_an_oracle_from_random_actions(tworoom_dataset, tmp_p
     assert random.success_rate < oracle.success_rate - 0.3
     low, high = oracle.confidence_interval
     assert low <= oracle.success_rate <= high
+    records = oracle.task_records(tasks)
+    assert [r["success"] for r in records] == oracle.successes
+    for record in records:
+        assert (record["success_step"] is not None) == record["success"]
+        gap = np.hypot(*np.subtract(record["final_state"][:2], record["goal_state"][:2]))
+        if record["success"]:
+            assert 1 <= record["success_step"] <= 50
+            assert gap < DEFAULT_SUCCESS_RADIUS  # stopped at the goal
+        else:
+            assert gap >= DEFAULT_SUCCESS_RADIUS
     assert sorted(p.name for p in tmp_path.iterdir()) == ["task000.gif", "task001.gif"]
     with pytest.raises(ValueError, match="multiple of frame_skip"):
         evaluate_goal_reaching(make_env, tasks, RandomBlockPolicy(10), frame_skip=5, budget=52)

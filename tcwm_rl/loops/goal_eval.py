@@ -34,8 +34,14 @@ class GoalTask:
 
 @dataclass
 class GoalEvalResult:
+    """Per task: ``successes``, ``success_steps`` (env steps until the first success, None
+    when it never came) and ``final_states`` (the env's ``info["state"]`` where the task
+    stopped); ``plan_seconds`` per batched call (amortised per env)."""
+
     successes: list[bool]
     plan_seconds: list[float] = field(default_factory=list)
+    success_steps: list[int | None] = field(default_factory=list)
+    final_states: list[list[float]] = field(default_factory=list)
 
     @property
     def success_rate(self) -> float:
@@ -62,6 +68,24 @@ class GoalEvalResult:
             "ci_high": high,
             "median_plan_s": self.median_plan_seconds,
         }
+
+    def task_records(self, tasks: list[GoalTask]) -> list[dict]:
+        """One row per task (dataset episode and step, start, goal and final state, success
+        and the step it came at), for failure analysis from ``eval.json``."""
+        return [
+            {
+                "episode": task.episode,
+                "step": task.step,
+                "success": success,
+                "success_step": step,
+                "start_state": task.start_state.tolist(),
+                "goal_state": task.goal_state.tolist(),
+                "final_state": final,
+            }
+            for task, success, step, final in zip(
+                tasks, self.successes, self.success_steps, self.final_states, strict=True
+            )
+        ]
 
 
 def sample_goal_tasks(
@@ -178,6 +202,8 @@ def evaluate_goal_reaching(
         frames = [[o["pixels"]] for o in obs]
         goals = [o["goal_pixels"] for o in obs]
         done = np.zeros(len(chunk), dtype=bool)
+        success_steps: list[int | None] = [None] * len(chunk)
+        states = [t.start_state for t in chunk]
         policy.reset()
         for block in range(budget // frame_skip):
             td = _stack_obs(obs, is_init=block == 0).to(device)
@@ -186,13 +212,18 @@ def evaluate_goal_reaching(
                 actions = policy(td).get("action").cpu().numpy()
             result.plan_seconds.append((time.perf_counter() - start) / len(chunk))
             for i, env in enumerate(active):
-                for a in actions[i].reshape(frame_skip, -1):
+                for k, a in enumerate(actions[i].reshape(frame_skip, -1)):
                     if done[i]:
                         break
                     obs[i], _, _, _, info = env.step(a)
+                    states[i] = info["state"]
                     done[i] = bool(info["success"])
+                    if done[i]:
+                        success_steps[i] = block * frame_skip + k + 1
                 frames[i].append(obs[i]["pixels"])
         result.successes.extend(done.tolist())
+        result.success_steps.extend(success_steps)
+        result.final_states.extend(np.asarray(s, dtype=float).tolist() for s in states)
         if video_dir is not None:
             for i in range(len(chunk)):
                 if first + i < num_videos:
@@ -237,7 +268,15 @@ def run_goal_evaluation(
         make_env, tasks, planner, video_dir=out_dir / "videos", num_videos=num_videos, **common
     )
     reference = evaluate_goal_reaching(make_env, tasks, baseline, **common)
-    report = {"planner": planned.summary(), "random": reference.summary(), "budget": budget}
+    report = {
+        "planner": planned.summary(),
+        "random": reference.summary(),
+        "budget": budget,
+        "tasks": {
+            "planner": planned.task_records(tasks),
+            "random": reference.task_records(tasks),
+        },
+    }
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "eval.json").write_text(json.dumps(report, indent=1))
     plot_goal_eval(train_history or [], planned, reference, out_dir / "summary.png", title)
