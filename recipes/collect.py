@@ -24,7 +24,9 @@ def run(cfg: DictConfig) -> DatasetMeta:
     out = (
         Path(cfg.out)
         if cfg.out is not None
-        else default_dataset_dir(cfg.env, cfg.image_size, cfg.frame_skip, cfg.episodes, cfg.seed)
+        else default_dataset_dir(
+            cfg.env, cfg.image_size, cfg.frame_skip, cfg.episodes, cfg.seed, cfg.policy
+        )
     )
     meta = collect_dataset(
         out,

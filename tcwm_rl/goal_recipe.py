@@ -46,7 +46,9 @@ def dataset_dir(cfg: DictConfig) -> Path:
     if cfg.dataset.path is not None:
         return Path(cfg.dataset.path)
     d = cfg.dataset
-    return default_dataset_dir(cfg.env, cfg.model.image_size, d.frame_skip, d.episodes, d.seed)
+    return default_dataset_dir(
+        cfg.env, cfg.model.image_size, d.frame_skip, d.episodes, d.seed, d.policy
+    )
 
 
 def prepare_dataset(cfg: DictConfig, collect: bool = True) -> OfflineDataset:

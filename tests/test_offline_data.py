@@ -12,7 +12,12 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from tcwm_rl.data.collect import collect_dataset
+from tcwm_rl.data.collect import (
+    TwoRoomWanderingExpert,
+    collect_dataset,
+    default_dataset_dir,
+    get_policy,
+)
 from tcwm_rl.data.offline import (
     META_FILE,
     STEPS_DIR,
@@ -261,7 +266,7 @@ def test_resume_with_other_settings_names_the_field(tmp_path, reference_dir, fie
 
 
 def test_unknown_collection_policy_lists_the_valid_ones(tmp_path):
-    with pytest.raises(DatasetError, match=r"'greedy'.*\['expert', 'random'\]"):
+    with pytest.raises(DatasetError, match=r"'greedy'.*\['expert', 'expert_contacts', 'random'\]"):
         collect_dataset(tmp_path / "data", **{**COLLECT, "policy": "greedy"})
     assert not (tmp_path / "data").exists()
 
@@ -354,6 +359,44 @@ def test_wandering_expert_moves_much_more_than_a_random_policy(tmp_path):
     expert = mean_displacement_over_5_model_steps("expert")
     random = mean_displacement_over_5_model_steps("random")
     assert expert > 1.5 * random
+
+
+def wall_contact_share(policy_name: str, episodes: int = 40, steps: int = 100) -> float:
+    """Share of env steps whose action would carry the agent into the wall from a room."""
+    _, make_policy = get_policy("tworoom", policy_name)
+    env, rng, contacts = TwoRoomEnv(image_size=IMAGE_SIZE), np.random.default_rng(0), 0
+    geometry = env.geometry
+    for _ in range(episodes):
+        env.reset(seed=int(rng.integers(2**31)))
+        policy = make_policy()
+        for _ in range(steps):
+            state = env.get_state().copy()
+            action = policy(env, rng)
+            free = np.clip(state + action * env.max_speed, 0.0, 1.0)
+            contacts += geometry.side(state) != 0 and geometry.crosses_wall(state, free)
+            env.step(action)
+    return contacts / (episodes * steps)
+
+
+def test_expert_with_straight_legs_presses_into_the_wall_far_more_often():
+    plain, contacts = wall_contact_share("expert"), wall_contact_share("expert_contacts")
+    assert contacts > 0.03
+    assert contacts > 10 * plain
+
+
+@pytest.mark.parametrize(
+    ("field", "value"), [("straight_prob", 1.5), ("straight_prob", -0.1), ("straight_steps", 0)]
+)
+def test_wandering_expert_rejects_bad_straight_legs(field, value):
+    with pytest.raises(ValueError, match=field):
+        TwoRoomWanderingExpert(**{field: value})
+
+
+def test_default_dataset_dir_names_an_explicit_policy():
+    default = default_dataset_dir("tworoom", 64, 5, 800, 0)
+    named = default_dataset_dir("tworoom", 64, 5, 800, 0, "expert_contacts")
+    assert default.name == "tworoom-64px-fs5-n800-s0"
+    assert named.name == "tworoom-64px-fs5-n800-s0-expert_contacts"
 
 
 # ------------------------------------------------------------------------- known bugs

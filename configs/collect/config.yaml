@@ -6,5 +6,5 @@ frame_skip: 5
 image_size: 64
 policy: null                 # null: the env's default collection policy
 seed: 0
-out: null                    # null: runs/datasets/<env>-<image_size>px-fs<frame_skip>-n<episodes>-s<seed>
+out: null                    # null: runs/datasets/<env>-<image_size>px-fs<frame_skip>-n<episodes>-s<seed>[-<policy>]
 progress: true

@@ -11,12 +11,12 @@ env: tworoom                 # a goal env: tworoom | pusht | reacher | cube (cub
 seed: 1
 device: auto                 # auto | cpu | cuda
 num_threads: 2               # torch CPU threads
-output_dir: null             # null: runs/lewm/<env>-<model>-s<seed>
+output_dir: null             # null: runs/lewm/<env>-<model>-s<seed>[-<policy>]
 resume: false
 progress: true
 
 dataset:
-  path: null                 # null: runs/datasets/<env>-<image_size>px-fs<frame_skip>-n<episodes>-s<seed>
+  path: null                 # null: runs/datasets/<env>-<image_size>px-fs<frame_skip>-n<episodes>-s<seed>[-<policy>]
   episodes: 400              # collected when the folder does not hold a complete dataset
   episode_steps: 20          # model steps per episode (x frame_skip env steps)
   frame_skip: 5              # env actions per model step, concatenated (LeWM)

@@ -25,7 +25,7 @@ from tcwm_rl.data.offline import (
 from tcwm_rl.envs.cube import CubeScriptedPusher
 from tcwm_rl.envs.goal import make_goal_gym_env
 from tcwm_rl.envs.pusht import PushTScriptedPolicy
-from tcwm_rl.envs.tworoom import tworoom_expert
+from tcwm_rl.envs.tworoom import straight_action, tworoom_expert
 
 # policy(env, rng) -> one env action; a fresh policy per episode (it may keep state).
 CollectionPolicy = Callable[[gymnasium.Env, np.random.Generator], np.ndarray]
@@ -64,25 +64,54 @@ class TwoRoomWanderingExpert:
     """TwoRoom's noisy scripted expert: heads for a target (through the door when it lies in
     the other room) and draws a new free target each time it gets within the success
     radius, so the agent keeps moving for the whole episode (starts and goals 25 steps
-    apart in such data are rarely trivially close)."""
+    apart in such data are rarely trivially close).
 
-    def __init__(self, noise: float = 0.3) -> None:
-        self.noise = noise
+    With ``straight_prob`` > 0 each target is first approached, with that probability, by a
+    straight leg of up to ``straight_steps`` env steps that ignores the wall: a cross-room
+    leg presses into the wall and slides along its face (into the door when it gets there).
+    Without such legs the data holds almost no wall contact and a model learns to walk
+    through the wall, which CEM then exploits."""
+
+    def __init__(
+        self, noise: float = 0.3, straight_prob: float = 0.0, straight_steps: int = 20
+    ) -> None:
+        if not 0.0 <= straight_prob <= 1.0:
+            raise ValueError(
+                f"TwoRoomWanderingExpert: straight_prob must be in [0, 1], got {straight_prob!r}."
+            )
+        if straight_steps < 1:
+            raise ValueError(
+                f"TwoRoomWanderingExpert: straight_steps must be >= 1, got {straight_steps!r}."
+            )
+        self.noise, self.straight_prob, self.straight_steps = noise, straight_prob, straight_steps
         self.target: np.ndarray | None = None
+        self.straight_left = 0
+
+    def _new_target(self, target: np.ndarray, rng: np.random.Generator) -> None:
+        self.target = target
+        straight = self.straight_prob > 0 and rng.uniform() < self.straight_prob
+        self.straight_left = int(rng.integers(1, self.straight_steps + 1)) if straight else 0
 
     def __call__(self, env: gymnasium.Env, rng: np.random.Generator) -> np.ndarray:
         inner = env.unwrapped
         state = inner.get_state()
         if self.target is None:
-            self.target = inner.goal_state
+            self._new_target(inner.goal_state, rng)
         if np.linalg.norm(state - self.target) < inner.success_radius:
-            self.target = inner.geometry.sample_free(rng)
+            self._new_target(inner.geometry.sample_free(rng), rng)
+        if self.straight_left > 0:
+            self.straight_left -= 1
+            return straight_action(state, self.target, rng, self.noise, inner.max_speed)
         return tworoom_expert(state, self.target, rng, self.noise, geometry=inner.geometry)
 
 
 # env name -> {policy name -> factory of a fresh per-episode policy}; the first is the default.
 POLICIES: dict[str, dict[str, Callable[[], CollectionPolicy]]] = {
-    "tworoom": {"expert": TwoRoomWanderingExpert, "random": lambda: random_policy},
+    "tworoom": {
+        "expert": TwoRoomWanderingExpert,
+        "expert_contacts": lambda: TwoRoomWanderingExpert(straight_prob=0.5),
+        "random": lambda: random_policy,
+    },
     "pusht": {"scripted": PushTScriptedPolicy, "random": lambda: random_policy},
     "reacher": {"correlated": CorrelatedRandomPolicy, "random": lambda: random_policy},
     "cube": {"scripted": CubeScriptedPusher, "random": lambda: random_policy},
@@ -101,11 +130,14 @@ def get_policy(env: str, policy: str | None) -> tuple[str, Callable[[], Collecti
 
 
 def default_dataset_dir(
-    env: str, image_size: int, frame_skip: int, episodes: int, seed: int
+    env: str, image_size: int, frame_skip: int, episodes: int, seed: int, policy: str | None = None
 ) -> Path:
-    """``runs/datasets/<env>-<image_size>px-fs<frame_skip>-n<episodes>-s<seed>``: where the
-    recipes collect and look for a dataset when no folder is given."""
-    return Path("runs") / "datasets" / f"{env}-{image_size}px-fs{frame_skip}-n{episodes}-s{seed}"
+    """``runs/datasets/<env>-<image_size>px-fs<frame_skip>-n<episodes>-s<seed>[-<policy>]``:
+    where the recipes collect and look for a dataset when no folder is given (the suffix only
+    for a policy named explicitly)."""
+    suffix = f"-{policy}" if policy else ""
+    name = f"{env}-{image_size}px-fs{frame_skip}-n{episodes}-s{seed}{suffix}"
+    return Path("runs") / "datasets" / name
 
 
 def collect_episode(

@@ -422,7 +422,20 @@ def tworoom_expert(
     """
     state = np.asarray(state, np.float64)
     waypoint = _expert_waypoint(state, np.asarray(goal, np.float64), geometry)
-    action = (waypoint - state) / max_speed
+    return straight_action(state, waypoint, rng, noise, max_speed)
+
+
+def straight_action(
+    state: np.ndarray,
+    target: np.ndarray,
+    rng: np.random.Generator,
+    noise: float = 0.3,
+    max_speed: float = DEFAULT_MAX_SPEED,
+) -> np.ndarray:
+    """Noisy action (float32 ``[2]`` in ``[-1, 1]``) straight at ``target``, wall or not: it
+    reaches the target in one step if it can (norm saturating at 1), plus Gaussian noise of
+    std ``noise``, clipped to ``[-1, 1]``."""
+    action = (np.asarray(target, np.float64) - np.asarray(state, np.float64)) / max_speed
     norm = float(np.linalg.norm(action))
     if norm > 1:
         action /= norm
