@@ -147,14 +147,14 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--runs", nargs="+", type=Path, required=True, help="tworoom run folders")
     parser.add_argument("--label", default="", help="a few words on the runs, for the table")
     parser.add_argument("--results", type=Path, default=RESULTS / "tworoom_wall_probe.json")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     torch.set_num_threads(1)
     payload = {}
     for run_dir in args.runs:

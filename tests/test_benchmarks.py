@@ -103,3 +103,29 @@ def test_tcwm_perturbation_maps_a_grid_run(tmp_path, monkeypatch):
     assert (tmp_path / "out" / "tcwm_perturbation_t.png").is_file()
     assert "| z^s |" in (tmp_path / "out" / "tcwm_perturbation_t.md").read_text()
     sys.modules.pop("tcwm_perturbation", None)
+
+
+@pytest.mark.slow
+def test_tworoom_wall_probe_reads_a_run(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    monkeypatch.syspath_prepend(str(BENCHMARKS.parent / "tests"))
+    monkeypatch.syspath_prepend(str(BENCHMARKS.parent / "recipes"))
+    import lewm
+    import tworoom_wall_probe
+    from test_lewm_recipe import TINY
+
+    from tcwm_rl.config import compose_config
+
+    run, results = tmp_path / "run", tmp_path / "probe.json"
+    overrides = [*TINY, f"dataset.path={tmp_path / 'data'}", f"output_dir={run}", "eval.episodes=1"]
+    lewm.run(compose_config(lewm.CONFIG_DIR, overrides=overrides))
+    tworoom_wall_probe.main(["--runs", str(run), "--label", "tiny", "--results", str(results)])
+    (row,) = json.loads(results.read_text())["runs"]
+    # the env's own outcome: a wall push stops at the face, a door push crosses
+    assert row["wall"]["true_crossing"] == 0.0 and row["door"]["true_crossing"] == 1.0
+    assert row["open"]["true_crossing"] == 0.0
+    for name in ("wall", "door", "open"):
+        assert row[name]["probes"] > 0 and 0.0 <= row[name]["predicted_crossing"] <= 1.0
+        assert row[name]["mean_error"] >= 0.0
+    assert "| tiny | lewm | expert |" in results.with_suffix(".md").read_text()
+    sys.modules.pop("tworoom_wall_probe", None)
