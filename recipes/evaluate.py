@@ -20,11 +20,13 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from tcwm_rl.config import ConfigError, resolve_device
+from tcwm_rl.config import ConfigError, compose_config, resolve_device
 from tcwm_rl.data import OfflineDataset
-from tcwm_rl.goal_recipe import build_world_model, evaluate_planner, prepare_dataset
+from tcwm_rl.goal_recipe import GOAL_RECIPES, build_world_model, evaluate_planner, prepare_dataset
 from tcwm_rl.loops import load_checkpoint
 from tcwm_rl.models import LatentWorldModel
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
 
 def parse_args(argv: list[str]) -> tuple[Path, Path | None, list[str]]:
@@ -47,12 +49,20 @@ def parse_args(argv: list[str]) -> tuple[Path, Path | None, list[str]]:
 
 
 def load_run_config(run_dir: Path, overrides: list[str]) -> DictConfig:
+    """The run's config.yaml over its recipe's current defaults (so a folder written before a
+    config key existed still loads, with that key's default), then ``overrides``."""
     path = run_dir / "config.yaml"
     if not path.is_file():
         raise ConfigError(
             f"evaluate: {path} does not exist; run= must be a recipe's output folder."
         )
-    cfg = OmegaConf.load(path)
+    saved = OmegaConf.load(path)
+    if saved.get("recipe") not in GOAL_RECIPES:
+        raise ConfigError(
+            f"evaluate: {path} has recipe={saved.get('recipe')!r}; expected one of {GOAL_RECIPES}."
+        )
+    defaults = compose_config(CONFIGS / saved.recipe, overrides=[f"model={saved.model.name}"])
+    cfg = OmegaConf.merge(OmegaConf.to_container(defaults), saved)
     for item in overrides:
         key = item.partition("=")[0]
         if OmegaConf.select(cfg, key, default="__missing__") == "__missing__":

@@ -69,6 +69,12 @@ def prepare_dataset(cfg: DictConfig, collect: bool = True) -> OfflineDataset:
             policy=d.policy,
             progress=cfg.progress,
         )
+    return load_checked_dataset(cfg, path)
+
+
+def load_checked_dataset(cfg: DictConfig, path: Path) -> OfflineDataset:
+    """The dataset at ``path``, checked against the config's env, image size and frame skip
+    and long enough for the training window and the goal offset."""
     offset_steps = cfg.eval.goal_offset // cfg.dataset.frame_skip
     return load_dataset(
         path,
@@ -140,8 +146,12 @@ def evaluate_planner(
     out_dir: Path,
     train_history: list[dict[str, float]] | None = None,
 ) -> dict:
-    """LeWM's protocol on the dataset's held-out episodes for the planner and a random
-    policy; writes eval.json, summary.png and videos under ``out_dir``."""
+    """LeWM's protocol on the held-out episodes of the dataset (or of ``cfg.eval.tasks_dataset``
+    when set) for the planner and a random policy; writes eval.json, summary.png and videos
+    under ``out_dir``."""
+    tasks_from = cfg.eval.tasks_dataset
+    if tasks_from is not None:
+        dataset = load_checked_dataset(cfg, Path(tasks_from))
     _, held_out = dataset.split(cfg.dataset.holdout)
     meta = dataset.meta
     tasks = sample_goal_tasks(

@@ -6,9 +6,10 @@ import sys
 from pathlib import Path
 
 import pytest
+from omegaconf import OmegaConf
 
 from tcwm_rl.config import ConfigError, compose_config
-from tcwm_rl.data import DatasetError
+from tcwm_rl.data import DatasetError, load_dataset
 from tcwm_rl.goal_recipe import prepare_dataset
 from tcwm_rl.loops import CheckpointError, load_checkpoint
 
@@ -119,6 +120,30 @@ def test_evaluate_errors_name_what_is_wrong(tmp_path):
     (tmp_path / "run" / "checkpoint.pt").unlink()
     with pytest.raises(CheckpointError, match="no checkpoint"):
         evaluate.run([f"run={tmp_path / 'run'}"])
+
+
+def test_evaluate_draws_tasks_from_another_dataset_and_reads_older_run_folders(tmp_path):
+    lewm.run(tiny_cfg(tmp_path, "train.steps=2", "eval.episodes=1"))
+    other = tmp_path / "other"
+    prepare_dataset(tiny_cfg(tmp_path, f"dataset.path={other}", "dataset.seed=1"))
+    # a run folder written before eval.tasks_dataset existed still loads (key defaulted)
+    config = tmp_path / "run" / "config.yaml"
+    saved = OmegaConf.load(config)
+    del saved.eval["tasks_dataset"]
+    OmegaConf.save(saved, config)
+    out = tmp_path / "eval"
+    args = [f"run={tmp_path / 'run'}", f"out={out}", "eval.episodes=2", "eval.num_envs=2"]
+    evaluate.run([*args, f"eval.tasks_dataset={other}"])
+    starts = [
+        r["start_state"] for r in json.loads((out / "eval.json").read_text())["tasks"]["planner"]
+    ]
+    states = {tuple(s) for s in load_dataset(other).steps["state"].tolist()}
+    own = {tuple(s) for s in load_dataset(tmp_path / "data").steps["state"].tolist()}
+    assert all(tuple(s) in states and tuple(s) not in own for s in starts)
+    bigger = tmp_path / "bigger"
+    prepare_dataset(tiny_cfg(tmp_path, f"dataset.path={bigger}", "model.image_size=64"))
+    with pytest.raises(DatasetError, match="image_size"):
+        evaluate.run([*args, f"eval.tasks_dataset={bigger}"])
 
 
 def test_unknown_env_is_refused_at_start(tmp_path):

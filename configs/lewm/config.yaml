@@ -48,6 +48,8 @@ eval:
   num_envs: 10               # envs planned for in one batch
   videos: 3
   seed: 0
+  tasks_dataset: null        # null: tasks from the training dataset's held-out episodes; a dataset folder
+                             # (same env, image size, frame skip): from its held-out episodes instead
 
 logger:
   backend: csv               # csv | wandb | tensorboard

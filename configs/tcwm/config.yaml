@@ -55,6 +55,8 @@ eval:
   num_envs: 10
   videos: 3
   seed: 0
+  tasks_dataset: null        # null: tasks from the training dataset's held-out episodes; a dataset folder
+                             # (same env, image size, frame skip): from its held-out episodes instead
 
 logger:
   backend: csv
