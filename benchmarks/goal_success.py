@@ -5,11 +5,16 @@ on the same tasks, the time to collect and to train, time per plan and peak memo
     python benchmarks/goal_success.py --recipe lewm --envs tworoom --seeds 1
     python benchmarks/goal_success.py --recipe lewm --envs tworoom --extra train.steps=3000
     python benchmarks/goal_success.py --recipe tcwm --envs tworoom --ablations
+    python benchmarks/goal_success.py --envs tworoom --extra train.steps=3000 \
+        --reevaluate eval.tasks_dataset=runs/datasets/tworoom-64px-fs5-n800-s0
 
 ``--ablations`` (tcwm) runs TC-WM's variants one after another: full, no alignment, no
 reconstruction, random projection, MLP projection. Each run is a subprocess of the recipe
 (its own output folder under --out); rows merge into
-``benchmarks/results/<recipe>_success.json`` and a Markdown table. The issues' budget per
+``benchmarks/results/<recipe>_success.json`` and a Markdown table. ``--reevaluate`` trains
+nothing: it evaluates the finished run folders again with recipes/evaluate.py (say, on
+another dataset's tasks, to compare models trained on different data on one task set); give
+the same ``--extra`` as the training run so the row names it. The issues' budget per
 env: a dataset collected in at most 15 minutes, training in at most 60 minutes.
 """
 
@@ -40,19 +45,12 @@ ABLATIONS = {
 }
 
 
-def run_one(
-    recipe: str, env: str, seed: int, extra: list[str], out: Path, variant: str = ""
-) -> dict:
-    run_dir = out / recipe / f"{env}-s{seed}{'-' + variant.replace(' ', '_') if variant else ''}"
-    cmd = [
-        sys.executable,
-        str(ROOT / "recipes" / f"{recipe}.py"),
-        f"env={env}",
-        f"seed={seed}",
-        f"output_dir={run_dir}",
-        "progress=false",
-        *extra,
-    ]
+def run_dir_of(out: Path, recipe: str, env: str, seed: int, variant: str = "") -> Path:
+    return out / recipe / f"{env}-s{seed}{'-' + variant.replace(' ', '_') if variant else ''}"
+
+
+def run_subprocess(cmd: list[str]) -> tuple[float, float]:
+    """Run ``cmd``; (wall seconds, peak RSS MB of the children so far)."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     start = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True)
@@ -60,23 +58,50 @@ def run_one(
     peak_mb = max(before, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr[-3000:]}")
-    report = json.loads((run_dir / "eval.json").read_text())
+    return round(wall, 1), round(peak_mb, 1)
+
+
+def run_one(
+    recipe: str,
+    env: str,
+    seed: int,
+    extra: list[str],
+    out: Path,
+    variant: str = "",
+    reevaluate: list[str] | None = None,
+) -> dict:
+    """Train and evaluate with the recipe; or, with ``reevaluate`` overrides, evaluate the
+    finished run folder again (recipes/evaluate.py, e.g. on another dataset's tasks) and
+    keep its training numbers."""
+    run_dir = run_dir_of(out, recipe, env, seed, variant)
+    if reevaluate is None:
+        cmd = [sys.executable, str(ROOT / "recipes" / f"{recipe}.py"), f"env={env}"]
+        cmd += [f"seed={seed}", f"output_dir={run_dir}", "progress=false", *extra]
+        wall, peak_mb = run_subprocess(cmd)
+        report = trained = json.loads((run_dir / "eval.json").read_text())
+    else:
+        eval_dir = run_dir / ("evaluate-" + "-".join(o.rpartition("/")[2] for o in reevaluate))
+        cmd = [sys.executable, str(ROOT / "recipes" / "evaluate.py"), f"run={run_dir}"]
+        run_subprocess([*cmd, f"out={eval_dir}", *reevaluate])
+        trained = json.loads((run_dir / "eval.json").read_text())
+        report = json.loads((eval_dir / "eval.json").read_text())
+        wall, peak_mb = None, None  # the training run's: not measured by a re-evaluation
     return {
         "recipe": recipe,
         "variant": variant,
         "env": env,
         "seed": seed,
-        "overrides": extra,
+        "overrides": [*extra, *(reevaluate or [])],
         "success": report["planner"]["success_rate"],
         "ci": [report["planner"]["ci_low"], report["planner"]["ci_high"]],
         "random_success": report["random"]["success_rate"],
         "episodes": report["planner"]["episodes"],
         "plan_s": report["planner"]["median_plan_s"],
-        "dataset_s": report["dataset_s"],
-        "train_s": report["train_s"],
-        "train_updates": report["train_updates"],
-        "wall_s": round(wall, 1),
-        "peak_rss_mb": round(peak_mb, 1),
+        "dataset_s": trained["dataset_s"],
+        "train_s": trained["train_s"],
+        "train_updates": trained["train_updates"],
+        "wall_s": wall,
+        "peak_rss_mb": peak_mb,
     }
 
 
@@ -93,7 +118,8 @@ def table(rows: list[dict]) -> str:
             f"{100 * r['success']:.0f}% ({100 * r['ci'][0]:.0f}-{100 * r['ci'][1]:.0f}) | "
             f"{100 * r['random_success']:.0f}% | {r['episodes']} | {1000 * r['plan_s']:.0f} | "
             f"{r['dataset_s'] / 60:.1f} | {r['train_s'] / 60:.1f} ({r['train_updates']}) | "
-            f"{r['wall_s'] / 60:.1f} | {r['peak_rss_mb']:.0f} |"
+            f"{'-' if r['wall_s'] is None else format(r['wall_s'] / 60, '.1f')} | "
+            f"{'-' if r['peak_rss_mb'] is None else format(r['peak_rss_mb'], '.0f')} |"
         )
     return "\n".join(lines)
 
@@ -110,6 +136,14 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_goal")
     parser.add_argument("--results", type=Path, default=None, help="<recipe>_success.json")
     parser.add_argument("--note", default="")
+    parser.add_argument(
+        "--reevaluate",
+        nargs="+",
+        default=None,
+        metavar="KEY=VALUE",
+        help="do not train: evaluate the finished run folders under --out again with these "
+        "overrides (e.g. eval.tasks_dataset=DIR); rows keep the runs' training numbers",
+    )
     args = parser.parse_args()
     if args.ablations and args.recipe != "tcwm":
         parser.error("--ablations is for --recipe tcwm")
@@ -119,7 +153,8 @@ def main() -> None:
         for seed in args.seeds:
             for variant, overrides in variants.items():
                 extra = [*args.extra, *overrides]
-                row = run_one(args.recipe, env, seed, extra, args.out, variant)
+                row = run_one(args.recipe, env, seed, extra, args.out, variant, args.reevaluate)
+                extra = row["overrides"]
                 row["note"] = args.note
 
                 def same(r: dict, env: str = env, seed: int = seed, extra=extra) -> bool:

@@ -63,6 +63,12 @@ def test_lewm_benchmark_runs_the_recipe_and_writes_a_row(tmp_path, monkeypatch):
     assert row["episodes"] == 2 and 0.0 <= row["success"] <= 1.0
     assert row["train_updates"] == 4 and row["dataset_s"] > 0
     assert "| lewm |  | tworoom | 1 |" in goal_success.table([row])
+    again = goal_success.run_one(
+        "lewm", "tworoom", 1, extra, tmp_path / "runs", reevaluate=["eval.episodes=1"]
+    )
+    assert again["episodes"] == 1 and again["overrides"] == [*extra, "eval.episodes=1"]
+    assert again["train_updates"] == 4 and again["wall_s"] is None
+    assert "| - | - |" in goal_success.table([again])
     sys.modules.pop("goal_success", None)
 
 
