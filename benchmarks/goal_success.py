@@ -124,6 +124,20 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def write_markdown(path: Path, recipe: str, payload: dict) -> None:
+    """The results table of ``payload`` (``{"machine", "runs"}``) with each run's note."""
+    notes = "".join(
+        f"\n- {r['env']} s{r['seed']}: {r['note']}" for r in payload["runs"] if r["note"]
+    )
+    path.write_text(
+        f"# {RECIPE_NAMES[recipe]} goal-reaching benchmark (CPU scale)\n\n"
+        f"Machine: {payload['machine']}\n\n"
+        "LeWM's protocol: 50 episodes from held-out dataset states, goal 25 env steps later, "
+        f"budget 50 env steps.\n\n{table(payload['runs'])}\n"
+        + (f"\nNotes:{notes}\n" if notes else "")
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -162,16 +176,7 @@ def main() -> None:
 
                 payload = merge_row(args.results, row, same)
                 print(table([row]), flush=True)
-    notes = "".join(
-        f"\n- {r['env']} s{r['seed']}: {r['note']}" for r in payload["runs"] if r["note"]
-    )
-    args.results.with_suffix(".md").write_text(
-        f"# {RECIPE_NAMES[args.recipe]} goal-reaching benchmark (CPU scale)\n\n"
-        f"Machine: {payload['machine']}\n\n"
-        "LeWM's protocol: 50 episodes from held-out dataset states, goal 25 env steps later, "
-        f"budget 50 env steps.\n\n{table(payload['runs'])}\n"
-        + (f"\nNotes:{notes}\n" if notes else "")
-    )
+    write_markdown(args.results.with_suffix(".md"), args.recipe, payload)
     print(table(payload["runs"]))
 
 
