@@ -123,9 +123,11 @@ def build_goal_planner(
 ) -> LatentMPC:
     """``cfg.planner`` (CEM by default) toward the goal's latent, encoded once per episode
     from the goal observation of every encoder key (``pixels`` -> ``goal_pixels``, ...);
-    ``cfg.cost.proprio_weight`` > 0 adds the predicted-proprio term (TC-WM)."""
-    weight = float(cfg.get("cost", {}).get("proprio_weight", 0.0))
+    ``cfg.cost.every_step`` scores the whole predicted path, ``cfg.cost.proprio_weight`` > 0
+    adds the predicted-proprio term (TC-WM)."""
+    weight = float(cfg.cost.get("proprio_weight", 0.0))
     cost = GoalLatentCost(
+        every_step=cfg.cost.every_step,
         proprio_head=world_model.proprio_head.module if weight > 0 else None,
         proprio_weight=weight,
     )

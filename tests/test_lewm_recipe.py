@@ -10,7 +10,12 @@ from omegaconf import OmegaConf
 
 from tcwm_rl.config import ConfigError, compose_config
 from tcwm_rl.data import DatasetError, load_dataset
-from tcwm_rl.goal_recipe import prepare_dataset
+from tcwm_rl.goal_recipe import (
+    block_dim,
+    build_goal_planner,
+    build_world_model,
+    prepare_dataset,
+)
 from tcwm_rl.loops import CheckpointError, load_checkpoint
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -144,6 +149,14 @@ def test_evaluate_draws_tasks_from_another_dataset_and_reads_older_run_folders(t
     prepare_dataset(tiny_cfg(tmp_path, f"dataset.path={bigger}", "model.image_size=64"))
     with pytest.raises(DatasetError, match="image_size"):
         evaluate.run([*args, f"eval.tasks_dataset={bigger}"])
+
+
+@pytest.mark.parametrize("every_step", [False, True])
+def test_cost_every_step_reaches_the_planner(tmp_path, every_step):
+    cfg = tiny_cfg(tmp_path, f"cost.every_step={every_step}")
+    dataset = prepare_dataset(cfg)
+    planner = build_goal_planner(cfg, build_world_model(cfg, dataset), block_dim(dataset))
+    assert planner.cost.every_step is every_step
 
 
 def test_unknown_env_is_refused_at_start(tmp_path):

@@ -47,6 +47,7 @@ train:
 
 cost:
   proprio_weight: 0.0        # > 0 adds ||proprio_head(z_T) - goal_proprio||^2 to the goal cost
+  every_step: false          # true: mean goal distance over the horizon instead of the last step's
 
 eval:
   episodes: 50
