@@ -41,9 +41,6 @@ train:
   lr_schedule: constant       # constant | cosine (to 0 at train.steps)
   warmup_steps: 0            # linear lr warm-up over the first updates
 
-cost:
-  every_step: false          # true: mean goal distance over the horizon instead of the last step's (LeWM)
-
 eval:
   episodes: 50               # LeWM protocol: 50 episodes
   goal_offset: 25            # env steps from start to goal in the same held-out episode

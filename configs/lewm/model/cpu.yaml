@@ -1,5 +1,6 @@
 # @package _global_
-# CPU scale: a small conv encoder at 64 px and a 2-layer AdaLN predictor; a cheap CEM.
+# CPU scale: a small conv encoder at 64 px and a 2-layer AdaLN predictor; a cheap CEM scoring the
+# whole predicted path.
 model:
   name: cpu
   encoder: conv
@@ -25,3 +26,6 @@ planner:
   num_policy_samples: 0
   warm_start: true
   autocast_dtype: null       # bfloat16: plan with bf16 matmuls (1.6x at 2 threads, 2.1x at 1 on an AMX CPU)
+cost:
+  every_step: true           # mean goal distance over the predicted path; false: the last step's (LeWM).
+                             # TwoRoom, 100 tasks: 82% vs 79% (plain expert data), 83% vs 73% (expert_contacts)

@@ -34,3 +34,5 @@ planner:
   num_policy_samples: 0
   warm_start: true
   autocast_dtype: null       # bfloat16: plan with bf16 matmuls (1.6x at 2 threads, 2.1x at 1 on an AMX CPU)
+cost:
+  every_step: false          # LeWM: squared distance of the last predicted latent to the goal's
