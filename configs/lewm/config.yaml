@@ -11,7 +11,7 @@ env: tworoom                 # a goal env: tworoom | pusht | reacher | cube (cub
 seed: 1
 device: auto                 # auto | cpu | cuda
 num_threads: 2               # torch CPU threads
-output_dir: null             # null: runs/lewm/<env>-<model>-s<seed>[-<policy>]
+output_dir: null             # null: runs/lewm/<env>-<model>-s<seed>
 resume: false
 progress: true
 
