@@ -58,6 +58,7 @@ def run(cfg: DictConfig) -> dict:
         world_model,
         sigreg_weight=cfg.loss.sigreg_weight,
         sigreg=SIGReg(cfg.loss.num_projections, cfg.loss.num_knots),
+        rollout_weight=cfg.loss.rollout_weight,
     )
     optimizer = torch.optim.AdamW(loss.parameters(), **cfg.optim)
     buffer = make_window_buffer(dataset.rows_of(train_eps), cfg.model.history + 1, cfg.batch_size)

@@ -72,6 +72,40 @@ def test_jepa_loss_rejects_markov_models_and_bad_batches():
         loss(windows()[:, 0])
     with pytest.raises(ValueError, match="sigreg_weight"):
         JEPALoss(make_lewm_world_model(BLOCK, SIZE), sigreg_weight=-1.0)
+    with pytest.raises(ValueError, match="rollout_weight must be >= 0"):
+        JEPALoss(make_lewm_world_model(BLOCK, SIZE), rollout_weight=-0.5)
+    with pytest.raises(ValueError, match="W >= 3"):
+        JEPALoss(make_lewm_world_model(BLOCK, SIZE), rollout_weight=1.0)(windows(window=2))
+
+
+def test_rollout_term_scores_the_predictors_own_rollout_against_detached_targets():
+    torch.manual_seed(0)
+    wm = make_lewm_world_model(BLOCK, SIZE)
+    for block in wm.dynamics.module.blocks:  # leave AdaLN-zero's identity start: a real rollout
+        torch.nn.init.normal_(block.modulation[-1].weight, std=0.1)
+    batch = windows(window=4)
+    assert "loss_rollout" not in JEPALoss(wm, sigreg=SIGReg(64))(batch)  # off by default
+    loss = JEPALoss(wm, sigreg=SIGReg(64), rollout_weight=0.5)
+    out = loss(batch)
+    assert torch.isclose(out["loss_rollout"], 0.5 * out["rollout_mse"])
+    with torch.no_grad():  # the same rollout by hand: each step predicts from its own outputs
+        z = wm.encode_obs(batch["pixels"])
+        latents = [z[:, 0]]
+        for t in range(3):
+            latents.append(
+                wm.next_latent(torch.stack(latents, 1), batch["action"][:, : t + 1])[:, -1]
+            )
+        expected = (torch.stack(latents[2:], 1) - z[:, 2:]).pow(2).mean()
+    assert torch.isclose(out["rollout_mse"], expected, rtol=1e-4)
+    assert not torch.isclose(out["rollout_mse"], out["pred_mse"])
+    out["loss_rollout"].backward()
+    dynamics = [p.grad for p in wm.dynamics.parameters() if p.grad is not None]
+    assert dynamics and any(g.abs().sum() > 0 for g in dynamics)
+    # the targets are detached: the rollout term's gradient reaches the first latent only
+    leaf = z.clone().requires_grad_()
+    wm.encode_obs = lambda *observations: leaf
+    loss(batch)["loss_rollout"].backward()
+    assert leaf.grad[:, 0].abs().sum() > 0 and leaf.grad[:, 1:].abs().sum() == 0
 
 
 def test_effective_rank_bounds():

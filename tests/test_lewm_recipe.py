@@ -81,10 +81,13 @@ def tiny_cfg(tmp_path: Path, *extra: str):
 
 
 def test_lewm_collects_trains_resumes_and_evaluates(tmp_path):
-    report = lewm.run(tiny_cfg(tmp_path, "train.steps=10"))
+    report = lewm.run(tiny_cfg(tmp_path, "train.steps=10", "loss.rollout_weight=0.5"))
     run = tmp_path / "run"
     for name in ("config.yaml", "checkpoint.pt", "eval.json", "summary.png"):
         assert (run / name).is_file(), name
+    assert (
+        run / "logs" / "scalars" / "train" / "rollout_mse.csv"
+    ).is_file()  # the option reached the loss
     assert list((run / "videos").glob("*.gif"))
     assert (tmp_path / "data" / "meta.json").is_file()  # collected on the way
     saved = json.loads((run / "eval.json").read_text())
@@ -93,7 +96,7 @@ def test_lewm_collects_trains_resumes_and_evaluates(tmp_path):
     assert saved["planner"]["median_plan_s"] > 0
 
     first = load_checkpoint(run / "checkpoint.pt", {"recipe": "lewm"})
-    lewm.run(tiny_cfg(tmp_path, "train.steps=20", "resume=true"))
+    lewm.run(tiny_cfg(tmp_path, "train.steps=20", "loss.rollout_weight=0.5", "resume=true"))
     resumed = load_checkpoint(run / "checkpoint.pt", {"recipe": "lewm"})
     assert first["num_updates"] == 10 and resumed["num_updates"] == 20
 

@@ -28,6 +28,8 @@ loss:
   sigreg_weight: 0.1         # lambda of SIGReg (LeWM: 0.09-0.1)
   num_projections: 1024
   num_knots: 17
+  rollout_weight: 0.0        # > 0: also train on the predictor's own rollout from the first frame
+                             # (MSE at steps 2 ... history; not in LeWM, which is one step ahead)
 
 optim:
   lr: 1.0e-3

@@ -24,6 +24,14 @@ class JEPALoss(LossModule):
     ``loss_sigreg`` (SIGReg of ``z`` per time step over the batch, weighted) and detached
     diagnostics ``pred_mse``, ``sigreg``, ``effective_rank`` (of the first frame's
     embeddings) and ``latent_std``.
+
+    With ``rollout_weight > 0`` (not in LeWM, which trains one step ahead only) it also
+    rolls the predictor out from the first latent alone, feeding back its own predictions
+    as planning does, and adds ``loss_rollout``: ``rollout_weight`` x the MSE of the
+    predictions at steps ``2 ... W - 1`` (step 1 is ``loss_pred``'s) to the detached
+    embeddings, so this term trains the predictor (and the encoder through the first
+    latent) to stay on track without pulling the targets; ``rollout_mse`` is its detached
+    value. Needs windows of ``W >= 3``.
     """
 
     @dataclass
@@ -38,6 +46,7 @@ class JEPALoss(LossModule):
         world_model: LatentWorldModel,
         sigreg_weight: float = 0.1,
         sigreg: SIGReg | None = None,
+        rollout_weight: float = 0.0,
     ) -> None:
         super().__init__()
         if world_model.history < 2:
@@ -47,7 +56,13 @@ class JEPALoss(LossModule):
             )
         if sigreg_weight < 0:
             raise ValueError(f"JEPALoss: sigreg_weight must be >= 0, got {sigreg_weight}.")
+        if rollout_weight < 0:
+            raise ValueError(
+                f"JEPALoss: rollout_weight must be >= 0 (0 turns the rollout term off), "
+                f"got {rollout_weight}."
+            )
         self.world_model = world_model
+        self.rollout_weight = rollout_weight
         self.sigreg = sigreg if sigreg is not None else SIGReg()
         self.sigreg_weight = sigreg_weight
         self.obs_keys = list(world_model.encoder.in_keys)
@@ -70,7 +85,7 @@ class JEPALoss(LossModule):
         pred = wm.next_latent(z[:, :-1], actions[:, :-1])  # [B, W - 1, Z]
         pred_mse = F.mse_loss(pred, z[:, 1:])
         sigreg = self.sigreg(z)
-        return TensorDict(
+        out = TensorDict(
             {
                 "loss_pred": pred_mse,
                 "loss_sigreg": self.sigreg_weight * sigreg,
@@ -81,3 +96,14 @@ class JEPALoss(LossModule):
             },
             batch_size=[],
         )
+        if self.rollout_weight > 0:
+            if z.shape[1] < 3:
+                raise ValueError(
+                    f"JEPALoss: rollout_weight > 0 needs windows of W >= 3 frames (a rollout "
+                    f"of 2 or more steps), got W={z.shape[1]}."
+                )
+            rolled = wm.rollout(z[:, 0], actions[:, :-1])[:, 2:]  # steps 2 ... W - 1
+            rollout_mse = F.mse_loss(rolled, z[:, 2:].detach())
+            out["loss_rollout"] = self.rollout_weight * rollout_mse
+            out["rollout_mse"] = rollout_mse.detach()
+        return out
