@@ -95,6 +95,7 @@ def run_one(
         "success": report["planner"]["success_rate"],
         "ci": [report["planner"]["ci_low"], report["planner"]["ci_high"]],
         "random_success": report["random"]["success_rate"],
+        "held_at_start": report["planner"].get("held_at_start"),
         "episodes": report["planner"]["episodes"],
         "plan_s": report["planner"]["median_plan_s"],
         "dataset_s": trained["dataset_s"],
@@ -105,18 +106,23 @@ def run_one(
     }
 
 
+def _or_dash(value: object) -> str:
+    return "-" if value is None else str(value)
+
+
 def table(rows: list[dict]) -> str:
     lines = [
-        "| recipe | variant | env | seed | overrides | success (95% CI) | random | episodes | "
-        "plan ms | dataset min | train min (updates) | wall min | peak RSS MB |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| recipe | variant | env | seed | overrides | success (95% CI) | random | held at start "
+        "| episodes | plan ms | dataset min | train min (updates) | wall min | peak RSS MB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r.get('recipe', 'lewm')} | {r.get('variant', '')} | {r['env']} | {r['seed']} | "
             f"{' '.join(r['overrides'])} | "
             f"{100 * r['success']:.0f}% ({100 * r['ci'][0]:.0f}-{100 * r['ci'][1]:.0f}) | "
-            f"{100 * r['random_success']:.0f}% | {r['episodes']} | {1000 * r['plan_s']:.0f} | "
+            f"{100 * r['random_success']:.0f}% | {_or_dash(r.get('held_at_start'))} | "
+            f"{r['episodes']} | {1000 * r['plan_s']:.0f} | "
             f"{r['dataset_s'] / 60:.1f} | {r['train_s'] / 60:.1f} ({r['train_updates']}) | "
             f"{'-' if r['wall_s'] is None else format(r['wall_s'] / 60, '.1f')} | "
             f"{'-' if r['peak_rss_mb'] is None else format(r['peak_rss_mb'], '.0f')} |"

@@ -62,6 +62,7 @@ def test_lewm_benchmark_runs_the_recipe_and_writes_a_row(tmp_path, monkeypatch):
     row = goal_success.run_one("lewm", "tworoom", 1, extra, tmp_path / "runs")
     assert row["episodes"] == 2 and 0.0 <= row["success"] <= 1.0
     assert row["train_updates"] == 4 and row["dataset_s"] > 0
+    assert 0 <= row["held_at_start"] <= 2
     assert "| lewm |  | tworoom | 1 |" in goal_success.table([row])
     again = goal_success.run_one(
         "lewm", "tworoom", 1, extra, tmp_path / "runs", reevaluate=["eval.episodes=1"]

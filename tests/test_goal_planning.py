@@ -11,7 +11,7 @@ from torch import nn
 from tcwm_rl.data import collect_dataset, load_dataset
 from tcwm_rl.envs import make_goal_gym_env, tworoom_expert
 from tcwm_rl.envs.tworoom import DEFAULT_SUCCESS_RADIUS
-from tcwm_rl.loops import RandomBlockPolicy, evaluate_goal_reaching, sample_goal_tasks
+from tcwm_rl.loops import GoalTask, RandomBlockPolicy, evaluate_goal_reaching, sample_goal_tasks
 from tcwm_rl.models import LatentWorldModel
 from tcwm_rl.planners import GoalLatentCost, LatentMPC
 
@@ -253,14 +253,22 @@ def test_protocol_separates_an_oracle_from_random_actions(tworoom_dataset, tmp_p
     assert low <= oracle.success_rate <= high
     records = oracle.task_records(tasks)
     assert [r["success"] for r in records] == oracle.successes
-    for record in records:
+    for record, held_by_random in zip(records, random.held_at_start, strict=True):
         assert (record["success_step"] is not None) == record["success"]
+        start_gap = np.hypot(*np.subtract(record["start_state"][:2], record["goal_state"][:2]))
+        assert record["held_at_start"] == held_by_random == (start_gap < DEFAULT_SUCCESS_RADIUS)
         gap = np.hypot(*np.subtract(record["final_state"][:2], record["goal_state"][:2]))
         if record["success"]:
             assert 1 <= record["success_step"] <= 50
             assert gap < DEFAULT_SUCCESS_RADIUS  # stopped at the goal
         else:
             assert gap >= DEFAULT_SUCCESS_RADIUS
+    assert oracle.summary()["held_at_start"] == sum(r["held_at_start"] for r in records)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["task000.gif", "task001.gif"]
+    here, far = np.array([0.2, 0.5]), np.array([0.8, 0.5])  # far: the other room
+    trivial = [GoalTask(0, 0, here, here.copy()), GoalTask(0, 0, here, far)]
+    kept = evaluate_goal_reaching(make_env, trivial, RandomBlockPolicy(10), frame_skip=5, budget=5)
+    assert kept.held_at_start == [True, False] and kept.successes[0]
+    assert kept.summary()["held_at_start"] == 1
     with pytest.raises(ValueError, match="multiple of frame_skip"):
         evaluate_goal_reaching(make_env, tasks, RandomBlockPolicy(10), frame_skip=5, budget=52)

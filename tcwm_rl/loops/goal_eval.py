@@ -35,13 +35,16 @@ class GoalTask:
 @dataclass
 class GoalEvalResult:
     """Per task: ``successes``, ``success_steps`` (env steps until the first success, None
-    when it never came) and ``final_states`` (the env's ``info["state"]`` where the task
-    stopped); ``plan_seconds`` per batched call (amortised per env)."""
+    when it never came), ``final_states`` (the env's ``info["state"]`` where the task
+    stopped) and ``held_at_start`` (the criterion already held at the start state: any
+    policy that keeps still succeeds there); ``plan_seconds`` per batched call (amortised
+    per env)."""
 
     successes: list[bool]
     plan_seconds: list[float] = field(default_factory=list)
     success_steps: list[int | None] = field(default_factory=list)
     final_states: list[list[float]] = field(default_factory=list)
+    held_at_start: list[bool] = field(default_factory=list)
 
     @property
     def success_rate(self) -> float:
@@ -67,6 +70,7 @@ class GoalEvalResult:
             "ci_low": low,
             "ci_high": high,
             "median_plan_s": self.median_plan_seconds,
+            "held_at_start": int(sum(self.held_at_start)),
         }
 
     def task_records(self, tasks: list[GoalTask]) -> list[dict]:
@@ -81,9 +85,15 @@ class GoalEvalResult:
                 "start_state": task.start_state.tolist(),
                 "goal_state": task.goal_state.tolist(),
                 "final_state": final,
+                "held_at_start": held,
             }
-            for task, success, step, final in zip(
-                tasks, self.successes, self.success_steps, self.final_states, strict=True
+            for task, success, step, final, held in zip(
+                tasks,
+                self.successes,
+                self.success_steps,
+                self.final_states,
+                self.held_at_start,
+                strict=True,
             )
         ]
 
@@ -195,10 +205,12 @@ def evaluate_goal_reaching(
     for first in range(0, len(tasks), len(envs)):
         chunk = tasks[first : first + len(envs)]
         active = envs[: len(chunk)]
-        obs = [
-            env.reset(options={"state": t.start_state, "goal_state": t.goal_state})[0]
+        resets = [
+            env.reset(options={"state": t.start_state, "goal_state": t.goal_state})
             for env, t in zip(active, chunk, strict=True)
         ]
+        obs = [o for o, _ in resets]
+        result.held_at_start.extend(bool(info["success"]) for _, info in resets)
         frames = [[o["pixels"]] for o in obs]
         goals = [o["goal_pixels"] for o in obs]
         done = np.zeros(len(chunk), dtype=bool)
