@@ -29,7 +29,8 @@ loss:
   num_projections: 1024
   num_knots: 17
   rollout_weight: 0.0        # > 0: also train on the predictor's own rollout from the first frame
-                             # (MSE at steps 2 ... history; not in LeWM, which is one step ahead)
+                             # (MSE at steps 2 ... history; not in LeWM, which is one step ahead;
+                             # PushT, 6,000 updates: 46% with 1.0 vs 50% without, docs/lewm.md)
 
 optim:
   lr: 1.0e-3
