@@ -85,9 +85,8 @@ def test_lewm_collects_trains_resumes_and_evaluates(tmp_path):
     run = tmp_path / "run"
     for name in ("config.yaml", "checkpoint.pt", "eval.json", "summary.png"):
         assert (run / name).is_file(), name
-    assert (
-        run / "logs" / "scalars" / "train" / "rollout_mse.csv"
-    ).is_file()  # the option reached the loss
+    logged = run / "logs" / "scalars" / "train"
+    assert (logged / "rollout_mse.csv").is_file()  # loss.rollout_weight reached the loss
     assert list((run / "videos").glob("*.gif"))
     assert (tmp_path / "data" / "meta.json").is_file()  # collected on the way
     saved = json.loads((run / "eval.json").read_text())
