@@ -12,7 +12,7 @@ first alternates round by round) and a row's ratio is the ratio of its two media
 Rows: one model + policy update (batch 256, horizon 3), one plan for a single state
 observation, the Q ensemble alone (batch 768 = 256 x 3, the loss's Q call) and the Mish
 activation alone ([768, 256], forward + backward). State observation of dim 5 and action
-dim 1 (dm_control cartpole), ``torch.set_num_threads(2)``, ``torch.set_flush_denormal(True)``.
+dim 1 (dm_control cartpole), ``--threads`` torch threads (2 by default), ``torch.set_flush_denormal(True)``.
 
 torchrl's side is built from its own Hydra configs (``TdMpc2WorldModelConfig``,
 ``TdMpc2PolicyPriorConfig``, ``TdMpc2QEnsembleConfig``) and constructors (``TdMpc2Loss``,
@@ -63,7 +63,6 @@ OBS_DIM, ACTION_DIM = 5, 1  # dm_control cartpole
 BATCH, HORIZON = 256, 3
 DISCOUNT = 0.99
 LR, ENC_LR_SCALE, ACTOR_EPS, GRAD_CLIP, TAU = 3e-4, 0.3, 1e-5, 20.0, 0.01
-NUM_THREADS = 2
 
 # TD-MPC2's 1M model and our cpu model (configs/tdmpc/model/{1M,cpu}.yaml). The Q dropout
 # is the same on both sides: torchrl's TdMpc2QEnsembleConfig default (0.01) at 1M, off at cpu.
@@ -551,11 +550,18 @@ def main(argv: list[str] | None = None) -> None:
         "--note", default="", help="what else ran on the machine (stored in the results)"
     )
     parser.add_argument("--no-write", action="store_true", help="print only")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=2,
+        help="torch CPU threads (default 2; 1 when another job holds a core: two threads "
+        "then wait on each other)",
+    )
     args = parser.parse_args(argv)
     if args.quick:
         args.rounds, args.warmup = 2, 1
 
-    torch.set_num_threads(NUM_THREADS)
+    torch.set_num_threads(args.threads)
     torch.set_flush_denormal(True)
     rows, sizes_info = build_rows(args.sizes, args.quick)
     with set_exploration_type(ExplorationType.RANDOM):  # collection mode for both planners

@@ -2,10 +2,12 @@
 
     python recipes/tdmpc.py env=dmc/cartpole-swingup steps=100000 seed=1
     python recipes/tdmpc.py env=mw/reach-v3 obs=state model=5M device=cuda
+    python recipes/tdmpc.py env=dmc/cartpole-swingup output_dir=runs/x eval_only=true
 
 Every setting is in configs/tdmpc/ (see configs/tdmpc/config.yaml); overrides are hydra's
 ``key=value``. Writes config.yaml, CSV metrics, checkpoint.pt, learning_curve.png and
-evaluation videos to the output folder.
+evaluation videos to the output folder; ``eval_only=true`` evaluates a run's checkpoint
+into eval_checkpoint.json.
 """
 
 from __future__ import annotations
@@ -126,6 +128,26 @@ def build(cfg: DictConfig) -> OnlineLoop:
     )
 
 
+def evaluate_run(cfg: DictConfig) -> dict:
+    """``eval_only=true``: the planner of ``output_dir``'s checkpoint and a random policy,
+    ``train.eval_episodes`` episodes each; writes ``eval_checkpoint.json`` there."""
+    out = output_dir(cfg)
+    if not (out / "checkpoint.pt").is_file():
+        raise FileNotFoundError(
+            f"eval_only=true but '{out / 'checkpoint.pt'}' does not exist; set output_dir to "
+            "the folder of a run (and env, obs, model to that run's)."
+        )
+    report = build(cfg).evaluate_checkpoint(cfg.train.eval_episodes)
+    planner, rand = report["planner"], report["random"]
+    print(
+        f"[tdmpc] {cfg.env} checkpoint at {report['env_steps']} env steps: eval return "
+        f"{planner['mean_return']:.1f} +- {planner['std_return']:.1f} over {report['episodes']} "
+        f"episodes; random policy {rand['mean_return']:.1f}. Written to "
+        f"{out / 'eval_checkpoint.json'}"
+    )
+    return report
+
+
 def run(cfg: DictConfig) -> list[dict[str, float]]:
     out = output_dir(cfg)
     if cfg.resume and not (out / "checkpoint.pt").is_file():
@@ -148,7 +170,13 @@ def run(cfg: DictConfig) -> list[dict[str, float]]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    run(compose_config(CONFIG_DIR, "config", sys.argv[1:] if argv is None else argv))
+    cfg = compose_config(CONFIG_DIR, "config", sys.argv[1:] if argv is None else argv)
+    if cfg.eval_only and cfg.resume:
+        raise ValueError("eval_only=true and resume=true: set one (evaluate or continue training).")
+    if cfg.eval_only:
+        evaluate_run(cfg)
+    else:
+        run(cfg)
 
 
 if __name__ == "__main__":

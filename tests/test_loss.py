@@ -1,3 +1,5 @@
+import copy
+
 import pytest
 import torch
 from conftest import make_slice_batch
@@ -37,11 +39,13 @@ def test_each_model_loss_term_falls_on_a_fixed_batch(tiny_wm, slice_batch, term)
 def test_policy_loss_falls_against_a_fixed_model(tiny_wm):
     torch.manual_seed(0)
     slice_batch = make_slice_batch(batch=64, action_reward=True)
+    initial_policy = copy.deepcopy(tiny_wm.policy.state_dict())
     loss = TDMPCLoss(tiny_wm)
     updater = TDMPCUpdater(loss, lr=3e-3)
     for _ in range(150):  # give Q some shape first (its head starts at exactly 0)
         updater.step(slice_batch)
     loss.eval()
+    tiny_wm.policy.load_state_dict(initial_policy)  # the policy alone starts again from scratch
 
     def policy_loss() -> float:  # same noise draws before and after
         torch.manual_seed(123)
@@ -60,7 +64,7 @@ def test_policy_loss_falls_against_a_fixed_model(tiny_wm):
         optim.step()
     after = policy_loss()
     assert after < before, f"loss_policy: {before} -> {after}"
-    assert distance_to_best_action() < distance_before - 0.02  # towards the rewarded action
+    assert distance_to_best_action() < distance_before / 2  # towards the rewarded action
 
 
 def test_policy_gradient_reaches_only_the_policy(tiny_wm, slice_batch):

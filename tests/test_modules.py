@@ -13,6 +13,7 @@ from tcwm_rl.modules import (
     TwoHot,
     mlp,
 )
+from tcwm_rl.modules.ensemble import pair_logits
 
 
 def test_mlp_blocks_are_linear_layernorm_mish():
@@ -63,6 +64,29 @@ def test_q_ensemble_batched_equals_per_member_evaluation():
         expected = q.member(i).eval()(x)
         assert torch.allclose(logits[..., i, :], expected, atol=1e-5)
     assert not torch.allclose(logits[..., 0, :], logits[..., 1, :])
+
+
+def test_q_ensemble_members_run_only_the_chosen_ones():
+    torch.manual_seed(0)
+    q = QEnsemble(16, 3, [32, 32], num_q=5, num_bins=11).eval()
+    for layer in q.net:
+        if isinstance(layer, EnsembleLinear):
+            torch.nn.init.normal_(layer.weight, std=0.3)
+            torch.nn.init.normal_(layer.bias, std=0.3)
+    z, a = torch.randn(4, 6, 16), torch.randn(4, 6, 3)
+    members = torch.tensor([3, 1])
+    sub = q(z, a, members)
+    assert sub.shape == (4, 6, 2, 11)
+    assert torch.allclose(sub, q(z, a)[..., [3, 1], :], atol=1e-6)
+    draws = {tuple(q.draw_pair().tolist()) for _ in range(50)}
+    assert all(len(set(d)) == 2 and all(0 <= i < 5 for i in d) for d in draws)
+    assert len(draws) > 5  # drawn anew each call
+    assert QEnsemble(8, 2, [16], num_q=2).draw_pair() is None  # two members: both run
+    torch.manual_seed(7)
+    pair = pair_logits(q, z, a)
+    torch.manual_seed(7)
+    drawn = q.draw_pair()
+    assert pair.shape == (4, 6, 2, 11) and torch.allclose(pair, q(z, a)[..., drawn, :], atol=1e-6)
 
 
 def test_q_ensemble_head_starts_at_zero_and_gets_gradients():

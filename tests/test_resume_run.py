@@ -1,5 +1,6 @@
 """A recipe run that stops and resumes continues its counters, buffer and trajectories."""
 
+import json
 import sys
 from pathlib import Path
 
@@ -97,3 +98,42 @@ def test_a_success_env_logs_the_random_policys_success_and_the_benchmark_reads_i
     assert row["random_success"] in (0.0, 1.0)  # one evaluation episode
     assert row["final_success"] is not None
     assert "% success)" in learning.table([row])
+
+
+def test_eval_only_evaluates_the_checkpoint_and_writes_nothing_else(tmp_path):
+    train = compose_config(
+        tdmpc.CONFIG_DIR, overrides=[*TINY_RUN, "steps=400", f"output_dir={tmp_path}"]
+    )
+    tdmpc.run(train)
+    checkpoint = tmp_path / "checkpoint.pt"
+    stamp, config_text = checkpoint.stat().st_mtime_ns, (tmp_path / "config.yaml").read_text()
+    saved = load_checkpoint(checkpoint, {"recipe": "tdmpc"})["updater"]["loss"]
+    overrides = [*TINY_RUN, "train.eval_episodes=2", f"output_dir={tmp_path}", "eval_only=true"]
+    cfg = compose_config(tdmpc.CONFIG_DIR, overrides=overrides)
+
+    loop = tdmpc.build(cfg)
+    report = loop.evaluate_checkpoint(cfg.train.eval_episodes)
+    loaded = loop.updater.loss.state_dict()
+    assert saved.keys() == loaded.keys()
+    assert all(torch.equal(saved[k], loaded[k]) for k in saved)  # the trained weights planned
+    assert report["env_steps"] == 400 and report["episodes"] == 2
+    for name in ("planner", "random"):
+        assert len(report[name]["returns"]) == 2
+        assert report[name]["mean_return"] == pytest.approx(sum(report[name]["returns"]) / 2)
+    written = json.loads((tmp_path / "eval_checkpoint.json").read_text())
+    assert written["planner"]["returns"] == report["planner"]["returns"]
+
+    tdmpc.main(overrides)  # the recipe's entry point: seeded, so the same episodes again
+    again = json.loads((tmp_path / "eval_checkpoint.json").read_text())
+    assert again["planner"]["returns"] == report["planner"]["returns"]
+    assert checkpoint.stat().st_mtime_ns == stamp
+    assert (tmp_path / "config.yaml").read_text() == config_text
+
+
+def test_eval_only_without_a_checkpoint_or_with_resume_says_so(tmp_path):
+    base = [*TINY_RUN, f"output_dir={tmp_path}", "eval_only=true"]
+    with pytest.raises(FileNotFoundError, match="eval_only=true but .*checkpoint.pt"):
+        tdmpc.main(base)
+    with pytest.raises(ValueError, match="eval_only=true and resume=true"):
+        tdmpc.main([*base, "resume=true"])
+    assert not any(tmp_path.iterdir())

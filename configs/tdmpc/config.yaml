@@ -16,6 +16,8 @@ device: auto                 # auto | cpu | cuda
 num_threads: 2               # torch CPU threads
 output_dir: null             # null: runs/tdmpc/<env>-<obs>-s<seed>
 resume: false
+eval_only: false            # true: evaluate output_dir's checkpoint (train.eval_episodes episodes,
+                             # planner and random), write eval_checkpoint.json; trains nothing
 progress: true
 
 loss:

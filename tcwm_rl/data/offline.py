@@ -64,7 +64,9 @@ class DatasetMeta:
         return self.num_episodes >= self.target_episodes
 
 
-def _write_json_atomic(path: Path, payload: dict) -> None:
+def write_json_atomic(path: Path, payload: dict) -> None:
+    """Write ``payload`` as JSON through a temporary file and ``os.replace``: a killed write
+    leaves the previous file (or none), never half of one."""
     tmp = path.with_name(f".{path.name}.tmp")
     with tmp.open("w") as f:
         json.dump(payload, f, indent=1)
@@ -136,7 +138,7 @@ class DatasetWriter:
         self._save_meta()
 
     def _save_meta(self) -> None:
-        _write_json_atomic(self.path / META_FILE, asdict(self.meta))
+        write_json_atomic(self.path / META_FILE, asdict(self.meta))
 
 
 @dataclass

@@ -4,7 +4,6 @@ the goal is the state ``goal_offset`` env steps later in the same episode, act f
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Callable
@@ -18,7 +17,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from tcwm_rl.data.offline import OfflineDataset
+from tcwm_rl.data.offline import OfflineDataset, write_json_atomic
 from tcwm_rl.loops.evaluation import write_video
 
 
@@ -290,6 +289,6 @@ def run_goal_evaluation(
         },
     }
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "eval.json").write_text(json.dumps(report, indent=1))
+    write_json_atomic(out_dir / "eval.json", report)
     plot_goal_eval(train_history or [], planned, reference, out_dir / "summary.png", title)
     return report

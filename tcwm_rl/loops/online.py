@@ -6,12 +6,14 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+import numpy as np
 from torchrl.collectors import Collector
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import EnvBase
 from torchrl.record.loggers import Logger
 from tqdm.auto import tqdm
 
+from tcwm_rl.data.offline import write_json_atomic
 from tcwm_rl.data.replay import DEFAULT_TRAJ_KEY, buffer_snapshot, restore_buffer
 from tcwm_rl.loops.checkpoint import capture_rng, load_checkpoint, restore_rng, save_checkpoint
 from tcwm_rl.loops.evaluation import EvalResult, evaluate
@@ -119,6 +121,31 @@ class OnlineLoop:
         self.state.traj_offset = self.state.next_traj_id  # a new collector counts from 0 again
         self.random_return = state["random_return"]
         restore_rng(state["rng"])
+
+    def evaluate_checkpoint(self, episodes: int) -> dict[str, Any]:
+        """Evaluate the checkpoint's models for ``episodes`` episodes on ``eval_env``, and a
+        random policy for as many; write ``eval_checkpoint.json`` (per-episode returns and
+        successes, their means and standard deviations). Trains nothing and writes no
+        checkpoint."""
+        if episodes < 1:
+            raise ValueError(f"evaluate_checkpoint: episodes must be >= 1, got {episodes}.")
+        state = load_checkpoint(self.checkpoint_path, self.meta)
+        self.updater.load_state_dict(state["updater"])
+        report: dict[str, Any] = {
+            "env_steps": state["loop"]["agent_steps"] * self.cfg.action_repeat,
+            "episodes": episodes,
+        }
+        for name, policy in (("planner", self.policy), ("random", None)):
+            result = evaluate(self.eval_env, policy, episodes, self.cfg.max_episode_steps)
+            report[name] = {
+                "mean_return": result.mean_return,
+                "std_return": float(np.std(result.returns)),
+                "returns": result.returns,
+                "success_rate": result.success_rate,
+                "successes": result.successes,
+            }
+        write_json_atomic(self.out_dir / "eval_checkpoint.json", report)
+        return report
 
     # --- pieces ---------------------------------------------------------------------------
     def _log(self, metrics: dict[str, float], prefix: str) -> None:

@@ -7,6 +7,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
 
+from tcwm_rl.modules.ensemble import pair_logits
 from tcwm_rl.modules.two_hot import TwoHot
 
 
@@ -142,8 +143,10 @@ class LatentWorldModel(nn.Module):
     def predict_q(
         self, latent: torch.Tensor, action: torch.Tensor, reduction: str = "avg"
     ) -> torch.Tensor:
-        """Q ``[..., 1]`` from two randomly drawn ensemble members, their ``min`` or ``avg``."""
-        return reduce_q(self._two_hot().decode(self.q_logits(latent, action)), reduction)
+        """Q ``[..., 1]`` from two randomly drawn ensemble members, their ``min`` or ``avg``;
+        a ``QEnsemble`` runs only the two drawn members."""
+        logits = pair_logits(self._require("value"), latent, action)
+        return reduce_q(self._two_hot().decode(logits), reduction)
 
     def policy_action(self, latent: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
         return self._require("policy")(latent, deterministic)[0]

@@ -15,7 +15,8 @@ from tcwm_rl.modules.mlp import Mish
 class EnsembleLinear(nn.Module):
     """``num_members`` independent linear maps held as one ``[E, in, out]`` weight.
 
-    Input ``[E, N, in]`` (or ``[N, in]``, shared by all members) -> ``[E, N, out]``.
+    Input ``[E, N, in]`` (or ``[N, in]``, shared by all members) -> ``[E, N, out]``;
+    ``members`` (indices) runs only those members, ``E`` then being their number.
     """
 
     def __init__(self, num_members: int, in_features: int, out_features: int) -> None:
@@ -27,22 +28,30 @@ class EnsembleLinear(nn.Module):
             nn.init.kaiming_uniform_(self.weight.data[i].T, a=math.sqrt(5))
         nn.init.uniform_(self.bias, -bound, bound)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, members: torch.Tensor | None = None) -> torch.Tensor:
+        weight, bias = _select(self.weight, members), _select(self.bias, members)
         if x.dim() == 2:
-            return torch.baddbmm(self.bias, x.expand(self.weight.shape[0], *x.shape), self.weight)
-        return torch.baddbmm(self.bias, x, self.weight)
+            return torch.baddbmm(bias, x.expand(weight.shape[0], *x.shape), weight)
+        return torch.baddbmm(bias, x, weight)
 
 
 class EnsembleLayerNorm(nn.Module):
-    """LayerNorm with a separate affine per member; input ``[E, N, features]``."""
+    """LayerNorm with a separate affine per member; input ``[E, N, features]`` (``E`` the
+    number of ``members`` when they are given)."""
 
     def __init__(self, num_members: int, features: int) -> None:
         super().__init__()
         self.weight = nn.Parameter(torch.ones(num_members, 1, features))
         self.bias = nn.Parameter(torch.zeros(num_members, 1, features))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.layer_norm(x, x.shape[-1:]) * self.weight + self.bias
+    def forward(self, x: torch.Tensor, members: torch.Tensor | None = None) -> torch.Tensor:
+        return F.layer_norm(x, x.shape[-1:]) * _select(self.weight, members) + _select(
+            self.bias, members
+        )
+
+
+def _select(param: torch.Tensor, members: torch.Tensor | None) -> torch.Tensor:
+    return param if members is None else param.index_select(0, members)
 
 
 class QEnsemble(nn.Module):
@@ -54,6 +63,8 @@ class QEnsemble(nn.Module):
     torchrl's ``TdMpc2QEnsemble``). Replaces that class because it runs the members through
     ``vmap`` over functional calls; stacked weights with one ``baddbmm`` per layer are faster
     on CPU (benchmarks/throughput.py) and give the same numbers as per-member evaluation.
+    ``members`` (indices, e.g. ``draw_pair()``) evaluates only those members: TD-MPC2's
+    min/avg targets read two drawn members, so the other ``num_q - 2`` need not run.
     """
 
     def __init__(
@@ -85,11 +96,24 @@ class QEnsemble(nn.Module):
         self.net = nn.Sequential(*layers, head)
         self.num_q, self.num_bins = num_q, num_bins
 
-    def forward(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, latent: torch.Tensor, action: torch.Tensor, members: torch.Tensor | None = None
+    ) -> torch.Tensor:
         x = torch.cat([latent, action], dim=-1)
         lead = x.shape[:-1]
-        out = self.net(x.reshape(-1, x.shape[-1]))  # [E, N, bins]
-        return out.transpose(0, 1).reshape(*lead, self.num_q, self.num_bins)
+        x = x.reshape(-1, x.shape[-1])
+        for layer in self.net:
+            if isinstance(layer, EnsembleLinear | EnsembleLayerNorm):
+                x = layer(x, members)
+            else:
+                x = layer(x)
+        return x.transpose(0, 1).reshape(*lead, x.shape[0], self.num_bins)  # [..., E, bins]
+
+    def draw_pair(self, device: torch.device | str | None = None) -> torch.Tensor | None:
+        """Indices of two members drawn at random, or ``None`` (all) when ``num_q == 2``."""
+        if self.num_q == 2:
+            return None
+        return torch.randperm(self.num_q, device=device)[:2]
 
     def member(self, index: int) -> nn.Sequential:
         """Member ``index`` as a plain ``nn.Sequential`` of ``nn.Linear``/``nn.LayerNorm``
@@ -109,3 +133,12 @@ class QEnsemble(nn.Module):
             else:
                 modules.append(layer)
         return nn.Sequential(*modules)
+
+
+def pair_logits(q_net: nn.Module, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    """Logits ``[..., 2, bins]`` of two members drawn at random when ``q_net`` is a
+    ``QEnsemble`` (only they run); any other Q module gives all its members (``reduce_q``
+    then draws the two)."""
+    if isinstance(q_net, QEnsemble):
+        return q_net(latent, action, q_net.draw_pair(latent.device))
+    return q_net(latent, action)

@@ -11,7 +11,7 @@ from torch.nn import functional as F
 from torchrl.objectives import LossModule
 
 from tcwm_rl.models.world_model import LatentWorldModel, reduce_q
-from tcwm_rl.modules.ensemble import QEnsemble
+from tcwm_rl.modules.ensemble import QEnsemble, pair_logits
 from tcwm_rl.objectives.running_scale import RunningScale
 
 
@@ -87,17 +87,22 @@ class TDMPCLoss(LossModule):
         pass
 
     def _q(
-        self, params: TensorDictBase, latent: torch.Tensor, action: torch.Tensor
+        self,
+        params: TensorDictBase,
+        latent: torch.Tensor,
+        action: torch.Tensor,
+        pair: bool = False,
     ) -> torch.Tensor:
+        """All members' logits, or (``pair``) two drawn members' (see ``pair_logits``)."""
         with params.to_module(self.qnet):
-            return self.qnet(latent, action)
+            return pair_logits(self.qnet, latent, action) if pair else self.qnet(latent, action)
 
     def _target_q(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """Target Q-nets in eval mode (no dropout), as in TD-MPC2."""
+        """Two drawn target members in eval mode (no dropout), as in TD-MPC2."""
         mode = self.qnet.training
         self.qnet.eval()
         try:
-            return self._q(self.target_qnet_params, latent, action)
+            return self._q(self.target_qnet_params, latent, action, pair=True)
         finally:
             self.qnet.train(mode)
 
@@ -160,10 +165,8 @@ class TDMPCLoss(LossModule):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``latents [B, T + 1, Z]`` (detached) -> (policy loss, mean entropy)."""
         action, _, _, log_prob = self.world_model.policy.module(latents)
-        q = reduce_q(
-            self.world_model.two_hot.decode(self._q(self.qnet_params.detach(), latents, action)),
-            "avg",
-        )
+        logits = self._q(self.qnet_params.detach(), latents, action, pair=True)
+        q = reduce_q(self.world_model.two_hot.decode(logits), "avg")
         if self.training:
             self.q_scale.update(q[:, 0])
         q = self.q_scale(q)
