@@ -291,7 +291,8 @@ class Row:
     torchrl_times: list[float] = field(default_factory=list)
 
 
-def mish_row(inner: int) -> Row:
+def mish_rows(inner: int) -> list[Row]:
+    """Mish with autograd (forward + backward, the update's case) and without (the plan's)."""
     g = torch.Generator().manual_seed(3)
     x_ours = torch.randn(768, 256, generator=g).requires_grad_()
     x_torch = x_ours.detach().clone().requires_grad_()
@@ -301,13 +302,26 @@ def mish_row(inner: int) -> Row:
         x.grad = None
         fn(x).sum().backward()
 
-    return Row(
-        "Mish fwd+bwd [768, 256]",
-        "-",
-        ours=lambda: fwd_bwd(ours_mish, x_ours),
-        torchrl=lambda: fwd_bwd(F.mish, x_torch),  # torchrl's MLPs use nn.Mish = F.mish
-        inner=inner,
-    )
+    @torch.no_grad()
+    def fwd(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -> None:
+        fn(x)
+
+    return [
+        Row(
+            "Mish fwd+bwd [768, 256]",
+            "-",
+            ours=lambda: fwd_bwd(ours_mish, x_ours),
+            torchrl=lambda: fwd_bwd(F.mish, x_torch),  # torchrl's MLPs use nn.Mish = F.mish
+            inner=inner,
+        ),
+        Row(
+            "Mish forward, no grad [768, 256]",
+            "-",
+            ours=lambda: fwd(ours_mish, x_ours),
+            torchrl=lambda: fwd(F.mish, x_torch),
+            inner=inner,
+        ),
+    ]
 
 
 def build_rows(sizes: list[str], quick: bool) -> tuple[list[Row], dict]:
@@ -347,7 +361,7 @@ def build_rows(sizes: list[str], quick: bool) -> tuple[list[Row], dict]:
                 inner=q_inner,
             ),
         ]
-    rows.append(mish_row(5 if quick else 20))
+    rows.extend(mish_rows(5 if quick else 20))
     return rows, info
 
 
@@ -506,8 +520,8 @@ def markdown(results: list[dict], meta: dict) -> str:
             "train mode."
         ),
         (
-            "- Mish row: `tcwm_rl.modules.Mish` vs `torch.nn.functional.mish` (torchrl's MLPs "
-            "use `nn.Mish`)."
+            "- Mish rows: `tcwm_rl.modules.Mish` vs `torch.nn.functional.mish` (torchrl's MLPs "
+            "use `nn.Mish`); without autograd ours takes its in-place path."
         ),
         "",
     ]

@@ -37,7 +37,7 @@ def test_throughput_quick_run(throughput, capsys):
     out = capsys.readouterr().out
     assert "| update (model + policy, B=8, T=3) | cpu |" in out
     assert "| plan (1 obs) | cpu |" in out
-    assert "Mish fwd+bwd" in out
+    assert "Mish fwd+bwd" in out and "Mish forward, no grad" in out
 
 
 def test_throughput_sanity_checks(throughput):

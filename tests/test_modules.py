@@ -160,3 +160,11 @@ def test_mish_matches_torch_mish_and_its_gradient():
     y.sum().backward()
     ref.sum().backward()
     assert torch.allclose(x.grad, ref_x.grad, atol=1e-5)
+    with torch.no_grad():  # the in-place path, at both ends of the range and in float16
+        wide = torch.cat([x.detach(), torch.tensor([-1e4, -100.0, 100.0, 1e4])])
+        before = wide.clone()
+        assert torch.allclose(Mish()(wide), torch.nn.functional.mish(wide), atol=1e-6)
+        assert torch.equal(wide, before)  # the in-place ops left the input alone
+        half = Mish()(wide.half())
+        assert torch.isfinite(half).all()
+        assert torch.allclose(half.float(), torch.nn.functional.mish(wide), atol=1e-2, rtol=1e-3)

@@ -35,12 +35,26 @@ class SimNorm(nn.Module):
         return f"group_size={self.group_size}"
 
 
+def _mish_without_grad(x: torch.Tensor) -> torch.Tensor:
+    """Mish through ``exp`` and in-place arithmetic: ``tanh(softplus(x)) = h / (h + 1)`` with
+    ``h = e^x + e^(2x) / 2`` (no cancellation at either end); two new tensors instead of three,
+    and no softplus, which costs several times an exp on CPU."""
+    # past the clamp the factor rounds to 1; it keeps e^(2x) finite (float16 overflows sooner)
+    e = x.clamp(max=5.0 if x.dtype == torch.float16 else 20.0).exp_()
+    h = torch.addcmul(e, e, e, value=0.5)
+    return h.div_(torch.add(h, 1.0, out=e)).mul_(x)
+
+
 class Mish(nn.Module):
-    """Mish, ``x * tanh(softplus(x))``, as three ops: torch 2.13's fused CPU kernel is about
-    1.5x slower forward + backward (benchmarks/throughput.py, Mish row)."""
+    """Mish, ``x * tanh(softplus(x))``. Without autograd (planning, targets) it runs
+    ``_mish_without_grad``, about 3x faster on CPU; with autograd the three ops, whose
+    backward kernels beat a hand-written backward and torch 2.13's fused ``F.mish``
+    (benchmarks/throughput.py, Mish rows)."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x * torch.tanh(F.softplus(x))
+        if torch.is_grad_enabled() and x.requires_grad:
+            return x * torch.tanh(F.softplus(x))
+        return _mish_without_grad(x)
 
 
 class NormedLinear(nn.Sequential):
