@@ -34,6 +34,7 @@ from gymnasium import spaces
 from ogbench.manipspace import lie
 from ogbench.manipspace.envs.cube_env import CubeEnv
 
+from tcwm_rl.envs.goal_base import PixelGoalEnv, check_positive
 from tcwm_rl.envs.rendering import close_at_exit, keep_egl_display_at_exit
 
 OGBENCH_ENV_ID = "visual-cube-single-v0"
@@ -57,7 +58,7 @@ class _CubeSim(CubeEnv):
         return None
 
 
-class CubeGoalEnv(gymnasium.Env):
+class CubeGoalEnv(PixelGoalEnv):
     """OGBench's single cube; reach a goal scene given as an image.
 
     Observation (``spaces.Dict``): ``"pixels"`` uint8 ``[H, W, 3]``, ``"proprio"`` float32
@@ -95,23 +96,12 @@ class CubeGoalEnv(gymnasium.Env):
         max_episode_steps: int = 200,
         render_mode: str | None = "rgb_array",
     ):
-        if int(image_size) != image_size or image_size < 8:
-            raise ValueError(f"image_size must be an integer >= 8 (e.g. 64), got {image_size!r}")
-        if not success_threshold > 0:
-            raise ValueError(
-                f"success_threshold must be > 0 (e.g. the default {DEFAULT_SUCCESS_THRESHOLD}), "
-                f"got {success_threshold!r}"
-            )
-        if int(max_episode_steps) != max_episode_steps or max_episode_steps < 1:
-            raise ValueError(
-                f"max_episode_steps must be a positive integer (e.g. 200), got {max_episode_steps!r}"
-            )
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
-        self.image_size = int(image_size)
+        proprio = spaces.Box(-np.inf, np.inf, (6,), np.float32)
+        self._init_goal_env(
+            image_size, max_episode_steps, render_mode, proprio, 5, default_episode_steps=200
+        )
+        check_positive("success_threshold", success_threshold, DEFAULT_SUCCESS_THRESHOLD)
         self.success_threshold = float(success_threshold)
-        self.max_episode_steps = int(max_episode_steps)
-        self.render_mode = render_mode
 
         size = self.image_size
         kwargs = gymnasium.spec(OGBENCH_ENV_ID).kwargs
@@ -126,40 +116,20 @@ class CubeGoalEnv(gymnasium.Env):
         self.state_dim = model.nq + model.nv
         self.max_move = float(self._sim.action_high[0])  # m per step at full action
 
-        image = spaces.Box(0, 255, (size, size, 3), np.uint8)
-        proprio = spaces.Box(-np.inf, np.inf, (6,), np.float32)
-        self.observation_space = spaces.Dict(
-            {"pixels": image, "proprio": proprio, "goal_pixels": image, "goal_proprio": proprio}
-        )
-        self.action_space = spaces.Box(-1.0, 1.0, (5,), np.float32)
-
         self._canvas = mujoco.MjData(model)
         self._renderer = mujoco.Renderer(model, size, size)
         close_at_exit(self)  # frees the GL context before EGL is torn down
         keep_egl_display_at_exit()
         self._goal = np.zeros(self.state_dim)
-        self._goal_pixels = np.zeros((size, size, 3), np.uint8)
         self._goal_proprio = np.zeros(6, np.float32)
-        self._started = False
-        self._steps = 0
 
     # ------------------------------------------------------------------ state
-
-    def _require_reset(self) -> None:
-        if not self._started:
-            raise RuntimeError("CubeGoalEnv: call reset() before step()/render()/get_state()")
 
     def get_state(self) -> np.ndarray:
         """``[qpos, qvel]`` of the live simulation (float64 copy; see the module doc)."""
         self._require_reset()
         data = self._sim.data
         return np.concatenate([data.qpos, data.qvel])
-
-    @property
-    def goal_state(self) -> np.ndarray:
-        """Copy of the goal state (same layout as :meth:`get_state`)."""
-        self._require_reset()
-        return self._goal.copy()
 
     def _set_canvas(self, state: np.ndarray) -> mujoco.MjData:
         """The rendering ``MjData`` set to ``state``, with its kinematics computed."""
@@ -199,20 +169,11 @@ class CubeGoalEnv(gymnasium.Env):
         self._renderer.update_scene(self._set_canvas(state), camera=CAMERA)
         return self._renderer.render()
 
-    def render(self) -> np.ndarray | None:
-        """The current frame (``render_mode="rgb_array"``), else None."""
-        if self.render_mode != "rgb_array":
-            return None
-        return self.render_state(self.get_state())
-
     def _check_state(self, name: str, value: Any) -> np.ndarray:
-        state = np.asarray(value, np.float64)
-        if state.shape != (self.state_dim,) or not np.all(np.isfinite(state)):
-            raise ValueError(
-                f"options[{name!r}] must be a finite [qpos ({self._nq}), qvel "
-                f"({self.state_dim - self._nq})] array as get_state() returns, got {value!r}"
-            )
-        return state
+        layout = (
+            f"[qpos ({self._nq}), qvel ({self.state_dim - self._nq})] array as get_state() returns"
+        )
+        return self._checked_state(name, value, self.state_dim, layout)
 
     def _set_live(self, state: np.ndarray) -> None:
         """Resets the simulation (controls, warm start, time) and sets ``state``."""

@@ -35,6 +35,8 @@ from gym_pusht.envs.pusht import PushTEnv
 from gym_pusht.envs.pymunk_override import DrawOptions
 from gymnasium import spaces
 
+from tcwm_rl.envs.goal_base import PixelGoalEnv, check_positive
+
 PUSHT_ENV_ID = "gym_pusht/PushT-v0"
 ARENA_SIZE = 512.0
 DEFAULT_MAX_DELTA = 25.0
@@ -121,12 +123,7 @@ class _Canvas:
         return pygame.surfarray.array3d(small).transpose(1, 0, 2).copy()
 
 
-def _check_positive(name: str, value: float, default: float) -> None:
-    if not value > 0:
-        raise ValueError(f"{name} must be > 0 (e.g. the default {default}), got {value!r}")
-
-
-class PushTGoalEnv(gymnasium.Env):
+class PushTGoalEnv(PixelGoalEnv):
     """gym-pusht's PushT with a sampled goal pose given as an image.
 
     Observation (``spaces.Dict``): ``"pixels"`` uint8 ``[H, W, 3]``, ``"proprio"``
@@ -167,45 +164,21 @@ class PushTGoalEnv(gymnasium.Env):
         max_episode_steps: int = 100,
         render_mode: str | None = "rgb_array",
     ):
-        if int(image_size) != image_size or image_size < 8:
-            raise ValueError(f"image_size must be an integer >= 8 (e.g. 64), got {image_size!r}")
-        if int(max_episode_steps) != max_episode_steps or max_episode_steps < 1:
-            raise ValueError(
-                f"max_episode_steps must be a positive integer (e.g. 100), got {max_episode_steps!r}"
-            )
-        _check_positive("max_delta", max_delta, DEFAULT_MAX_DELTA)
-        _check_positive("success_distance", success_distance, DEFAULT_SUCCESS_DISTANCE)
-        _check_positive("success_angle", success_angle, round(DEFAULT_SUCCESS_ANGLE, 4))
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
-        self.image_size = int(image_size)
+        position = spaces.Box(0.0, 1.0, (2,), np.float32)
+        self._init_goal_env(image_size, max_episode_steps, render_mode, position, action_dim=2)
+        check_positive("max_delta", max_delta, DEFAULT_MAX_DELTA)
+        check_positive("success_distance", success_distance, DEFAULT_SUCCESS_DISTANCE)
+        check_positive("success_angle", success_angle, round(DEFAULT_SUCCESS_ANGLE, 4))
         self.max_delta = float(max_delta)
         self.success_distance = float(success_distance)
         self.success_angle = float(success_angle)
         self.success_with_agent = bool(success_with_agent)
-        self.max_episode_steps = int(max_episode_steps)
-        self.render_mode = render_mode
-
-        size = self.image_size
-        image = spaces.Box(0, 255, (size, size, 3), np.uint8)
-        position = spaces.Box(0.0, 1.0, (2,), np.float32)
-        self.observation_space = spaces.Dict(
-            {"pixels": image, "proprio": position, "goal_pixels": image, "goal_proprio": position}
-        )
-        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
 
         self._pusht: PushTEnv = gymnasium.make(PUSHT_ENV_ID, obs_type="state").unwrapped
-        self._canvas = _Canvas(size)
+        self._canvas = _Canvas(self.image_size)
         self._goal = np.zeros(5)
-        self._goal_pixels = np.zeros((size, size, 3), np.uint8)
-        self._started = False
-        self._steps = 0
 
     # ------------------------------------------------------------------ state
-
-    def _require_reset(self) -> None:
-        if not self._started:
-            raise RuntimeError("PushTGoalEnv: call reset() before step()/render()/get_state()")
 
     def get_state(self) -> np.ndarray:
         """``[agent_x, agent_y, block_x, block_y, block_angle]`` (float64; see module doc)."""
@@ -213,12 +186,6 @@ class PushTGoalEnv(gymnasium.Env):
         agent, block = self._pusht.agent, self._pusht.block
         angle = block.angle % (2 * math.pi)
         return np.array([*agent.position, *block.position, angle], np.float64)
-
-    @property
-    def goal_state(self) -> np.ndarray:
-        """Copy of the goal state (same layout as :meth:`get_state`)."""
-        self._require_reset()
-        return self._goal.copy()
 
     @staticmethod
     def is_success(
@@ -241,21 +208,9 @@ class PushTGoalEnv(gymnasium.Env):
         """The scene at ``state`` (no goal overlay): uint8 ``[H, W, 3]``."""
         return self._canvas.draw(np.asarray(state, np.float64))
 
-    def render(self) -> np.ndarray | None:
-        """The current frame (``render_mode="rgb_array"``), else None."""
-        if self.render_mode != "rgb_array":
-            return None
-        return self.render_state(self.get_state())
-
-    @staticmethod
-    def _check_state(name: str, value: Any) -> np.ndarray:
-        state = np.asarray(value, np.float64)
-        if state.shape != (5,) or not np.all(np.isfinite(state)):
-            raise ValueError(
-                f"options[{name!r}] must be a finite [agent_x, agent_y, block_x, block_y, "
-                f"block_angle] array (px, px, px, px, rad), got {value!r}"
-            )
-        return state
+    def _check_state(self, name: str, value: Any) -> np.ndarray:
+        layout = "[agent_x, agent_y, block_x, block_y, block_angle] array (px, px, px, px, rad)"
+        return self._checked_state(name, value, 5, layout)
 
     def _sample_state(self) -> np.ndarray:
         rng = self.np_random

@@ -20,12 +20,12 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import gymnasium
 import numpy as np
 from dm_control import suite
 from dm_control.mujoco import Physics
 from gymnasium import spaces
 
+from tcwm_rl.envs.goal_base import PixelGoalEnv, check_positive
 from tcwm_rl.envs.rendering import keep_egl_display_at_exit
 
 DEFAULT_SUCCESS_RADIUS = 0.05
@@ -49,7 +49,7 @@ def reacher_proprio(state: np.ndarray) -> np.ndarray:
     return np.concatenate([np.stack([np.cos(q), np.sin(q)], -1).reshape(4), dq]).astype(np.float32)
 
 
-class ReacherGoalEnv(gymnasium.Env):
+class ReacherGoalEnv(PixelGoalEnv):
     """dm_control reacher; reach a goal joint configuration given as an image.
 
     Observation (``spaces.Dict``): ``"pixels"`` uint8 ``[H, W, 3]``, ``"proprio"``
@@ -82,64 +82,30 @@ class ReacherGoalEnv(gymnasium.Env):
         camera_id: int = 0,
         render_mode: str | None = "rgb_array",
     ):
-        if int(image_size) != image_size or image_size < 8:
-            raise ValueError(f"image_size must be an integer >= 8 (e.g. 64), got {image_size!r}")
-        if not success_radius > 0:
-            raise ValueError(
-                f"success_radius must be > 0 (e.g. the default {DEFAULT_SUCCESS_RADIUS}), "
-                f"got {success_radius!r}"
-            )
-        if int(max_episode_steps) != max_episode_steps or max_episode_steps < 1:
-            raise ValueError(
-                f"max_episode_steps must be a positive integer (e.g. 100), got {max_episode_steps!r}"
-            )
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
+        proprio = spaces.Box(-np.inf, np.inf, (6,), np.float32)
+        self._init_goal_env(image_size, max_episode_steps, render_mode, proprio, action_dim=2)
+        check_positive("success_radius", success_radius, DEFAULT_SUCCESS_RADIUS)
         self._physics: Physics = suite.load("reacher", "easy").physics
         if int(camera_id) != camera_id or not 0 <= camera_id < self._physics.model.ncam:
             raise ValueError(
                 f"camera_id must be an integer in [0, {self._physics.model.ncam}) "
                 f"(0: the top-down camera), got {camera_id!r}"
             )
-        self.image_size = int(image_size)
         self.success_radius = float(success_radius)
-        self.max_episode_steps = int(max_episode_steps)
         self.camera_id = int(camera_id)
-        self.render_mode = render_mode
-
-        size = self.image_size
-        image = spaces.Box(0, 255, (size, size, 3), np.uint8)
-        proprio = spaces.Box(-np.inf, np.inf, (6,), np.float32)
-        self.observation_space = spaces.Dict(
-            {"pixels": image, "proprio": proprio, "goal_pixels": image, "goal_proprio": proprio}
-        )
-        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
 
         self._physics.named.model.geom_rgba["target", 3] = 0.0  # hide the task's target
         self._canvas = self._physics.copy(share_model=True)
         self._rendered = False
         self._goal = np.zeros(4)
         self._goal_fingertip = np.zeros(2)
-        self._goal_pixels = np.zeros((size, size, 3), np.uint8)
-        self._started = False
-        self._steps = 0
 
     # ------------------------------------------------------------------ state
-
-    def _require_reset(self) -> None:
-        if not self._started:
-            raise RuntimeError("ReacherGoalEnv: call reset() before step()/render()/get_state()")
 
     def get_state(self) -> np.ndarray:
         """``[q_shoulder, q_wrist, dq_shoulder, dq_wrist]`` (float64 copy)."""
         self._require_reset()
         return self._physics.get_state()
-
-    @property
-    def goal_state(self) -> np.ndarray:
-        """Copy of the goal state (same layout as :meth:`get_state`)."""
-        self._require_reset()
-        return self._goal.copy()
 
     def _set_canvas(self, state: np.ndarray) -> None:
         self._canvas.set_state(np.asarray(state, np.float64))
@@ -166,21 +132,9 @@ class ReacherGoalEnv(gymnasium.Env):
             self._rendered = True
         return image
 
-    def render(self) -> np.ndarray | None:
-        """The current frame (``render_mode="rgb_array"``), else None."""
-        if self.render_mode != "rgb_array":
-            return None
-        return self.render_state(self.get_state())
-
-    @staticmethod
-    def _check_state(name: str, value: Any) -> np.ndarray:
-        state = np.asarray(value, np.float64)
-        if state.shape != (4,) or not np.all(np.isfinite(state)):
-            raise ValueError(
-                f"options[{name!r}] must be a finite [q_shoulder, q_wrist, dq_shoulder, "
-                f"dq_wrist] array (rad, rad/s), got {value!r}"
-            )
-        return state
+    def _check_state(self, name: str, value: Any) -> np.ndarray:
+        layout = "[q_shoulder, q_wrist, dq_shoulder, dq_wrist] array (rad, rad/s)"
+        return self._checked_state(name, value, 4, layout)
 
     def _sample_state(self) -> np.ndarray:
         """Joint angles as dm_control draws them (shoulder uniform, wrist in its range), at rest."""

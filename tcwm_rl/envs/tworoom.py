@@ -12,9 +12,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-import gymnasium
 import numpy as np
 from gymnasium import spaces
+
+from tcwm_rl.envs.goal_base import PixelGoalEnv, check_positive
 
 DEFAULT_MAX_SPEED = 0.05
 DEFAULT_SUCCESS_RADIUS = 0.08
@@ -153,12 +154,7 @@ class TwoRoomGeometry:
 DEFAULT_GEOMETRY = TwoRoomGeometry()
 
 
-def _check_positive(name: str, value: float, default: float) -> None:
-    if not value > 0:
-        raise ValueError(f"{name} must be > 0 (e.g. the default {default}), got {value!r}")
-
-
-class TwoRoomEnv(gymnasium.Env):
+class TwoRoomEnv(PixelGoalEnv):
     """Point agent in two rooms; reach a goal position given as an image.
 
     Observation (``spaces.Dict``): ``"pixels"`` uint8 ``[H, W, 3]``, ``"proprio"``
@@ -201,46 +197,29 @@ class TwoRoomEnv(gymnasium.Env):
         door_height: float = 0.2,
         render_mode: str | None = "rgb_array",
     ):
-        if int(image_size) != image_size or image_size < 8:
-            raise ValueError(f"image_size must be an integer >= 8 (e.g. 64), got {image_size!r}")
-        if int(max_episode_steps) != max_episode_steps or max_episode_steps < 1:
-            raise ValueError(
-                f"max_episode_steps must be a positive integer (e.g. 100), got {max_episode_steps!r}"
-            )
-        _check_positive("max_speed", max_speed, DEFAULT_MAX_SPEED)
-        _check_positive("success_radius", success_radius, DEFAULT_SUCCESS_RADIUS)
-        _check_positive("agent_radius", agent_radius, 0.05)
+        position = spaces.Box(0.0, 1.0, (2,), np.float32)
+        self._init_goal_env(image_size, max_episode_steps, render_mode, position, action_dim=2)
+        check_positive("max_speed", max_speed, DEFAULT_MAX_SPEED)
+        check_positive("success_radius", success_radius, DEFAULT_SUCCESS_RADIUS)
+        check_positive("agent_radius", agent_radius, 0.05)
         if not 0 <= cross_room_prob <= 1:
             raise ValueError(
                 f"cross_room_prob must be in [0, 1] (e.g. 0.5), got {cross_room_prob!r}"
             )
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
         self.geometry = TwoRoomGeometry(wall_x, wall_thickness, door_y, door_height)
-        self.image_size = int(image_size)
         self.max_speed = float(max_speed)
         self.success_radius = float(success_radius)
-        self.max_episode_steps = int(max_episode_steps)
         self.cross_room_prob = float(cross_room_prob)
         self.agent_radius = float(agent_radius)
-        self.render_mode = render_mode
-
-        size = self.image_size
-        image = spaces.Box(0, 255, (size, size, 3), np.uint8)
-        position = spaces.Box(0.0, 1.0, (2,), np.float32)
-        self.observation_space = spaces.Dict(
-            {"pixels": image, "proprio": position, "goal_pixels": image, "goal_proprio": position}
-        )
-        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
 
         # Pixel centres in arena coordinates (x right, y up).
+        size = self.image_size
         self._xs = (np.arange(size) + 0.5) / size
         self._ys = 1.0 - (np.arange(size) + 0.5) / size
         self._background = self._render_background()
-        self._pos: np.ndarray | None = None
+        self._pos = np.zeros(2)
         self._goal = np.zeros(2)
         self._goal_pixels = self._background
-        self._steps = 0
 
     # ------------------------------------------------------------------ rendering
 
@@ -268,28 +247,12 @@ class TwoRoomEnv(gymnasium.Env):
             image[r0:r1, c0:c1][dy2[:, None] + dx2[None, :] <= r * r] = AGENT_RGB
         return image
 
-    def render(self) -> np.ndarray | None:
-        """The current frame (``render_mode="rgb_array"``), else None."""
-        if self.render_mode != "rgb_array":
-            return None
-        return self.render_state(self._require_reset())
-
     # ------------------------------------------------------------------ state
-
-    def _require_reset(self) -> np.ndarray:
-        if self._pos is None:
-            raise RuntimeError("TwoRoomEnv: call reset() before step()/render()/get_state()")
-        return self._pos
 
     def get_state(self) -> np.ndarray:
         """Copy of the agent position ``[x, y]`` (float64)."""
-        return self._require_reset().copy()
-
-    @property
-    def goal_state(self) -> np.ndarray:
-        """Copy of the goal position ``[x, y]`` (float64)."""
         self._require_reset()
-        return self._goal.copy()
+        return self._pos.copy()
 
     @staticmethod
     def is_success(
@@ -328,7 +291,7 @@ class TwoRoomEnv(gymnasium.Env):
     # ------------------------------------------------------------------ gym API
 
     def _observation(self) -> dict[str, np.ndarray]:
-        pos = self._require_reset()
+        pos = self._pos
         return {
             "pixels": self.render_state(pos),
             "proprio": pos.astype(np.float32),
@@ -337,7 +300,7 @@ class TwoRoomEnv(gymnasium.Env):
         }
 
     def _info(self) -> dict[str, Any]:
-        pos = self._require_reset()
+        pos = self._pos
         return {
             "success": self.is_success(pos, self._goal, self.success_radius),
             "state": pos.copy(),
@@ -366,7 +329,7 @@ class TwoRoomEnv(gymnasium.Env):
             goal = self._draw_near(state)
         elif state is None:
             state = self._draw_near(goal)
-        self._pos, self._goal = state, goal
+        self._pos, self._goal, self._started = state, goal, True
         self._goal_pixels = self.render_state(goal)
         self._steps = 0
         return self._observation(), self._info()
@@ -375,7 +338,8 @@ class TwoRoomEnv(gymnasium.Env):
         self, action: np.ndarray
     ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         """Moves the agent by ``clip(action, -1, 1) * max_speed`` (arena- and wall-limited)."""
-        pos = self._require_reset()
+        self._require_reset()
+        pos = self._pos
         velocity = np.clip(np.asarray(action, np.float64).reshape(2), -1.0, 1.0)
         target = np.clip(pos + velocity * self.max_speed, 0.0, 1.0)
         self._pos = self.geometry.blocked_move(pos, target)
