@@ -119,6 +119,11 @@ def test_conv_encoder_reads_uint8_stacks_and_checks_shape():
     assert all(p.grad is not None for p in enc.parameters())
     with pytest.raises(ValueError, match=r"expects pixels \[\.\.\., 9, 64, 64\]"):
         enc(torch.zeros(2, 3, 32, 32, dtype=torch.uint8))
+    enc.eval()  # float frames in [0, 255] give the same latent and are left as they were
+    frames = pixels.float()
+    before = frames.clone()
+    assert torch.allclose(enc(frames), enc(pixels), atol=1e-6)
+    assert torch.equal(frames, before)
 
 
 def test_random_shift_moves_images_in_training_only():
@@ -129,6 +134,19 @@ def test_random_shift_moves_images_in_training_only():
     assert shifted.shape == x.shape
     assert not torch.allclose(shifted, x)
     assert torch.equal(shift.eval()(x), x)
+
+
+def test_random_shift_is_a_crop_of_the_replicate_padded_image():
+    pad, x = 4, torch.randint(0, 256, (6, 9, 64, 64), dtype=torch.uint8)
+    torch.manual_seed(3)
+    shifted = RandomShift(pad).train()(x)
+    torch.manual_seed(3)  # the same draw: an (x, y) offset in [-pad, pad] per image
+    offsets = torch.randint(0, 2 * pad + 1, (6, 2)) - pad
+    padded = torch.nn.functional.pad(x.float(), (pad,) * 4, mode="replicate")
+    for i, (dx, dy) in enumerate(offsets.tolist()):
+        crop = padded[i, :, pad + dy : pad + dy + 64, pad + dx : pad + dx + 64]
+        assert torch.equal(shifted[i].float(), crop)
+    assert shifted.dtype == torch.uint8 and len(set(map(tuple, offsets.tolist()))) > 1
 
 
 def test_policy_actions_are_bounded_with_finite_log_prob():

@@ -6,7 +6,6 @@ from collections.abc import Sequence
 
 import torch
 from torch import nn
-from torch.nn import functional as F
 
 from tcwm_rl.modules.mlp import SimNorm, mlp
 
@@ -26,7 +25,12 @@ class StateEncoder(nn.Module):
 
 class RandomShift(nn.Module):
     """DrQ random-shift augmentation: pad by ``pad`` (replicate) and crop back at a random
-    offset per image, with bilinear sampling. Identity in eval mode. Input ``[N, C, H, W]``."""
+    integer offset per image. Identity in eval mode. Input ``[N, C, H, W]`` of any dtype
+    (uint8 frames shift before they become floats).
+
+    DrQ and TD-MPC2 crop with ``grid_sample`` at pixel centres, which gives these values;
+    gathering rows and columns with clamped indices (the replicate padding) skips the
+    bilinear sampling and the padded copy, several times faster on CPU."""
 
     def __init__(self, pad: int = 4) -> None:
         super().__init__()
@@ -38,14 +42,12 @@ class RandomShift(nn.Module):
         n, _, h, w = x.shape
         if h != w:
             raise ValueError(f"RandomShift expects square images, got {h}x{w}.")
-        x = F.pad(x, (self.pad,) * 4, mode="replicate")
-        eps = 1.0 / (h + 2 * self.pad)
-        arange = torch.linspace(-1.0 + eps, 1.0 - eps, h + 2 * self.pad, device=x.device)[:h]
-        base = torch.stack(torch.meshgrid(arange, arange, indexing="xy"), dim=-1)
-        shift = torch.randint(0, 2 * self.pad + 1, (n, 1, 1, 2), device=x.device) * (2 * eps)
-        return F.grid_sample(
-            x, base.unsqueeze(0) + shift, padding_mode="zeros", align_corners=False
-        )
+        shift = torch.randint(0, 2 * self.pad + 1, (n, 2), device=x.device) - self.pad
+        pixels = torch.arange(h, device=x.device)
+        cols = (pixels + shift[:, :1]).clamp_(0, w - 1)  # [N, W]
+        rows = (pixels + shift[:, 1:]).clamp_(0, h - 1)  # [N, H]
+        batch = torch.arange(n, device=x.device)[:, None, None]
+        return x.permute(0, 2, 3, 1)[batch, rows[:, :, None], cols[:, None, :]].permute(0, 3, 1, 2)
 
 
 class ConvEncoder(nn.Module):
@@ -81,6 +83,7 @@ class ConvEncoder(nn.Module):
         self.project = nn.Identity() if conv_dim == latent_dim else nn.Linear(conv_dim, latent_dim)
         self.simnorm = SimNorm(simnorm_group)
         self.in_channels, self.image_size = in_channels, image_size
+        self.convs.to(memory_format=torch.channels_last)  # ~1.5x faster convs on CPU
 
     def forward(self, pixels: torch.Tensor) -> torch.Tensor:
         if pixels.shape[-3:] != (self.in_channels, self.image_size, self.image_size):
@@ -89,7 +92,7 @@ class ConvEncoder(nn.Module):
                 f"{self.image_size}], got {tuple(pixels.shape)}."
             )
         lead = pixels.shape[:-3]
-        x = pixels.reshape(-1, *pixels.shape[-3:]).float().div(255.0)
-        x = self.augment(x) - 0.5
-        z = self.simnorm(self.project(self.convs(x)))
+        x = self.augment(pixels.reshape(-1, *pixels.shape[-3:]))
+        x = x.to(torch.float32, memory_format=torch.channels_last, copy=True)
+        z = self.simnorm(self.project(self.convs(x.div_(255.0).sub_(0.5))))
         return z.reshape(*lead, -1)
