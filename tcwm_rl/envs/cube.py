@@ -35,7 +35,11 @@ from ogbench.manipspace import lie
 from ogbench.manipspace.envs.cube_env import CubeEnv
 
 from tcwm_rl.envs.goal_base import PixelGoalEnv, check_positive
-from tcwm_rl.envs.rendering import close_at_exit, keep_egl_display_at_exit
+from tcwm_rl.envs.rendering import (
+    close_at_exit,
+    keep_egl_display_at_exit,
+    use_small_shadow_map,
+)
 
 OGBENCH_ENV_ID = "visual-cube-single-v0"
 CAMERA = "front_pixels"
@@ -117,6 +121,7 @@ class CubeGoalEnv(PixelGoalEnv):
         self.max_move = float(self._sim.action_high[0])  # m per step at full action
 
         self._canvas = mujoco.MjData(model)
+        use_small_shadow_map(model)
         self._renderer = mujoco.Renderer(model, size, size)
         close_at_exit(self)  # frees the GL context before EGL is torn down
         keep_egl_display_at_exit()

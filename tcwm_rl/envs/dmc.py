@@ -22,7 +22,7 @@ import numpy as np
 from dm_env import specs
 from torchrl.envs.libs.dm_control import DMControlWrapper
 
-from tcwm_rl.envs.rendering import keep_egl_display_at_exit
+from tcwm_rl.envs.rendering import keep_egl_display_at_exit, use_small_shadow_map
 
 # Physics (control) steps per episode for tasks without a time limit (lqr-*);
 # every other suite task already has 1000.
@@ -272,6 +272,7 @@ def make_dmc_base(
         time_limit = DEFAULT_EPISODE_STEPS * raw.control_timestep()
         raw = suite.load(domain, task, task_kwargs={"random": seed, "time_limit": time_limit})
     env_steps = round(raw._step_limit)
+    use_small_shadow_map(raw.physics.model)
     env: dm_env.Environment = ActionRepeat(raw, action_repeat)
 
     pixels = obs_type == "pixels" or record_pixels

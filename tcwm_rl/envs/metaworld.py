@@ -19,6 +19,7 @@ from torchrl.envs import GymWrapper
 from torchrl.envs.gym_like import BaseInfoDictReader
 
 from tcwm_rl.envs.gym import wrap_gym
+from tcwm_rl.envs.rendering import use_small_shadow_map
 
 MW_CAMERA = "corner2"
 
@@ -125,6 +126,7 @@ def make_metaworld_base(
         "Meta-World/MT1", env_name=task, seed=seed, disable_env_checker=True, **kwargs
     )
     env_steps = int(env.unwrapped.max_path_length)
+    use_small_shadow_map(env.unwrapped.model)
     env = ReseedOnReset(env, task, seed)
     base = wrap_gym(
         env,

@@ -26,7 +26,7 @@ from dm_control.mujoco import Physics
 from gymnasium import spaces
 
 from tcwm_rl.envs.goal_base import PixelGoalEnv, check_positive
-from tcwm_rl.envs.rendering import keep_egl_display_at_exit
+from tcwm_rl.envs.rendering import keep_egl_display_at_exit, use_small_shadow_map
 
 DEFAULT_SUCCESS_RADIUS = 0.05
 # dm_control's wrist joint range; the shoulder is unlimited.
@@ -95,6 +95,7 @@ class ReacherGoalEnv(PixelGoalEnv):
         self.camera_id = int(camera_id)
 
         self._physics.named.model.geom_rgba["target", 3] = 0.0  # hide the task's target
+        use_small_shadow_map(self._physics.model)
         self._canvas = self._physics.copy(share_model=True)
         self._rendered = False
         self._goal = np.zeros(4)

@@ -18,6 +18,8 @@ import weakref
 
 import gymnasium
 
+SHADOW_MAP_SIZE = 512
+
 
 def make_gym_context_current(env: gymnasium.Env) -> None:
     """Re-binds the GL context of a gymnasium MuJoCo env's offscreen viewer, if any."""
@@ -53,3 +55,12 @@ def keep_egl_display_at_exit() -> None:
     egl = sys.modules.get("OpenGL.EGL")
     if egl is not None and hasattr(egl, "eglTerminate"):
         atexit.unregister(egl.eglTerminate)
+
+
+def use_small_shadow_map(model) -> None:
+    """Shrinks a MuJoCo model's shadow map (``vis.quality.shadowsize``, 4096 texels by default)
+    to ``SHADOW_MAP_SIZE`` before its first render: with software OpenGL (no GPU) a 64x64 dm_control
+    frame then renders ~2.3x faster, and its pixels move by 0.3 / 255 on average (cartpole).
+    ``model`` is an ``mujoco.MjModel`` or dm_control's wrapper of one."""
+    quality = model.vis.quality
+    quality.shadowsize = min(SHADOW_MAP_SIZE, int(quality.shadowsize))
