@@ -4,7 +4,9 @@ and the evaluation return at the end, next to a random policy's.
     python benchmarks/learning.py --envs dmc/cartpole-swingup dmc/reacher-easy --seeds 1 2
     python benchmarks/learning.py --envs mw/reach-v3 --seeds 1 --extra model=1M
 
-Each run is a subprocess of the recipe (its own output folder under --out); results go to
+Each run is a subprocess of the recipe (its own output folder under --out); a run folder's
+``eval_checkpoint.json`` (``recipes/tdmpc.py ... eval_only=true``) fills the checkpoint-eval
+column (``--from-run``); results go to
 ``benchmarks/results/learning.json`` (merged with earlier rows) and a Markdown table.
 """
 
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import resource
 import subprocess
 import sys
@@ -64,6 +67,23 @@ def run_one(env: str, seed: int, steps: int, extra: list[str], out: Path) -> dic
     return summarize(env, seed, steps, extra, run_dir, round(wall, 1), round(peak_mb, 1))
 
 
+def checkpoint_eval(run_dir: Path) -> dict | None:
+    """The summary of ``eval_checkpoint.json`` (``recipes/tdmpc.py eval_only=true``), if any."""
+    path = run_dir / "eval_checkpoint.json"
+    if not path.is_file():
+        return None
+    report = json.loads(path.read_text())
+    planner, random = report["planner"], report["random"]
+    return {
+        "env_steps": report["env_steps"],
+        "episodes": report["episodes"],
+        "mean_return": planner["mean_return"],
+        "std_return": planner["std_return"],
+        "success_rate": planner["success_rate"],
+        "random_mean_return": random["mean_return"],
+    }
+
+
 def summarize(
     env: str,
     seed: int,
@@ -88,6 +108,7 @@ def summarize(
         "random_return": random_scalar(run_dir, "return"),
         "random_success": random_scalar(run_dir, "success"),
         "curve": curve,
+        "checkpoint_eval": checkpoint_eval(run_dir),
         "wall_s": wall_s,
         "peak_rss_mb": peak_rss_mb,
     }
@@ -103,10 +124,22 @@ def fmt(value: float | None, scale: float, spec: str) -> str:
     return "-" if value is None else format(value * scale, spec)
 
 
+def checkpoint_cell(row: dict) -> str:
+    """``eval_only`` of the last checkpoint: mean +- std over its episodes, random alongside."""
+    ev = row.get("checkpoint_eval")
+    if not ev:
+        return "-"
+    success = "" if ev["success_rate"] is None else f", {100 * ev['success_rate']:.0f}% success"
+    return (
+        f"{ev['env_steps'] // 1000}k: {ev['mean_return']:.0f} +- {ev['std_return']:.0f} "
+        f"({ev['episodes']} episodes{success}; random {ev['random_mean_return']:.0f})"
+    )
+
+
 def table(rows: list[dict]) -> str:
     lines = [
-        "| env | seed | env steps | overrides | final return | success | random | eval curve (env steps: return) | wall (min) | peak RSS (MB) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| env | seed | env steps | overrides | final return | success | random | eval curve (env steps: return) | checkpoint eval | wall (min) | peak RSS (MB) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         success = "" if r["final_success"] is None else f"{100 * r['final_success']:.0f}%"
@@ -117,7 +150,7 @@ def table(rows: list[dict]) -> str:
             f"| {r['env']} | {r['seed']} | {reached(r)} | {' '.join(r['overrides'])} | "
             f"{r['final_return']:.1f} | {success} | {random} | "
             f"{', '.join(f'{s // 1000}k: {v:.0f}' for s, v in r['curve'])} | "
-            f"{fmt(r['wall_s'], 1 / 60, '.1f')} | {fmt(r['peak_rss_mb'], 1, '.0f')} |"
+            f"{checkpoint_cell(r)} | {fmt(r['wall_s'], 1 / 60, '.1f')} | {fmt(r['peak_rss_mb'], 1, '.0f')} |"
         )
     return "\n".join(lines)
 

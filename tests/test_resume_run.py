@@ -100,7 +100,7 @@ def test_a_success_env_logs_the_random_policys_success_and_the_benchmark_reads_i
     assert "% success)" in learning.table([row])
 
 
-def test_eval_only_evaluates_the_checkpoint_and_writes_nothing_else(tmp_path):
+def test_eval_only_evaluates_the_checkpoint_and_writes_nothing_else(tmp_path, monkeypatch):
     train = compose_config(
         tdmpc.CONFIG_DIR, overrides=[*TINY_RUN, "steps=400", f"output_dir={tmp_path}"]
     )
@@ -128,6 +128,14 @@ def test_eval_only_evaluates_the_checkpoint_and_writes_nothing_else(tmp_path):
     assert again["planner"]["returns"] == report["planner"]["returns"]
     assert checkpoint.stat().st_mtime_ns == stamp
     assert (tmp_path / "config.yaml").read_text() == config_text
+
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import learning  # the benchmark's row carries the checkpoint evaluation
+
+    row = learning.summarize("Pendulum-v1", 1, 400, [], tmp_path)
+    assert row["checkpoint_eval"]["episodes"] == 2
+    assert row["checkpoint_eval"]["mean_return"] == pytest.approx(report["planner"]["mean_return"])
+    assert "(2 episodes; random " in learning.table([row])
 
 
 def test_eval_only_without_a_checkpoint_or_with_resume_says_so(tmp_path):
