@@ -29,7 +29,7 @@ class RandomShift(nn.Module):
     (uint8 frames shift before they become floats).
 
     DrQ and TD-MPC2 crop with ``grid_sample`` at pixel centres, which gives these values;
-    gathering rows and columns with clamped indices (the replicate padding) skips the
+    one gather of each image's pixels at clamped indices (the replicate padding) skips the
     bilinear sampling and the padded copy, several times faster on CPU."""
 
     def __init__(self, pad: int = 4) -> None:
@@ -39,15 +39,15 @@ class RandomShift(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.training or self.pad == 0:
             return x
-        n, _, h, w = x.shape
+        n, c, h, w = x.shape
         if h != w:
             raise ValueError(f"RandomShift expects square images, got {h}x{w}.")
         shift = torch.randint(0, 2 * self.pad + 1, (n, 2), device=x.device) - self.pad
         pixels = torch.arange(h, device=x.device)
         cols = (pixels + shift[:, :1]).clamp_(0, w - 1)  # [N, W]
         rows = (pixels + shift[:, 1:]).clamp_(0, h - 1)  # [N, H]
-        batch = torch.arange(n, device=x.device)[:, None, None]
-        return x.permute(0, 2, 3, 1)[batch, rows[:, :, None], cols[:, None, :]].permute(0, 3, 1, 2)
+        index = (rows[:, :, None] * w + cols[:, None, :]).reshape(n, 1, h * w)
+        return x.reshape(n, c, h * w).gather(2, index.expand(n, c, h * w)).reshape(n, c, h, w)
 
 
 class ConvEncoder(nn.Module):
@@ -70,11 +70,11 @@ class ConvEncoder(nn.Module):
         self.augment = RandomShift(shift_pad)
         self.convs = nn.Sequential(
             nn.Conv2d(in_channels, channels, 7, stride=2),
-            nn.ReLU(),
+            nn.ReLU(inplace=True),
             nn.Conv2d(channels, channels, 5, stride=2),
-            nn.ReLU(),
+            nn.ReLU(inplace=True),
             nn.Conv2d(channels, channels, 3, stride=2),
-            nn.ReLU(),
+            nn.ReLU(inplace=True),
             nn.Conv2d(channels, channels, 3, stride=1),
             nn.Flatten(),
         )
