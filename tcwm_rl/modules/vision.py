@@ -29,6 +29,7 @@ class SmallConvNet(nn.Module):
             flat = self.convs(torch.zeros(1, 3, image_size, image_size)).shape[-1]
         self.head = nn.Linear(flat, out_dim)
         self.out_dim = out_dim
+        self.convs.to(memory_format=torch.channels_last)  # faster convs (and their backward) on CPU
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.head(self.convs(x))
@@ -121,5 +122,6 @@ class ImageEncoder(nn.Module):
                 f"got {list(pixels.shape)}."
             )
         lead = pixels.shape[:-3]
-        x = pixels.reshape(-1, *pixels.shape[-3:]).float().div(127.5).sub(1.0)
+        x = pixels.reshape(-1, *pixels.shape[-3:])
+        x = x.to(torch.float32, memory_format=torch.channels_last, copy=True).div_(127.5).sub_(1.0)
         return self.projector(self.backbone(x)).reshape(*lead, -1)
