@@ -9,6 +9,7 @@ from tcwm_rl.loops import (
     OnlineLoopConfig,
     TDMPCUpdater,
     load_checkpoint,
+    load_optimizer_state,
     save_checkpoint,
 )
 from tcwm_rl.models import make_tdmpc_world_model
@@ -95,3 +96,29 @@ def test_incompatible_checkpoint_names_the_field_and_overwrites_nothing(tmp_path
     torch.save({"format": 99, "meta": META, "state": {}}, tmp_path / "future.pt")
     with pytest.raises(CheckpointError, match="format 99"):
         load_checkpoint(tmp_path / "future.pt", META)
+
+
+def test_loaded_optimizer_state_takes_its_parameters_layout():
+    """A fused-Adam state saved in NCHW layout (before the convs went channels_last) must not
+    scramble the updates of channels_last parameters."""
+    torch.manual_seed(0)
+    weight, grad = torch.randn(8, 9, 7, 7), torch.randn(8, 9, 7, 7)
+
+    def two_steps(channels_last: bool, loader) -> torch.Tensor:
+        fmt = torch.channels_last if channels_last else torch.contiguous_format
+        param = torch.nn.Parameter(weight.clone().to(memory_format=fmt))
+        optim = torch.optim.Adam([param], lr=0.1, fused=True)
+        param.grad = grad.clone().to(memory_format=fmt)
+        optim.step()
+        saved = optim.state_dict()  # as an older, NCHW checkpoint holds it
+        for key in ("exp_avg", "exp_avg_sq"):
+            saved["state"][0][key] = saved["state"][0][key].contiguous()
+        loader(optim, saved)
+        param.grad = grad.clone().to(memory_format=fmt)
+        optim.step()
+        return param.detach().contiguous()
+
+    reference = two_steps(False, torch.optim.Optimizer.load_state_dict)
+    assert torch.allclose(two_steps(True, load_optimizer_state), reference, atol=1e-6)
+    plain = two_steps(True, torch.optim.Optimizer.load_state_dict)
+    assert not torch.allclose(plain, reference, atol=1e-3)  # the bug this guards against

@@ -4,6 +4,7 @@ from tcwm_rl.loops.checkpoint import (
     CheckpointError,
     capture_rng,
     load_checkpoint,
+    load_optimizer_state,
     restore_rng,
     save_checkpoint,
 )
@@ -39,6 +40,7 @@ __all__ = [
     "evaluate",
     "evaluate_goal_reaching",
     "load_checkpoint",
+    "load_optimizer_state",
     "loss_terms",
     "make_logger",
     "plot_goal_eval",

@@ -89,3 +89,21 @@ def load_checkpoint(path: str | Path, expected_meta: dict[str, Any]) -> dict[str
                 f"has {field}={expected!r}; use the same {field} or another output_dir."
             )
     return payload["state"]
+
+
+def load_optimizer_state(optimizer: torch.optim.Optimizer, state: dict[str, Any]) -> None:
+    """``optimizer.load_state_dict(state)``, then each per-parameter state tensor laid out
+    in memory as its parameter (e.g. channels_last conv weights): torch 2.13's fused Adam
+    steps over raw storage, so a state saved in another layout (a checkpoint written before
+    a module switched to channels_last) would scramble every update."""
+    optimizer.load_state_dict(state)
+    for group in optimizer.param_groups:
+        for param in group["params"]:
+            per_param = optimizer.state.get(param, {})
+            for key, value in per_param.items():
+                if (
+                    torch.is_tensor(value)
+                    and value.shape == param.shape
+                    and value.stride() != param.stride()
+                ):
+                    per_param[key] = torch.empty_like(param, dtype=value.dtype).copy_(value)

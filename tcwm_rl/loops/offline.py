@@ -15,7 +15,13 @@ from torchrl.objectives import LossModule
 from torchrl.record.loggers import Logger
 from tqdm import tqdm
 
-from tcwm_rl.loops.checkpoint import capture_rng, load_checkpoint, restore_rng, save_checkpoint
+from tcwm_rl.loops.checkpoint import (
+    capture_rng,
+    load_checkpoint,
+    load_optimizer_state,
+    restore_rng,
+    save_checkpoint,
+)
 from tcwm_rl.loops.updater import loss_terms
 
 LR_SCHEDULES = ("constant", "cosine")
@@ -154,7 +160,7 @@ class OfflineLoop:
     def load(self) -> None:
         state = load_checkpoint(self.checkpoint_path, self.meta)
         self.loss.load_state_dict(state["loss"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        load_optimizer_state(self.optimizer, state["optimizer"])
         self.num_updates = state["num_updates"]
         self.history = list(state["history"])
         restore_rng(state["rng"])

@@ -9,6 +9,8 @@ from tensordict import TensorDictBase
 from torch import nn
 from torchrl.objectives import LossModule, SoftUpdate
 
+from tcwm_rl.loops.checkpoint import load_optimizer_state
+
 
 class NonFiniteLossError(RuntimeError):
     """A loss term became NaN or inf; the run stops and keeps its last good checkpoint."""
@@ -88,6 +90,6 @@ class TDMPCUpdater:
 
     def load_state_dict(self, state: dict) -> None:
         self.loss.load_state_dict(state["loss"])
-        self.model_optim.load_state_dict(state["model_optim"])
-        self.policy_optim.load_state_dict(state["policy_optim"])
+        load_optimizer_state(self.model_optim, state["model_optim"])
+        load_optimizer_state(self.policy_optim, state["policy_optim"])
         self.num_updates = state["num_updates"]
