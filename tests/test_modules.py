@@ -126,6 +126,22 @@ def test_conv_encoder_reads_uint8_stacks_and_checks_shape():
     assert torch.equal(frames, before)
 
 
+def test_conv_encoder_latent_does_not_saturate_when_the_projection_grows():
+    torch.manual_seed(0)
+    enc = ConvEncoder(9, 64, image_size=64).eval()
+    with torch.no_grad():  # what pretraining did before the LayerNorm: outputs of ~20, one
+        enc.project[0].bias.zero_().view(8, 8)[:, 0] = 30.0  # feature per SimNorm group leading
+    pixels = torch.randint(0, 256, (32, 9, 64, 64), dtype=torch.uint8)
+    with torch.no_grad():
+        z = enc(pixels)
+        x = pixels.float().div(255.0).sub(0.5)
+        logits = enc.project(enc.convs(x))
+    # the SimNorm inputs stay at unit scale (they were ~20 before), and frames keep distinct
+    # latents (without the norm this set-up gives a spread of 5e-16)
+    assert torch.allclose(logits.std(-1), torch.ones(32), atol=0.05)
+    assert z.std(0).mean() > 1e-6
+
+
 def test_random_shift_moves_images_in_training_only():
     torch.manual_seed(0)
     shift = RandomShift(4)

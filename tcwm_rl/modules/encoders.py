@@ -80,7 +80,14 @@ class ConvEncoder(nn.Module):
         )
         with torch.no_grad():
             conv_dim = self.convs(torch.zeros(1, in_channels, image_size, image_size)).shape[-1]
-        self.project = nn.Identity() if conv_dim == latent_dim else nn.Linear(conv_dim, latent_dim)
+        # Linear -> LayerNorm before SimNorm, as the state encoder ends: without the norm the
+        # projection's outputs grew to ~20 during pretraining, saturating every SimNorm group
+        # (latent std across frames 2e-9: the consistency loss then holds trivially)
+        self.project = (
+            nn.Identity()
+            if conv_dim == latent_dim
+            else nn.Sequential(nn.Linear(conv_dim, latent_dim), nn.LayerNorm(latent_dim))
+        )
         self.simnorm = SimNorm(simnorm_group)
         self.in_channels, self.image_size = in_channels, image_size
         self.convs.to(memory_format=torch.channels_last)  # ~1.5x faster convs on CPU
