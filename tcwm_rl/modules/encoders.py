@@ -82,7 +82,7 @@ class ConvEncoder(nn.Module):
             conv_dim = self.convs(torch.zeros(1, in_channels, image_size, image_size)).shape[-1]
         # Linear -> LayerNorm before SimNorm, as the state encoder ends: without the norm the
         # projection's outputs grew to ~20 during pretraining, saturating every SimNorm group
-        # (latent std across frames 2e-9: the consistency loss then holds trivially)
+        # (latent std across frames 2e-9, effective rank 3.2; with it 8e-4 and 13.3)
         self.project = (
             nn.Identity()
             if conv_dim == latent_dim
