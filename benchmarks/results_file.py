@@ -25,3 +25,11 @@ def merge_row(path: Path, row: dict, same: Callable[[dict], bool]) -> dict:
         f.write(json.dumps(payload, indent=1))
     os.replace(tmp, path)
     return payload
+
+
+def write_table(results: Path, title: str, payload: dict, table: str) -> str:
+    """Write ``results``'s Markdown twin (``.md``): the title, the machine and ``table``;
+    returns the text."""
+    text = f"# {title}\n\nMachine: {payload['machine']}\n\n{table}\n"
+    results.with_suffix(".md").write_text(text)
+    return text

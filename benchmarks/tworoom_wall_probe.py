@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from results_file import merge_row
+from results_file import merge_row, write_table
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "recipes"))
@@ -160,9 +160,7 @@ def main(argv: list[str] | None = None) -> None:
     for run_dir in args.runs:
         row = {**probe_run(run_dir), "label": args.label}
         payload = merge_row(args.results, row, lambda r, run=row["run"]: r["run"] == run)
-    text = f"# TwoRoom wall probe\n\nMachine: {payload['machine']}\n\n{table(payload['runs'])}\n"
-    args.results.with_suffix(".md").write_text(text)
-    print(text)
+    print(write_table(args.results, "TwoRoom wall probe", payload, table(payload["runs"])))
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ into eval_checkpoint.json.
 from __future__ import annotations
 
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
@@ -46,6 +47,24 @@ def output_dir(cfg: DictConfig) -> Path:
     return Path("runs") / "tdmpc" / f"{cfg.env.replace('/', '_')}-{cfg.obs}-s{cfg.seed}"
 
 
+def build_updater(
+    cfg: DictConfig,
+    obs_shape: Sequence[int],
+    action_dim: int,
+    discount: float,
+    device: torch.device | str = "cpu",
+) -> TDMPCUpdater:
+    """World model of ``cfg.model`` for observations of ``obs_shape`` (``[D]`` state or
+    ``[C, H, W]`` pixels), its ``TDMPCLoss`` (``cfg.loss``) and optimisers (``cfg.optim``)."""
+    obs_key = "observation" if len(obs_shape) == 1 else "pixels"
+    size = TDMPCModelSize(**{k: v for k, v in cfg.model.items() if k != "name"})
+    world_model = make_tdmpc_world_model(obs_key, obs_shape, action_dim, size).to(device)
+    loss = TDMPCLoss(
+        world_model, discount=discount, **{k: v for k, v in cfg.loss.items() if k != "discount"}
+    )
+    return TDMPCUpdater(loss, **cfg.optim)
+
+
 def build(cfg: DictConfig) -> OnlineLoop:
     """Wire env, world model, loss, planner, buffer, logger and loop from ``cfg``."""
     torch.manual_seed(cfg.seed)
@@ -69,17 +88,9 @@ def build(cfg: DictConfig) -> OnlineLoop:
     episode_length = get_max_episode_steps(env)
     obs_key = "observation" if cfg.obs == "state" else "pixels"
     action_dim = env.action_spec.shape[-1]
-
-    size = TDMPCModelSize(**{k: v for k, v in cfg.model.items() if k != "name"})
-    world_model = make_tdmpc_world_model(
-        obs_key, env.observation_spec[obs_key].shape, action_dim, size
-    )
-    world_model.to(device)
     discount = auto(cfg.loss.discount, tdmpc_discount(episode_length))
-    loss = TDMPCLoss(
-        world_model, discount=discount, **{k: v for k, v in cfg.loss.items() if k != "discount"}
-    )
-    updater = TDMPCUpdater(loss, **cfg.optim)
+    updater = build_updater(cfg, env.observation_spec[obs_key].shape, action_dim, discount, device)
+    world_model = updater.loss.world_model
     planner = LatentMPC(
         world_model, RewardValueCost(world_model, discount), action_dim, **cfg.planner
     )

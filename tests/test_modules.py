@@ -1,6 +1,7 @@
 import pytest
 import torch
 
+from tcwm_rl.diagnostics import latent_spread
 from tcwm_rl.modules import (
     ConvEncoder,
     EnsembleLinear,
@@ -140,6 +141,25 @@ def test_conv_encoder_latent_does_not_saturate_when_the_projection_grows():
     # latents (without the norm this set-up gives a spread of 5e-16)
     assert torch.allclose(logits.std(-1), torch.ones(32), atol=0.05)
     assert z.std(0).mean() > 1e-6
+
+
+def test_conv_encoder_starts_orthogonal_so_a_small_object_moves_the_latent():
+    torch.manual_seed(0)
+    frames = torch.full((40, 9, 64, 64), 90, dtype=torch.uint8)  # a 2x8 pole on a plain
+    for frame, (r, c) in zip(frames, torch.randint(8, 50, (40, 2)).tolist(), strict=True):
+        frame[:, r : r + 8, c : c + 2] = 230  # background, at 40 places
+    enc = ConvEncoder(9, 64).eval()
+    weight = enc.convs[2].weight.flatten(1)  # orthogonal rows with ReLU gain
+    assert torch.allclose(weight @ weight.T, 2.0 * torch.eye(32), atol=1e-4)
+    with torch.no_grad():
+        spread = latent_spread(enc.conv_features(frames)), latent_spread(enc(frames))
+        for conv in enc.convs:
+            if isinstance(conv, torch.nn.Conv2d):
+                conv.reset_parameters()  # torch's default init
+        default = latent_spread(enc.conv_features(frames)), latent_spread(enc(frames))
+    # torch's default shrinks the pole's signal through the four convs (25-39x less conv
+    # spread, 7-14x less latent spread over five seeds): the encoder then learnt nothing
+    assert spread[0] > 10 * default[0] and spread[1] > 3 * default[1]
 
 
 def test_random_shift_moves_images_in_training_only():

@@ -1,6 +1,7 @@
-"""Measures of a world model's health (embedding collapse, where a latent slice acts)."""
+"""Measures of a world model's health (embedding collapse, what a latent encodes, where a
+latent slice acts)."""
 
-from tcwm_rl.diagnostics.collapse import effective_rank
+from tcwm_rl.diagnostics.collapse import effective_rank, latent_spread, linear_probe_r2
 from tcwm_rl.diagnostics.perturbation import (
     ContextSplit,
     decoded_change,
@@ -12,6 +13,8 @@ __all__ = [
     "ContextSplit",
     "decoded_change",
     "effective_rank",
+    "latent_spread",
+    "linear_probe_r2",
     "reconstruction_sensitivity",
     "swap_slice",
 ]

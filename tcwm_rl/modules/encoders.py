@@ -54,7 +54,10 @@ class ConvEncoder(nn.Module):
     """Stacked uint8 frames ``[..., C, 64, 64]`` -> SimNorm latent ``[..., latent_dim]``.
 
     TD-MPC2's pixel encoder (4 convs, 32 channels) with random-shift augmentation during
-    training; the frames are converted to float here, never in the replay buffer.
+    training; the frames are converted to float here, never in the replay buffer. The convs
+    start orthogonal with ReLU gain (TD-MPC1, DrQ-v2), not at torch's default: with the
+    default the features of cartpole frames differed by 0.002 across frames and the encoder
+    learnt nothing in 600 updates; orthogonal gives a 37x larger spread and learns.
     """
 
     def __init__(
@@ -78,6 +81,10 @@ class ConvEncoder(nn.Module):
             nn.Conv2d(channels, channels, 3, stride=1),
             nn.Flatten(),
         )
+        for conv in self.convs:
+            if isinstance(conv, nn.Conv2d):
+                nn.init.orthogonal_(conv.weight, nn.init.calculate_gain("relu"))
+                nn.init.zeros_(conv.bias)
         with torch.no_grad():
             conv_dim = self.convs(torch.zeros(1, in_channels, image_size, image_size)).shape[-1]
         # Linear -> LayerNorm before SimNorm, as the state encoder ends: without the norm the
@@ -99,7 +106,12 @@ class ConvEncoder(nn.Module):
                 f"{self.image_size}], got {tuple(pixels.shape)}."
             )
         lead = pixels.shape[:-3]
-        x = self.augment(pixels.reshape(-1, *pixels.shape[-3:]))
-        x = x.to(torch.float32, memory_format=torch.channels_last, copy=True)
-        z = self.simnorm(self.project(self.convs(x.div_(255.0).sub_(0.5))))
+        z = self.simnorm(self.project(self.conv_features(pixels.reshape(-1, *pixels.shape[-3:]))))
         return z.reshape(*lead, -1)
+
+    def conv_features(self, pixels: torch.Tensor) -> torch.Tensor:
+        """Frames ``[N, C, H, W]`` (uint8 or float in [0, 255]) -> flat conv features
+        ``[N, conv_dim]``, shifted in training mode; what the projection reads."""
+        x = self.augment(pixels)
+        x = x.to(torch.float32, memory_format=torch.channels_last, copy=True)
+        return self.convs(x.div_(255.0).sub_(0.5))
