@@ -31,6 +31,11 @@ from tcwm_rl.planners import LatentMPC, RewardValueCost
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs" / "tdmpc"
 
 
+# consistency_coef=auto: TD-MPC2's 20 for state; for pixels TD-MPC1's 2: with 20 the pixel
+# encoder learnt nothing from seed-phase cartpole frames (benchmarks/pixel_representation.py)
+CONSISTENCY_COEF = {"observation": 20.0, "pixels": 2.0}
+
+
 def tdmpc_discount(episode_length: int) -> float:
     """TD-MPC2's heuristic: (L/5 - 1) / (L/5) for episode length L, clipped to [0.95, 0.995]."""
     frac = episode_length / 5
@@ -59,9 +64,9 @@ def build_updater(
     obs_key = "observation" if len(obs_shape) == 1 else "pixels"
     size = TDMPCModelSize(**{k: v for k, v in cfg.model.items() if k != "name"})
     world_model = make_tdmpc_world_model(obs_key, obs_shape, action_dim, size).to(device)
-    loss = TDMPCLoss(
-        world_model, discount=discount, **{k: v for k, v in cfg.loss.items() if k != "discount"}
-    )
+    coefs = {k: v for k, v in cfg.loss.items() if k not in ("discount", "consistency_coef")}
+    consistency = auto(cfg.loss.consistency_coef, CONSISTENCY_COEF[obs_key])
+    loss = TDMPCLoss(world_model, discount=discount, consistency_coef=consistency, **coefs)
     return TDMPCUpdater(loss, **cfg.optim)
 
 

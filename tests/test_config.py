@@ -68,3 +68,18 @@ def test_torchrl_trainer_configs_in_the_same_process_do_not_shadow_our_keys():
 def test_discount_heuristic_matches_tdmpc2():
     assert tdmpc.tdmpc_discount(500) == pytest.approx(0.99)
     assert tdmpc.tdmpc_discount(10) == 0.95 and tdmpc.tdmpc_discount(10_000) == 0.995
+
+
+@pytest.mark.parametrize(
+    "overrides, obs_shape, coef",
+    [
+        ([], (5,), 20.0),  # TD-MPC2's weight for state
+        (["obs=pixels"], (9, 64, 64), 2.0),  # TD-MPC1's for pixels
+        (["obs=pixels", "loss.consistency_coef=20"], (9, 64, 64), 20.0),  # a set value wins
+    ],
+)
+def test_consistency_coef_auto_depends_on_the_observation(overrides, obs_shape, coef):
+    small = ["model.latent_dim=16", "model.enc_dim=16", "model.mlp_dim=16", "model.num_channels=4"]
+    cfg = compose_config(CONFIG_DIR, overrides=[*overrides, *small])
+    updater = tdmpc.build_updater(cfg, obs_shape, action_dim=1, discount=0.99)
+    assert updater.loss.consistency_coef == coef

@@ -158,7 +158,7 @@ def test_conv_encoder_starts_orthogonal_so_a_small_object_moves_the_latent():
                 conv.reset_parameters()  # torch's default init
         default = latent_spread(enc.conv_features(frames)), latent_spread(enc(frames))
     # torch's default shrinks the pole's signal through the four convs (25-39x less conv
-    # spread, 7-14x less latent spread over five seeds): the encoder then learnt nothing
+    # spread, 7-14x less latent spread over five seeds)
     assert spread[0] > 10 * default[0] and spread[1] > 3 * default[1]
 
 

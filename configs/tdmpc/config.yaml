@@ -23,7 +23,7 @@ progress: true
 loss:
   discount: auto             # auto: TD-MPC2's episode-length rule, clipped to [0.95, 0.995]
   rho: 0.5
-  consistency_coef: 20.0
+  consistency_coef: auto     # auto: 20 (TD-MPC2) for state, 2 (TD-MPC1) for pixels
   reward_coef: 0.1
   value_coef: 0.1
   entropy_coef: 1.0e-4

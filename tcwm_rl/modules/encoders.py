@@ -55,9 +55,9 @@ class ConvEncoder(nn.Module):
 
     TD-MPC2's pixel encoder (4 convs, 32 channels) with random-shift augmentation during
     training; the frames are converted to float here, never in the replay buffer. The convs
-    start orthogonal with ReLU gain (TD-MPC1, DrQ-v2), not at torch's default: with the
-    default the features of cartpole frames differed by 0.002 across frames and the encoder
-    learnt nothing in 600 updates; orthogonal gives a 37x larger spread and learns.
+    start orthogonal with ReLU gain (TD-MPC1, DrQ-v2), not at torch's default, which shrinks
+    a small object's signal through the four convs: conv features of cartpole frames differ
+    by 0.002 across frames at the default and 0.05 orthogonal.
     """
 
     def __init__(
