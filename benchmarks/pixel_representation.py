@@ -67,7 +67,7 @@ def measure(encoder: ConvEncoder, frames: torch.Tensor, rewards: torch.Tensor) -
     encoder.eval()
     with torch.no_grad():
         features = encoder.conv_features(frames)
-        latent = encoder(frames)
+        latent = encoder.simnorm(encoder.project(features))  # encoder(frames), convs run once
     encoder.train(mode)
     return {
         "latent_spread": float(latent_spread(latent)),
