@@ -10,8 +10,8 @@ Everything runs in ONE process: process-to-process speed varies by ~30% on a sha
 machine, so each round times every row once per implementation (which implementation goes
 first alternates round by round) and a row's ratio is the ratio of its two medians.
 Rows: one model + policy update (batch 256, horizon 3), one plan for a single state
-observation, the Q ensemble alone (batch 768 = 256 x 3, the loss's Q call) and the Mish
-activation alone ([768, 256], forward + backward). State observation of dim 5 and action
+observation, the Q ensemble alone (batch 768 = 256 x 3, the loss's Q call) and the
+activations alone (Mish, SimNorm and the Q dropout; with and without autograd). State observation of dim 5 and action
 dim 1 (dm_control cartpole), ``--threads`` torch threads (2 by default), ``torch.set_flush_denormal(True)``.
 
 torchrl's side is built from its own Hydra configs (``TdMpc2WorldModelConfig``,
@@ -43,6 +43,7 @@ from tensordict import TensorDict
 from torch.nn import functional as F
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import TdMpc2Planner
+from torchrl.modules.models.tdmpc2 import SimplicialNormalization
 from torchrl.objectives import TdMpc2Loss
 from torchrl.trainers.algorithms.configs import (
     TdMpc2PolicyPriorConfig,
@@ -53,7 +54,7 @@ from torchrl.trainers.algorithms.tdmpc2 import TdMpc2OptimizationStepper
 
 from tcwm_rl.loops import TDMPCUpdater
 from tcwm_rl.models import TDMPCModelSize, make_tdmpc_world_model
-from tcwm_rl.modules import Mish
+from tcwm_rl.modules import Mish, SimNorm, SparseDropout
 from tcwm_rl.objectives import TDMPCLoss
 from tcwm_rl.planners import LatentMPC, RewardValueCost
 
@@ -291,12 +292,16 @@ class Row:
     torchrl_times: list[float] = field(default_factory=list)
 
 
-def mish_rows(inner: int) -> list[Row]:
-    """Mish with autograd (forward + backward, the update's case) and without (the plan's)."""
+def kernel_rows(inner: int) -> list[Row]:
+    """The activations the update and plan run most, ours next to torchrl's, with autograd
+    (forward + backward, the update's case) and without (the plan's): Mish at [768, 256],
+    SimNorm (groups of 8) at [768, 128] and the Q ensemble's 1% dropout at [2, 768, 384]."""
     g = torch.Generator().manual_seed(3)
-    x_ours = torch.randn(768, 256, generator=g).requires_grad_()
-    x_torch = x_ours.detach().clone().requires_grad_()
-    ours_mish = Mish()
+    kernels = [  # name, shape, ours, torchrl's
+        ("Mish", (768, 256), Mish(), F.mish),  # torchrl's MLPs use nn.Mish = F.mish
+        ("SimNorm", (768, 128), SimNorm(8), SimplicialNormalization(8)),
+        ("Dropout(0.01)", (2, 768, 384), SparseDropout(0.01), torch.nn.Dropout(0.01)),
+    ]
 
     def fwd_bwd(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -> None:
         x.grad = None
@@ -306,22 +311,25 @@ def mish_rows(inner: int) -> list[Row]:
     def fwd(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -> None:
         fn(x)
 
-    return [
-        Row(
-            "Mish fwd+bwd [768, 256]",
-            "-",
-            ours=lambda: fwd_bwd(ours_mish, x_ours),
-            torchrl=lambda: fwd_bwd(F.mish, x_torch),  # torchrl's MLPs use nn.Mish = F.mish
-            inner=inner,
-        ),
-        Row(
-            "Mish forward, no grad [768, 256]",
-            "-",
-            ours=lambda: fwd(ours_mish, x_ours),
-            torchrl=lambda: fwd(F.mish, x_torch),
-            inner=inner,
-        ),
-    ]
+    rows = []
+    for name, shape, ours, theirs in kernels:
+        x_ours = torch.randn(*shape, generator=g).requires_grad_()
+        x_torch = x_ours.detach().clone().requires_grad_()
+        dims = ", ".join(map(str, shape))
+        modes = [("fwd+bwd", fwd_bwd), ("forward, no grad", fwd)]
+        if name.startswith("Dropout"):  # dropout is off while planning
+            modes = modes[:1]
+        rows += [
+            Row(
+                f"{name} {mode} [{dims}]",
+                "-",
+                ours=lambda run=run, ours=ours, x=x_ours: run(ours, x),
+                torchrl=lambda run=run, theirs=theirs, x=x_torch: run(theirs, x),
+                inner=inner,
+            )
+            for mode, run in modes
+        ]
+    return rows
 
 
 def build_rows(sizes: list[str], quick: bool) -> tuple[list[Row], dict]:
@@ -361,7 +369,7 @@ def build_rows(sizes: list[str], quick: bool) -> tuple[list[Row], dict]:
                 inner=q_inner,
             ),
         ]
-    rows.extend(mish_rows(5 if quick else 20))
+    rows.extend(kernel_rows(5 if quick else 20))
     return rows, info
 
 
@@ -522,6 +530,10 @@ def markdown(results: list[dict], meta: dict) -> str:
         (
             "- Mish rows: `tcwm_rl.modules.Mish` vs `torch.nn.functional.mish` (torchrl's MLPs "
             "use `nn.Mish`); without autograd ours takes its in-place path."
+            "\n- SimNorm rows: `tcwm_rl.modules.SimNorm` (a grouped softmax with a hand-written "
+            "backward) vs torchrl's `SimplicialNormalization` (`F.softmax` over groups of 8)."
+            "\n- Dropout rows: `tcwm_rl.modules.SparseDropout` (dropped positions drawn as "
+            "geometric gaps) vs `nn.Dropout`, both p = 0.01 in train mode, forward + backward."
         ),
         "",
     ]

@@ -9,6 +9,7 @@ from tcwm_rl.modules import (
     QEnsemble,
     RandomShift,
     SimNorm,
+    SparseDropout,
     StateEncoder,
     TanhGaussianPolicy,
     TwoHot,
@@ -34,6 +35,36 @@ def test_simnorm_groups_sum_to_one_and_reject_bad_width():
     assert (y >= 0).all()
     with pytest.raises(ValueError, match="multiple of group_size=8"):
         SimNorm(8)(torch.randn(2, 10))
+
+
+def test_simnorm_matches_the_grouped_softmax_and_its_gradient():
+    x = (torch.randn(5, 2, 24) * 30).requires_grad_()  # large logits: the max subtraction
+    ref_x = x.detach().clone().requires_grad_()
+    y = SimNorm(8)(x)
+    ref = torch.softmax(ref_x.unflatten(-1, (3, 8)), -1).flatten(-2)
+    assert torch.allclose(y, ref, atol=1e-6)
+    grad = torch.randn_like(y)
+    y.backward(grad)
+    ref.backward(grad)
+    assert torch.allclose(x.grad, ref_x.grad, atol=1e-6)
+
+
+def test_sparse_dropout_drops_each_element_with_probability_p_and_scales_the_rest():
+    torch.manual_seed(0)
+    drop = SparseDropout(0.05)
+    x = torch.ones(2000, 50, requires_grad=True)
+    y = drop(x)
+    kept = y.detach() != 0
+    assert torch.allclose(y.detach()[kept], torch.full_like(y.detach()[kept], 1 / 0.95))
+    rate = 1 - kept.float().mean()
+    assert abs(rate - 0.05) < 4 * (0.05 * 0.95 / x.numel()) ** 0.5
+    per_column = 1 - kept.float().mean(0)  # no position is favoured
+    assert (per_column - 0.05).abs().max() < 5 * (0.05 * 0.95 / 2000) ** 0.5
+    y.sum().backward()
+    assert torch.equal(x.grad != 0, kept)
+    assert torch.equal(drop.eval()(x), x)
+    with pytest.raises(ValueError, match="p must be in"):
+        SparseDropout(1.0)
 
 
 def test_two_hot_round_trip_and_cross_entropy_minimum():

@@ -43,8 +43,11 @@ class ActionQuadraticCost(TensorDictModuleBase):
 TARGET = torch.tensor([[0.5, -0.3], [0.2, 0.7], [-0.6, 0.1]])
 
 
-@pytest.mark.parametrize("schedule", ["mppi", "cem"])
-def test_planner_finds_the_optimum_of_a_quadratic_cost(schedule):
+@pytest.mark.parametrize(
+    ("schedule", "eval_action"),
+    [("mppi", "best"), ("mppi", "sample"), ("mppi", "mean"), ("cem", "best")],
+)
+def test_planner_finds_the_optimum_of_a_quadratic_cost(schedule, eval_action):
     torch.manual_seed(0)
     planner = LatentMPC(
         integrator_model(),
@@ -58,6 +61,7 @@ def test_planner_finds_the_optimum_of_a_quadratic_cost(schedule):
         min_std=0.01,
         num_policy_samples=0,
         schedule=schedule,
+        eval_action=eval_action,
     )
     td = TensorDict({"observation": torch.zeros(4, 2)}, batch_size=[4])
     with set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -65,6 +69,8 @@ def test_planner_finds_the_optimum_of_a_quadratic_cost(schedule):
     assert td["action"].shape == (4, 2)
     assert torch.allclose(td["action"], TARGET[0].expand(4, 2), atol=0.06)
     assert torch.allclose(planner._prev_mean, TARGET.expand(4, 3, 2), atol=0.06)
+    if schedule == "cem" or eval_action == "mean":  # the refit mean's first action
+        assert torch.equal(td["action"], planner._prev_mean[:, 0])
 
 
 def test_warm_start_shifts_the_previous_mean_and_resets_on_is_init():
@@ -167,10 +173,26 @@ def test_reward_value_cost_and_policy_samples_on_a_tdmpc_model(tiny_wm):
     actions = torch.rand(3, 7, 3, 2)
     cost = RewardValueCost(tiny_wm, 0.9)(TensorDict({"latent": latents, "action": actions}, [3, 7]))
     assert cost["cost"].shape == (3, 7)
+    # minus (the discounted rewards of every step + the discounted terminal Q); the same seed
+    # gives the same policy noise and the same two drawn members at the terminal latent
+    with torch.no_grad():  # the heads start at zero: give them weights
+        for param in [*tiny_wm.reward.parameters(), *tiny_wm.value.parameters()]:
+            param.normal_(0.0, 0.5)
+    rewards = tiny_wm.predict_reward(latents[..., :-1, :], actions).squeeze(-1)
+    terminal = latents[..., -1, :]
+    torch.manual_seed(5)
+    cost = RewardValueCost(tiny_wm, 0.9)(TensorDict({"latent": latents, "action": actions}, [3, 7]))
+    torch.manual_seed(5)
+    q = tiny_wm.predict_q(terminal, tiny_wm.policy_action(terminal))
+    expected = (rewards * 0.9 ** torch.arange(3.0)).sum(-1) + 0.9**3 * q.squeeze(-1)
+    assert rewards.abs().min() > 0 and q.abs().min() > 0
+    assert torch.allclose(cost["cost"], -expected, atol=1e-5)
 
 
 def test_planner_rejects_bad_settings(tiny_wm):
     cost = RewardValueCost(tiny_wm)
+    with pytest.raises(ValueError, match="eval_action must be one of"):
+        LatentMPC(tiny_wm, cost, 2, eval_action="argmax")
     with pytest.raises(ValueError, match="schedule must be one of"):
         LatentMPC(tiny_wm, cost, 2, schedule="icem-typo")
     with pytest.raises(ValueError, match="num_elites"):

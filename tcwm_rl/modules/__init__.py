@@ -9,7 +9,15 @@ from tcwm_rl.modules.frozen import (
     frozen_encoder_module,
     make_frozen_encoder,
 )
-from tcwm_rl.modules.mlp import LatentActionMLP, Mish, NormedLinear, SimNorm, mlp, zero_last_layer_
+from tcwm_rl.modules.mlp import (
+    LatentActionMLP,
+    Mish,
+    NormedLinear,
+    SimNorm,
+    SparseDropout,
+    mlp,
+    zero_last_layer_,
+)
 from tcwm_rl.modules.policy import TanhGaussianPolicy
 from tcwm_rl.modules.predictor import ActionConditionedPredictor, AdaLNZeroBlock
 from tcwm_rl.modules.two_hot import TwoHot
@@ -32,6 +40,7 @@ __all__ = [
     "RandomShift",
     "SimNorm",
     "SmallConvNet",
+    "SparseDropout",
     "StateEncoder",
     "TanhGaussianPolicy",
     "TwoHot",

@@ -9,7 +9,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from tcwm_rl.modules.mlp import Mish
+from tcwm_rl.modules.mlp import Mish, SparseDropout
 
 
 class EnsembleLinear(nn.Module):
@@ -45,9 +45,10 @@ class EnsembleLayerNorm(nn.Module):
         self.bias = nn.Parameter(torch.zeros(num_members, 1, features))
 
     def forward(self, x: torch.Tensor, members: torch.Tensor | None = None) -> torch.Tensor:
-        return F.layer_norm(x, x.shape[-1:]) * _select(self.weight, members) + _select(
-            self.bias, members
-        )
+        # unit affine inside layer_norm: torch 2.13's CPU kernel without one is ~2x slower
+        unit = x.new_ones(x.shape[-1])
+        normed = F.layer_norm(x, x.shape[-1:], unit, torch.zeros_like(unit))
+        return torch.addcmul(_select(self.bias, members), normed, _select(self.weight, members))
 
 
 def _select(param: torch.Tensor, members: torch.Tensor | None) -> torch.Tensor:
@@ -88,7 +89,7 @@ class QEnsemble(nn.Module):
         for i, (d_in, d_out) in enumerate(zip(dims[:-1], dims[1:], strict=False)):
             layers.append(EnsembleLinear(num_q, d_in, d_out))
             if i == 0 and dropout > 0:
-                layers.append(nn.Dropout(dropout))
+                layers.append(SparseDropout(dropout))
             layers += [EnsembleLayerNorm(num_q, d_out), Mish()]
         head = EnsembleLinear(num_q, dims[-1], num_bins)
         nn.init.zeros_(head.weight)

@@ -2,11 +2,31 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
 from torch import nn
 from torch.nn import functional as F
+
+
+class _GroupSoftmax(torch.autograd.Function):
+    """Softmax over the last dim of ``[..., groups, size]`` with a hand-written backward:
+    torch 2.13's CPU softmax over an 8-wide last dim is ~2.5x slower forward and ~2x slower
+    forward + backward than these few whole-tensor ops (benchmarks/throughput.py, SimNorm rows)."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        e = (x - x.amax(-1, keepdim=True)).exp_()
+        y = e.div_(e.sum(-1, keepdim=True))
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+        (y,) = ctx.saved_tensors
+        gy = grad * y
+        return gy.sub_(y * gy.sum(-1, keepdim=True))
 
 
 class SimNorm(nn.Module):
@@ -27,12 +47,53 @@ class SimNorm(nn.Module):
                 f"SimNorm: the last dim ({x.shape[-1]}) must be a multiple of "
                 f"group_size={self.group_size}."
             )
-        shape = x.shape
-        x = x.unflatten(-1, (-1, self.group_size))
-        return F.softmax(x, dim=-1).reshape(shape)
+        groups = x.unflatten(-1, (-1, self.group_size))
+        return _GroupSoftmax.apply(groups).flatten(-2)
 
     def extra_repr(self) -> str:
         return f"group_size={self.group_size}"
+
+
+class SparseDropout(nn.Module):
+    """``nn.Dropout`` for a small ``p`` (TD-MPC2's Q dropout is 0.01): on CPU it draws the
+    dropped positions as geometric gaps (~``p * n`` random numbers instead of ``n``), the
+    same i.i.d. Bernoulli(p) mask; ``bernoulli_`` over a [2, 768, 384] activation took longer
+    than the layer's matmul (benchmarks/throughput.py, dropout rows). Other devices use
+    ``F.dropout``."""
+
+    def __init__(self, p: float) -> None:
+        super().__init__()
+        if not 0.0 <= p < 1.0:
+            raise ValueError(f"SparseDropout: p must be in [0, 1), got {p}.")
+        self.p = p
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.p == 0.0:
+            return x
+        if x.device.type != "cpu":
+            return F.dropout(x, self.p, training=True)
+        return (
+            x.reshape(-1)
+            .mul(1.0 / (1.0 - self.p))
+            .index_fill_(0, dropped_positions(x.numel(), self.p), 0.0)
+            .view_as(x)
+        )
+
+    def extra_repr(self) -> str:
+        return f"p={self.p}"
+
+
+def dropped_positions(n: int, p: float) -> torch.Tensor:
+    """Indices in ``[0, n)`` each kept independently with probability ``p``: the gaps between
+    successive ones are Geometric(p), drawn in float64 (exact positions up to 2^53)."""
+    mean = n * p
+    draws = int(mean + 6.0 * math.sqrt(mean) + 16)
+    while True:
+        positions = torch.empty(draws, dtype=torch.float64).geometric_(p).cumsum_(0)
+        if positions[-1] > n:  # the draws cover [1, n]; else draw again with more
+            break
+        draws *= 2
+    return positions[positions <= n].long().sub_(1)
 
 
 def _mish_without_grad(x: torch.Tensor) -> torch.Tensor:
@@ -69,7 +130,7 @@ class NormedLinear(nn.Sequential):
     ) -> None:
         layers: list[nn.Module] = [nn.Linear(in_features, out_features)]
         if dropout > 0:
-            layers.append(nn.Dropout(dropout))
+            layers.append(SparseDropout(dropout))
         layers += [nn.LayerNorm(out_features), activation if activation is not None else Mish()]
         super().__init__(*layers)
 

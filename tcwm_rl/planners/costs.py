@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
@@ -13,8 +14,10 @@ class RewardValueCost(TensorDictModuleBase):
     """TD-MPC's cost: minus (discounted predicted rewards + discounted terminal Q).
 
     Reads ``latent`` ``[..., S, T + 1, Z]`` and ``action`` ``[..., S, T, A]``; writes
-    ``cost`` ``[..., S]``. Rewards for all T steps come from one batched reward call; the
-    terminal value is Q(z_T, pi(z_T)), the average of two drawn ensemble members.
+    ``cost`` ``[..., S]``. The reward head runs once per step, over ``[..., S]`` rows: one
+    call over all T steps was slower on CPU (its activations outgrow the L2 cache;
+    benchmarks/throughput.py, plan rows). The terminal value is Q(z_T, pi(z_T)), the average
+    of two drawn ensemble members.
     """
 
     in_keys = ["latent", "action"]
@@ -29,11 +32,13 @@ class RewardValueCost(TensorDictModuleBase):
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         latents, actions = td.get("latent"), td.get("action")
         horizon = actions.shape[-2]
-        rewards = self.world_model.predict_reward(latents[..., :-1, :], actions).squeeze(-1)
-        discounts = self.discount ** actions.new_tensor(range(horizon + 1))
+        value = torch.zeros_like(actions[..., 0, 0])
+        for t in range(horizon):  # one call per step: see the class docstring
+            reward = self.world_model.predict_reward(latents[..., t, :], actions[..., t, :])
+            value = value + self.discount**t * reward.squeeze(-1)
         terminal = latents[..., -1, :]
         q = self.world_model.predict_q(terminal, self.world_model.policy_action(terminal), "avg")
-        value = (rewards * discounts[:-1]).sum(-1) + discounts[-1] * q.squeeze(-1)
+        value = value + self.discount**horizon * q.squeeze(-1)
         td.set("cost", -value)
         return td
 

@@ -10,6 +10,7 @@ from torchrl.envs.utils import ExplorationType, exploration_type
 from tcwm_rl.models.world_model import LatentWorldModel
 
 SCHEDULES = ("mppi", "cem")
+EVAL_ACTIONS = ("best", "sample", "mean")
 AUTOCAST_DTYPES = {None: None, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
 
@@ -29,8 +30,10 @@ class LatentMPC(TensorDictModuleBase):
     std clamped to ``[min_std, max_std]``.
     ``schedule="mppi"``: softmax(-temperature * (cost - min cost)) weights (max-subtracted,
     so large returns cannot overflow); when exploring (TorchRL's RANDOM exploration type) the
-    action is drawn from the elites by those weights plus std-scaled noise (TD-MPC2), under
-    DETERMINISTIC it is the best elite's. ``schedule="cem"``: equal elite weights, the action
+    action is drawn from the elites by those weights plus std-scaled noise (TD-MPC2); under
+    DETERMINISTIC ``eval_action`` picks it: the lowest-cost elite's (``"best"``), one
+    drawn by the weights without noise (``"sample"``, TD-MPC2's evaluation) or the weighted
+    mean (``"mean"``). ``schedule="cem"``: equal elite weights, the action
     is the refit mean.
     Written instead of torchrl's ``MPPIPlanner``/``CEMPlanner``: those copy the whole input
     TensorDict per candidate, skip the max-subtraction (NaN with large rewards) and start from
@@ -71,8 +74,13 @@ class LatentMPC(TensorDictModuleBase):
         context_keys: tuple[str, ...] = (),
         goal_keys: dict[str, str] | None = None,
         autocast_dtype: str | None = None,
+        eval_action: str = "best",
     ) -> None:
         super().__init__()
+        if eval_action not in EVAL_ACTIONS:
+            raise ValueError(
+                f"LatentMPC: eval_action must be one of {EVAL_ACTIONS}, got {eval_action!r}."
+            )
         if schedule not in SCHEDULES:
             raise ValueError(f"LatentMPC: schedule must be one of {SCHEDULES}, got {schedule!r}.")
         if num_policy_samples >= num_samples:
@@ -117,6 +125,7 @@ class LatentMPC(TensorDictModuleBase):
         self.context_keys = tuple(context_keys)
         self.goal_keys = goal_keys
         self.autocast_dtype = AUTOCAST_DTYPES[autocast_dtype]
+        self.eval_action = eval_action
         self.in_keys = [*world_model.encoder.in_keys, *self.context_keys, *goal_keys.values()]
         self.out_keys = ["action"]
         self.register_buffer("_prev_mean", torch.zeros(0, horizon, action_dim), persistent=False)
@@ -250,12 +259,13 @@ class LatentMPC(TensorDictModuleBase):
             std = std.clamp(self.min_std, self.max_std)
         self._prev_mean = mean
         explore = exploration_type() in (None, ExplorationType.RANDOM)
-        if self.schedule == "cem":
+        if self.schedule == "cem" or not explore and self.eval_action == "mean":
             action = mean[:, 0]
-        elif explore:
+        elif explore or self.eval_action == "sample":
             choice = torch.multinomial(weights, 1).squeeze(1)
             action = elites[torch.arange(batch, device=device), choice, 0]
-            action = action + std[:, 0] * torch.randn_like(action)
+            if explore:
+                action = action + std[:, 0] * torch.randn_like(action)
         else:
             action = elites[:, 0, 0]  # topk sorts: the lowest-cost elite
         action = action.clamp(self.action_low, self.action_high)

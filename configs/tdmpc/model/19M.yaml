@@ -21,3 +21,4 @@ planner:
   min_std: 0.05
   max_std: 2.0
   schedule: mppi
+  eval_action: best         # action when evaluating: best elite | sample (TD-MPC2) | mean

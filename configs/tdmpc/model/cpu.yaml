@@ -10,7 +10,7 @@ model:
   num_bins: 101
   simnorm_group: 8
   num_channels: 32
-  q_dropout: 0.0            # TD-MPC2 uses 0.01; on CPU the dropout mask costs as much as a matmul
+  q_dropout: 0.0            # TD-MPC2 uses 0.01; the learning benchmarks ran without
 batch_size: 256
 planner:
   horizon: 3
@@ -22,3 +22,4 @@ planner:
   min_std: 0.05
   max_std: 2.0
   schedule: mppi
+  eval_action: best         # action when evaluating: best elite | sample (TD-MPC2) | mean
