@@ -28,11 +28,25 @@ RESULTS = ROOT / "benchmarks" / "results"
 
 
 def read_curve(run_dir: Path, name: str) -> list[tuple[int, float]]:
+    """``eval/<name>.csv`` as (env steps, value), one per step: a run resumed from an earlier
+    checkpoint logs some steps again, and the later value is the surviving one."""
     path = run_dir / "logs" / "scalars" / "eval" / f"{name}.csv"
     if not path.is_file():
         return []
     with path.open() as f:
-        return [(int(float(step)), float(value)) for step, value in csv.reader(f)]
+        by_step = {int(float(step)): float(value) for step, value in csv.reader(f)}
+    return sorted(by_step.items())
+
+
+def logged_cost(run_dir: Path) -> tuple[float | None, float | None]:
+    """(wall seconds, peak RSS MB) at the last evaluation, from the run's own accounting
+    (summed over resumed pieces); ``(None, None)`` unless every evaluation logged them (a run
+    begun before the loop kept them would undercount)."""
+    steps = [s for s, _ in read_curve(run_dir, "return")]
+    wall, peak = read_curve(run_dir, "wall_min"), read_curve(run_dir, "peak_rss_mb")
+    if not steps or [s for s, _ in wall] != steps or [s for s, _ in peak] != steps:
+        return None, None
+    return round(wall[-1][1] * 60, 1), peak[-1][1]
 
 
 def random_scalar(run_dir: Path, name: str) -> float | None:
@@ -93,7 +107,10 @@ def summarize(
     wall_s: float | None = None,
     peak_rss_mb: float | None = None,
 ) -> dict:
-    """The row of a finished (or resumed-and-finished) run folder, from its CSV logs."""
+    """The row of a finished (or resumed-and-finished) run folder, from its CSV logs; wall
+    time and peak memory, when not given, from the run's own accounting (``logged_cost``)."""
+    if wall_s is None and peak_rss_mb is None:
+        wall_s, peak_rss_mb = logged_cost(run_dir)
     curve = read_curve(run_dir, "return")
     success = read_curve(run_dir, "success")
     return {

@@ -36,7 +36,7 @@ TINY_RUN = [
 ]
 
 
-def test_resume_continues_counters_buffer_and_trajectory_ids(tmp_path):
+def test_resume_continues_counters_buffer_and_trajectory_ids(tmp_path, monkeypatch):
     first = compose_config(
         tdmpc.CONFIG_DIR, overrides=[*TINY_RUN, "steps=400", f"output_dir={tmp_path}"]
     )
@@ -44,6 +44,7 @@ def test_resume_continues_counters_buffer_and_trajectory_ids(tmp_path):
     meta = {"recipe": "tdmpc", "env": "Pendulum-v1"}
     before = load_checkpoint(tmp_path / "checkpoint.pt", meta)
     assert before["loop"]["agent_steps"] == 200
+    assert before["loop"]["wall_seconds"] > 0 and before["loop"]["peak_rss_mb"] > 50
     resumed = compose_config(
         tdmpc.CONFIG_DIR,
         overrides=[*TINY_RUN, "steps=800", f"output_dir={tmp_path}", "resume=true"],
@@ -56,6 +57,17 @@ def test_resume_continues_counters_buffer_and_trajectory_ids(tmp_path):
     traj = after["buffer"][DEFAULT_TRAJ_KEY]
     assert traj.shape == (400,)
     assert torch.all(traj[200:].min() > traj[:200].max())  # the resumed part got new ids
+    # wall time adds up over the two pieces; the benchmark reads it from the eval logs
+    assert after["loop"]["wall_seconds"] > before["loop"]["wall_seconds"]
+    assert evals[1]["wall_min"] * 60 > before["loop"]["wall_seconds"] - 0.01
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import learning
+
+    row = learning.summarize("Pendulum-v1", 1, 800, [], tmp_path)
+    assert row["wall_s"] == pytest.approx(evals[1]["wall_min"] * 60, abs=0.01)
+    assert row["peak_rss_mb"] == evals[1]["peak_rss_mb"]
+    (tmp_path / "logs" / "scalars" / "eval" / "wall_min.csv").write_text("800,1.0\n")
+    assert learning.summarize("Pendulum-v1", 1, 800, [], tmp_path)["wall_s"] is None
 
 
 def test_resume_refuses_a_checkpoint_of_another_env(tmp_path):

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import resource
+import sys
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -59,6 +62,16 @@ class LoopState:
     last_eval: int = 0
     last_checkpoint: int = 0
     last_log: int = 0
+    wall_seconds: float = (
+        0.0  # of running, summed over resumed pieces (0 before a checkpoint had it)
+    )
+    peak_rss_mb: float = 0.0  # the largest resident set of any piece so far
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident set size in MB (``ru_maxrss``: KB on Linux, bytes on macOS)."""
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / (2**20 if sys.platform == "darwin" else 2**10)
 
 
 class OnlineLoop:
@@ -70,7 +83,9 @@ class OnlineLoop:
     planner), logs to ``logger``, checkpoints to ``out_dir/checkpoint.pt`` every
     ``checkpoint_every`` env steps (models, optimisers, buffer, RNG, counters), and at the
     end writes ``learning_curve.png`` and videos from ``video_env``. A resumed run continues
-    from the checkpoint's counters with a fresh episode.
+    from the checkpoint's counters with a fresh episode. Each evaluation row (and the
+    ``eval/`` logs) carries ``wall_min``, the minutes the run has spent so far summed over
+    its resumed pieces, and ``peak_rss_mb``, the largest peak resident set of any piece.
     """
 
     def __init__(
@@ -93,6 +108,7 @@ class OnlineLoop:
         self.progress = progress
         self.state = LoopState()
         self.random_return: float | None = None
+        self._clock = (time.perf_counter(), 0.0)  # (start of this piece, wall before it)
 
     @property
     def checkpoint_path(self) -> Path:
@@ -102,8 +118,15 @@ class OnlineLoop:
     def env_steps(self) -> int:
         return self.state.agent_steps * self.cfg.action_repeat
 
+    def _account(self) -> None:
+        """Bring ``wall_seconds`` and ``peak_rss_mb`` up to now."""
+        start, before = self._clock
+        self.state.wall_seconds = before + time.perf_counter() - start
+        self.state.peak_rss_mb = max(self.state.peak_rss_mb, peak_rss_mb())
+
     # --- checkpoints ----------------------------------------------------------------------
     def save(self) -> Path:
+        self._account()
         state = {
             "updater": self.updater.state_dict(),
             "buffer": buffer_snapshot(self.buffer),
@@ -166,6 +189,9 @@ class OnlineLoop:
         row = {"env_steps": self.env_steps, "return": result.mean_return}
         if result.success_rate is not None:
             row["success"] = result.success_rate
+        self._account()
+        row["wall_min"] = round(self.state.wall_seconds / 60, 2)
+        row["peak_rss_mb"] = round(self.state.peak_rss_mb, 1)
         self.state.evals.append(row)
         self._log({k: v for k, v in row.items() if k != "env_steps"}, "eval")
         return result
@@ -188,7 +214,8 @@ class OnlineLoop:
     def run(self, resume: bool = False) -> list[dict[str, float]]:
         if resume:
             self.load()
-        else:
+        self._clock = (time.perf_counter(), self.state.wall_seconds)
+        if not resume:
             baseline = evaluate(
                 self.eval_env, None, self.cfg.eval_episodes, self.cfg.max_episode_steps
             )
