@@ -1,6 +1,6 @@
 """World models: a container of TensorDictModules with encode / step / rollout."""
 
-from tcwm_rl.models.lewm import LeWMModelSize, make_lewm_world_model
+from tcwm_rl.models.lewm import LeWMModelSize, make_lewm_world_model, make_window_predictor
 from tcwm_rl.models.tcwm import TCWMModelSize, make_tcwm_world_model
 from tcwm_rl.models.tdmpc import TDMPCModelSize, make_tdmpc_world_model
 from tcwm_rl.models.world_model import LatentWorldModel, reduce_q
@@ -13,5 +13,6 @@ __all__ = [
     "make_lewm_world_model",
     "make_tcwm_world_model",
     "make_tdmpc_world_model",
+    "make_window_predictor",
     "reduce_q",
 ]

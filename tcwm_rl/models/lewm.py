@@ -4,6 +4,7 @@ action-conditioned causal transformer predictor over a history window."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 from tensordict.nn import TensorDictModule
 
@@ -17,6 +18,33 @@ from tcwm_rl.modules import (
 )
 
 ENCODERS = ("conv", "vit")
+
+
+class WindowPredictorSize(Protocol):
+    """The predictor fields that ``LeWMModelSize`` and ``TCWMModelSize`` share."""
+
+    latent_dim: int
+    predictor_depth: int
+    predictor_heads: int
+    predictor_head_dim: int
+    predictor_mlp_dim: int
+    predictor_dim: int | None
+    history: int
+
+
+def make_window_predictor(action_dim: int, size: WindowPredictorSize) -> ActionConditionedPredictor:
+    """LeWM's AdaLN-zero causal transformer over windows of ``size.history`` latents (TC-WM
+    uses the same one)."""
+    return ActionConditionedPredictor(
+        size.latent_dim,
+        action_dim,
+        depth=size.predictor_depth,
+        num_heads=size.predictor_heads,
+        head_dim=size.predictor_head_dim,
+        mlp_dim=size.predictor_mlp_dim,
+        max_history=max(size.history, 1),
+        model_dim=size.predictor_dim or size.latent_dim,
+    )
 
 
 @dataclass(frozen=True)
@@ -62,16 +90,7 @@ def make_lewm_world_model(action_dim: int, size: LeWMModelSize) -> LatentWorldMo
     encoder = ImageEncoder(
         backbone, Projector(backbone.out_dim, size.projector_dim, size.latent_dim), size.image_size
     )
-    predictor = ActionConditionedPredictor(
-        size.latent_dim,
-        action_dim,
-        depth=size.predictor_depth,
-        num_heads=size.predictor_heads,
-        head_dim=size.predictor_head_dim,
-        mlp_dim=size.predictor_mlp_dim,
-        max_history=max(size.history, 1),
-        model_dim=size.predictor_dim or size.latent_dim,
-    )
+    predictor = make_window_predictor(action_dim, size)
     return LatentWorldModel(
         encoder=TensorDictModule(encoder, in_keys=["pixels"], out_keys=["latent"]),
         dynamics=TensorDictModule(

@@ -9,8 +9,9 @@ from dataclasses import dataclass
 from tensordict.nn import TensorDictModule
 from torch import nn
 
+from tcwm_rl.models.lewm import make_window_predictor
 from tcwm_rl.models.world_model import LatentWorldModel
-from tcwm_rl.modules import ActionConditionedPredictor, mlp
+from tcwm_rl.modules import mlp
 from tcwm_rl.modules.projection import LinearDecoder, TaskCentricProjection, TCWMEncoder
 
 
@@ -56,16 +57,7 @@ def make_tcwm_world_model(
         proprio_embed_dim=size.proprio_embed_dim,
         kind=size.projection,
     )
-    predictor = ActionConditionedPredictor(
-        size.latent_dim,
-        action_dim,
-        depth=size.predictor_depth,
-        num_heads=size.predictor_heads,
-        head_dim=size.predictor_head_dim,
-        mlp_dim=size.predictor_mlp_dim,
-        max_history=max(size.history, 1),
-        model_dim=size.predictor_dim or size.latent_dim,
-    )
+    predictor = make_window_predictor(action_dim, size)
     return LatentWorldModel(
         encoder=TensorDictModule(
             TCWMEncoder(frozen, projection), in_keys=["pixels", "proprio"], out_keys=["latent"]
