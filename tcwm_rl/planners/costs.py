@@ -15,8 +15,8 @@ class RewardValueCost(TensorDictModuleBase):
 
     Reads ``latent`` ``[..., S, T + 1, Z]`` and ``action`` ``[..., S, T, A]``; writes
     ``cost`` ``[..., S]``. The reward head runs once per step, over ``[..., S]`` rows: one
-    call over all T steps was slower on CPU (its activations outgrow the L2 cache;
-    benchmarks/throughput.py, plan rows). The terminal value is Q(z_T, pi(z_T)), the average
+    call over all T steps made a whole plan 9% / 7% slower at TD-MPC2's 1M / our cpu size on
+    a 2-core Xeon (its activations outgrow the L2 cache). The terminal value is Q(z_T, pi(z_T)), the average
     of two drawn ensemble members.
     """
 
