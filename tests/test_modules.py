@@ -63,6 +63,8 @@ def test_sparse_dropout_drops_each_element_with_probability_p_and_scales_the_res
     y.sum().backward()
     assert torch.equal(x.grad != 0, kept)
     assert torch.equal(drop.eval()(x), x)
+    wide = SparseDropout(0.5)(torch.ones(1000, 100))  # torch's own dropout from p = 0.3
+    assert abs((wide == 0).float().mean() - 0.5) < 0.01
     with pytest.raises(ValueError, match="p must be in"):
         SparseDropout(1.0)
 

@@ -58,8 +58,8 @@ class SparseDropout(nn.Module):
     """``nn.Dropout`` for a small ``p`` (TD-MPC2's Q dropout is 0.01): on CPU it draws the
     dropped positions as geometric gaps (~``p * n`` random numbers instead of ``n``), the
     same i.i.d. Bernoulli(p) mask; ``bernoulli_`` over a [2, 768, 384] activation took longer
-    than the layer's matmul (benchmarks/throughput.py, dropout rows). Other devices use
-    ``F.dropout``."""
+    than the layer's matmul (benchmarks/throughput.py, dropout rows). From p = 0.3 on (where
+    the two cost the same on CPU) and on other devices it is ``F.dropout``."""
 
     def __init__(self, p: float) -> None:
         super().__init__()
@@ -70,7 +70,7 @@ class SparseDropout(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.training or self.p == 0.0:
             return x
-        if x.device.type != "cpu":
+        if x.device.type != "cpu" or self.p >= 0.3:
             return F.dropout(x, self.p, training=True)
         return (
             x.reshape(-1)
