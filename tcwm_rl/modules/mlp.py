@@ -84,7 +84,7 @@ class SparseDropout(nn.Module):
 
 
 def dropped_positions(n: int, p: float) -> torch.Tensor:
-    """Indices in ``[0, n)`` each kept independently with probability ``p``: the gaps between
+    """Indices in ``[0, n)``, each one in independently with probability ``p``: the gaps between
     successive ones are Geometric(p), drawn in float64 (exact positions up to 2^53)."""
     mean = n * p
     draws = int(mean + 6.0 * math.sqrt(mean) + 16)
