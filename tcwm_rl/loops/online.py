@@ -62,9 +62,8 @@ class LoopState:
     last_eval: int = 0
     last_checkpoint: int = 0
     last_log: int = 0
-    wall_seconds: float = (
-        0.0  # of running, summed over resumed pieces (0 before a checkpoint had it)
-    )
+    # seconds of running summed over resumed pieces (0 in a checkpoint from before this field)
+    wall_seconds: float = 0.0
     peak_rss_mb: float = 0.0  # the largest resident set of any piece so far
 
 
