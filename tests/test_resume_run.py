@@ -45,11 +45,16 @@ def test_resume_continues_counters_buffer_and_trajectory_ids(tmp_path, monkeypat
     before = load_checkpoint(tmp_path / "checkpoint.pt", meta)
     assert before["loop"]["agent_steps"] == 200
     assert before["loop"]["wall_seconds"] > 0 and before["loop"]["peak_rss_mb"] > 50
+    returns_csv = tmp_path / "logs" / "scalars" / "eval" / "return.csv"
+    with returns_csv.open("a") as f:
+        f.write("600,0.0\n")  # logged after the checkpoint by a run killed later
     resumed = compose_config(
         tdmpc.CONFIG_DIR,
         overrides=[*TINY_RUN, "steps=800", f"output_dir={tmp_path}", "resume=true"],
     )
     evals = tdmpc.run(resumed)
+    logged_steps = [int(line.split(",")[0]) for line in returns_csv.read_text().split()]
+    assert logged_steps == [400, 800]  # the killed run's row past the checkpoint is gone
     after = load_checkpoint(tmp_path / "checkpoint.pt", meta)
     assert after["loop"]["agent_steps"] == 400
     assert [int(e["env_steps"]) for e in evals] == [400, 800]

@@ -17,7 +17,7 @@ from tcwm_rl.loops.goal_eval import (
     run_goal_evaluation,
     sample_goal_tasks,
 )
-from tcwm_rl.loops.logging import LOGGER_BACKENDS, make_logger
+from tcwm_rl.loops.logging import LOGGER_BACKENDS, make_logger, trim_csv_scalars
 from tcwm_rl.loops.offline import OfflineLoop, OfflineLoopConfig, recalibrate_batchnorm
 from tcwm_rl.loops.online import OnlineLoop, OnlineLoopConfig
 from tcwm_rl.loops.plot import plot_goal_eval, plot_learning_curve
@@ -43,6 +43,7 @@ __all__ = [
     "load_optimizer_state",
     "loss_terms",
     "make_logger",
+    "trim_csv_scalars",
     "plot_goal_eval",
     "plot_learning_curve",
     "recalibrate_batchnorm",

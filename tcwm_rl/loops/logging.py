@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from torchrl.record.loggers import CSVLogger, Logger
@@ -40,3 +41,27 @@ def make_logger(
 
         return TensorboardLogger(exp_name=exp_name, log_dir=out_dir)
     raise ValueError(f"logger: unknown backend {backend!r}; valid: {', '.join(LOGGER_BACKENDS)}.")
+
+
+def trim_csv_scalars(logger: Logger | None, last_step: int) -> None:
+    """Drop the rows after ``last_step`` from a CSV logger's scalar files, so that a run
+    resumed from a checkpoint at ``last_step`` logs the steps it replays once, not twice.
+    A last line cut short by a kill (no newline) goes too.
+
+    Each file is rewritten atomically (a killed trim leaves the old file); other backends
+    are left alone (wandb and TensorBoard keep their own step history).
+    """
+    if not isinstance(logger, CSVLogger):
+        return
+    for path in sorted((Path(logger.experiment.log_dir) / "scalars").rglob("*.csv")):
+        lines = path.read_text().splitlines(keepends=True)
+        kept = [
+            line
+            for line in lines
+            if line.endswith("\n") and int(line.split(",", 1)[0]) <= last_step
+        ]
+        if len(kept) == len(lines):
+            continue
+        tmp = path.with_suffix(".csv.tmp")
+        tmp.write_text("".join(kept))
+        os.replace(tmp, path)

@@ -22,6 +22,7 @@ from tcwm_rl.loops.checkpoint import (
     restore_rng,
     save_checkpoint,
 )
+from tcwm_rl.loops.logging import trim_csv_scalars
 from tcwm_rl.loops.updater import loss_terms
 
 LR_SCHEDULES = ("constant", "cosine")
@@ -117,6 +118,7 @@ class OfflineLoop:
         """Train up to ``config.steps`` updates; returns the last update's scalars."""
         if resume:
             self.load()
+            trim_csv_scalars(self.logger, self.num_updates)
         metrics: dict[str, float] = {}
         bar = tqdm(
             total=self.config.steps,

@@ -20,6 +20,7 @@ from tcwm_rl.data.offline import write_json_atomic
 from tcwm_rl.data.replay import DEFAULT_TRAJ_KEY, buffer_snapshot, restore_buffer
 from tcwm_rl.loops.checkpoint import capture_rng, load_checkpoint, restore_rng, save_checkpoint
 from tcwm_rl.loops.evaluation import EvalResult, evaluate
+from tcwm_rl.loops.logging import trim_csv_scalars
 from tcwm_rl.loops.plot import plot_learning_curve
 
 
@@ -213,6 +214,7 @@ class OnlineLoop:
     def run(self, resume: bool = False) -> list[dict[str, float]]:
         if resume:
             self.load()
+            trim_csv_scalars(self.logger, self.env_steps)
         self._clock = (time.perf_counter(), self.state.wall_seconds)
         if not resume:
             baseline = evaluate(
