@@ -20,15 +20,15 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig
 
-from tcwm_rl.config import compose_config, resolve_device
+from tcwm_rl.config import compose_config
 from tcwm_rl.data import make_window_buffer
 from tcwm_rl.goal_recipe import (
     build_world_model,
-    check_resume,
     evaluate_and_report,
     make_offline_loop,
-    offline_loop_config,
     prepare_dataset,
+    run_output_dir,
+    start_run,
 )
 from tcwm_rl.loops import recalibrate_batchnorm
 from tcwm_rl.objectives import JEPALoss, SIGReg
@@ -36,19 +36,9 @@ from tcwm_rl.objectives import JEPALoss, SIGReg
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs" / "lewm"
 
 
-def output_dir(cfg: DictConfig) -> Path:
-    if cfg.output_dir is not None:
-        return Path(cfg.output_dir)
-    return Path("runs") / "lewm" / f"{cfg.env}-{cfg.model.name}-s{cfg.seed}"
-
-
 def run(cfg: DictConfig) -> dict:
-    torch.manual_seed(cfg.seed)
-    torch.set_num_threads(cfg.num_threads)
-    device = resolve_device(cfg.device)
-    out = output_dir(cfg)
-    check_resume(cfg, out)
-    loop_config = offline_loop_config(cfg)
+    out = run_output_dir(cfg)
+    device, loop_config = start_run(cfg, out)
     start = time.perf_counter()
     dataset = prepare_dataset(cfg)
     dataset_s = time.perf_counter() - start

@@ -24,27 +24,21 @@ import torch
 from omegaconf import DictConfig
 from tensordict import TensorDict
 
-from tcwm_rl.config import compose_config, resolve_device
+from tcwm_rl.config import compose_config
 from tcwm_rl.data import cache_embeddings, make_window_buffer
 from tcwm_rl.goal_recipe import (
     build_frozen_encoder,
     build_world_model,
-    check_resume,
     dataset_dir,
     evaluate_and_report,
     make_offline_loop,
-    offline_loop_config,
     prepare_dataset,
+    run_output_dir,
+    start_run,
 )
 from tcwm_rl.objectives import TCWMLoss
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs" / "tcwm"
-
-
-def output_dir(cfg: DictConfig) -> Path:
-    if cfg.output_dir is not None:
-        return Path(cfg.output_dir)
-    return Path("runs") / "tcwm" / f"{cfg.env}-{cfg.model.name}-{cfg.model.projection}-s{cfg.seed}"
 
 
 def training_rows(dataset, embeddings: torch.Tensor, episodes: torch.Tensor) -> TensorDict:
@@ -74,12 +68,8 @@ def make_optimizer(
 
 
 def run(cfg: DictConfig) -> dict:
-    torch.manual_seed(cfg.seed)
-    torch.set_num_threads(cfg.num_threads)
-    device = resolve_device(cfg.device)
-    out = output_dir(cfg)
-    check_resume(cfg, out)
-    loop_config = offline_loop_config(cfg)
+    out = run_output_dir(cfg, cfg.model.projection)
+    device, loop_config = start_run(cfg, out)
     start = time.perf_counter()
     dataset = prepare_dataset(cfg)
     frozen = build_frozen_encoder(cfg)

@@ -12,6 +12,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.objectives import LossModule
 
+from tcwm_rl.config import resolve_device
 from tcwm_rl.data import (
     OfflineDataset,
     collect_dataset,
@@ -178,13 +179,24 @@ def evaluate_planner(
     return {"env": cfg.env, "model": cfg.model.name, **report}
 
 
-def check_resume(cfg: DictConfig, out: Path) -> None:
-    """``resume=true`` needs the run folder's checkpoint; fail before anything is written."""
+def run_output_dir(cfg: DictConfig, *name: str) -> Path:
+    """``cfg.output_dir``, or ``runs/<recipe>/<env>-<model>[-<name>...]-s<seed>``."""
+    if cfg.output_dir is not None:
+        return Path(cfg.output_dir)
+    return Path("runs") / cfg.recipe / "-".join([cfg.env, cfg.model.name, *name, f"s{cfg.seed}"])
+
+
+def start_run(cfg: DictConfig, out: Path) -> tuple[torch.device, OfflineLoopConfig]:
+    """Seed torch, set its threads and pick the device; check ``cfg.train`` and, with
+    ``resume=true``, that ``out`` holds a checkpoint, before anything is written."""
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.num_threads)
     if cfg.resume and not (out / "checkpoint.pt").is_file():
         raise FileNotFoundError(
             f"resume=true but '{out / 'checkpoint.pt'}' does not exist; run without resume or "
             "set output_dir to the folder of the run to continue."
         )
+    return resolve_device(cfg.device), offline_loop_config(cfg)
 
 
 def offline_loop_config(cfg: DictConfig) -> OfflineLoopConfig:
