@@ -109,16 +109,17 @@ def test_block_extend_with_cache_equals_the_causal_forward():
     randomise_modulation_(block)
     x, c = torch.randn(3, 5, 16), torch.randn(3, 5, 5)
     full = block(x, c)
-    head, cache = block.extend(x[:, :2], c[:, :2])  # two positions at once, then one by one
+    m = block.modulation(c)  # extend takes the conditioning's modulation
+    head, cache = block.extend(x[:, :2], m[:, :2])  # two positions at once, then one by one
     outs = [head]
     for t in range(2, 5):
-        out, cache = block.extend(x[:, t : t + 1], c[:, t : t + 1], cache)
+        out, cache = block.extend(x[:, t : t + 1], m[:, t : t + 1], cache)
         outs.append(out)
     torch.testing.assert_close(torch.cat(outs, dim=1), full)
     assert cache[0].shape == (3, 2, 5, 8)
-    tail, _ = block.extend(x[:, 3:], c[:, 3:], block.extend(x[:, :3], c[:, :3])[1])
+    tail, _ = block.extend(x[:, 3:], m[:, 3:], block.extend(x[:, :3], m[:, :3])[1])
     torch.testing.assert_close(tail, full[:, 3:])  # several new positions after a cache
-    last, _ = block.extend(x, c, last_only=True)
+    last, _ = block.extend(x, m, last_only=True)
     torch.testing.assert_close(last, full[:, -1:])
 
 

@@ -17,6 +17,8 @@ class AdaLNZeroBlock(nn.Module):
     the block is exactly the identity at initialisation ("AdaLN-zero"). Attention has
     ``num_heads`` heads of ``head_dim`` (one fused QKV Linear, no bias, as LeWM) and projects
     back to ``dim``. Reads ``x [B, T, dim]`` and ``c [B, T, cond_dim]``, returns ``[B, T, dim]``.
+    ``extend`` takes the conditioning's ``modulation(c)`` instead, so a caller that runs one
+    action at several window positions computes it once.
     """
 
     def __init__(
@@ -47,21 +49,22 @@ class AdaLNZeroBlock(nn.Module):
         nn.init.zeros_(self.modulation[-1].bias)
 
     def forward(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-        return self.extend(x, c)[0]
+        return self.extend(x, self.modulation(c))[0]
 
     def extend(
         self,
         x: torch.Tensor,
-        c: torch.Tensor,
+        modulation: torch.Tensor,
         past: tuple[torch.Tensor, torch.Tensor] | None = None,
         last_only: bool = False,
     ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
-        """The block on ``n`` positions ``x, c [B, n, *]`` that follow ``past`` (this block's
+        """The block on ``n`` positions ``x [B, n, dim]`` with their conditioning's
+        ``modulation(c) [B, n, 6 * dim]`` that follow ``past`` (this block's
         keys and values of the ``m`` earlier positions, ``[B, heads, m, head_dim]`` each, or
         None): returns their outputs ``[B, n, dim]`` (``[B, 1, dim]``, the last position's,
         with ``last_only``) and the keys and values of all ``m + n`` positions (a cache that
         lets the next call process only a new position)."""
-        shift_a, scale_a, gate_a, shift_m, scale_m, gate_m = self.modulation(c).chunk(6, dim=-1)
+        shift_a, scale_a, gate_a, shift_m, scale_m, gate_m = modulation.chunk(6, dim=-1)
         b, n, _ = x.shape
         h = torch.addcmul(shift_a, self.norm1(x), 1 + scale_a)
         qkv = self.qkv(h).view(b, n, 3, self.num_heads, self.head_dim).permute(2, 0, 3, 1, 4)
@@ -152,23 +155,28 @@ class ActionConditionedPredictor(nn.Module):
                 f"{self.max_history} steps (e.g. the last ones) or build with a larger max_history."
             )
 
+    def _modulations(self, actions: torch.Tensor) -> list[torch.Tensor]:
+        """``actions [B, n, A]`` -> each block's AdaLN ``modulation [B, n, 6 * width]``."""
+        c = self.action_embed(actions)
+        return [block.modulation(c) for block in self.blocks]
+
     def _hidden(
         self,
         latents: torch.Tensor,
-        actions: torch.Tensor,
+        modulations: list[torch.Tensor],
         first: int = 0,
         cache: list | None = None,
         last_only: bool = False,
     ) -> tuple[torch.Tensor, list]:
-        """``latents [B, n, Z]``, ``actions [B, n, A]`` at window positions ``first ...``
-        (after the ``cache`` of the earlier ones, or None) -> final hidden states
+        """``latents [B, n, Z]`` and their actions' ``_modulations`` at window positions
+        ``first ...`` (after the ``cache`` of the earlier ones, or None) -> final hidden states
         ``[B, n or 1, width]`` and the per-block key/value cache of the whole window."""
         x = self.input_proj(latents) + self.pos_embedding[first : first + latents.shape[1]]
-        c = self.action_embed(actions)
         new_cache = []
-        for i, block in enumerate(self.blocks):
+        for i, (block, modulation) in enumerate(zip(self.blocks, modulations, strict=True)):
             last = last_only and i == len(self.blocks) - 1
-            x, kv = block.extend(x, c, None if cache is None else cache[i], last_only=last)
+            past = None if cache is None else cache[i]
+            x, kv = block.extend(x, modulation, past, last_only=last)
             new_cache.append(kv)
         return x, new_cache
 
@@ -184,7 +192,7 @@ class ActionConditionedPredictor(nn.Module):
         batch = latents.shape[:-2].numel()
         return self._hidden(
             latents.reshape(batch, steps, self.latent_dim),
-            actions.reshape(batch, steps, self.action_dim),
+            self._modulations(actions.reshape(batch, steps, self.action_dim)),
             last_only=last_only,
         )[0]
 
@@ -211,8 +219,9 @@ class ActionConditionedPredictor(nn.Module):
         broadcast to the latent's, e.g. one past per env for all its candidates) or None ->
         ``[..., T + 1, Z]``), but cheaper: past frames at a window's start run once at the
         past's own batch, while the window still grows (it starts at the first frame) each
-        step runs only the new position against the blocks' cached keys and values, and the
-        last block runs only the position whose prediction is kept."""
+        step runs only the new position against the blocks' cached keys and values, the
+        last block runs only the position whose prediction is kept, and each action's AdaLN
+        modulation is computed once, not at each window position it takes."""
         lead, steps = latent.shape[:-1], actions.shape[-2]
         self._check(latent.unsqueeze(-2), actions[..., -1:, :], history)
         batch, past = lead.numel(), 0
@@ -225,8 +234,8 @@ class ActionConditionedPredictor(nn.Module):
                     f"to the latent's {tuple(lead)}, got shape {tuple(past_latents.shape)}."
                 )
             past_z = past_latents.reshape(-1, past, self.latent_dim)
-            past_a = past_actions.reshape(-1, past, self.action_dim)
-        taken = actions.reshape(batch, steps, self.action_dim)
+            past_mods = self._modulations(past_actions.reshape(-1, past, self.action_dim))
+        taken_mods = self._modulations(actions.reshape(batch, steps, self.action_dim))
         latents = [latent.reshape(batch, self.latent_dim)]  # frame past + i
         cache = None
         for t in range(steps):
@@ -238,13 +247,13 @@ class ActionConditionedPredictor(nn.Module):
                 shared = max(0, past - first)  # observed frames, the same for every candidate
                 if shared:
                     _, kv = self._hidden(
-                        past_z[:, first:past], past_a[:, first:past], last_only=True
+                        past_z[:, first:past], [m[:, first:past] for m in past_mods], last_only=True
                     )
                     cache = [tuple(_broadcast(x, past_lead, lead) for x in pair) for pair in kv]
                 new = first + shared
             hidden, kv = self._hidden(
                 torch.stack(latents[new - past :], dim=1),
-                taken[:, new - past : t + 1],
+                [m[:, new - past : t + 1] for m in taken_mods],
                 first=new - first,
                 cache=cache,
                 last_only=True,
