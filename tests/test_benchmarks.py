@@ -136,3 +136,29 @@ def test_tworoom_wall_probe_reads_a_run(tmp_path, monkeypatch):
         assert row[name]["mean_error"] >= 0.0
     assert "| tiny | lewm | expert |" in results.with_suffix(".md").read_text()
     sys.modules.pop("tworoom_wall_probe", None)
+
+
+def test_latent_neighbours_reads_a_run(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    monkeypatch.syspath_prepend(str(BENCHMARKS.parent / "tests"))
+    monkeypatch.syspath_prepend(str(BENCHMARKS.parent / "recipes"))
+    import latent_neighbours
+    import lewm
+    from test_lewm_recipe import TINY
+
+    from tcwm_rl.config import compose_config
+
+    run, results = tmp_path / "run", tmp_path / "neighbours.json"
+    overrides = [*TINY, f"dataset.path={tmp_path / 'data'}", f"output_dir={run}"]
+    overrides += ["dataset.episodes=20", "train.steps=4", "eval.episodes=1", "eval.videos=0"]
+    lewm.run(compose_config(lewm.CONFIG_DIR, overrides=overrides))
+    argv = ["--runs", str(run), "--label", "tiny", "--horizon", "2", "--results", str(results)]
+    latent_neighbours.main(argv)
+    (row,) = json.loads(results.read_text())["runs"]
+    agent = row["fields"]["agent"]
+    assert row["env"] == "tworoom" and row["horizon"] == 2 and row["queries"] == 2 * (8 - 2)
+    # even a barely trained conv latent tells agent positions apart better than chance
+    assert agent["neighbour"] < agent["chance"]
+    assert agent["after_horizon"] >= 0.0
+    assert "| tiny | tworoom | agent |" in results.with_suffix(".md").read_text()
+    sys.modules.pop("latent_neighbours", None)

@@ -2,6 +2,7 @@
 latent slice acts)."""
 
 from tcwm_rl.diagnostics.collapse import effective_rank, latent_spread, linear_probe_r2
+from tcwm_rl.diagnostics.neighbours import StateField, neighbour_state_errors
 from tcwm_rl.diagnostics.perturbation import (
     ContextSplit,
     decoded_change,
@@ -11,10 +12,12 @@ from tcwm_rl.diagnostics.perturbation import (
 
 __all__ = [
     "ContextSplit",
+    "StateField",
     "decoded_change",
     "effective_rank",
     "latent_spread",
     "linear_probe_r2",
+    "neighbour_state_errors",
     "reconstruction_sensitivity",
     "swap_slice",
 ]
