@@ -16,6 +16,7 @@ model:
   predictor_heads: 16
   predictor_head_dim: 64
   predictor_mlp_dim: 2048
+  predictor_dim: null         # width between predictor blocks; null: latent_dim (LeWM's layout)
   history: 3
 batch_size: 128
 optim:
