@@ -1,13 +1,16 @@
 # LeWM recipe (recipes/lewm.py): collect (or reuse) an offline dataset, train the JEPA world
 # model on it, then evaluate goal-image planning with CEM. Every number lives here.
 # `model=` picks a scale: cpu (default, minutes on 2 CPU cores) or paper (LeWM's ViT-tiny at
-# 224 px, 6-layer predictor, CEM 300/30/30; GPU scale).
+# 224 px, 6-layer predictor, CEM 300/30/30; GPU scale). `env=` picks a goal env (env/); at a
+# scale with a file env_model/<env>_<model>.yaml, that file's settings (the ones its benchmark
+# rows measured) replace the values below. Command-line overrides win over all of them.
 defaults:
-  - model: cpu
   - _self_
+  - model: cpu
+  - env: tworoom             # tworoom | pusht | reacher | cube (cube renders ~5 steps/s on CPU: GPU scale)
+  - optional env_model: ${env}_${model}
 
 recipe: lewm                 # which world model the shared goal-recipe code builds (recipes/evaluate.py reads it)
-env: tworoom                 # a goal env: tworoom | pusht | reacher | cube (cube renders ~5 steps/s on CPU: GPU scale)
 seed: 1
 device: auto                 # auto | cpu | cuda
 num_threads: 2               # torch CPU threads

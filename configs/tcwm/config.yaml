@@ -3,8 +3,8 @@
 # task-centric projection + dynamics, then evaluate goal-image planning with the shared CEM.
 # `model=` picks a scale: cpu (default) or paper (frozen DINOv2 ViT-S/14, latent 256; GPU).
 defaults:
-  - model: cpu
   - _self_
+  - model: cpu               # after _self_: a scale's values (paper: lr, steps) replace the ones below
 
 recipe: tcwm                 # which world model the shared goal-recipe code builds
 env: tworoom                 # a goal env: tworoom | pusht | reacher | cube (cube renders ~5 steps/s on CPU: GPU scale)

@@ -1,0 +1,76 @@
+"""configs/lewm and configs/tcwm: every group file's values reach the composed config, the
+per-env settings apply at their scale only, and the command line wins over them."""
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from tcwm_rl.config import ConfigError, compose_config
+from tcwm_rl.envs import GOAL_ENVS
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+LEWM = CONFIGS / "lewm"
+
+
+def leaves(tree: dict, prefix: str = "") -> dict[str, object]:
+    out: dict[str, object] = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(leaves(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def composed_value(cfg, dotted: str):
+    for part in dotted.split("."):
+        cfg = cfg[part]
+    return cfg
+
+
+def group_files() -> list[tuple[str, list[str], Path]]:
+    """(recipe, the overrides that select the file, the file) for every group file."""
+    cases = []
+    for recipe in ("lewm", "tcwm"):
+        for path in sorted((CONFIGS / recipe).glob("*/*.yaml")):
+            group, option = path.parent.name, path.stem
+            if group == "env_model":
+                env, model = option.rsplit("_", 1)
+                overrides = [f"env={env}", f"model={model}"]
+            else:
+                overrides = [f"{group}={option}"]
+            cases.append((recipe, overrides, path))
+    return cases
+
+
+@pytest.mark.parametrize(
+    "recipe,overrides,path", group_files(), ids=lambda c: c.stem if isinstance(c, Path) else None
+)
+def test_every_group_file_value_reaches_the_config(recipe, overrides, path):
+    # a scale's file (paper: optim.lr, train.steps) is not overwritten by config.yaml's values
+    cfg = compose_config(CONFIGS / recipe, overrides=overrides)
+    for key, value in leaves(yaml.safe_load(path.read_text())).items():
+        assert composed_value(cfg, key) == value, f"{path.name}: {key}"
+
+
+def test_lewm_env_options_are_the_goal_envs():
+    assert sorted(p.stem for p in (LEWM / "env").glob("*.yaml")) == sorted(GOAL_ENVS)
+    for env in GOAL_ENVS:
+        assert compose_config(LEWM, overrides=[f"env={env}"]).env == env
+
+
+def test_per_env_settings_apply_at_their_scale_only_and_the_command_line_wins():
+    pusht = compose_config(LEWM, overrides=["env=pusht"])
+    assert pusht.loss.sigreg_weight == 1.0 and pusht.model.predictor_depth == 4
+    paper = compose_config(LEWM, overrides=["env=pusht", "model=paper"])
+    assert paper.loss.sigreg_weight == 0.1 and paper.model.predictor_depth == 6
+    assert paper.dataset.episodes == compose_config(LEWM, overrides=["env=cube"]).dataset.episodes
+    mine = compose_config(LEWM, overrides=["env=pusht", "loss.sigreg_weight=0.3", "train.steps=7"])
+    assert mine.loss.sigreg_weight == 0.3 and mine.train.steps == 7
+    assert mine.model.predictor_depth == 4
+
+
+def test_unknown_env_lists_the_goal_envs():
+    with pytest.raises(ConfigError, match=r"(?s)nowhere.*env: cube, pusht, reacher, tworoom"):
+        compose_config(LEWM, overrides=["env=nowhere"])
