@@ -163,3 +163,12 @@ def test_latent_neighbours_reads_a_run(tmp_path, monkeypatch):
     assert agent["after_horizon"] >= 0.0
     assert "| tiny | tworoom | agent |" in results.with_suffix(".md").read_text()
     sys.modules.pop("latent_neighbours", None)
+
+
+def test_machine_line_names_the_bf16_units(monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    from machine import cpu_vector_units, machine_description
+
+    assert cpu_vector_units({"avx512f", "amx_bf16"}).endswith("bf16 via amx_bf16")
+    assert cpu_vector_units({"avx512f"}).endswith("no AMX or AVX512-BF16")
+    assert "torch" in machine_description() and "bf16" in machine_description().lower()
