@@ -131,10 +131,14 @@ def table(rows: list[dict]) -> str:
 
 
 def write_markdown(path: Path, recipe: str, payload: dict) -> None:
-    """The results table of ``payload`` (``{"machine", "runs"}``) with each run's note."""
-    notes = "".join(
-        f"\n- {r['env']} s{r['seed']}: {r['note']}" for r in payload["runs"] if r["note"]
-    )
+    """The results table of ``payload`` (``{"machine", "runs"}``) with each run's note and,
+    where it is not the file's, the machine it ran on."""
+    notes = ""
+    for r in payload["runs"]:
+        machine = r.get("machine", payload["machine"])
+        remarks = [r["note"]] if r["note"] else []
+        remarks += [f"machine: {machine}"] if machine != payload["machine"] else []
+        notes += f"\n- {r['env']} s{r['seed']}: {'; '.join(remarks)}" if remarks else ""
     path.write_text(
         f"# {RECIPE_NAMES[recipe]} goal-reaching benchmark (CPU scale)\n\n"
         f"Machine: {payload['machine']}\n\n"

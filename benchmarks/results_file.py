@@ -13,9 +13,11 @@ from machine import machine_description
 
 def merge_row(path: Path, row: dict, same: Callable[[dict], bool]) -> dict:
     """Read ``path`` afresh (another benchmark process may have added rows since this one
-    started), drop the rows ``same`` matches, append ``row``, write the file atomically and
-    return the payload ``{"machine", "runs"}``."""
-    payload = {"machine": machine_description(), "runs": []}
+    started), drop the rows ``same`` matches, append ``row`` (with its own ``"machine"``
+    line: one file gathers rows from sessions on different machines), write the file
+    atomically and return the payload ``{"machine", "runs"}``."""
+    row = {**row, "machine": row.get("machine") or machine_description()}
+    payload = {"machine": row["machine"], "runs": []}
     if path.is_file():
         payload = json.loads(path.read_text())
     payload["runs"] = [r for r in payload["runs"] if not same(r)] + [row]

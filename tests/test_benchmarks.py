@@ -172,3 +172,17 @@ def test_machine_line_names_the_bf16_units(monkeypatch):
     assert cpu_vector_units({"avx512f", "amx_bf16"}).endswith("bf16 via amx_bf16")
     assert cpu_vector_units({"avx512f"}).endswith("no AMX or AVX512-BF16")
     assert "torch" in machine_description() and "bf16" in machine_description().lower()
+
+
+def test_merge_row_replaces_the_same_run_and_stamps_the_machine(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    from results_file import merge_row
+
+    path = tmp_path / "rows.json"
+    merge_row(path, {"seed": 1, "x": 1}, lambda r: r["seed"] == 1)
+    merge_row(path, {"seed": 2, "x": 2, "machine": "elsewhere"}, lambda r: r["seed"] == 2)
+    payload = merge_row(path, {"seed": 1, "x": 3}, lambda r: r["seed"] == 1)
+    assert [(r["seed"], r["x"]) for r in payload["runs"]] == [(2, 2), (1, 3)]
+    assert payload["runs"][0]["machine"] == "elsewhere"
+    assert "CPU cores" in payload["runs"][1]["machine"] == payload["machine"]
+    assert json.loads(path.read_text()) == payload
