@@ -4,7 +4,7 @@
 ``GoalLatentCost``, fp32 and bf16 autocast; its rollout is the predictor's cached
 ``rollout_window``) next to the reference implementation's model
 (stable-worldmodel's ``LeWM.get_cost``, called once per CEM iteration as its ``CEMSolver``
-does), plus one plan at our CPU scale and one training step at paper scale (JEPALoss +
+does), plus one plan at our CPU scale (the TwoRoom and PushT settings of configs/lewm) and one training step at paper scale (JEPALoss +
 AdamW, ViT-tiny at 224 px, batch 16 windows of 4 frames, fp32; the reference's published
 anchor on this CPU is ~4.9 s, shared/FACTS).
 
@@ -38,6 +38,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
 
+from tcwm_rl.config import compose_config
 from tcwm_rl.models import LatentWorldModel, LeWMModelSize, make_lewm_world_model
 from tcwm_rl.modules import ActionConditionedPredictor
 from tcwm_rl.objectives import JEPALoss
@@ -46,6 +47,11 @@ from tcwm_rl.planners import GoalLatentCost, LatentMPC
 RESULTS = Path(__file__).resolve().parent / "results"
 LATENT, BLOCK, HISTORY = 192, 10, 3
 PAPER_CEM = {"num_samples": 300, "num_elites": 30, "iterations": 30, "horizon": 5}
+CONFIGS = Path(__file__).resolve().parent.parent / "configs" / "lewm"
+CPU_SETTINGS = {  # env -> what its CPU setting plans with
+    "tworoom": "64 px conv, 2-block predictor, CEM 200/20/8",
+    "pusht": "64 px conv, 4-block 128-wide predictor, CEM 200/20/8",
+}
 
 
 def load_reference() -> tuple[ModuleType, ModuleType]:
@@ -181,22 +187,34 @@ def paper_train_step(batch: int = 16) -> Callable[[], None]:
     return step
 
 
+def cpu_setting(env: str) -> tuple[LatentWorldModel, dict]:
+    """The CPU-scale model and CEM of ``recipes/lewm.py env=<env>`` (configs/lewm, with the
+    env's env_model/ file), untrained, in eval mode."""
+    cfg = compose_config(CONFIGS, overrides=[f"env={env}"])
+    fields = {k: v for k, v in cfg.model.items() if k != "name"}
+    model = make_lewm_world_model(BLOCK, LeWMModelSize(**fields)).eval()
+    cem = {k: cfg.planner[k] for k in ("num_samples", "num_elites", "iterations", "horizon")}
+    return model, cem
+
+
 def build_rows(quick: bool) -> dict[str, Callable[[], None]]:
     cem = dict(PAPER_CEM, iterations=3) if quick else PAPER_CEM
     paper = our_paper_model()
     emb, goal = torch.randn(1, LATENT), torch.randn(1, LATENT)
-    cpu_model = make_lewm_world_model(BLOCK, LeWMModelSize()).eval()
     frame = torch.randint(0, 255, (1, 3, 64, 64), dtype=torch.uint8)
-    cpu_cem = {"num_samples": 200, "num_elites": 20, "iterations": 8, "horizon": 5}
+    cpu_rows = {}
+    for env, label in CPU_SETTINGS.items():
+        model, cpu_cem = cpu_setting(env)
+        cpu_rows[f"ours, cpu scale, env={env} ({label}), fp32"] = our_plan(
+            model, frame, frame.clone(), cpu_cem
+        )
     return {
         "reference (stable-worldmodel), fp32": reference_plan(
             cem["iterations"], cem["num_samples"], cem["num_elites"], cem["horizon"]
         ),
         "ours, fp32": our_plan(paper, emb, goal, cem),
         "ours, bf16 autocast": our_plan(paper, emb, goal, cem, "bfloat16"),
-        "ours, cpu scale (64 px conv, 2-layer predictor, CEM 200/20/8), fp32": our_plan(
-            cpu_model, frame, frame.clone(), cpu_cem
-        ),
+        **cpu_rows,
         "ours, training step at paper scale (batch 16 x 4 frames, 224 px), fp32": (
             paper_train_step(2 if quick else 16)
         ),

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
 
@@ -186,3 +187,19 @@ def test_merge_row_replaces_the_same_run_and_stamps_the_machine(tmp_path, monkey
     assert payload["runs"][0]["machine"] == "elsewhere"
     assert "CPU cores" in payload["runs"][1]["machine"] == payload["machine"]
     assert json.loads(path.read_text()) == payload
+
+
+def test_lewm_planning_cpu_rows_plan_with_the_recipe_settings(monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    import lewm_planning
+
+    from tcwm_rl.modules import AdaLNZeroBlock
+
+    for env, depth in (("tworoom", 2), ("pusht", 4)):
+        model, cem = lewm_planning.cpu_setting(env)
+        blocks = [m for m in model.modules() if isinstance(m, AdaLNZeroBlock)]
+        assert len(blocks) == depth and not model.training
+        assert cem == {"num_samples": 200, "num_elites": 20, "iterations": 8, "horizon": 5}
+    frame = torch.randint(0, 255, (1, 3, 64, 64), dtype=torch.uint8)
+    plan = lewm_planning.our_plan(model, frame, frame.clone(), dict(cem, iterations=1))
+    assert plan()["action"].shape == (1, lewm_planning.BLOCK)  # a plan on the PushT model
