@@ -4,9 +4,9 @@
 ``GoalLatentCost``, fp32 and bf16 autocast; its rollout is the predictor's cached
 ``rollout_window``) next to the reference implementation's model
 (stable-worldmodel's ``LeWM.get_cost``, called once per CEM iteration as its ``CEMSolver``
-does), plus one plan at our CPU scale (the TwoRoom and PushT settings of configs/lewm) and one training step at paper scale (JEPALoss +
-AdamW, ViT-tiny at 224 px, batch 16 windows of 4 frames, fp32; the reference's published
-anchor on this CPU is ~4.9 s, shared/FACTS).
+does), plus one plan at our CPU scale (the TwoRoom and PushT settings of configs/lewm) and
+one training step at paper scale (JEPALoss + AdamW, ViT-tiny at 224 px, batch 16 windows of
+4 frames, fp32; the reference's published anchor on this CPU is ~4.9 s, shared/FACTS).
 
     pip install --no-deps stable-worldmodel==0.1.1 einops   # the reference, without its deps
     python benchmarks/lewm_planning.py --note "idle machine"
@@ -39,6 +39,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from tcwm_rl.config import compose_config
+from tcwm_rl.goal_recipe import lewm_model_size
 from tcwm_rl.models import LatentWorldModel, LeWMModelSize, make_lewm_world_model
 from tcwm_rl.modules import ActionConditionedPredictor
 from tcwm_rl.objectives import JEPALoss
@@ -191,8 +192,7 @@ def cpu_setting(env: str) -> tuple[LatentWorldModel, dict]:
     """The CPU-scale model and CEM of ``recipes/lewm.py env=<env>`` (configs/lewm, with the
     env's env_model/ file), untrained, in eval mode."""
     cfg = compose_config(CONFIGS, overrides=[f"env={env}"])
-    fields = {k: v for k, v in cfg.model.items() if k != "name"}
-    model = make_lewm_world_model(BLOCK, LeWMModelSize(**fields)).eval()
+    model = make_lewm_world_model(BLOCK, lewm_model_size(cfg)).eval()
     cem = {k: cfg.planner[k] for k in ("num_samples", "num_elites", "iterations", "horizon")}
     return model, cem
 

@@ -99,16 +99,20 @@ def build_frozen_encoder(cfg: DictConfig) -> FrozenEncoder:
     return make_frozen_encoder(f.backend, f.output, f.input_size, f.weights_path, stride)
 
 
+def lewm_model_size(cfg: DictConfig) -> LeWMModelSize:
+    """A LeWM config's ``model`` (``configs/lewm/model/``, plus its env_model/ file)."""
+    return LeWMModelSize(**{k: v for k, v in cfg.model.items() if k != "name"})
+
+
 def build_world_model(
     cfg: DictConfig, dataset: OfflineDataset, frozen: FrozenEncoder | None = None
 ) -> LatentWorldModel:
     """The world model of ``cfg.recipe`` (``lewm``: trained encoder; ``tcwm``: ``frozen``, or
     the config's frozen encoder, under the task-centric projection) for ``dataset``."""
     recipe = cfg.get("recipe", "lewm")
-    fields = {k: v for k, v in cfg.model.items() if k not in ("name", "image_size")}
     if recipe == "lewm":
-        size = LeWMModelSize(image_size=cfg.model.image_size, **fields)
-        return make_lewm_world_model(block_dim(dataset), size)
+        return make_lewm_world_model(block_dim(dataset), lewm_model_size(cfg))
+    fields = {k: v for k, v in cfg.model.items() if k not in ("name", "image_size")}
     if recipe == "tcwm":
         frozen = frozen if frozen is not None else build_frozen_encoder(cfg)
         proprio_dim = dataset.steps["proprio"].shape[-1]

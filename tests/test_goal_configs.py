@@ -5,6 +5,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from omegaconf import OmegaConf
 
 from tcwm_rl.config import ConfigError, compose_config
 from tcwm_rl.envs import GOAL_ENVS
@@ -21,12 +22,6 @@ def leaves(tree: dict, prefix: str = "") -> dict[str, object]:
         else:
             out[f"{prefix}{key}"] = value
     return out
-
-
-def composed_value(cfg, dotted: str):
-    for part in dotted.split("."):
-        cfg = cfg[part]
-    return cfg
 
 
 def group_files() -> list[tuple[str, list[str], Path]]:
@@ -51,7 +46,7 @@ def test_every_group_file_value_reaches_the_config(recipe, overrides, path):
     # a scale's file (paper: optim.lr, train.steps) is not overwritten by config.yaml's values
     cfg = compose_config(CONFIGS / recipe, overrides=overrides)
     for key, value in leaves(yaml.safe_load(path.read_text())).items():
-        assert composed_value(cfg, key) == value, f"{path.name}: {key}"
+        assert OmegaConf.select(cfg, key) == value, f"{path.name}: {key}"
 
 
 def test_lewm_env_options_are_the_goal_envs():
