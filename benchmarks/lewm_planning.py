@@ -1,6 +1,7 @@
 """LeWM planning speed: one CEM plan at LeWM's released configuration (300 samples, top 30,
 30 iterations, horizon 5 model steps, action blocks of 5 x 2-D actions, history 3, latent
-192, 6-layer AdaLN-zero predictor with 16 heads x 64 and MLP 2048), ours (``LatentMPC`` +
+192, 6-layer AdaLN-zero predictor with 16 heads x 64 and MLP 2048, then the 2048-wide MLP
+head ``pred_proj``), ours (``LatentMPC`` +
 ``GoalLatentCost``, fp32 and bf16 autocast; its rollout is the predictor's cached
 ``rollout_window``) next to the reference implementation's model
 (stable-worldmodel's ``LeWM.get_cost``, called once per CEM iteration as its ``CEMSolver``
@@ -124,6 +125,7 @@ def our_paper_model() -> LatentWorldModel:
         mlp_dim=2048,
         max_history=HISTORY,
         model_dim=LATENT,
+        projector_dim=2048,
     )
     return LatentWorldModel(
         encoder=TensorDictModule(nn.Identity(), in_keys=["pixels"], out_keys=["latent"]),
@@ -168,6 +170,7 @@ def paper_train_step(batch: int = 16) -> Callable[[], None]:
         predictor_heads=16,
         predictor_head_dim=64,
         predictor_mlp_dim=2048,
+        predictor_projector_dim=2048,
     )
     loss = JEPALoss(make_lewm_world_model(BLOCK, size), sigreg_weight=0.09)
     optimizer = torch.optim.AdamW(loss.parameters(), lr=5e-5)

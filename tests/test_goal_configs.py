@@ -1,14 +1,18 @@
 """configs/lewm and configs/tcwm: every group file's values reach the composed config, the
-per-env settings apply at their scale only, and the command line wins over them."""
+per-env settings apply at their scale only, the command line wins over them, and the paper
+scale builds LeWM's released predictor."""
 
 from pathlib import Path
 
 import pytest
 import yaml
 from omegaconf import OmegaConf
+from torch import nn
 
 from tcwm_rl.config import ConfigError, compose_config
 from tcwm_rl.envs import GOAL_ENVS
+from tcwm_rl.goal_recipe import lewm_model_size
+from tcwm_rl.models import make_lewm_world_model
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 LEWM = CONFIGS / "lewm"
@@ -69,3 +73,13 @@ def test_per_env_settings_apply_at_their_scale_only_and_the_command_line_wins():
 def test_unknown_env_lists_the_goal_envs():
     with pytest.raises(ConfigError, match=r"(?s)nowhere.*env: cube, pusht, reacher, tworoom"):
         compose_config(LEWM, overrides=["env=nowhere"])
+
+
+def test_paper_scale_builds_lewms_released_predictor():
+    size = lewm_model_size(compose_config(LEWM, overrides=["model=paper"]))
+    predictor = make_lewm_world_model(10, size).dynamics.module
+    assert len(predictor.blocks) == 6 and predictor.blocks[0].mlp[0].out_features == 2048
+    head = predictor.projector.net  # LeWM's pred_proj: Linear -> BatchNorm1d -> GELU -> Linear
+    assert head[0].out_features == 2048 and isinstance(head[1], nn.BatchNorm1d)
+    cpu = make_lewm_world_model(10, lewm_model_size(compose_config(LEWM))).dynamics.module
+    assert isinstance(cpu.projector, nn.Linear)

@@ -171,3 +171,27 @@ def test_rollout_window_runs_a_broadcast_past_like_the_expanded_one():
         predictor.rollout_window(latent, actions, past_z, past_a, 3),
         windowed_loop(predictor, latent, actions, *expanded, 3),
     )
+
+
+def test_mlp_head_keeps_rollout_causality_and_gradients():
+    """LeWM's ``pred_proj`` head (``projector_dim``): the cached rollout still equals the
+    windowed loop and the predictor stays causal (eval mode: BatchNorm's running stats), and
+    training reaches every parameter and updates the BatchNorm's statistics."""
+    predictor = make_predictor(projector_dim=16)
+    latents, actions = torch.randn(4, 6, 10), torch.randn(4, 6, 3)
+    loss = (predictor(latents, actions) - torch.randn(4, 6, 10)).square().mean()
+    loss.backward()
+    for name, param in predictor.named_parameters():
+        assert param.grad is not None and param.grad.abs().sum() > 0, name
+    assert predictor.projector.net[1].num_batches_tracked == 1
+    predictor.eval()
+    base = predictor(latents, actions)
+    later = latents.clone()
+    later[:, 3] += 1.0
+    torch.testing.assert_close(predictor(later, actions)[:, :3], base[:, :3], rtol=0, atol=1e-6)
+    latent, plan = torch.randn(2, 4, 10), torch.randn(2, 4, 5, 3)
+    past_z, past_a = torch.randn(2, 4, 1, 10), torch.randn(2, 4, 1, 3)
+    torch.testing.assert_close(
+        predictor.rollout_window(latent, plan, past_z, past_a, 3),
+        windowed_loop(predictor, latent, plan, past_z, past_a, 3),
+    )

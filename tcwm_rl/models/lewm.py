@@ -29,6 +29,7 @@ class WindowPredictorSize(Protocol):
     predictor_head_dim: int
     predictor_mlp_dim: int
     predictor_dim: int | None
+    predictor_projector_dim: int | None
     history: int
 
 
@@ -44,6 +45,7 @@ def make_window_predictor(action_dim: int, size: WindowPredictorSize) -> ActionC
         mlp_dim=size.predictor_mlp_dim,
         max_history=max(size.history, 1),
         model_dim=size.predictor_dim or size.latent_dim,
+        projector_dim=size.predictor_projector_dim,
     )
 
 
@@ -69,6 +71,7 @@ class LeWMModelSize:
     predictor_head_dim: int = 32
     predictor_mlp_dim: int = 256
     predictor_dim: int | None = None  # width between blocks; None: latent_dim (LeWM's layout)
+    predictor_projector_dim: int | None = None  # LeWM's pred_proj MLP (2048); None: a Linear
     history: int = 3
 
 

@@ -23,6 +23,7 @@ class TCWMModelSize:
 
     ``projection``: ``"linear"`` (TC-WM), ``"random"`` or ``"mlp"`` (ablations).
     ``predictor_dim``: the predictor's width between blocks; None: ``latent_dim``.
+    ``predictor_projector_dim``: LeWM's MLP head after the predictor; None: a Linear.
     """
 
     latent_dim: int = 256
@@ -34,6 +35,7 @@ class TCWMModelSize:
     predictor_head_dim: int = 64
     predictor_mlp_dim: int = 2048
     predictor_dim: int | None = None
+    predictor_projector_dim: int | None = None
     proprio_head_dim: int = 256
     history: int = 3
 

@@ -6,6 +6,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from tcwm_rl.modules.vision import Projector
+
 
 class AdaLNZeroBlock(nn.Module):
     """Pre-norm causal transformer block whose per-token conditioning ``c`` sets the shift,
@@ -101,9 +103,12 @@ class ActionConditionedPredictor(nn.Module):
     ``num_heads * head_dim``) plus a learned positional embedding (``T <= max_history``);
     actions through an MLP (``action_dim -> cond_dim -> cond_dim``, SiLU; ``cond_dim`` defaults
     to the width) to the per-step AdaLN conditioning of ``depth`` ``AdaLNZeroBlock``s; then a
-    LayerNorm and a Linear back to ``latent_dim``. Defaults are LeWM's released sizes; a CPU
-    test size is e.g. ``depth=2, num_heads=4, head_dim=32, mlp_dim=256``. LeWM's own residual
-    width is its latent size (192; attention is 16 x 64 inside): ``model_dim=latent_dim``.
+    LayerNorm and a head back to ``latent_dim``: a Linear, or with ``projector_dim`` LeWM's
+    ``pred_proj`` (``Projector``: Linear -> BatchNorm1d -> GELU -> Linear through
+    ``projector_dim``; its BatchNorm pools all positions in train mode). Defaults are LeWM's
+    released sizes but for the head (LeWM: ``projector_dim=2048``); a CPU test size is e.g.
+    ``depth=2, num_heads=4, head_dim=32, mlp_dim=256``. LeWM's own residual width is its
+    latent size (192; attention is 16 x 64 inside): ``model_dim=latent_dim``.
     """
 
     def __init__(
@@ -118,6 +123,7 @@ class ActionConditionedPredictor(nn.Module):
         dropout: float = 0.0,
         cond_dim: int | None = None,
         model_dim: int | None = None,
+        projector_dim: int | None = None,
     ) -> None:
         super().__init__()
         if max_history < 1:
@@ -136,7 +142,11 @@ class ActionConditionedPredictor(nn.Module):
             for _ in range(depth)
         )
         self.norm = nn.LayerNorm(width)
-        self.projector = nn.Linear(width, latent_dim)
+        self.projector = (
+            nn.Linear(width, latent_dim)
+            if projector_dim is None
+            else Projector(width, projector_dim, latent_dim)
+        )
 
     def _check(self, latents: torch.Tensor, actions: torch.Tensor, steps: int) -> None:
         if latents.dim() < 2 or latents.shape[-1] != self.latent_dim:
@@ -181,7 +191,9 @@ class ActionConditionedPredictor(nn.Module):
         return x, new_cache
 
     def _head(self, hidden: torch.Tensor) -> torch.Tensor:
-        return self.projector(self.norm(hidden))
+        """Final hidden states ``[..., width]`` -> latents ``[..., latent_dim]``."""
+        flat = self.norm(hidden).reshape(-1, hidden.shape[-1])  # BatchNorm1d wants [N, C]
+        return self.projector(flat).view(*hidden.shape[:-1], self.latent_dim)
 
     def _window_hidden(
         self, latents: torch.Tensor, actions: torch.Tensor, last_only: bool = False

@@ -14,6 +14,7 @@ model:
   predictor_head_dim: 32
   predictor_mlp_dim: 256
   predictor_dim: null         # width between predictor blocks; null: latent_dim (LeWM's layout)
+  predictor_projector_dim: null     # null: a Linear head after the predictor
   history: 3
 batch_size: 32               # windows of history + 1 model steps
 planner:

@@ -17,6 +17,7 @@ model:
   predictor_head_dim: 64
   predictor_mlp_dim: 2048
   predictor_dim: null         # width between predictor blocks; null: latent_dim (LeWM's layout)
+  predictor_projector_dim: 2048     # LeWM's pred_proj: Linear-BatchNorm-GELU-Linear through 2048
   history: 3
 batch_size: 128
 optim:
