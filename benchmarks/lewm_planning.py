@@ -1,8 +1,8 @@
 """LeWM planning speed: one CEM plan at LeWM's released configuration (300 samples, top 30,
 30 iterations, horizon 5 model steps, action blocks of 5 x 2-D actions, history 3, latent
 192, 6-layer AdaLN-zero predictor with 16 heads x 64 and MLP 2048, then the 2048-wide MLP
-head ``pred_proj``), ours (``LatentMPC`` +
-``GoalLatentCost``, fp32 and bf16 autocast; its rollout is the predictor's cached
+head ``pred_proj``), ours (``LatentMPC`` + ``GoalLatentCost``, fp32 and bf16 autocast; its
+rollout is the predictor's cached
 ``rollout_window``) next to the reference implementation's model
 (stable-worldmodel's ``LeWM.get_cost``, called once per CEM iteration as its ``CEMSolver``
 does), plus one plan at our CPU scale (the TwoRoom and PushT settings of configs/lewm) and
@@ -14,7 +14,9 @@ one training step at paper scale (JEPALoss + AdamW, ViT-tiny at 224 px, batch 16
     python benchmarks/lewm_planning.py --quick               # smoke run, writes nothing
 
 Everything runs in one process; each round times every row once, alternating which side
-goes first, and a ratio is the ratio of two medians. The reference's modules are loaded
+goes first, and a ratio is the ratio of two medians. Each paper-scale plan's floating-point
+work is counted once (``flops.count_gflop``: matmuls and attention), so the table
+shows how much of a speed-up is less work and how much is faster work. The reference's modules are loaded
 from its files (``wm/lewm/module.py`` and ``lewm.py`` need only torch and einops), its
 encoder is skipped (it runs once per plan and is negligible; both sides start from a given
 embedding). Results: ``benchmarks/results/lewm_planning.{json,md}``.
@@ -34,6 +36,7 @@ from pathlib import Path
 from types import ModuleType
 
 import torch
+from flops import count_gflop
 from machine import machine_description
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
@@ -200,6 +203,13 @@ def cpu_setting(env: str) -> tuple[LatentWorldModel, dict]:
     return model, cem
 
 
+PAPER_PLAN_ROWS = (
+    "reference (stable-worldmodel), fp32",
+    "ours, fp32",
+    "ours, bf16 autocast",
+)
+
+
 def build_rows(quick: bool) -> dict[str, Callable[[], None]]:
     cem = dict(PAPER_CEM, iterations=3) if quick else PAPER_CEM
     paper = our_paper_model()
@@ -211,12 +221,13 @@ def build_rows(quick: bool) -> dict[str, Callable[[], None]]:
         cpu_rows[f"ours, cpu scale, env={env} ({label}), fp32"] = our_plan(
             model, frame, frame.clone(), cpu_cem
         )
+    reference, fp32, bf16 = PAPER_PLAN_ROWS
     return {
-        "reference (stable-worldmodel), fp32": reference_plan(
+        reference: reference_plan(
             cem["iterations"], cem["num_samples"], cem["num_elites"], cem["horizon"]
         ),
-        "ours, fp32": our_plan(paper, emb, goal, cem),
-        "ours, bf16 autocast": our_plan(paper, emb, goal, cem, "bfloat16"),
+        fp32: our_plan(paper, emb, goal, cem),
+        bf16: our_plan(paper, emb, goal, cem, "bfloat16"),
         **cpu_rows,
         "ours, training step at paper scale (batch 16 x 4 frames, 224 px), fp32": (
             paper_train_step(2 if quick else 16)
@@ -239,7 +250,8 @@ def measure(rows: dict[str, Callable[[], None]], rounds: int) -> dict[str, list[
 
 
 def markdown(payload: dict) -> str:
-    ref = payload["rows"]["reference (stable-worldmodel), fp32"]["median_s"]
+    ref_row = payload["rows"]["reference (stable-worldmodel), fp32"]
+    ref, ref_gflop = ref_row["median_s"], ref_row.get("gflop")
     lines = [
         "# LeWM planning speed: one CEM plan",
         "",
@@ -250,22 +262,25 @@ def markdown(payload: dict) -> str:
         f"Medians over {payload['rounds']} rounds in one process, rows alternating order. "
         f"Command: `{payload['command']}`",
         "",
-        "| row | median s | min-max s | reference / this (speed-up) |",
-        "|---|---:|---:|---:|",
+        "| row | median s | min-max s | reference / this (speed-up) | GFLOP per plan "
+        "| reference / this GFLOP |",
+        "|---|---:|---:|---:|---:|---:|",
     ]
     for name, row in payload["rows"].items():
-        paper = "cpu scale" not in name and "training" not in name
+        paper = "gflop" in row
         ratio = f"{ref / row['median_s']:.2f}x" if paper else "-"
+        work = f"{row['gflop']:.0f} | {ref_gflop / row['gflop']:.2f}x" if paper else "- | -"
         lines.append(
             f"| {name} | {row['median_s']:.2f} | {min(row['times']):.2f}-{max(row['times']):.2f} "
-            f"| {ratio} |"
+            f"| {ratio} | {work} |"
         )
     lines += [
         "",
         f"Paper-scale rows: {PAPER_CEM['num_samples']} samples, top {PAPER_CEM['num_elites']}, "
         f"{PAPER_CEM['iterations']} iterations, horizon {PAPER_CEM['horizon']} model steps, "
         f"action block {BLOCK}, history {HISTORY}, latent {LATENT}; one env. Both sides start "
-        "from a given embedding (the encoder runs once per plan on either side).",
+        "from a given embedding (the encoder runs once per plan on either side). GFLOP: "
+        "matmuls and attention of one plan by torch's FLOP formulas (2 per multiply-add).",
     ]
     return "\n".join(lines) + "\n"
 
@@ -281,13 +296,18 @@ def main(argv: list[str] | None = None) -> None:
     torch.manual_seed(0)
     rows = build_rows(args.quick)
     times = measure(rows, 1 if args.quick else args.rounds)
+    gflop = {name: count_gflop(rows[name]) for name in rows if name in PAPER_PLAN_ROWS}
     payload = {
         "machine": machine_description(),
         "threads": args.threads,
         "rounds": len(next(iter(times.values()))),
         "note": args.note,
         "command": shlex.join(["python", "benchmarks/lewm_planning.py", *(argv or sys.argv[1:])]),
-        "rows": {k: {"median_s": statistics.median(v), "times": v} for k, v in times.items()},
+        "rows": {
+            k: {"median_s": statistics.median(v), "times": v}
+            | ({"gflop": gflop[k]} if k in gflop else {})
+            for k, v in times.items()
+        },
     }
     print(markdown(payload))
     if not args.quick:

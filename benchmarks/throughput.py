@@ -37,6 +37,7 @@ from types import SimpleNamespace
 import tensordict
 import torch
 import torchrl
+from flops import count_gflop
 from hydra.utils import instantiate
 from machine import machine_description
 from tensordict import TensorDict
@@ -288,6 +289,7 @@ class Row:
     ours: Callable[[], object]
     torchrl: Callable[[], object]
     inner: int = 1  # calls per timed sample (for sub-millisecond rows)
+    gflop: tuple[float, float] | None = None  # one call's work, ours / torchrl (count_work)
     ours_times: list[float] = field(default_factory=list)
     torchrl_times: list[float] = field(default_factory=list)
 
@@ -407,6 +409,13 @@ def time_call(fn: Callable[[], object], inner: int) -> float:
     return (time.perf_counter() - start) / inner
 
 
+def count_work(rows: list[Row]) -> None:
+    """Each update / plan / Q-ensemble row's floating-point work per call, on both sides."""
+    for row in rows:
+        if row.size != "-":
+            row.gflop = (count_gflop(row.ours), count_gflop(row.torchrl))
+
+
 def measure(rows: list[Row], rounds: int, warmup: int) -> None:
     for r in range(warmup + rounds):
         for row in rows:
@@ -445,6 +454,7 @@ def summarise(rows: list[Row]) -> list[dict]:
                 "ours_iqr_ms": [1e3 * o25, 1e3 * o75],
                 "torchrl_iqr_ms": [1e3 * t25, 1e3 * t75],
                 "median_paired_ratio": statistics.median(paired),
+                "gflop_ours_torchrl": row.gflop,
                 "calls_per_sample": row.inner,
                 "samples": len(row.ours_times),
                 "ours_samples_ms": [round(1e3 * t, 3) for t in row.ours_times],
@@ -472,14 +482,17 @@ def markdown(results: list[dict], meta: dict) -> str:
             f"percentile). Command: `{meta['command']}`"
         ),
         "",
-        "| what | size | ours ms | torchrl ms | torchrl/ours (speed-up) | IQR ours / torchrl ms |",
-        "|---|---|---:|---:|---:|---:|",
+        "| what | size | ours ms | torchrl ms | torchrl/ours (speed-up) | IQR ours / torchrl ms "
+        "| GFLOP per call ours / torchrl |",
+        "|---|---|---:|---:|---:|---:|---:|",
     ]
     for r in results:
         (o25, o75), (t25, t75) = r["ours_iqr_ms"], r["torchrl_iqr_ms"]
+        work = r.get("gflop_ours_torchrl")
+        work = f"{work[0]:.3f} / {work[1]:.3f}" if work else "-"
         lines.append(
             f"| {r['what']} | {r['size']} | {r['ours_ms']:.2f} | {r['torchrl_ms']:.2f} | "
-            f"{r['speedup']:.2f}x | {o25:.2f}-{o75:.2f} / {t25:.2f}-{t75:.2f} |"
+            f"{r['speedup']:.2f}x | {o25:.2f}-{o75:.2f} / {t25:.2f}-{t75:.2f} | {work} |"
         )
     planners = "; ".join(
         f"{n}: {s['planner']['num_samples']} samples, {s['planner']['num_elites']} elites, "
@@ -503,6 +516,11 @@ def markdown(results: list[dict], meta: dict) -> str:
         "",
         "Notes:",
         "",
+        (
+            "- GFLOP: the matmuls (and any attention or convolution) of one call by torch's "
+            "FLOP formulas (`benchmarks/flops.py`, 2 per multiply-add): where they are equal, "
+            "a speed-up is faster work, not less of it."
+        ),
         (
             "- torchrl's update is `TdMpc2OptimizationStepper.step`, what `TdMpc2Trainer` runs "
             "per update (model loss, backward, clip, Adam step; actor loss on the detached "
@@ -595,6 +613,7 @@ def main(argv: list[str] | None = None) -> None:
         if args.profile:
             profile(rows)
             return
+        count_work(rows)
         measure(rows, args.rounds, args.warmup)
     results = summarise(rows)
     meta = {

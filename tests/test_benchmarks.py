@@ -51,6 +51,11 @@ def test_throughput_sanity_checks(throughput):
         "plan/cpu/torchrl",
     }
     assert info["cpu"]["candidates_per_iteration"] == {"ours": 16, "torchrl": 16}
+    throughput.count_work(rows)  # the same update and plan: the same floating-point work
+    for row in rows:
+        if row.what.startswith(("update", "plan")):
+            ours, theirs = row.gflop
+            assert ours > 0 and ours == pytest.approx(theirs, rel=1e-6), row.what
 
 
 def test_lewm_benchmark_runs_the_recipe_and_writes_a_row(tmp_path, monkeypatch):

@@ -67,10 +67,27 @@ def test_policy_loss_falls_against_a_fixed_model(tiny_wm):
     assert distance_to_best_action() < distance_before / 2  # towards the rewarded action
 
 
+def graph_leaves(tensor: torch.Tensor) -> list[torch.Tensor]:
+    """The leaf tensors whose gradients a backward from ``tensor`` would compute."""
+    leaves, seen, stack = [], set(), [tensor.grad_fn]
+    while stack:
+        node = stack.pop()
+        if node is None or node in seen:
+            continue
+        seen.add(node)
+        if hasattr(node, "variable"):  # AccumulateGrad
+            leaves.append(node.variable)
+        stack.extend(next_fn for next_fn, _ in node.next_functions)
+    return leaves
+
+
 def test_policy_gradient_reaches_only_the_policy(tiny_wm, slice_batch):
     loss = TDMPCLoss(tiny_wm)
-    loss(slice_batch)["loss_policy"].backward()
+    policy_loss = loss(slice_batch)["loss_policy"]
     policy_ids = {id(p) for p in tiny_wm.policy.parameters()}
+    # no weight gradients of the Q-net (not even of throwaway copies) are computed
+    assert {id(leaf) for leaf in graph_leaves(policy_loss)} <= policy_ids
+    policy_loss.backward()
     for name, p in loss.named_parameters():
         if id(p) in policy_ids:
             assert p.grad is not None and p.grad.abs().sum() > 0, name

@@ -1,8 +1,10 @@
 import pytest
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from tcwm_rl.modules import ActionConditionedPredictor, AdaLNZeroBlock
+from tcwm_rl.modules.predictor import SMALL_KEYS, causal_attention
 
 SMALL = {"depth": 2, "num_heads": 4, "head_dim": 8, "mlp_dim": 64, "max_history": 6}
 
@@ -28,6 +30,27 @@ def test_output_shapes_for_any_leading_dims(lead: tuple[int, ...]):
     latents, actions = torch.randn(*lead, 4, 10), torch.randn(*lead, 4, 3)
     assert predictor(latents, actions).shape == (*lead, 4, 10)
     assert predictor.predict_next(latents, actions).shape == (*lead, 10)
+
+
+@pytest.mark.parametrize("keys", range(1, SMALL_KEYS + 3))
+def test_causal_attention_equals_sdpa_with_gradients(keys: int):
+    """The elementwise path (up to SMALL_KEYS keys) and the SDPA path against a causal SDPA over
+    all positions, for every number of trailing queries; gradients too."""
+    torch.manual_seed(keys)
+    q, k, v = (torch.randn(3, keys, 2, 8, requires_grad=True) for _ in range(3))
+    full = F.scaled_dot_product_attention(
+        *(t.transpose(1, 2) for t in (q, k, v)), is_causal=True
+    ).transpose(1, 2)
+    for queries in range(1, keys + 1):
+        out = causal_attention(q[:, -queries:], k, v)
+        torch.testing.assert_close(out, full[:, -queries:])
+        weights = torch.randn_like(out)
+        ours = torch.autograd.grad((out * weights).sum(), (q, k, v), allow_unused=True)
+        want = torch.autograd.grad(
+            (full[:, -queries:] * weights).sum(), (q, k, v), retain_graph=True
+        )
+        for a, b in zip(ours, want, strict=True):  # one key: the queries have no influence
+            torch.testing.assert_close(torch.zeros_like(b) if a is None else a, b)
 
 
 def test_adaln_zero_block_is_identity_at_init():
@@ -116,7 +139,7 @@ def test_block_extend_with_cache_equals_the_causal_forward():
         out, cache = block.extend(x[:, t : t + 1], m[:, t : t + 1], cache)
         outs.append(out)
     torch.testing.assert_close(torch.cat(outs, dim=1), full)
-    assert cache[0].shape == (3, 2, 5, 8)
+    assert cache[0].shape == (3, 5, 2, 8)  # [B, positions, heads, head_dim]
     tail, _ = block.extend(x[:, 3:], m[:, 3:], block.extend(x[:, :3], m[:, :3])[1])
     torch.testing.assert_close(tail, full[:, 3:])  # several new positions after a cache
     last, _ = block.extend(x, m, last_only=True)

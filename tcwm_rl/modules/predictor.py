@@ -8,6 +8,49 @@ from torch.nn import functional as F
 
 from tcwm_rl.modules.vision import Projector
 
+SMALL_KEYS = 4  # up to this many keys, attention runs elementwise (below)
+
+
+def causal_attention(
+    q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, dropout_p: float = 0.0
+) -> torch.Tensor:
+    """Causal multi-head attention of queries ``q [B, nq, heads, d]`` at the last ``nq`` of
+    the ``nk`` key positions (``k``, ``v [B, nk, heads, d]``) -> ``[B, nq, heads, d]``.
+
+    Up to ``SMALL_KEYS`` keys without dropout it runs as ``nk`` multiply-sums and a softmax
+    over them (one key: the values themselves); torch's CPU SDPA kernel spends most of its
+    time on fixed costs at LeWM's 1-3 keys (benchmarks/lewm_planning.py). Otherwise it calls
+    ``F.scaled_dot_product_attention``.
+    """
+    queries, keys = q.shape[1], k.shape[1]
+    if keys > SMALL_KEYS or dropout_p > 0:
+        mask = None  # one query at the last position, or a square causal window: no mask
+        if 1 < queries < keys:  # queries at positions keys - queries ... keys - 1
+            mask = torch.ones(queries, keys, dtype=torch.bool, device=q.device).tril(keys - queries)
+        out = F.scaled_dot_product_attention(
+            q.transpose(1, 2),
+            k.transpose(1, 2),
+            v.transpose(1, 2),
+            attn_mask=mask,
+            dropout_p=dropout_p,
+            is_causal=queries == keys and queries > 1,
+        )
+        return out.transpose(1, 2)
+    if keys == 1:
+        return v.expand_as(q)
+    q = q * q.shape[-1] ** -0.5
+    scores = torch.stack([(q * k[:, j : j + 1]).sum(-1) for j in range(keys)], dim=-1)
+    if queries > 1:  # query i sees keys <= keys - queries + i
+        future = torch.ones(queries, keys, dtype=torch.bool, device=q.device).triu(
+            keys - queries + 1
+        )
+        scores = scores.masked_fill(future[:, None], float("-inf"))
+    weights = scores.softmax(-1).unsqueeze(-1)  # [B, nq, heads, nk, 1]
+    out = weights[..., 0, :] * v[:, :1]
+    for j in range(1, keys):
+        out = torch.addcmul(out, weights[..., j, :], v[:, j : j + 1])
+    return out
+
 
 class AdaLNZeroBlock(nn.Module):
     """Pre-norm causal transformer block whose per-token conditioning ``c`` sets the shift,
@@ -62,34 +105,23 @@ class AdaLNZeroBlock(nn.Module):
     ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         """The block on ``n`` positions ``x [B, n, dim]`` with their conditioning's
         ``modulation(c) [B, n, 6 * dim]`` that follow ``past`` (this block's
-        keys and values of the ``m`` earlier positions, ``[B, heads, m, head_dim]`` each, or
+        keys and values of the ``m`` earlier positions, ``[B, m, heads, head_dim]`` each, or
         None): returns their outputs ``[B, n, dim]`` (``[B, 1, dim]``, the last position's,
         with ``last_only``) and the keys and values of all ``m + n`` positions (a cache that
         lets the next call process only a new position)."""
         shift_a, scale_a, gate_a, shift_m, scale_m, gate_m = modulation.chunk(6, dim=-1)
         b, n, _ = x.shape
         h = torch.addcmul(shift_a, self.norm1(x), 1 + scale_a)
-        qkv = self.qkv(h).view(b, n, 3, self.num_heads, self.head_dim).permute(2, 0, 3, 1, 4)
-        q, k, v = qkv.unbind(0)  # [B, heads, n, head_dim]
+        qkv = self.qkv(h).view(b, n, 3, self.num_heads, self.head_dim)
+        q, k, v = qkv.unbind(2)  # [B, n, heads, head_dim]
         if past is not None:
-            k, v = torch.cat([past[0], k], dim=2), torch.cat([past[1], v], dim=2)
+            k, v = torch.cat([past[0], k], dim=1), torch.cat([past[1], v], dim=1)
         if last_only:
             q, x, gate_a, shift_m, scale_m, gate_m = (
-                t[..., -1:, :] for t in (q, x, gate_a, shift_m, scale_m, gate_m)
+                t[:, -1:] for t in (q, x, gate_a, shift_m, scale_m, gate_m)
             )
-        queries, keys = q.shape[2], k.shape[2]
-        mask = None  # one query at the last position, or a square causal window: no mask
-        if 1 < queries < keys:  # queries at positions keys - queries ... keys - 1
-            mask = torch.ones(queries, keys, dtype=torch.bool, device=x.device).tril(keys - queries)
-        out = F.scaled_dot_product_attention(
-            q,
-            k,
-            v,
-            attn_mask=mask,
-            dropout_p=self.dropout if self.training else 0.0,
-            is_causal=queries == keys and queries > 1,
-        )  # [B, heads, queries, head_dim]
-        x = x + gate_a * self.attn_out(out.transpose(1, 2).reshape(b, queries, -1))
+        out = causal_attention(q, k, v, self.dropout if self.training else 0.0)
+        x = x + gate_a * self.attn_out(out.flatten(2))
         x = x + gate_m * self.mlp(torch.addcmul(shift_m, self.norm2(x), 1 + scale_m))
         return x, (k, v)
 

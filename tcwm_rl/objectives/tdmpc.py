@@ -93,8 +93,13 @@ class TDMPCLoss(LossModule):
         action: torch.Tensor,
         pair: bool = False,
     ) -> torch.Tensor:
-        """All members' logits, or (``pair``) two drawn members' (see ``pair_logits``)."""
-        with params.to_module(self.qnet):
+        """All members' logits, or (``pair``) two drawn members' (see ``pair_logits``).
+
+        ``preserve_module_state=False`` swaps ``params`` in as they are: by default
+        tensordict re-wraps detached tensors as ``nn.Parameter`` (``requires_grad=True``), and
+        the policy loss's backward then computes weight gradients of the Q-net nobody reads
+        (10% of an update's FLOPs at TD-MPC2's ``1M`` size)."""
+        with params.to_module(self.qnet, preserve_module_state=False):
             return pair_logits(self.qnet, latent, action) if pair else self.qnet(latent, action)
 
     def _target_q(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
