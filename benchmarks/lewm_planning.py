@@ -41,6 +41,7 @@ from machine import machine_description
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
+from torch.nn import functional as F
 
 from tcwm_rl.config import compose_config
 from tcwm_rl.goal_recipe import lewm_model_size
@@ -235,6 +236,28 @@ def build_rows(quick: bool) -> dict[str, Callable[[], None]]:
     }
 
 
+GEMM_SHAPES = {  # the predictor's matmuls at 300 candidates x 3 window positions: (rows, in, out)
+    "qkv": (900, LATENT, 3 * 1024),
+    "mlp in": (900, LATENT, 2048),
+    "mlp out": (900, 2048, LATENT),
+}
+
+
+def gemm_rates(rounds: int = 15) -> dict[str, float]:
+    """Median fp32 GFLOP/s of one ``F.linear`` at each of the predictor's main shapes."""
+    rates = {}
+    for name, (rows, d_in, d_out) in GEMM_SHAPES.items():
+        x, w, b = torch.randn(rows, d_in), torch.randn(d_out, d_in), torch.randn(d_out)
+        F.linear(x, w, b)
+        times = []
+        for _ in range(rounds):
+            start = time.perf_counter()
+            F.linear(x, w, b)
+            times.append(time.perf_counter() - start)
+        rates[name] = 2 * rows * d_in * d_out / statistics.median(times) / 1e9
+    return rates
+
+
 def measure(rows: dict[str, Callable[[], None]], rounds: int) -> dict[str, list[float]]:
     times: dict[str, list[float]] = {name: [] for name in rows}
     names = list(rows)
@@ -282,6 +305,18 @@ def markdown(payload: dict) -> str:
         "from a given embedding (the encoder runs once per plan on either side). GFLOP: "
         "matmuls and attention of one plan by torch's FLOP formulas (2 per multiply-add).",
     ]
+    rates, ours = payload.get("gemm_gflop_per_s"), payload["rows"]["ours, fp32"]
+    if rates and "gflop" in ours:
+        best = max(rates.values())
+        floor = ours["gflop"] / best
+        shapes = ", ".join(f"{k} {v:.0f}" for k, v in rates.items())
+        lines += [
+            "",
+            f"fp32 GEMM rate here at the predictor's shapes (`F.linear`, 900 rows; GFLOP/s): "
+            f"{shapes}. At the best of them with nothing else to run, our fp32 plan's "
+            f"{ours['gflop']:.0f} GFLOP would take {floor:.1f} s: at most "
+            f"{ref / floor:.2f}x the measured reference.",
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -297,12 +332,14 @@ def main(argv: list[str] | None = None) -> None:
     rows = build_rows(args.quick)
     times = measure(rows, 1 if args.quick else args.rounds)
     gflop = {name: count_gflop(rows[name]) for name in rows if name in PAPER_PLAN_ROWS}
+    rates = gemm_rates()
     payload = {
         "machine": machine_description(),
         "threads": args.threads,
         "rounds": len(next(iter(times.values()))),
         "note": args.note,
         "command": shlex.join(["python", "benchmarks/lewm_planning.py", *(argv or sys.argv[1:])]),
+        "gemm_gflop_per_s": rates,
         "rows": {
             k: {"median_s": statistics.median(v), "times": v}
             | ({"gflop": gflop[k]} if k in gflop else {})
