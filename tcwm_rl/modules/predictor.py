@@ -36,8 +36,8 @@ def causal_attention(
             is_causal=queries == keys and queries > 1,
         )
         return out.transpose(1, 2)
-    if keys == 1:
-        return v.expand_as(q)
+    if keys == 1:  # then one query too, and its softmax weight is 1
+        return v
     q = q * q.shape[-1] ** -0.5
     scores = torch.stack([(q * k[:, j : j + 1]).sum(-1) for j in range(keys)], dim=-1)
     if queries > 1:  # query i sees keys <= keys - queries + i
