@@ -1,9 +1,9 @@
 """LeWM planning speed: one CEM plan at LeWM's released configuration (300 samples, top 30,
 30 iterations, horizon 5 model steps, action blocks of 5 x 2-D actions, history 3, latent
 192, 6-layer AdaLN-zero predictor with 16 heads x 64 and MLP 2048, then the 2048-wide MLP
-head ``pred_proj``), ours (``LatentMPC`` + ``GoalLatentCost``, fp32 and bf16 autocast; its
-rollout is the predictor's cached
-``rollout_window``) next to the reference implementation's model
+head ``pred_proj``), ours (``LatentMPC`` + ``GoalLatentCost``: fp32, fp32 with the candidates
+split over the threads (``rollout_threads``, with ``--threads`` > 1) and bf16 autocast; its
+rollout is the predictor's cached ``rollout_window``) next to the reference implementation's model
 (stable-worldmodel's ``LeWM.get_cost``, called once per CEM iteration as its ``CEMSolver``
 does), plus one plan at our CPU scale (the TwoRoom and PushT settings of configs/lewm) and
 one training step at paper scale (JEPALoss + AdamW, ViT-tiny at 224 px, batch 16 windows of
@@ -144,6 +144,7 @@ def our_plan(
     goal: torch.Tensor,
     cem: dict,
     autocast_dtype: str | None = None,
+    rollout_threads: int = 1,
 ) -> Callable[[], None]:
     planner = LatentMPC(
         world_model,
@@ -154,6 +155,7 @@ def our_plan(
         max_std=1.0,
         goal_keys={"pixels": "goal_pixels"},
         autocast_dtype=autocast_dtype,
+        rollout_threads=rollout_threads,
         **cem,
     )
     td = TensorDict(
@@ -207,11 +209,12 @@ def cpu_setting(env: str) -> tuple[LatentWorldModel, dict]:
 PAPER_PLAN_ROWS = (
     "reference (stable-worldmodel), fp32",
     "ours, fp32",
+    "ours, fp32, candidates split over the threads (planner.rollout_threads)",
     "ours, bf16 autocast",
 )
 
 
-def build_rows(quick: bool) -> dict[str, Callable[[], None]]:
+def build_rows(quick: bool, threads: int) -> dict[str, Callable[[], None]]:
     cem = dict(PAPER_CEM, iterations=3) if quick else PAPER_CEM
     paper = our_paper_model()
     emb, goal = torch.randn(1, LATENT), torch.randn(1, LATENT)
@@ -222,12 +225,14 @@ def build_rows(quick: bool) -> dict[str, Callable[[], None]]:
         cpu_rows[f"ours, cpu scale, env={env} ({label}), fp32"] = our_plan(
             model, frame, frame.clone(), cpu_cem
         )
-    reference, fp32, bf16 = PAPER_PLAN_ROWS
+    reference, fp32, fp32_split, bf16 = PAPER_PLAN_ROWS
+    split = {fp32_split: our_plan(paper, emb, goal, cem, rollout_threads=threads)}
     return {
         reference: reference_plan(
             cem["iterations"], cem["num_samples"], cem["num_elites"], cem["horizon"]
         ),
         fp32: our_plan(paper, emb, goal, cem),
+        **(split if threads > 1 else {}),
         bf16: our_plan(paper, emb, goal, cem, "bfloat16"),
         **cpu_rows,
         "ours, training step at paper scale (batch 16 x 4 frames, 224 px), fp32": (
@@ -290,9 +295,10 @@ def markdown(payload: dict) -> str:
         "|---|---:|---:|---:|---:|---:|",
     ]
     for name, row in payload["rows"].items():
-        paper = "gflop" in row
-        ratio = f"{ref / row['median_s']:.2f}x" if paper else "-"
-        work = f"{row['gflop']:.0f} | {ref_gflop / row['gflop']:.2f}x" if paper else "- | -"
+        ratio = f"{ref / row['median_s']:.2f}x" if name in PAPER_PLAN_ROWS else "-"
+        work = (
+            f"{row['gflop']:.0f} | {ref_gflop / row['gflop']:.2f}x" if "gflop" in row else "- | -"
+        )
         lines.append(
             f"| {name} | {row['median_s']:.2f} | {min(row['times']):.2f}-{max(row['times']):.2f} "
             f"| {ratio} | {work} |"
@@ -303,7 +309,10 @@ def markdown(payload: dict) -> str:
         f"{PAPER_CEM['iterations']} iterations, horizon {PAPER_CEM['horizon']} model steps, "
         f"action block {BLOCK}, history {HISTORY}, latent {LATENT}; one env. Both sides start "
         "from a given embedding (the encoder runs once per plan on either side). GFLOP: "
-        "matmuls and attention of one plan by torch's FLOP formulas (2 per multiply-add).",
+        "matmuls and attention of one plan by torch's FLOP formulas (2 per multiply-add). "
+        "The split row plans the same candidates as `ours, fp32` in one chunk per thread, each "
+        "on a Python thread with one torch thread (`planner.rollout_threads`); its work is "
+        "that row's (the counter cannot see into worker threads).",
     ]
     rates, ours = payload.get("gemm_gflop_per_s"), payload["rows"]["ours, fp32"]
     if rates and "gflop" in ours:
@@ -329,9 +338,10 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    rows = build_rows(args.quick)
+    rows = build_rows(args.quick, args.threads)
     times = measure(rows, 1 if args.quick else args.rounds)
-    gflop = {name: count_gflop(rows[name]) for name in rows if name in PAPER_PLAN_ROWS}
+    counted = [name for name in PAPER_PLAN_ROWS if name in rows and name != PAPER_PLAN_ROWS[2]]
+    gflop = {name: count_gflop(rows[name]) for name in counted}  # modes do not reach workers
     rates = gemm_rates()
     payload = {
         "machine": machine_description(),

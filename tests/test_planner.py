@@ -228,3 +228,56 @@ def test_planning_runs_the_model_in_eval_mode_and_restores_it():
     planner(TensorDict({"observation": torch.zeros(2)}, batch_size=[]))
     assert seen and not any(seen)
     assert wm.training and wm.dynamics.module.training
+
+
+def test_rollout_threads_plan_as_one_batched_rollout_and_restore_torch_threads():
+    """Chunks on worker threads give the single rollout's actions (same noise) over an
+    episode of a windowed LeWM model, without grad, and leave torch's thread count as it was."""
+    from tcwm_rl.models import LeWMModelSize, make_lewm_world_model
+
+    torch.manual_seed(0)
+    wm = make_lewm_world_model(4, LeWMModelSize(latent_dim=16, backbone_dim=32, conv_channels=8))
+    for block in wm.dynamics.module.blocks:  # AdaLN-zero starts blind to the actions
+        nn.init.normal_(block.modulation[-1].weight, std=0.5)
+    grad_seen = []
+    wm.dynamics.module.input_proj.register_forward_pre_hook(
+        lambda *_: grad_seen.append(torch.is_grad_enabled())
+    )
+    frames = torch.randint(0, 255, (5, 2, 3, 64, 64), dtype=torch.uint8)
+    actions = {}
+    threads = torch.get_num_threads()
+    for workers in (1, 3):
+        planner = LatentMPC(
+            wm,
+            GoalLatentCost(),
+            action_dim=4,
+            horizon=3,
+            num_samples=40,
+            num_elites=5,
+            iterations=2,
+            num_policy_samples=0,
+            schedule="cem",
+            goal_keys={"pixels": "goal_pixels"},
+            rollout_threads=workers,
+        )
+        torch.manual_seed(1)
+        actions[workers] = torch.stack(
+            [
+                planner(
+                    TensorDict(
+                        {
+                            "pixels": frames[t],
+                            "goal_pixels": frames[-1],
+                            "is_init": torch.full((2, 1), t == 0),
+                        },
+                        [2],
+                    )
+                )["action"]
+                for t in range(4)  # the window fills, then slides
+            ]
+        )
+        assert torch.get_num_threads() == threads
+    torch.testing.assert_close(actions[3], actions[1], rtol=1e-4, atol=1e-5)
+    assert grad_seen and not any(grad_seen)
+    with pytest.raises(ValueError, match="rollout_threads must be >= 1"):
+        LatentMPC(wm, GoalLatentCost(), 4, num_policy_samples=0, rollout_threads=0)

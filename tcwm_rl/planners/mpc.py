@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import functools
+from concurrent.futures import ThreadPoolExecutor
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -42,6 +45,13 @@ class LatentMPC(TensorDictModuleBase):
     ``autocast_dtype="bfloat16"`` plans under ``torch.autocast`` (matmuls in bf16: 1.6-2.1x
     faster on CPUs with AMX / avx512_bf16; costs are compared in float32).
 
+    ``rollout_threads > 1`` (CPU) splits the candidates into that many chunks and rolls out
+    and scores each on its own Python thread with one torch thread apiece (torch's thread
+    count is set to 1 for the call and restored after): at LeWM's sizes on 2 cores this beats
+    one batched rollout over torch's own threads, whose per-op parallel overhead is paid
+    hundreds of times per rollout (benchmarks/lewm_planning.py). The result is the same up to
+    float rounding.
+
     Extra context for cost modules is passed through ``context_keys``: those keys are read
     from the input and broadcast over candidates. ``goal_keys`` (encoder in key -> goal
     observation key, e.g. ``{"pixels": "goal_pixels"}``) makes the planner encode the goal
@@ -75,8 +85,14 @@ class LatentMPC(TensorDictModuleBase):
         goal_keys: dict[str, str] | None = None,
         autocast_dtype: str | None = None,
         eval_action: str = "best",
+        rollout_threads: int = 1,
     ) -> None:
         super().__init__()
+        if rollout_threads < 1:
+            raise ValueError(
+                f"LatentMPC: rollout_threads must be >= 1 (1: one batched rollout), "
+                f"got {rollout_threads}."
+            )
         if eval_action not in EVAL_ACTIONS:
             raise ValueError(
                 f"LatentMPC: eval_action must be one of {EVAL_ACTIONS}, got {eval_action!r}."
@@ -126,6 +142,7 @@ class LatentMPC(TensorDictModuleBase):
         self.goal_keys = goal_keys
         self.autocast_dtype = AUTOCAST_DTYPES[autocast_dtype]
         self.eval_action = eval_action
+        self.rollout_threads = rollout_threads
         self.in_keys = [*world_model.encoder.in_keys, *self.context_keys, *goal_keys.values()]
         self.out_keys = ["action"]
         self.register_buffer("_prev_mean", torch.zeros(0, horizon, action_dim), persistent=False)
@@ -203,6 +220,21 @@ class LatentMPC(TensorDictModuleBase):
     def _score(
         self, latent: torch.Tensor, actions: torch.Tensor, context: TensorDict
     ) -> torch.Tensor:
+        """Costs ``[B, S]`` of candidates ``actions [B, S, T, A]``, over ``rollout_threads``
+        chunks of the candidates in parallel when that is > 1."""
+        chunks = actions.tensor_split(min(self.rollout_threads, actions.shape[1]), dim=1)
+        if len(chunks) == 1:
+            return self._score_chunk(latent, actions, context)
+
+        def score(chunk: torch.Tensor) -> torch.Tensor:
+            with torch.no_grad(), self._autocast(latent.device.type):  # both are per thread
+                return self._score_chunk(latent, chunk, context)
+
+        return torch.cat(list(_thread_pool(len(chunks)).map(score, chunks)), dim=1)
+
+    def _score_chunk(
+        self, latent: torch.Tensor, actions: torch.Tensor, context: TensorDict
+    ) -> torch.Tensor:
         num = actions.shape[1]
         past_z, past_a = (None if p is None else p.unsqueeze(1) for p in self._past())
         latents = self.world_model.rollout(
@@ -217,16 +249,23 @@ class LatentMPC(TensorDictModuleBase):
     @torch.no_grad()
     def plan(self, td: TensorDictBase) -> torch.Tensor:
         """``td`` with batch ``[B]`` -> first actions ``[B, A]`` (updates the warm start)."""
-        mode = self.world_model.training
+        mode, threads = self.world_model.training, torch.get_num_threads()
         self.world_model.eval()
         device_type = next(self.world_model.parameters(), torch.empty(0)).device.type
+        if self.rollout_threads > 1:
+            torch.set_num_threads(1)
         try:
-            with torch.autocast(
-                device_type, dtype=self.autocast_dtype, enabled=self.autocast_dtype is not None
-            ):
+            with self._autocast(device_type):
                 return self._plan(td)
         finally:
             self.world_model.train(mode)
+            if self.rollout_threads > 1:
+                torch.set_num_threads(threads)
+
+    def _autocast(self, device_type: str) -> torch.autocast:
+        return torch.autocast(
+            device_type, dtype=self.autocast_dtype, enabled=self.autocast_dtype is not None
+        )
 
     def _plan(self, td: TensorDictBase) -> torch.Tensor:
         latent = self.world_model.encode(td.select(*self.world_model.encoder.in_keys)).get("latent")
@@ -277,3 +316,9 @@ class LatentMPC(TensorDictModuleBase):
         action = self.plan(flat)
         td.set("action", action.reshape(*td.batch_size, self.action_dim))
         return td
+
+
+@functools.cache
+def _thread_pool(workers: int) -> ThreadPoolExecutor:
+    """One pool per size for the process (a pool cannot live on the module: it does not pickle)."""
+    return ThreadPoolExecutor(workers, thread_name_prefix="tcwm-rollout")

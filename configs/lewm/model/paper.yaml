@@ -36,5 +36,7 @@ planner:
   num_policy_samples: 0
   warm_start: true
   autocast_dtype: null       # bfloat16: plan with bf16 matmuls (1.6x at 2 threads, 2.1x at 1 on an AMX CPU)
+  rollout_threads: 1         # CPU: > 1 rolls the candidates out in that many chunks on parallel
+                             # threads, 1 torch thread each (benchmarks/results/lewm_planning.md)
 cost:
   every_step: false          # LeWM: squared distance of the last predicted latent to the goal's

@@ -37,3 +37,5 @@ planner:
   num_policy_samples: 0
   warm_start: true
   autocast_dtype: null
+  rollout_threads: 1         # CPU: > 1 rolls the candidates out in that many chunks on parallel
+                             # threads, 1 torch thread each (benchmarks/results/lewm_planning.md)
