@@ -246,6 +246,7 @@ def test_rollout_threads_plan_as_one_batched_rollout_and_restore_torch_threads()
     frames = torch.randint(0, 255, (5, 2, 3, 64, 64), dtype=torch.uint8)
     actions = {}
     threads = torch.get_num_threads()
+    torch.set_num_threads(2)  # not 1, so a plan that left torch at 1 thread shows
     for workers in (1, 3):
         planner = LatentMPC(
             wm,
@@ -276,7 +277,8 @@ def test_rollout_threads_plan_as_one_batched_rollout_and_restore_torch_threads()
                 for t in range(4)  # the window fills, then slides
             ]
         )
-        assert torch.get_num_threads() == threads
+        assert torch.get_num_threads() == 2
+    torch.set_num_threads(threads)
     torch.testing.assert_close(actions[3], actions[1], rtol=1e-4, atol=1e-5)
     assert grad_seen and not any(grad_seen)
     with pytest.raises(ValueError, match="rollout_threads must be >= 1"):
