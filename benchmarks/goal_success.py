@@ -2,10 +2,10 @@
 CPU scale (collect, train, LeWM's goal-reaching protocol), with the random policy's success
 on the same tasks, the time to collect and to train, time per plan and peak memory.
 
-    python benchmarks/goal_success.py --recipe lewm --envs tworoom --seeds 1
-    python benchmarks/goal_success.py --recipe lewm --envs tworoom --extra train.steps=3000
-    python benchmarks/goal_success.py --recipe tcwm --envs tworoom --ablations
-    python benchmarks/goal_success.py --envs tworoom --extra train.steps=3000 \
+    python -m benchmarks.goal_success --recipe lewm --envs tworoom --seeds 1
+    python -m benchmarks.goal_success --recipe lewm --envs tworoom --extra train.steps=3000
+    python -m benchmarks.goal_success --recipe tcwm --envs tworoom --ablations
+    python -m benchmarks.goal_success --envs tworoom --extra train.steps=3000 \
         --reevaluate eval.tasks_dataset=runs/datasets/tworoom-64px-fs5-n800-s0
 
 ``--ablations`` (tcwm) runs TC-WM's variants one after another: full, no alignment, no
@@ -28,7 +28,7 @@ import sys
 import time
 from pathlib import Path
 
-from results_file import merge_row
+from benchmarks.results_file import merge_row
 
 ROOT = Path(__file__).resolve().parent.parent
 RECIPE_NAMES = {"lewm": "LeWM", "tcwm": "TC-WM"}
@@ -75,13 +75,13 @@ def run_one(
     keep its training numbers."""
     run_dir = run_dir_of(out, recipe, env, seed, variant)
     if reevaluate is None:
-        cmd = [sys.executable, str(ROOT / "recipes" / f"{recipe}.py"), f"env={env}"]
+        cmd = [sys.executable, "-m", f"tcwm_rl.recipes.{recipe}", f"env={env}"]
         cmd += [f"seed={seed}", f"output_dir={run_dir}", "progress=false", *extra]
         wall, peak_mb = run_subprocess(cmd)
         report = trained = json.loads((run_dir / "eval.json").read_text())
     else:
         eval_dir = run_dir / ("evaluate-" + "-".join(o.rpartition("/")[2] for o in reevaluate))
-        cmd = [sys.executable, str(ROOT / "recipes" / "evaluate.py"), f"run={run_dir}"]
+        cmd = [sys.executable, "-m", "tcwm_rl.recipes.evaluate", f"run={run_dir}"]
         run_subprocess([*cmd, f"out={eval_dir}", *reevaluate])
         trained = json.loads((run_dir / "eval.json").read_text())
         report = json.loads((eval_dir / "eval.json").read_text())

@@ -10,7 +10,7 @@ latents to a goal's cannot steer it. ``after H steps`` does the same for the lat
 model predicts ``H`` model steps ahead from a held-out frame under the dataset's own
 actions: what the planner sees at the end of its horizon.
 
-    python benchmarks/latent_neighbours.py --runs runs/bench_goal/lewm/pusht-s1 --label "..."
+    python -m benchmarks.latent_neighbours --runs runs/bench_goal/lewm/pusht-s1 --label "..."
 
 Rows merge into ``benchmarks/results/latent_neighbours.json`` (keyed by the run folder as
 given) and a Markdown table.
@@ -19,19 +19,16 @@ given) and a Markdown table.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import torch
-from results_file import merge_row, write_table
+
+from benchmarks.results_file import merge_row, write_table
+from tcwm_rl.diagnostics import StateField, neighbour_state_errors
+from tcwm_rl.recipes import evaluate
+from tcwm_rl.recipes.goal import prepare_dataset
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "recipes"))
-import evaluate  # noqa: E402
-
-from tcwm_rl.diagnostics import StateField, neighbour_state_errors  # noqa: E402
-from tcwm_rl.goal_recipe import prepare_dataset  # noqa: E402
-
 RESULTS = ROOT / "benchmarks" / "results"
 FIELDS = {
     "pusht": {

@@ -1,8 +1,8 @@
 """Learning benchmark: TD-MPC2 (recipes/tdmpc.py) on tasks x seeds; wall time, peak memory
 and the evaluation return at the end, next to a random policy's.
 
-    python benchmarks/learning.py --envs dmc/cartpole-swingup dmc/reacher-easy --seeds 1 2
-    python benchmarks/learning.py --envs mw/reach-v3 --seeds 1 --extra model=1M
+    python -m benchmarks.learning --envs dmc/cartpole-swingup dmc/reacher-easy --seeds 1 2
+    python -m benchmarks.learning --envs mw/reach-v3 --seeds 1 --extra model=1M
 
 Each run is a subprocess of the recipe (its own output folder under --out); a run folder's
 ``eval_checkpoint.json`` (``recipes/tdmpc.py ... eval_only=true``) fills the checkpoint-eval
@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from results_file import merge_row
+from benchmarks.results_file import merge_row
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"
@@ -63,7 +63,8 @@ def run_one(env: str, seed: int, steps: int, extra: list[str], out: Path) -> dic
     run_dir = out / f"{env.replace('/', '_')}-s{seed}"
     cmd = [
         sys.executable,
-        str(ROOT / "recipes" / "tdmpc.py"),
+        "-m",
+        "tcwm_rl.recipes.tdmpc",
         f"env={env}",
         f"seed={seed}",
         f"steps={steps}",

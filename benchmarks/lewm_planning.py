@@ -10,8 +10,8 @@ one training step at paper scale (JEPALoss + AdamW, ViT-tiny at 224 px, batch 16
 4 frames, fp32; the reference's published anchor on this CPU is ~4.9 s, shared/FACTS).
 
     pip install --no-deps stable-worldmodel==0.1.1 einops   # the reference, without its deps
-    python benchmarks/lewm_planning.py --note "idle machine"
-    python benchmarks/lewm_planning.py --quick               # smoke run, writes nothing
+    python -m benchmarks.lewm_planning --note "idle machine"
+    python -m benchmarks.lewm_planning --quick               # smoke run, writes nothing
 
 Everything runs in one process; each round times every row once, alternating which side
 goes first, and a ratio is the ratio of two medians. Each paper-scale plan's floating-point
@@ -36,24 +36,23 @@ from pathlib import Path
 from types import ModuleType
 
 import torch
-from flops import count_gflop
-from machine import machine_description
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torch.nn import functional as F
 
-from tcwm_rl.config import compose_config
-from tcwm_rl.goal_recipe import lewm_model_size
+from benchmarks.flops import count_gflop
+from benchmarks.machine import machine_description
 from tcwm_rl.models import LatentWorldModel, LeWMModelSize, make_lewm_world_model
 from tcwm_rl.modules import ActionConditionedPredictor
 from tcwm_rl.objectives import JEPALoss
 from tcwm_rl.planners import GoalLatentCost, LatentMPC
+from tcwm_rl.recipes.config import compose_config
+from tcwm_rl.recipes.goal import lewm_model_size
 
 RESULTS = Path(__file__).resolve().parent / "results"
 LATENT, BLOCK, HISTORY = 192, 10, 3
 PAPER_CEM = {"num_samples": 300, "num_elites": 30, "iterations": 30, "horizon": 5}
-CONFIGS = Path(__file__).resolve().parent.parent / "configs" / "lewm"
 CPU_SETTINGS = {  # env -> what its CPU setting plans with
     "tworoom": "64 px conv, 2-block predictor, CEM 200/20/8",
     "pusht": "64 px conv, 4-block 128-wide predictor, CEM 200/20/8",
@@ -200,7 +199,7 @@ def paper_train_step(batch: int = 16) -> Callable[[], None]:
 def cpu_setting(env: str) -> tuple[LatentWorldModel, dict]:
     """The CPU-scale model and CEM of ``recipes/lewm.py env=<env>`` (configs/lewm, with the
     env's env_model/ file), untrained, in eval mode."""
-    cfg = compose_config(CONFIGS, overrides=[f"env={env}"])
+    cfg = compose_config("lewm", overrides=[f"env={env}"])
     model = make_lewm_world_model(BLOCK, lewm_model_size(cfg)).eval()
     cem = {k: cfg.planner[k] for k in ("num_samples", "num_elites", "iterations", "horizon")}
     return model, cem

@@ -1,10 +1,10 @@
 """Pixel representation probe for TD-MPC2 runs: how much the pixel encoder's latent varies
 across a run's replay-buffer frames, and how much of the reward a linear read-out finds in it.
 
-    python benchmarks/pixel_representation.py --run runs/bench_pixels/dmc_cartpole-swingup-s1
-    python benchmarks/pixel_representation.py --run RUN --train 1000 --every 200
-    python benchmarks/pixel_representation.py --run RUN --train 1000 --conv-init torch
-    python benchmarks/pixel_representation.py --run RUN --train 1000 --extra loss.consistency_coef=2
+    python -m benchmarks.pixel_representation --run runs/bench_pixels/dmc_cartpole-swingup-s1
+    python -m benchmarks.pixel_representation --run RUN --train 1000 --every 200
+    python -m benchmarks.pixel_representation --run RUN --train 1000 --conv-init torch
+    python -m benchmarks.pixel_representation --run RUN --train 1000 --extra loss.consistency_coef=2
 
 Without ``--train``: the checkpoint's own encoder. With ``--train N``: a fresh world model of
 the run's config (plus ``--extra`` overrides) trained for N updates on the checkpoint's
@@ -21,25 +21,23 @@ each next frame to its reward. Rows go to ``results/pixel_representation.json`` 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf
-from results_file import merge_row, write_table
 from tensordict import TensorDictBase
 
+from benchmarks.results_file import merge_row, write_table
 from tcwm_rl.data import make_replay_buffer
 from tcwm_rl.diagnostics import effective_rank, latent_spread, linear_probe_r2
 from tcwm_rl.envs import get_max_episode_steps, make_env
 from tcwm_rl.loops import TDMPCUpdater
 from tcwm_rl.modules import ConvEncoder
+from tcwm_rl.recipes.tdmpc import auto, build_updater, tdmpc_discount
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"
-sys.path.insert(0, str(ROOT / "recipes"))
-from tdmpc import auto, build_updater, tdmpc_discount  # noqa: E402
 
 
 def load_run(run_dir: Path, extra: list[str]) -> tuple[DictConfig, dict]:

@@ -8,7 +8,7 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-from machine import machine_description
+from benchmarks.machine import machine_description
 
 
 def merge_row(path: Path, row: dict, same: Callable[[dict], bool]) -> dict:

@@ -4,7 +4,7 @@ then the context slice z^c of a frame's latent by those of a donor frame (the sa
 changes. z^s should act on the agent and the object it moves.
 
     python recipes/tcwm.py frozen.output=grid frozen.feature_stride=8 output_dir=runs/tcwm_grid
-    python benchmarks/tcwm_perturbation.py --run runs/tcwm_grid
+    python -m benchmarks.tcwm_perturbation --run runs/tcwm_grid
 
 Needs a run trained with ``frozen.output=grid`` on TwoRoom or PushT; a local feature map
 (EfficientNet-Lite0 ``feature_stride`` 8, or DINOv2 patches) is what makes "where"
@@ -33,15 +33,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import torch
 import torch.nn.functional as F
-from machine import machine_description
+
+from benchmarks.machine import machine_description
+from tcwm_rl.diagnostics import ContextSplit, decoded_change, swap_slice
+from tcwm_rl.recipes import evaluate
+from tcwm_rl.recipes.goal import prepare_dataset
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "recipes"))
-import evaluate  # noqa: E402
-
-from tcwm_rl.diagnostics import ContextSplit, decoded_change, swap_slice  # noqa: E402
-from tcwm_rl.goal_recipe import prepare_dataset  # noqa: E402
-
 RESULTS = ROOT / "benchmarks" / "results"
 FOREGROUND_THRESHOLD = 60.0  # summed |RGB - background| (0..765) that counts as "not background"
 AGENT_RADIUS = 0.08  # image fraction around the agent's centre that counts as the agent

@@ -2,9 +2,9 @@
 ``TdMpc2Loss`` (driven by ``TdMpc2OptimizationStepper``, what ``TdMpc2Trainer`` runs per
 update) and ``TdMpc2Planner``, at TD-MPC2's ``1M`` size and our ``cpu`` size.
 
-    python benchmarks/throughput.py --note "idle machine"
-    python benchmarks/throughput.py --quick              # smoke run, writes nothing
-    python benchmarks/throughput.py --profile            # short torch.profiler look, writes nothing
+    python -m benchmarks.throughput --note "idle machine"
+    python -m benchmarks.throughput --quick              # smoke run, writes nothing
+    python -m benchmarks.throughput --profile            # short torch.profiler look, writes nothing
 
 Everything runs in ONE process: process-to-process speed varies by ~30% on a shared
 machine, so each round times every row once per implementation (which implementation goes
@@ -37,9 +37,7 @@ from types import SimpleNamespace
 import tensordict
 import torch
 import torchrl
-from flops import count_gflop
 from hydra.utils import instantiate
-from machine import machine_description
 from tensordict import TensorDict
 from torch.nn import functional as F
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -53,6 +51,8 @@ from torchrl.trainers.algorithms.configs import (
 )
 from torchrl.trainers.algorithms.tdmpc2 import TdMpc2OptimizationStepper
 
+from benchmarks.flops import count_gflop
+from benchmarks.machine import machine_description
 from tcwm_rl.loops import TDMPCUpdater
 from tcwm_rl.models import TDMPCModelSize, make_tdmpc_world_model
 from tcwm_rl.modules import Mish, SimNorm, SparseDropout
@@ -624,7 +624,7 @@ def main(argv: list[str] | None = None) -> None:
         "rounds": args.rounds,
         "warmup": args.warmup,
         "note": args.note,
-        "command": "python benchmarks/throughput.py "
+        "command": "python -m benchmarks.throughput "
         + " ".join(
             a if " " not in a else json.dumps(a)
             for a in (argv if argv is not None else sys.argv[1:])

@@ -11,7 +11,7 @@ sets, each against the env's true outcome:
 - *door*: starts in front of the door pushing through it; the agent really crosses.
 - *open*: starts and pushes in one room that stay clear of the wall.
 
-    python benchmarks/tworoom_wall_probe.py --runs runs/bench_goal/lewm/tworoom-s1
+    python -m benchmarks.tworoom_wall_probe --runs runs/bench_goal/lewm/tworoom-s1
 
 Rows merge into ``benchmarks/results/tworoom_wall_probe.json`` (keyed by the run folder as
 given; ``--label`` describes it) and a Markdown table.
@@ -20,21 +20,18 @@ given; ``--label`` describes it) and a Markdown table.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
-from results_file import merge_row, write_table
+
+from benchmarks.results_file import merge_row, write_table
+from tcwm_rl.envs.tworoom import TwoRoomEnv, TwoRoomGeometry
+from tcwm_rl.models import LatentWorldModel
+from tcwm_rl.recipes import evaluate
+from tcwm_rl.recipes.goal import prepare_dataset
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "recipes"))
-import evaluate  # noqa: E402
-
-from tcwm_rl.envs.tworoom import TwoRoomEnv, TwoRoomGeometry  # noqa: E402
-from tcwm_rl.goal_recipe import prepare_dataset  # noqa: E402
-from tcwm_rl.models import LatentWorldModel  # noqa: E402
-
 RESULTS = ROOT / "benchmarks" / "results"
 GRID_STEP = 0.01
 

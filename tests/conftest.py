@@ -13,6 +13,73 @@ torch.set_num_threads(1)  # tiny models: OpenMP sync costs more than a second th
 TINY = TDMPCModelSize(latent_dim=16, enc_dim=32, mlp_dim=32, num_q=3, num_bins=21)
 
 
+# Overrides that shrink the goal recipes (tcwm_rl.recipes.lewm / .tcwm) to seconds.
+LEWM_TINY = [
+    "num_threads=1",
+    "progress=false",
+    "model.image_size=32",
+    "model.latent_dim=16",
+    "model.backbone_dim=32",
+    "model.conv_channels=4",
+    "model.projector_dim=32",
+    "model.predictor_heads=2",
+    "model.predictor_head_dim=8",
+    "model.predictor_mlp_dim=32",
+    "batch_size=8",
+    "dataset.episodes=10",
+    "dataset.episode_steps=8",
+    "train.lr_schedule=constant",  # not TwoRoom's benchmarked cosine warm-up (env_model/)
+    "train.warmup_steps=0",
+    "loss.num_projections=64",
+    "train.log_every=5",
+    "train.checkpoint_every=10",
+    "planner.num_samples=32",
+    "planner.num_elites=4",
+    "planner.iterations=2",
+    "eval.episodes=4",
+    "eval.num_envs=2",
+    "eval.videos=1",
+]
+
+TCWM_TINY = [
+    "num_threads=1",
+    "progress=false",
+    "frozen.input_size=32",
+    "model.image_size=32",
+    "model.latent_dim=16",
+    "model.aligned_dim=4",
+    "model.proprio_embed_dim=8",
+    "model.predictor_heads=2",
+    "model.predictor_head_dim=8",
+    "model.predictor_mlp_dim=32",
+    "model.proprio_head_dim=16",
+    "batch_size=8",
+    "dataset.episodes=10",
+    "dataset.episode_steps=8",
+    "train.steps=6",
+    "train.log_every=3",
+    "planner.num_samples=32",
+    "planner.num_elites=4",
+    "planner.iterations=2",
+    "cost.proprio_weight=1.0",
+    "eval.episodes=2",
+    "eval.num_envs=2",
+    "eval.videos=0",
+]
+
+
+@pytest.fixture
+def lewm_tiny() -> list[str]:
+    """``key=value`` overrides of a LeWM run at a tiny scale (seconds)."""
+    return list(LEWM_TINY)
+
+
+@pytest.fixture
+def tcwm_tiny() -> list[str]:
+    """``key=value`` overrides of a TC-WM run at a tiny scale (seconds)."""
+    return list(TCWM_TINY)
+
+
 @pytest.fixture
 def tiny_size() -> TDMPCModelSize:
     return TINY
@@ -62,3 +129,9 @@ def make_slice_batch(
 @pytest.fixture
 def slice_batch() -> TensorDict:
     return make_slice_batch()
+
+
+@pytest.fixture
+def slice_batch_of():
+    """``make_slice_batch`` itself, for tests that need other sizes or seeds."""
+    return make_slice_batch

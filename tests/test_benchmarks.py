@@ -2,20 +2,14 @@
 the report comes out (no timing claims, nothing written)."""
 
 import json
-import sys
-from pathlib import Path
 
 import pytest
 import torch
 
-BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
-
 
 @pytest.fixture
 def throughput(monkeypatch):
-    monkeypatch.syspath_prepend(str(BENCHMARKS))
-    import throughput
-
+    from benchmarks import throughput
     from tcwm_rl.models import TDMPCModelSize
 
     monkeypatch.setitem(
@@ -30,7 +24,6 @@ def throughput(monkeypatch):
     )
     monkeypatch.setattr(throughput, "BATCH", 8)
     yield throughput
-    sys.modules.pop("throughput", None)
 
 
 def test_throughput_quick_run(throughput, capsys):
@@ -58,13 +51,10 @@ def test_throughput_sanity_checks(throughput):
             assert ours > 0 and ours == pytest.approx(theirs, rel=1e-6), row.what
 
 
-def test_lewm_benchmark_runs_the_recipe_and_writes_a_row(tmp_path, monkeypatch):
-    monkeypatch.syspath_prepend(str(BENCHMARKS))
-    monkeypatch.syspath_prepend(str(BENCHMARKS.parent / "tests"))
-    import goal_success
-    from test_lewm_recipe import TINY
+def test_lewm_benchmark_runs_the_recipe_and_writes_a_row(tmp_path, lewm_tiny):
+    from benchmarks import goal_success
 
-    extra = [*TINY, f"dataset.path={tmp_path / 'data'}", "train.steps=4", "eval.episodes=2"]
+    extra = [*lewm_tiny, f"dataset.path={tmp_path / 'data'}", "train.steps=4", "eval.episodes=2"]
     row = goal_success.run_one("lewm", "tworoom", 1, extra, tmp_path / "runs")
     assert row["episodes"] == 2 and 0.0 <= row["success"] <= 1.0
     assert row["train_updates"] == 4 and row["dataset_s"] > 0
@@ -76,21 +66,15 @@ def test_lewm_benchmark_runs_the_recipe_and_writes_a_row(tmp_path, monkeypatch):
     assert again["episodes"] == 1 and again["overrides"] == [*extra, "eval.episodes=1"]
     assert again["train_updates"] == 4 and again["wall_s"] is None
     assert "| - | - |" in goal_success.table([again])
-    sys.modules.pop("goal_success", None)
 
 
-def test_tcwm_perturbation_maps_a_grid_run(tmp_path, monkeypatch):
-    monkeypatch.syspath_prepend(str(BENCHMARKS))
-    monkeypatch.syspath_prepend(str(BENCHMARKS.parent / "tests"))
-    monkeypatch.syspath_prepend(str(BENCHMARKS.parent / "recipes"))
-    import tcwm
-    import tcwm_perturbation
-    from test_lewm_recipe import TCWM_TINY
-
-    from tcwm_rl.config import compose_config
+def test_tcwm_perturbation_maps_a_grid_run(tmp_path, tcwm_tiny):
+    from benchmarks import tcwm_perturbation
+    from tcwm_rl.recipes import tcwm
+    from tcwm_rl.recipes.config import compose_config
 
     run = tmp_path / "run"
-    overrides = [*TCWM_TINY, "frozen.output=grid", "frozen.feature_stride=8"]
+    overrides = [*tcwm_tiny, "frozen.output=grid", "frozen.feature_stride=8"]
     overrides += [f"dataset.path={tmp_path / 'data'}", f"output_dir={run}", "eval.episodes=1"]
     tcwm.run(compose_config(tcwm.CONFIG_DIR, overrides=overrides))
     tcwm_perturbation.main(["--run", str(run), "--out", str(tmp_path / "out"), "--tag", "t"])
@@ -115,22 +99,16 @@ def test_tcwm_perturbation_maps_a_grid_run(tmp_path, monkeypatch):
     assert split + maps["z^c residual"]["relative_size"] >= 1.0 - 1e-4
     assert (tmp_path / "out" / "tcwm_perturbation_t.png").is_file()
     assert "| z^s |" in (tmp_path / "out" / "tcwm_perturbation_t.md").read_text()
-    sys.modules.pop("tcwm_perturbation", None)
 
 
 @pytest.mark.slow
-def test_tworoom_wall_probe_reads_a_run(tmp_path, monkeypatch):
-    monkeypatch.syspath_prepend(str(BENCHMARKS))
-    monkeypatch.syspath_prepend(str(BENCHMARKS.parent / "tests"))
-    monkeypatch.syspath_prepend(str(BENCHMARKS.parent / "recipes"))
-    import lewm
-    import tworoom_wall_probe
-    from test_lewm_recipe import TINY
-
-    from tcwm_rl.config import compose_config
+def test_tworoom_wall_probe_reads_a_run(tmp_path, lewm_tiny):
+    from benchmarks import tworoom_wall_probe
+    from tcwm_rl.recipes import lewm
+    from tcwm_rl.recipes.config import compose_config
 
     run, results = tmp_path / "run", tmp_path / "probe.json"
-    overrides = [*TINY, f"dataset.path={tmp_path / 'data'}", f"output_dir={run}", "eval.episodes=1"]
+    overrides = [*lewm_tiny, f"dataset.path={tmp_path / 'data'}", f"output_dir={run}", "eval.episodes=1"]
     overrides.append("train.steps=50")
     lewm.run(compose_config(lewm.CONFIG_DIR, overrides=overrides))
     tworoom_wall_probe.main(["--runs", str(run), "--label", "tiny", "--results", str(results)])
@@ -142,21 +120,15 @@ def test_tworoom_wall_probe_reads_a_run(tmp_path, monkeypatch):
         assert row[name]["probes"] > 0 and 0.0 <= row[name]["predicted_crossing"] <= 1.0
         assert row[name]["mean_error"] >= 0.0
     assert "| tiny | lewm | expert |" in results.with_suffix(".md").read_text()
-    sys.modules.pop("tworoom_wall_probe", None)
 
 
-def test_latent_neighbours_reads_a_run(tmp_path, monkeypatch):
-    monkeypatch.syspath_prepend(str(BENCHMARKS))
-    monkeypatch.syspath_prepend(str(BENCHMARKS.parent / "tests"))
-    monkeypatch.syspath_prepend(str(BENCHMARKS.parent / "recipes"))
-    import latent_neighbours
-    import lewm
-    from test_lewm_recipe import TINY
-
-    from tcwm_rl.config import compose_config
+def test_latent_neighbours_reads_a_run(tmp_path, lewm_tiny):
+    from benchmarks import latent_neighbours
+    from tcwm_rl.recipes import lewm
+    from tcwm_rl.recipes.config import compose_config
 
     run, results = tmp_path / "run", tmp_path / "neighbours.json"
-    overrides = [*TINY, f"dataset.path={tmp_path / 'data'}", f"output_dir={run}"]
+    overrides = [*lewm_tiny, f"dataset.path={tmp_path / 'data'}", f"output_dir={run}"]
     overrides += ["dataset.episodes=20", "train.steps=4", "eval.episodes=1", "eval.videos=0"]
     lewm.run(compose_config(lewm.CONFIG_DIR, overrides=overrides))
     argv = ["--runs", str(run), "--label", "tiny", "--horizon", "2", "--results", str(results)]
@@ -168,21 +140,18 @@ def test_latent_neighbours_reads_a_run(tmp_path, monkeypatch):
     assert agent["neighbour"] < agent["chance"]
     assert agent["after_horizon"] >= 0.0
     assert "| tiny | tworoom | agent |" in results.with_suffix(".md").read_text()
-    sys.modules.pop("latent_neighbours", None)
 
 
-def test_machine_line_names_the_bf16_units(monkeypatch):
-    monkeypatch.syspath_prepend(str(BENCHMARKS))
-    from machine import cpu_vector_units, machine_description
+def test_machine_line_names_the_bf16_units():
+    from benchmarks.machine import cpu_vector_units, machine_description
 
     assert cpu_vector_units({"avx512f", "amx_bf16"}).endswith("bf16 via amx_bf16")
     assert cpu_vector_units({"avx512f"}).endswith("no AMX or AVX512-BF16")
     assert "torch" in machine_description() and "bf16" in machine_description().lower()
 
 
-def test_merge_row_replaces_the_same_run_and_stamps_the_machine(tmp_path, monkeypatch):
-    monkeypatch.syspath_prepend(str(BENCHMARKS))
-    from results_file import merge_row
+def test_merge_row_replaces_the_same_run_and_stamps_the_machine(tmp_path):
+    from benchmarks.results_file import merge_row
 
     path = tmp_path / "rows.json"
     merge_row(path, {"seed": 1, "x": 1}, lambda r: r["seed"] == 1)
@@ -194,10 +163,8 @@ def test_merge_row_replaces_the_same_run_and_stamps_the_machine(tmp_path, monkey
     assert json.loads(path.read_text()) == payload
 
 
-def test_lewm_planning_cpu_rows_plan_with_the_recipe_settings(monkeypatch):
-    monkeypatch.syspath_prepend(str(BENCHMARKS))
-    import lewm_planning
-
+def test_lewm_planning_cpu_rows_plan_with_the_recipe_settings():
+    from benchmarks import lewm_planning
     from tcwm_rl.modules import AdaLNZeroBlock
 
     for env, depth in (("tworoom", 2), ("pusht", 4)):

@@ -1,15 +1,10 @@
-import sys
-from pathlib import Path
 
 import pytest
 
-from tcwm_rl.config import ConfigError, compose_config
+from tcwm_rl.recipes import tdmpc
+from tcwm_rl.recipes.config import ConfigError, compose_config
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "recipes"))
-import tdmpc  # noqa: E402
-
-CONFIG_DIR = ROOT / "configs" / "tdmpc"
+CONFIG_DIR = tdmpc.CONFIG_DIR
 
 
 def test_default_config_is_cpu_scale():

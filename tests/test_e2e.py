@@ -1,15 +1,10 @@
 """End to end: a short TD-MPC2 run on an easy task beats a random policy."""
 
-import sys
-from pathlib import Path
 
 import pytest
 
-from tcwm_rl.config import compose_config
-
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "recipes"))
-import tdmpc  # noqa: E402
+from tcwm_rl.recipes import tdmpc
+from tcwm_rl.recipes.config import compose_config
 
 SHORT_RUN = [
     "env=Pendulum-v1",

@@ -13,13 +13,13 @@ from torch import nn
 
 from tcwm_rl.data import cache_embeddings, collect_dataset, load_cached_embeddings, load_dataset
 from tcwm_rl.loops import recalibrate_batchnorm, save_checkpoint
-from tcwm_rl.models import LeWMModelSize, make_lewm_world_model
-from tcwm_rl.modules import (
+from tcwm_rl.models import (
     FROZEN_BACKENDS,
-    FrozenEncoder,
-    frozen_encoder_module,
+    LeWMModelSize,
     make_frozen_encoder,
+    make_lewm_world_model,
 )
+from tcwm_rl.modules import FrozenEncoder, frozen_encoder_module
 from tcwm_rl.modules.frozen import IMAGENET_MEAN, IMAGENET_STD, DINOv2ViT, efficientnet_weights_file
 from tcwm_rl.objectives import JEPALoss
 
@@ -200,7 +200,9 @@ def lewm_run(tmp_path):
     world_model = make_lewm_world_model(10, LEWM_SIZE)
     recalibrate_batchnorm(world_model.encoder.module, frames(64, seed=1))
     run = tmp_path / "run"
-    save_checkpoint(run / "checkpoint.pt", {"loss": JEPALoss(world_model).state_dict()}, {})
+    save_checkpoint(
+        run / "checkpoint.pt", {"updater": {"loss": JEPALoss(world_model).state_dict()}}, {}
+    )
     (run / "config.yaml").write_text(
         OmegaConf.to_yaml({"model": {"name": "tiny", **asdict(LEWM_SIZE)}})
     )

@@ -9,13 +9,12 @@ import yaml
 from omegaconf import OmegaConf
 from torch import nn
 
-from tcwm_rl.config import ConfigError, compose_config
 from tcwm_rl.envs import GOAL_ENVS
-from tcwm_rl.goal_recipe import lewm_model_size
 from tcwm_rl.models import make_lewm_world_model
+from tcwm_rl.recipes.config import ConfigError, compose_config, config_dir
+from tcwm_rl.recipes.goal import lewm_model_size
 
-CONFIGS = Path(__file__).resolve().parent.parent / "configs"
-LEWM = CONFIGS / "lewm"
+LEWM = "lewm"
 
 
 def leaves(tree: dict, prefix: str = "") -> dict[str, object]:
@@ -32,7 +31,7 @@ def group_files() -> list[tuple[str, list[str], Path]]:
     """(recipe, the overrides that select the file, the file) for every group file."""
     cases = []
     for recipe in ("lewm", "tcwm"):
-        for path in sorted((CONFIGS / recipe).glob("*/*.yaml")):
+        for path in sorted(config_dir(recipe).glob("*/*.yaml")):
             group, option = path.parent.name, path.stem
             if group == "env_model":
                 env, model = option.rsplit("_", 1)
@@ -48,13 +47,13 @@ def group_files() -> list[tuple[str, list[str], Path]]:
 )
 def test_every_group_file_value_reaches_the_config(recipe, overrides, path):
     # a scale's file (paper: optim.lr, train.steps) is not overwritten by config.yaml's values
-    cfg = compose_config(CONFIGS / recipe, overrides=overrides)
+    cfg = compose_config(recipe, overrides=overrides)
     for key, value in leaves(yaml.safe_load(path.read_text())).items():
         assert OmegaConf.select(cfg, key) == value, f"{path.name}: {key}"
 
 
 def test_lewm_env_options_are_the_goal_envs():
-    assert sorted(p.stem for p in (LEWM / "env").glob("*.yaml")) == sorted(GOAL_ENVS)
+    assert sorted(p.stem for p in (config_dir(LEWM) / "env").glob("*.yaml")) == sorted(GOAL_ENVS)
     for env in GOAL_ENVS:
         assert compose_config(LEWM, overrides=[f"env={env}"]).env == env
 

@@ -2,10 +2,8 @@
 recipes/collect.py): round trip, determinism, resume after a kill, mismatch errors, window
 sampling and the TwoRoom wandering expert."""
 
-import importlib.util
 import json
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,8 +26,8 @@ from tcwm_rl.data.offline import (
     read_meta,
 )
 from tcwm_rl.envs.tworoom import TwoRoomEnv
+from tcwm_rl.recipes import collect
 
-ROOT = Path(__file__).resolve().parent.parent
 IMAGE_SIZE = 16
 FRAME_SKIP = 5
 EPISODES = 5
@@ -317,15 +315,7 @@ def test_split_with_a_bad_fraction_raises(reference, fraction):
 # --------------------------------------------------------------------------------- CLI
 
 
-def _load_collect_recipe():
-    spec = importlib.util.spec_from_file_location("collect_recipe", ROOT / "recipes" / "collect.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_collect_cli_writes_a_loadable_dataset_and_a_rerun_keeps_it(tmp_path, capsys):
-    recipe = _load_collect_recipe()
     argv = [
         "env=tworoom",
         "episodes=2",
@@ -333,15 +323,17 @@ def test_collect_cli_writes_a_loadable_dataset_and_a_rerun_keeps_it(tmp_path, ca
         "image_size=16",
         f"out={tmp_path}",
         "progress=false",
+        "hydra/job_logging=none",  # in-process: leave the test's logging handlers alone
+        "hydra/hydra_logging=none",
     ]
-    recipe.main(argv)
+    collect.main(argv)
     assert "2 episodes, 8 model steps" in capsys.readouterr().out
     dataset = load_dataset(tmp_path, expect={"env": "tworoom", "image_size": 16})
     assert dataset.steps.batch_size == torch.Size([8])
     assert dataset.steps["pixels"].shape[1:] == (3, 16, 16)
     before = dataset.steps.clone()
 
-    recipe.main(argv)
+    collect.main(argv)
     after = load_dataset(tmp_path).steps
     assert all(torch.equal(before[key], after[key]) for key in ROW_KEYS)
 

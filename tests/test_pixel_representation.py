@@ -2,22 +2,17 @@
 on a checkpoint of real cartpole frames."""
 
 import json
-import sys
-from pathlib import Path
 
 import pytest
 import torch
 from omegaconf import OmegaConf
 from torchrl.envs.utils import RandomPolicy
 
-from tcwm_rl.config import compose_config
 from tcwm_rl.diagnostics import latent_spread, linear_probe_r2
 from tcwm_rl.envs import make_env
-from tcwm_rl.loops.checkpoint import save_checkpoint
-
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "recipes"))
-import tdmpc  # noqa: E402
+from tcwm_rl.loops import save_checkpoint
+from tcwm_rl.recipes import tdmpc
+from tcwm_rl.recipes.config import compose_config
 
 
 def test_latent_spread_is_zero_for_one_point_and_grows_with_the_spread():
@@ -73,11 +68,9 @@ def pixel_run(tmp_path):
 
 @pytest.fixture
 def probe_script(monkeypatch):
-    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
-    import pixel_representation
+    from benchmarks import pixel_representation
 
     yield pixel_representation
-    sys.modules.pop("pixel_representation", None)
 
 
 def test_probe_measures_the_checkpoints_encoder(pixel_run, probe_script, tmp_path):

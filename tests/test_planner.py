@@ -6,7 +6,7 @@ from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from tcwm_rl.models import LatentWorldModel
-from tcwm_rl.planners import GoalLatentCost, LatentMPC, RewardValueCost
+from tcwm_rl.planners import GoalLatentCost, LatentMPC, MPCConfig, RewardValueCost
 
 
 class Integrator(nn.Module):
@@ -199,6 +199,18 @@ def test_planner_rejects_bad_settings(tiny_wm):
         LatentMPC(tiny_wm, cost, 2, num_samples=8, num_elites=64, num_policy_samples=0)
     with pytest.raises(ValueError, match="needs a world model with a policy"):
         LatentMPC(integrator_model(), cost, 2, num_policy_samples=4)
+    with pytest.raises(TypeError, match="num_sample"):
+        LatentMPC(tiny_wm, cost, 2, num_sample=8)  # a misspelt setting is named
+
+
+def test_keyword_settings_replace_single_fields_of_a_config(tiny_wm):
+    config = MPCConfig(schedule="cem", num_samples=32, num_elites=4, num_policy_samples=0)
+    planner = LatentMPC(tiny_wm, RewardValueCost(tiny_wm), 2, config, iterations=2)
+    assert planner.config == MPCConfig(
+        schedule="cem", num_samples=32, num_elites=4, num_policy_samples=0, iterations=2
+    )
+    assert config.iterations == 6  # the config given is left as it was
+    assert LatentMPC(tiny_wm, RewardValueCost(tiny_wm), 2).config == MPCConfig()
 
 
 def test_planning_runs_the_model_in_eval_mode_and_restores_it():

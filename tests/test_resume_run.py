@@ -1,19 +1,15 @@
 """A recipe run that stops and resumes continues its counters, buffer and trajectories."""
 
 import json
-import sys
-from pathlib import Path
+import re
 
 import pytest
 import torch
 
-from tcwm_rl.config import compose_config
 from tcwm_rl.data import DEFAULT_TRAJ_KEY
 from tcwm_rl.loops import load_checkpoint
-
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "recipes"))
-import tdmpc  # noqa: E402
+from tcwm_rl.recipes import tdmpc
+from tcwm_rl.recipes.config import compose_config
 
 TINY_RUN = [
     "env=Pendulum-v1",
@@ -36,7 +32,7 @@ TINY_RUN = [
 ]
 
 
-def test_resume_continues_counters_buffer_and_trajectory_ids(tmp_path, monkeypatch):
+def test_resume_continues_counters_buffer_and_trajectory_ids(tmp_path):
     first = compose_config(
         tdmpc.CONFIG_DIR, overrides=[*TINY_RUN, "steps=400", f"output_dir={tmp_path}"]
     )
@@ -65,8 +61,7 @@ def test_resume_continues_counters_buffer_and_trajectory_ids(tmp_path, monkeypat
     # wall time adds up over the two pieces; the benchmark reads it from the eval logs
     assert after["loop"]["wall_seconds"] > before["loop"]["wall_seconds"]
     assert evals[1]["wall_min"] * 60 > before["loop"]["wall_seconds"] - 0.01
-    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
-    import learning
+    from benchmarks import learning
 
     row = learning.summarize("Pendulum-v1", 1, 800, [], tmp_path)
     assert row["wall_s"] == pytest.approx(evals[1]["wall_min"] * 60, abs=0.01)
@@ -108,8 +103,7 @@ def test_a_success_env_logs_the_random_policys_success_and_the_benchmark_reads_i
     tdmpc.run(cfg)
     random_dir = tmp_path / "logs" / "scalars" / "random"
     assert {p.name for p in random_dir.iterdir()} == {"return.csv", "success.csv"}
-    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
-    import learning
+    from benchmarks import learning
 
     row = learning.summarize("mw/reach-v3", 1, 400, [], tmp_path)
     assert row["random_success"] in (0.0, 1.0)  # one evaluation episode
@@ -117,7 +111,7 @@ def test_a_success_env_logs_the_random_policys_success_and_the_benchmark_reads_i
     assert "% success)" in learning.table([row])
 
 
-def test_eval_only_evaluates_the_checkpoint_and_writes_nothing_else(tmp_path, monkeypatch):
+def test_eval_only_evaluates_the_checkpoint_and_writes_nothing_else(tmp_path):
     train = compose_config(
         tdmpc.CONFIG_DIR, overrides=[*TINY_RUN, "steps=400", f"output_dir={tmp_path}"]
     )
@@ -146,8 +140,7 @@ def test_eval_only_evaluates_the_checkpoint_and_writes_nothing_else(tmp_path, mo
     assert checkpoint.stat().st_mtime_ns == stamp
     assert (tmp_path / "config.yaml").read_text() == config_text
 
-    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
-    import learning  # the benchmark's row carries the checkpoint evaluation
+    from benchmarks import learning  # the benchmark's row carries the checkpoint evaluation
 
     row = learning.summarize("Pendulum-v1", 1, 400, [], tmp_path)
     assert row["checkpoint_eval"]["episodes"] == 2
@@ -155,10 +148,16 @@ def test_eval_only_evaluates_the_checkpoint_and_writes_nothing_else(tmp_path, mo
     assert "(2 episodes; random " in learning.table([row])
 
 
-def test_eval_only_without_a_checkpoint_or_with_resume_says_so(tmp_path):
+def test_eval_only_without_a_checkpoint_or_with_resume_says_so(tmp_path, capsys):
     base = [*TINY_RUN, f"output_dir={tmp_path}", "eval_only=true"]
     with pytest.raises(FileNotFoundError, match="eval_only=true but .*checkpoint.pt"):
-        tdmpc.main(base)
-    with pytest.raises(ValueError, match="eval_only=true and resume=true"):
-        tdmpc.main([*base, "resume=true"])
-    assert not any(tmp_path.iterdir())
+        tdmpc.train_or_evaluate(compose_config("tdmpc", overrides=base))
+    for argv, message in (
+        (base, "eval_only=true but .*checkpoint.pt"),
+        ([*base, "resume=true"], "eval_only=true and resume=true"),
+    ):
+        with pytest.raises(SystemExit) as exit_info:  # the command line: a message, exit 2
+            tdmpc.main(argv)
+        assert exit_info.value.code == 2
+        assert re.search(message, capsys.readouterr().err)
+    assert not any(tmp_path.iterdir())  # nothing written, hydra's record neither

@@ -486,13 +486,11 @@ def test_context_split_moves_the_predicted_context_with_the_aligned_slice():
     assert torch.equal(swap_slice(latents, donors, slice(0, 3))[:, 3:], latents[:, 3:])
 
 
-def test_tcwm_optimizer_gives_the_projection_map_its_own_lr(monkeypatch):
-    from pathlib import Path
+def test_tcwm_optimizer_gives_the_projection_map_its_own_lr():
 
     from omegaconf import OmegaConf
 
-    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parent.parent / "recipes"))
-    from tcwm import make_optimizer
+    from tcwm_rl.recipes.tcwm import make_optimizer
 
     wm = make_wm()
     loss = TCWMLoss(wm)

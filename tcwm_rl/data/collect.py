@@ -6,7 +6,7 @@ a kill writes exactly the episodes an uninterrupted one would have.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import gymnasium
@@ -22,10 +22,9 @@ from tcwm_rl.data.offline import (
     DatasetWriter,
     read_meta,
 )
-from tcwm_rl.envs.cube import CubeScriptedPusher
-from tcwm_rl.envs.goal import make_goal_gym_env
-from tcwm_rl.envs.pusht import PushTScriptedPolicy
+from tcwm_rl.envs.goal import goal_env_module, make_goal_gym_env
 from tcwm_rl.envs.tworoom import straight_action, tworoom_expert
+from tcwm_rl.utils import LazyRegistry
 
 # policy(env, rng) -> one env action; a fresh policy per episode (it may keep state).
 CollectionPolicy = Callable[[gymnasium.Env, np.random.Generator], np.ndarray]
@@ -106,16 +105,26 @@ class TwoRoomWanderingExpert:
 
 
 # env name -> {policy name -> factory of a fresh per-episode policy}; the first is the default.
-POLICIES: dict[str, dict[str, Callable[[], CollectionPolicy]]] = {
-    "tworoom": {
-        "expert": TwoRoomWanderingExpert,
-        "expert_contacts": lambda: TwoRoomWanderingExpert(straight_prob=0.5),
-        "random": lambda: random_policy,
-    },
-    "pusht": {"scripted": PushTScriptedPolicy, "random": lambda: random_policy},
-    "reacher": {"correlated": CorrelatedRandomPolicy, "random": lambda: random_policy},
-    "cube": {"scripted": CubeScriptedPusher, "random": lambda: random_policy},
-}
+# The scripted policies of pusht and cube live with their env, whose module (and simulator
+# suite) is imported when the env's policies are first looked up.
+POLICIES: Mapping[str, dict[str, Callable[[], CollectionPolicy]]] = LazyRegistry(
+    {
+        "tworoom": lambda: {
+            "expert": TwoRoomWanderingExpert,
+            "expert_contacts": lambda: TwoRoomWanderingExpert(straight_prob=0.5),
+            "random": lambda: random_policy,
+        },
+        "pusht": lambda: {
+            "scripted": goal_env_module("pusht").PushTScriptedPolicy,
+            "random": lambda: random_policy,
+        },
+        "reacher": lambda: {"correlated": CorrelatedRandomPolicy, "random": lambda: random_policy},
+        "cube": lambda: {
+            "scripted": goal_env_module("cube").CubeScriptedPusher,
+            "random": lambda: random_policy,
+        },
+    }
+)
 
 
 def get_policy(env: str, policy: str | None) -> tuple[str, Callable[[], CollectionPolicy]]:

@@ -17,21 +17,20 @@ meta.json differs from what the dataset and encoder give now is rebuilt, with a 
 
 from __future__ import annotations
 
-import hashlib
 import json
-import shutil
-import tempfile
 import warnings
+from collections.abc import Iterator
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import torch
 from tensordict import TensorDict
+from torch import nn
 from tqdm import tqdm
 
 from tcwm_rl.data.offline import META_FILE, DatasetError, OfflineDataset, read_meta
-from tcwm_rl.modules.frozen import FrozenEncoder
+from tcwm_rl.utils import atomic_dir, file_sha1
 
 CACHE_FORMAT_VERSION = 1
 EMBEDDINGS_DIR = "embeddings"
@@ -39,19 +38,39 @@ DATA_DIR = "data"
 EMBEDDING_KEY = "embedding"
 
 
-def _file_sha1(path: Path, chunk: int = 1 << 22) -> str:
-    digest = hashlib.sha1()
-    with path.open("rb") as f:
-        while block := f.read(chunk):
-            digest.update(block)
-    return digest.hexdigest()
+class FrameEncoder(Protocol):
+    """What the cache needs of an encoder (``tcwm_rl.modules.FrozenEncoder`` is one): the
+    fields that identify it (a cache is keyed on them), its parameters (for their device)
+    and a call on uint8 frames ``[N, 3, H, W]`` -> ``[N, *out_shape]``."""
+
+    @property
+    def backend(self) -> str: ...
+
+    @property
+    def output(self) -> str: ...
+
+    @property
+    def input_size(self) -> int: ...
+
+    @property
+    def out_shape(self) -> tuple[int, ...]: ...
+
+    @property
+    def feature_stride(self) -> int | None: ...
+
+    @property
+    def weights_path(self) -> Path | None: ...
+
+    def parameters(self) -> Iterator[nn.Parameter]: ...
+
+    def __call__(self, pixels: torch.Tensor) -> torch.Tensor: ...
 
 
-def _weights_identity(encoder: FrozenEncoder) -> dict[str, Any] | None:
+def _weights_identity(encoder: FrameEncoder) -> dict[str, Any] | None:
     path = encoder.weights_path
     if path is None:
         return None
-    return {"file": path.name, "bytes": path.stat().st_size, "sha1": _file_sha1(path)}
+    return {"file": path.name, "bytes": path.stat().st_size, "sha1": file_sha1(path)}
 
 
 def _json(value: Any) -> Any:
@@ -59,7 +78,7 @@ def _json(value: Any) -> Any:
     return json.loads(json.dumps(value))
 
 
-def _expected_meta(encoder: FrozenEncoder, dataset_meta: dict[str, Any]) -> dict[str, Any]:
+def _expected_meta(encoder: FrameEncoder, dataset_meta: dict[str, Any]) -> dict[str, Any]:
     """What a cache of ``encoder`` over a dataset with ``dataset_meta`` must record
     (JSON-normalised, so that it compares equal to a meta.json read back)."""
     meta = {
@@ -112,7 +131,7 @@ def _load(folder: Path, expected: dict[str, Any]) -> torch.Tensor | str:
     return embeddings
 
 
-def load_cached_embeddings(dataset_path: str | Path, encoder: FrozenEncoder) -> torch.Tensor | None:
+def load_cached_embeddings(dataset_path: str | Path, encoder: FrameEncoder) -> torch.Tensor | None:
     """The cached embeddings ``[num_steps, *encoder.out_shape]`` (memory-mapped float32) of
     the dataset at ``dataset_path`` under ``encoder``, or None when no valid cache matches
     the dataset's current meta.json and the encoder (backend, output, size, weights)."""
@@ -128,7 +147,7 @@ def load_cached_embeddings(dataset_path: str | Path, encoder: FrozenEncoder) -> 
 def _write(
     folder: Path,
     dataset: OfflineDataset,
-    encoder: FrozenEncoder,
+    encoder: FrameEncoder,
     meta: dict[str, Any],
     batch_size: int,
     progress: bool,
@@ -147,19 +166,9 @@ def _write(
     (folder / META_FILE).write_text(json.dumps(meta, indent=1))
 
 
-def _replace_dir(new: Path, target: Path) -> None:
-    """Rename ``new`` to ``target``, removing an old ``target`` first (moved aside, so the
-    name never points at a half-deleted folder)."""
-    if target.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old.", dir=target.parent))
-        target.rename(old / target.name)
-        shutil.rmtree(old)
-    new.rename(target)
-
-
 def cache_embeddings(
     dataset: OfflineDataset,
-    encoder: FrozenEncoder,
+    encoder: FrameEncoder,
     dataset_path: str | Path,
     batch_size: int = 64,
     progress: bool = True,
@@ -186,12 +195,6 @@ def cache_embeddings(
         if not isinstance(loaded, str):
             return loaded
         warnings.warn(f"embedding cache {folder}: {loaded}; rebuilding it.", stacklevel=2)
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=folder.parent))
-    try:
+    with atomic_dir(folder) as tmp:
         _write(tmp, dataset, encoder, expected, batch_size, progress)
-        _replace_dir(tmp, folder)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return TensorDict.load_memmap(folder / DATA_DIR)[EMBEDDING_KEY]

@@ -16,7 +16,6 @@ concatenated), ``episode`` int64 and ``step`` int64 (model step within its episo
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,6 +24,8 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import TensorDictReplayBuffer, TensorStorage
 from torchrl.data.replay_buffers import SliceSampler
+
+from tcwm_rl.utils import write_json_atomic
 
 FORMAT_VERSION = 1
 META_FILE = "meta.json"
@@ -62,17 +63,6 @@ class DatasetMeta:
     @property
     def complete(self) -> bool:
         return self.num_episodes >= self.target_episodes
-
-
-def write_json_atomic(path: Path, payload: dict) -> None:
-    """Write ``payload`` as JSON through a temporary file and ``os.replace``: a killed write
-    leaves the previous file (or none), never half of one."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    with tmp.open("w") as f:
-        json.dump(payload, f, indent=1)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def read_meta(path: str | Path) -> DatasetMeta:

@@ -1,7 +1,7 @@
 """Measures of a world model's health (embedding collapse, what a latent encodes, where a
 latent slice acts)."""
 
-from tcwm_rl.diagnostics.collapse import effective_rank, latent_spread, linear_probe_r2
+from tcwm_rl.diagnostics.collapse import latent_spread, linear_probe_r2
 from tcwm_rl.diagnostics.neighbours import StateField, neighbour_state_errors
 from tcwm_rl.diagnostics.perturbation import (
     ContextSplit,
@@ -9,6 +9,7 @@ from tcwm_rl.diagnostics.perturbation import (
     reconstruction_sensitivity,
     swap_slice,
 )
+from tcwm_rl.objectives.statistics import effective_rank
 
 __all__ = [
     "ContextSplit",

@@ -1,4 +1,8 @@
-"""``make_env``: one factory for every environment family used by the recipes."""
+"""``make_env``: one factory for every environment family used by the recipes.
+
+A family's suite (dm_control, Meta-World) and its module here are imported when an env of
+that family is built, so importing this factory needs neither.
+"""
 
 from __future__ import annotations
 
@@ -6,10 +10,9 @@ from typing import Any
 
 from torchrl.envs import EnvBase, TransformedEnv
 
-from tcwm_rl.envs.dmc import make_dmc_base
 from tcwm_rl.envs.gym import make_gym_base
-from tcwm_rl.envs.metaworld import make_metaworld_base
 from tcwm_rl.envs.transforms import contract_transforms
+from tcwm_rl.utils import require
 
 # Valid family prefixes of an env name ("<family>/<rest>"). A name without a known
 # prefix is a plain gymnasium id; "gym/<id>" is accepted too.
@@ -103,8 +106,14 @@ def make_env(
         "device": device,
     }
     if family == "dmc":
+        require("dm_control", "dmc", f"env {name!r}")
+        from tcwm_rl.envs.dmc import make_dmc_base
+
         base, episode_steps = make_dmc_base(rest, seed=seed, **common)
     elif family == "mw":
+        require("metaworld", "metaworld", f"env {name!r}")
+        from tcwm_rl.envs.metaworld import make_metaworld_base
+
         base, episode_steps = make_metaworld_base(rest, seed=seed, **common)
     else:
         base, episode_steps = make_gym_base(rest, **common)

@@ -2,29 +2,49 @@
 
 Each entry of :data:`GOAL_ENV_CONSTRUCTORS` builds a gymnasium env with a
 ``spaces.Dict`` observation ``"pixels"``, ``"proprio"``, ``"goal_pixels"``,
-``"goal_proprio"``, an ``info["success"]`` and a ``max_episode_steps`` attribute.
+``"goal_proprio"``, an ``info["success"]`` and a ``max_episode_steps`` attribute. Its
+module (and the simulator suite it needs) is imported when the env is first looked up.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import importlib
+from collections.abc import Callable, Mapping
+from functools import partial
+from types import ModuleType
 from typing import Any
 
 import gymnasium
 from torchrl.envs import Compose, GymWrapper, InitTracker, PermuteTransform, TransformedEnv
 
-from tcwm_rl.envs.cube import CubeGoalEnv
 from tcwm_rl.envs.metaworld import SuccessInfoReader
-from tcwm_rl.envs.pusht import PushTGoalEnv
-from tcwm_rl.envs.reacher import ReacherGoalEnv
-from tcwm_rl.envs.tworoom import TwoRoomEnv
+from tcwm_rl.utils import LazyRegistry, require
 
-GOAL_ENV_CONSTRUCTORS: dict[str, Callable[..., gymnasium.Env]] = {
-    "tworoom": TwoRoomEnv,
-    "pusht": PushTGoalEnv,
-    "reacher": ReacherGoalEnv,
-    "cube": CubeGoalEnv,
+# Goal env name -> (the module defining it, its class, (suite package, extra) it needs).
+_GOAL_ENV_SOURCES: dict[str, tuple[str, str, tuple[str, str] | None]] = {
+    "tworoom": ("tcwm_rl.envs.tworoom", "TwoRoomEnv", None),
+    "pusht": ("tcwm_rl.envs.pusht", "PushTGoalEnv", ("gym_pusht", "pusht")),
+    "reacher": ("tcwm_rl.envs.reacher", "ReacherGoalEnv", ("dm_control", "dmc")),
+    "cube": ("tcwm_rl.envs.cube", "CubeGoalEnv", ("ogbench", "cube")),
 }
+
+
+def goal_env_module(name: str) -> ModuleType:
+    """The module of goal env ``name`` (one of :data:`GOAL_ENVS`), imported now; an
+    ``ImportError`` naming the extra to install when its suite is missing."""
+    module, _, suite = _GOAL_ENV_SOURCES[name]
+    if suite is not None:
+        require(*suite, f"goal env {name!r}")
+    return importlib.import_module(module)
+
+
+def _goal_env_class(name: str) -> Callable[..., gymnasium.Env]:
+    return getattr(goal_env_module(name), _GOAL_ENV_SOURCES[name][1])
+
+
+GOAL_ENV_CONSTRUCTORS: Mapping[str, Callable[..., gymnasium.Env]] = LazyRegistry(
+    {name: partial(_goal_env_class, name) for name in _GOAL_ENV_SOURCES}
+)
 GOAL_ENVS: tuple[str, ...] = tuple(GOAL_ENV_CONSTRUCTORS)
 
 

@@ -1,13 +1,6 @@
 """Training loops, evaluation, checkpoints and logging."""
 
-from tcwm_rl.loops.checkpoint import (
-    CheckpointError,
-    capture_rng,
-    load_checkpoint,
-    load_optimizer_state,
-    restore_rng,
-    save_checkpoint,
-)
+from tcwm_rl.loops.checkpoint import capture_rng, load_optimizer_state, restore_rng
 from tcwm_rl.loops.evaluation import EvalResult, evaluate, write_video
 from tcwm_rl.loops.goal_eval import (
     GoalEvalResult,
@@ -21,7 +14,17 @@ from tcwm_rl.loops.logging import LOGGER_BACKENDS, make_logger, trim_csv_scalars
 from tcwm_rl.loops.offline import OfflineLoop, OfflineLoopConfig, recalibrate_batchnorm
 from tcwm_rl.loops.online import OnlineLoop, OnlineLoopConfig
 from tcwm_rl.loops.plot import plot_goal_eval, plot_learning_curve
-from tcwm_rl.loops.updater import NonFiniteLossError, TDMPCUpdater, loss_terms
+from tcwm_rl.loops.updater import (
+    NonFiniteLossError,
+    StaleOptimizerError,
+    TDMPCUpdater,
+    Updater,
+    loss_terms,
+)
+
+# The checkpoint files live in tcwm_rl.utils (models read them too); the recipes and tests
+# import them from here.
+from tcwm_rl.utils import CheckpointError, load_checkpoint, save_checkpoint
 
 __all__ = [
     "LOGGER_BACKENDS",
@@ -30,12 +33,14 @@ __all__ = [
     "GoalEvalResult",
     "GoalTask",
     "NonFiniteLossError",
+    "StaleOptimizerError",
     "OfflineLoop",
     "OfflineLoopConfig",
     "OnlineLoop",
     "OnlineLoopConfig",
     "RandomBlockPolicy",
     "TDMPCUpdater",
+    "Updater",
     "capture_rng",
     "evaluate",
     "evaluate_goal_reaching",

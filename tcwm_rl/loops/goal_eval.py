@@ -17,8 +17,10 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from tcwm_rl.data.offline import OfflineDataset, write_json_atomic
+from tcwm_rl.data.offline import OfflineDataset
 from tcwm_rl.loops.evaluation import write_video
+from tcwm_rl.loops.plot import plot_goal_eval
+from tcwm_rl.utils import write_json_atomic
 
 
 @dataclass(frozen=True)
@@ -271,8 +273,6 @@ def run_goal_evaluation(
     """The protocol for ``planner`` and for ``baseline`` on the same ``tasks``; writes
     ``eval.json`` (both summaries), ``summary.png`` and the planner's videos to ``out_dir``
     and returns the report."""
-    from tcwm_rl.loops.plot import plot_goal_eval
-
     out_dir = Path(out_dir)
     common = dict(frame_skip=frame_skip, budget=budget, num_envs=num_envs, device=device)
     planned = evaluate_goal_reaching(

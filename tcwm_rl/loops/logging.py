@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 from torchrl.record.loggers import CSVLogger, Logger
+
+from tcwm_rl.utils import require, write_text_atomic
 
 LOGGER_BACKENDS = ("csv", "wandb", "tensorboard")
 
@@ -26,10 +27,9 @@ def make_logger(
     if backend == "csv":
         return CSVLogger(exp_name=exp_name, log_dir=out_dir)
     if backend == "wandb":
-        try:
-            from torchrl.record.loggers.wandb import WandbLogger
-        except ImportError as err:  # pragma: no cover - depends on the extra
-            raise ImportError("logger=wandb needs wandb: pip install 'tcwm_rl[wandb]'.") from err
+        require("wandb", "wandb", "logger=wandb")
+        from torchrl.record.loggers.wandb import WandbLogger
+
         return WandbLogger(
             exp_name=exp_name,
             save_dir=out_dir,
@@ -62,6 +62,4 @@ def trim_csv_scalars(logger: Logger | None, last_step: int) -> None:
         ]
         if len(kept) == len(lines):
             continue
-        tmp = path.with_suffix(".csv.tmp")
-        tmp.write_text("".join(kept))
-        os.replace(tmp, path)
+        write_text_atomic(path, "".join(kept))

@@ -15,15 +15,10 @@ from torchrl.objectives import LossModule
 from torchrl.record.loggers import Logger
 from tqdm import tqdm
 
-from tcwm_rl.loops.checkpoint import (
-    capture_rng,
-    load_checkpoint,
-    load_optimizer_state,
-    restore_rng,
-    save_checkpoint,
-)
+from tcwm_rl.loops.checkpoint import capture_rng, restore_rng
 from tcwm_rl.loops.logging import trim_csv_scalars
-from tcwm_rl.loops.updater import loss_terms
+from tcwm_rl.loops.updater import Updater
+from tcwm_rl.utils import load_checkpoint, save_checkpoint
 
 LR_SCHEDULES = ("constant", "cosine")
 
@@ -62,12 +57,13 @@ class OfflineLoopConfig:
 class OfflineLoop:
     """Trains ``loss`` (any LossModule returning ``loss_*`` terms) on ``buffer.sample()``.
 
-    Each update: sample a batch (moved to ``device``), sum the ``loss_*`` terms (a NaN or
-    inf term raises ``NonFiniteLossError``; the last checkpoint stays), backward, clip,
-    ``optimizer.step()``. Scalars of the loss output go to ``logger`` under ``train/``.
-    The checkpoint (``output_dir/checkpoint.pt``) holds the loss's modules, the optimiser,
-    the update count and the RNG state, so ``run(resume=True)`` continues exactly;
-    ``meta`` is stored with it and must match on resume.
+    Each update is one ``Updater`` step (the online loop's too): a batch (moved to
+    ``device``), the ``loss_*`` terms summed (a NaN or inf term raises
+    ``NonFiniteLossError``; the last checkpoint stays), backward, clip, the lr schedule of
+    ``config``, ``optimizer.step()``. Scalars of the loss output go to ``logger`` under
+    ``train/``. The checkpoint (``output_dir/checkpoint.pt``) holds the updater (loss modules,
+    optimiser, update count), the logged history and the RNG state, so ``run(resume=True)``
+    continues exactly; ``meta`` is stored with it and must match on resume.
     """
 
     def __init__(
@@ -84,35 +80,23 @@ class OfflineLoop:
         self.loss, self.buffer, self.optimizer = loss, buffer, optimizer
         self.config, self.logger, self.meta = config, logger, dict(meta or {})
         self.output_dir, self.device = Path(output_dir), torch.device(device)
-        self.num_updates = 0
+        self.updater = Updater(
+            loss, {"model": optimizer}, grad_clip=config.grad_clip, lr_factor=config.lr_factor
+        )
         self.history: list[dict[str, float]] = []
         self._saved_at = -1
-        self._params = [p for group in optimizer.param_groups for p in group["params"]]
-        self._base_lrs = [group["lr"] for group in optimizer.param_groups]
 
     @property
     def checkpoint_path(self) -> Path:
         return self.output_dir / "checkpoint.pt"
 
+    @property
+    def num_updates(self) -> int:
+        return self.updater.num_updates
+
     def update(self) -> dict[str, float]:
         """One gradient step; returns the loss output's scalars (and ``grad_norm``)."""
-        self.loss.train()
-        batch = self.buffer.sample().to(self.device)
-        out = self.loss(batch)
-        terms = loss_terms(out, self.num_updates)
-        self.optimizer.zero_grad(set_to_none=True)
-        sum(terms.values()).backward()
-        clip = self.config.grad_clip if self.config.grad_clip > 0 else math.inf
-        grad_norm = float(nn.utils.clip_grad_norm_(self._params, clip))
-        factor = self.config.lr_factor(self.num_updates)  # a function of the count: resumes exactly
-        for group, base in zip(self.optimizer.param_groups, self._base_lrs, strict=True):
-            group["lr"] = base * factor
-        self.optimizer.step()
-        self.num_updates += 1
-        metrics = {k: float(v.detach()) for k, v in out.items()}
-        metrics["grad_norm"] = grad_norm
-        metrics["lr_factor"] = factor
-        return metrics
+        return self.updater.step(self.buffer.sample().to(self.device))
 
     def run(self, resume: bool = False) -> dict[str, float]:
         """Train up to ``config.steps`` updates; returns the last update's scalars."""
@@ -149,9 +133,7 @@ class OfflineLoop:
 
     def save(self) -> Path:
         state = {
-            "loss": self.loss.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "num_updates": self.num_updates,
+            "updater": self.updater.state_dict(),
             "history": self.history,
             "rng": capture_rng(),
         }
@@ -161,9 +143,7 @@ class OfflineLoop:
 
     def load(self) -> None:
         state = load_checkpoint(self.checkpoint_path, self.meta)
-        self.loss.load_state_dict(state["loss"])
-        load_optimizer_state(self.optimizer, state["optimizer"])
-        self.num_updates = state["num_updates"]
+        self.updater.load_state_dict(state["updater"])
         self.history = list(state["history"])
         restore_rng(state["rng"])
         self._saved_at = self.num_updates

@@ -7,7 +7,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from torchrl.collectors import Collector
@@ -16,22 +16,13 @@ from torchrl.envs import EnvBase
 from torchrl.record.loggers import Logger
 from tqdm.auto import tqdm
 
-from tcwm_rl.data.offline import write_json_atomic
 from tcwm_rl.data.replay import DEFAULT_TRAJ_KEY, buffer_snapshot, restore_buffer
-from tcwm_rl.loops.checkpoint import capture_rng, load_checkpoint, restore_rng, save_checkpoint
+from tcwm_rl.loops.checkpoint import capture_rng, restore_rng
 from tcwm_rl.loops.evaluation import EvalResult, evaluate
 from tcwm_rl.loops.logging import trim_csv_scalars
 from tcwm_rl.loops.plot import plot_learning_curve
-
-
-class Updater(Protocol):
-    """What the loop needs from a learner (``TDMPCUpdater`` is one)."""
-
-    num_updates: int
-
-    def step(self, batch) -> dict[str, float]: ...
-    def state_dict(self) -> dict: ...
-    def load_state_dict(self, state: dict) -> None: ...
+from tcwm_rl.loops.updater import Updater
+from tcwm_rl.utils import load_checkpoint, save_checkpoint, write_json_atomic
 
 
 @dataclass

@@ -1,14 +1,14 @@
-"""Figures: the online learning curve and the goal-reaching evaluation summary."""
+"""Figures: the online learning curve and the goal-reaching evaluation summary.
+
+Drawn on a bare ``matplotlib.figure.Figure`` and saved with ``fig.savefig``: no pyplot, so
+the user's matplotlib backend is never switched, and matplotlib is imported only when a
+figure is drawn.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import TYPE_CHECKING
-
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 
 if TYPE_CHECKING:
     from tcwm_rl.loops.goal_eval import GoalEvalResult
@@ -22,7 +22,10 @@ def plot_learning_curve(
     random_return: float | None = None,
 ) -> Path:
     """Evaluation return against env steps, with the random policy's return as a line."""
-    fig, ax = plt.subplots(figsize=(5, 3.2), dpi=120)
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(5, 3.2), dpi=120)
+    ax = fig.subplots()
     ax.plot(steps, returns, marker="o", label="agent")
     if random_return is not None:
         ax.axhline(random_return, color="gray", linestyle="--", label="random policy")
@@ -34,7 +37,6 @@ def plot_learning_curve(
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path)
-    plt.close(fig)
     return path
 
 
@@ -47,7 +49,10 @@ def plot_goal_eval(
 ) -> Path:
     """Training losses against updates, next to success rates (with 95% intervals) of the
     planner and of the random policy on the same goal-reaching tasks."""
-    fig, (left, right) = plt.subplots(1, 2, figsize=(8, 3.2), dpi=120)
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8, 3.2), dpi=120)
+    left, right = fig.subplots(1, 2)
     updates = [h["update"] for h in history]
     keys = [k for k in (history[0] if history else {}) if k.endswith("_mse") or k == "sigreg"]
     for key in keys:
@@ -72,5 +77,4 @@ def plot_goal_eval(
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path)
-    plt.close(fig)
     return path

@@ -1,19 +1,27 @@
-"""One gradient step of a TorchRL loss: optimisers, clipping, target updates, NaN guard."""
+"""One optimisation step of a TorchRL loss, shared by the online and the offline loop:
+the sum of its ``loss_*`` terms (NaN guard), backward, clipping, learning-rate schedule,
+the optimisers' steps and the target-network update."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
 
 import torch
 from tensordict import TensorDictBase
 from torch import nn
-from torchrl.objectives import LossModule, SoftUpdate
+from torchrl.objectives import LossModule, SoftUpdate, TargetNetUpdater
 
 from tcwm_rl.loops.checkpoint import load_optimizer_state
 
 
 class NonFiniteLossError(RuntimeError):
     """A loss term became NaN or inf; the run stops and keeps its last good checkpoint."""
+
+
+class StaleOptimizerError(RuntimeError):
+    """The loss holds trainable parameters that no optimiser steps (a module was swapped in
+    after the updater was built): they would get gradients and never change."""
 
 
 def loss_terms(out: TensorDictBase, update: int) -> dict[str, torch.Tensor]:
@@ -29,13 +37,110 @@ def loss_terms(out: TensorDictBase, update: int) -> dict[str, torch.Tensor]:
     return terms
 
 
-class TDMPCUpdater:
-    """Adam on the world model (encoder at ``lr * enc_lr_scale``) and a separate Adam on the
-    policy prior, gradient-norm clipping, then ``SoftUpdate`` of the target Q-nets.
+class Updater:
+    """Trains ``loss`` with ``optimizers``, one ``step(batch)`` at a time.
 
-    ``step(batch [B, T])`` sums the loss's ``loss_*`` entries, checks each is finite, steps
-    both optimisers and returns the loss TensorDict's scalars as floats.
+    Each step: the loss on ``batch``; its ``loss_*`` terms checked finite and summed;
+    backward; the gradients of each optimiser's parameters clipped to norm ``grad_clip``
+    (0: off) on their own; every group's lr set to its initial lr x ``lr_factor(update)``;
+    the optimisers stepped; ``target_updater`` (e.g. TorchRL's ``SoftUpdate``) stepped.
+
+    Args:
+        loss: a LossModule whose output holds ``loss_*`` scalars.
+        optimizers: name -> optimiser; between them they must step every trainable
+            parameter of ``loss`` (checked at every step: ``StaleOptimizerError``).
+        grad_clip: max gradient norm per optimiser; 0 turns clipping off.
+        target_updater: stepped after the optimisers.
+        lr_factor: update number (0-based) -> multiplier of the initial lrs; a function of
+            the count, so a resumed run continues the schedule exactly.
+
+    Returns of ``step``: the loss output's scalars as floats, plus ``grad_norm`` (of the
+    first optimiser's parameters) and, with a schedule, ``lr_factor``.
     """
+
+    def __init__(
+        self,
+        loss: LossModule,
+        optimizers: Mapping[str, torch.optim.Optimizer],
+        grad_clip: float = 0.0,
+        target_updater: TargetNetUpdater | None = None,
+        lr_factor: Callable[[int], float] | None = None,
+    ) -> None:
+        self.loss, self.optimizers = loss, dict(optimizers)
+        self.grad_clip, self.target_updater, self.lr_factor = grad_clip, target_updater, lr_factor
+        self.num_updates = 0
+        self._params = {
+            name: [p for group in opt.param_groups for p in group["params"]]
+            for name, opt in self.optimizers.items()
+        }
+        self._base_lrs = {
+            name: [group["lr"] for group in opt.param_groups]
+            for name, opt in self.optimizers.items()
+        }
+        self._stepped = {id(p) for params in self._params.values() for p in params}
+        self.check_parameters()
+
+    def check_parameters(self) -> None:
+        """Raise ``StaleOptimizerError`` naming the trainable parameters of the loss that no
+        optimiser holds."""
+        missing = [
+            name
+            for name, p in self.loss.named_parameters()
+            if p.requires_grad and id(p) not in self._stepped
+        ]
+        if missing:
+            shown = ", ".join(missing[:4]) + (
+                f" and {len(missing) - 4} more" if len(missing) > 4 else ""
+            )
+            raise StaleOptimizerError(
+                f"the loss holds {len(missing)} trainable parameter(s) that no optimiser steps "
+                f"({shown}): a module was swapped in after the updater was built. Build the "
+                "updater after swapping modules (or pass the module to the recipe's builder)."
+            )
+
+    def step(self, batch: TensorDictBase) -> dict[str, float]:
+        self.check_parameters()
+        self.loss.train()
+        out = self.loss(batch)
+        terms = loss_terms(out, self.num_updates)
+        for opt in self.optimizers.values():
+            opt.zero_grad(set_to_none=True)
+        sum(terms.values()).backward()
+        clip = self.grad_clip if self.grad_clip > 0 else math.inf
+        norms = [float(nn.utils.clip_grad_norm_(p, clip)) for p in self._params.values()]
+        factor = self.lr_factor(self.num_updates) if self.lr_factor is not None else 1.0
+        for name, opt in self.optimizers.items():
+            if self.lr_factor is not None:
+                for group, base in zip(opt.param_groups, self._base_lrs[name], strict=True):
+                    group["lr"] = base * factor
+            opt.step()
+        if self.target_updater is not None:
+            self.target_updater.step()
+        self.num_updates += 1
+        metrics = {k: float(v.detach()) for k, v in out.items()}
+        metrics["grad_norm"] = norms[0] if math.isfinite(norms[0]) else float("nan")
+        if self.lr_factor is not None:
+            metrics["lr_factor"] = factor
+        return metrics
+
+    def state_dict(self) -> dict:
+        return {
+            "loss": self.loss.state_dict(),
+            "optimizers": {name: opt.state_dict() for name, opt in self.optimizers.items()},
+            "num_updates": self.num_updates,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.loss.load_state_dict(state["loss"])
+        for name, opt in self.optimizers.items():
+            load_optimizer_state(opt, state["optimizers"][name])
+        self.num_updates = state["num_updates"]
+
+
+class TDMPCUpdater(Updater):
+    """TD-MPC2's optimisers: Adam on the world model (encoder at ``lr * enc_lr_scale``) and
+    a separate Adam on the policy prior (eps 1e-5), each clipped to ``grad_clip``, then
+    ``SoftUpdate`` of the target Q-nets at ``tau``."""
 
     def __init__(
         self,
@@ -50,46 +155,15 @@ class TDMPCUpdater:
         policy = list(wm.policy.parameters())
         skip = {id(p) for p in encoder + policy}
         model = [p for p in loss.parameters() if id(p) not in skip]
-        self.loss = loss
-        self.model_params = encoder + model
-        self.policy_params = policy
-        self.model_optim = torch.optim.Adam(
+        model_optim = torch.optim.Adam(
             [{"params": encoder, "lr": lr * enc_lr_scale}, {"params": model, "lr": lr}],
             lr=lr,
             fused=True,
         )
-        self.policy_optim = torch.optim.Adam(policy, lr=lr, eps=1e-5, fused=True)
-        self.target_updater = SoftUpdate(loss, tau=tau)
-        self.grad_clip = grad_clip
-        self.num_updates = 0
-
-    def step(self, batch: TensorDictBase) -> dict[str, float]:
-        self.loss.train()
-        out = self.loss(batch)
-        terms = loss_terms(out, self.num_updates)
-        self.model_optim.zero_grad(set_to_none=True)
-        self.policy_optim.zero_grad(set_to_none=True)
-        sum(terms.values()).backward()
-        grad_norm = nn.utils.clip_grad_norm_(self.model_params, self.grad_clip)
-        nn.utils.clip_grad_norm_(self.policy_params, self.grad_clip)
-        self.model_optim.step()
-        self.policy_optim.step()
-        self.target_updater.step()
-        self.num_updates += 1
-        metrics = {k: float(v.detach()) for k, v in out.items()}
-        metrics["grad_norm"] = float(grad_norm) if math.isfinite(float(grad_norm)) else float("nan")
-        return metrics
-
-    def state_dict(self) -> dict:
-        return {
-            "loss": self.loss.state_dict(),
-            "model_optim": self.model_optim.state_dict(),
-            "policy_optim": self.policy_optim.state_dict(),
-            "num_updates": self.num_updates,
-        }
-
-    def load_state_dict(self, state: dict) -> None:
-        self.loss.load_state_dict(state["loss"])
-        load_optimizer_state(self.model_optim, state["model_optim"])
-        load_optimizer_state(self.policy_optim, state["policy_optim"])
-        self.num_updates = state["num_updates"]
+        policy_optim = torch.optim.Adam(policy, lr=lr, eps=1e-5, fused=True)
+        super().__init__(
+            loss,
+            {"model": model_optim, "policy": policy_optim},
+            grad_clip=grad_clip,
+            target_updater=SoftUpdate(loss, tau=tau),
+        )

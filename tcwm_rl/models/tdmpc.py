@@ -5,7 +5,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from torch import nn
 
 from tcwm_rl.models.world_model import LatentWorldModel
 from tcwm_rl.modules import (
@@ -22,7 +23,7 @@ from tcwm_rl.modules import (
 
 @dataclass(frozen=True)
 class TDMPCModelSize:
-    """Widths of a TD-MPC2 model (``configs/tdmpc/model/*.yaml`` hold the named sizes)."""
+    """Widths of a TD-MPC2 model (``tcwm_rl/configs/tdmpc/model/*.yaml`` hold the named sizes)."""
 
     latent_dim: int
     enc_dim: int
@@ -39,67 +40,115 @@ class TDMPCModelSize:
     log_std_max: float = 2.0
 
 
-def make_tdmpc_world_model(
-    obs_key: str,
-    obs_shape: Sequence[int],
-    action_dim: int,
-    size: TDMPCModelSize,
-) -> LatentWorldModel:
-    """TD-MPC2 world model for a state vector (``obs_key="observation"``, shape ``[D]``) or
-    stacked uint8 frames (``obs_key="pixels"``, shape ``[C, H, W]``).
-
-    Keys: encoder ``obs_key -> latent``; dynamics ``latent, action -> ("next", "latent")``;
-    reward ``-> reward_logits``; value ``-> q_logits``; policy ``latent -> action, ...``.
-    """
+def tdmpc_encoder(obs_shape: Sequence[int], size: TDMPCModelSize) -> nn.Module:
+    """TD-MPC2's encoder: an MLP for a state vector ``[D]``, a conv net for stacked frames
+    ``[C, H, W]``; both end in SimNorm."""
     if len(obs_shape) == 1:
-        encoder_net = StateEncoder(
-            obs_shape[0],
-            size.latent_dim,
-            [size.enc_dim] * max(size.num_enc_layers - 1, 1),
-            size.simnorm_group,
-        )
-    elif len(obs_shape) == 3:
-        encoder_net = ConvEncoder(
+        hidden = [size.enc_dim] * max(size.num_enc_layers - 1, 1)
+        return StateEncoder(obs_shape[0], size.latent_dim, hidden, size.simnorm_group)
+    if len(obs_shape) == 3:
+        return ConvEncoder(
             obs_shape[0],
             size.latent_dim,
             image_size=obs_shape[-1],
             channels=size.num_channels,
             simnorm_group=size.simnorm_group,
         )
-    else:
-        raise ValueError(
-            f"make_tdmpc_world_model: observation '{obs_key}' has shape {tuple(obs_shape)}; "
-            "expected [obs_dim] (state) or [C, H, W] (pixels)."
-        )
-    hidden = [size.mlp_dim, size.mlp_dim]
-    latent_action = ["latent", "action"]
-    return LatentWorldModel(
-        encoder=TensorDictModule(encoder_net, in_keys=[obs_key], out_keys=["latent"]),
-        dynamics=TensorDictModule(
-            LatentActionMLP(
-                size.latent_dim, action_dim, hidden, size.latent_dim, SimNorm(size.simnorm_group)
-            ),
-            in_keys=latent_action,
-            out_keys=[("next", "latent")],
-        ),
-        reward=TensorDictModule(
-            zero_last_layer_(LatentActionMLP(size.latent_dim, action_dim, hidden, size.num_bins)),
-            in_keys=latent_action,
-            out_keys=["reward_logits"],
-        ),
-        value=TensorDictModule(
-            QEnsemble(
-                size.latent_dim, action_dim, hidden, size.num_q, size.num_bins, size.q_dropout
-            ),
-            in_keys=latent_action,
-            out_keys=["q_logits"],
-        ),
-        policy=TensorDictModule(
-            TanhGaussianPolicy(
-                size.latent_dim, action_dim, hidden, size.log_std_min, size.log_std_max
-            ),
-            in_keys=["latent"],
-            out_keys=["action", "action_mean", "log_std", "log_prob"],
-        ),
-        two_hot=TwoHot(size.num_bins, size.vmin, size.vmax),
+    raise ValueError(
+        f"tdmpc_encoder: observation shape {tuple(obs_shape)}; expected [obs_dim] (state) or "
+        "[C, H, W] (pixels)."
     )
+
+
+def tdmpc_dynamics(action_dim: int, size: TDMPCModelSize) -> nn.Module:
+    """(latent, action) -> next latent, through SimNorm."""
+    hidden = [size.mlp_dim, size.mlp_dim]
+    return LatentActionMLP(
+        size.latent_dim, action_dim, hidden, size.latent_dim, SimNorm(size.simnorm_group)
+    )
+
+
+def tdmpc_reward(action_dim: int, size: TDMPCModelSize) -> nn.Module:
+    """(latent, action) -> two-hot reward logits; the last layer starts at zero."""
+    hidden = [size.mlp_dim, size.mlp_dim]
+    return zero_last_layer_(LatentActionMLP(size.latent_dim, action_dim, hidden, size.num_bins))
+
+
+def tdmpc_value(action_dim: int, size: TDMPCModelSize) -> nn.Module:
+    """(latent, action) -> two-hot logits of ``num_q`` Q-nets ``[num_q, ..., num_bins]``."""
+    hidden = [size.mlp_dim, size.mlp_dim]
+    return QEnsemble(size.latent_dim, action_dim, hidden, size.num_q, size.num_bins, size.q_dropout)
+
+
+def tdmpc_policy(action_dim: int, size: TDMPCModelSize) -> nn.Module:
+    """latent -> (action, action_mean, log_std, log_prob): the tanh-Gaussian policy prior."""
+    hidden = [size.mlp_dim, size.mlp_dim]
+    return TanhGaussianPolicy(
+        size.latent_dim, action_dim, hidden, size.log_std_min, size.log_std_max
+    )
+
+
+# The TensorDict keys each part reads and writes ("obs" stands for the observation key).
+PART_KEYS: dict[str, tuple[list[str], list]] = {
+    "encoder": (["obs"], ["latent"]),
+    "dynamics": (["latent", "action"], [("next", "latent")]),
+    "reward": (["latent", "action"], ["reward_logits"]),
+    "value": (["latent", "action"], ["q_logits"]),
+    "policy": (["latent"], ["action", "action_mean", "log_std", "log_prob"]),
+}
+DEFAULT_PARTS = {
+    "encoder": tdmpc_encoder,
+    "dynamics": tdmpc_dynamics,
+    "reward": tdmpc_reward,
+    "value": tdmpc_value,
+    "policy": tdmpc_policy,
+}
+
+
+def as_part(name: str, module: nn.Module, obs_key: str) -> TensorDictModuleBase:
+    """``module`` as the world model's part ``name``: a TensorDictModule as it is, a plain
+    ``nn.Module`` wrapped with that part's keys (``PART_KEYS``)."""
+    if isinstance(module, TensorDictModuleBase):
+        return module
+    if not isinstance(module, nn.Module):
+        raise TypeError(
+            f"the world model's {name} must be an nn.Module or a TensorDictModule, got "
+            f"{type(module).__name__}."
+        )
+    in_keys, out_keys = PART_KEYS[name]
+    return TensorDictModule(
+        module, in_keys=[obs_key if k == "obs" else k for k in in_keys], out_keys=out_keys
+    )
+
+
+def make_tdmpc_world_model(
+    obs_key: str,
+    obs_shape: Sequence[int],
+    action_dim: int,
+    size: TDMPCModelSize,
+    **parts: nn.Module,
+) -> LatentWorldModel:
+    """TD-MPC2 world model for a state vector (``obs_key="observation"``, shape ``[D]``) or
+    stacked uint8 frames (``obs_key="pixels"``, shape ``[C, H, W]``).
+
+    Keys: encoder ``obs_key -> latent``; dynamics ``latent, action -> ("next", "latent")``;
+    reward ``-> reward_logits``; value ``-> q_logits``; policy ``latent -> action, ...``.
+
+    Args:
+        parts: replacements for ``encoder``, ``dynamics``, ``reward``, ``value`` or ``policy``
+            (an ``nn.Module`` taking and returning that part's tensors, or a TensorDictModule
+            with its keys); the others are TD-MPC2's (``tdmpc_encoder``, ...).
+    """
+    unknown = sorted(set(parts) - set(DEFAULT_PARTS))
+    if unknown:
+        raise TypeError(
+            f"make_tdmpc_world_model: unknown part(s) {unknown}; the parts are "
+            f"{', '.join(DEFAULT_PARTS)}."
+        )
+    modules = {}
+    for name, default in DEFAULT_PARTS.items():
+        module = parts.get(name)
+        if module is None:
+            module = default(obs_shape, size) if name == "encoder" else default(action_dim, size)
+        modules[name] = as_part(name, module, obs_key)
+    return LatentWorldModel(**modules, two_hot=TwoHot(size.num_bins, size.vmin, size.vmax))

@@ -3,12 +3,7 @@ TensorDictModules with explicit keys)."""
 
 from tcwm_rl.modules.encoders import ConvEncoder, RandomShift, StateEncoder
 from tcwm_rl.modules.ensemble import EnsembleLayerNorm, EnsembleLinear, QEnsemble
-from tcwm_rl.modules.frozen import (
-    FROZEN_BACKENDS,
-    FrozenEncoder,
-    frozen_encoder_module,
-    make_frozen_encoder,
-)
+from tcwm_rl.modules.frozen import FrozenEncoder, frozen_encoder_module
 from tcwm_rl.modules.mlp import (
     LatentActionMLP,
     Mish,
@@ -24,7 +19,6 @@ from tcwm_rl.modules.two_hot import TwoHot
 from tcwm_rl.modules.vision import ImageEncoder, Projector, SmallConvNet, ViT, ViTBlock
 
 __all__ = [
-    "FROZEN_BACKENDS",
     "ActionConditionedPredictor",
     "AdaLNZeroBlock",
     "ConvEncoder",
@@ -47,7 +41,6 @@ __all__ = [
     "ViT",
     "ViTBlock",
     "frozen_encoder_module",
-    "make_frozen_encoder",
     "mlp",
     "zero_last_layer_",
 ]

@@ -1,5 +1,6 @@
 """Image encoders of the JEPA recipes: a small conv net (CPU scale) or a ViT (paper scale),
-then LeWM's projector MLP with BatchNorm.
+then LeWM's projector MLP with BatchNorm. ``ViTBlock`` is also the block of the frozen
+DINOv2 backbone (``tcwm_rl.modules.frozen.dinov2``).
 
 ``ImageEncoder(backbone, projector)``: uint8 frames ``[..., 3, H, W]`` -> embeddings
 ``[..., latent_dim]`` (any leading dims; frames are scaled to [-1, 1] here, never in the
@@ -7,6 +8,8 @@ buffer).
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import torch
 from torch import nn
@@ -35,27 +38,93 @@ class SmallConvNet(nn.Module):
         return self.head(self.convs(x))
 
 
-class ViTBlock(nn.Module):
-    """Pre-norm transformer block: MHSA (fused QKV, SDPA) and a GELU MLP, both residual."""
+class SelfAttention(nn.Module):
+    """Multi-head self-attention, fused QKV projection and SDPA: ``[N, T, dim]`` -> same."""
 
-    def __init__(self, dim: int, num_heads: int, mlp_ratio: float = 4.0) -> None:
+    def __init__(self, dim: int, num_heads: int) -> None:
         super().__init__()
         if dim % num_heads:
             raise ValueError(
-                f"ViTBlock: dim ({dim}) must be a multiple of num_heads ({num_heads})."
+                f"SelfAttention: dim ({dim}) must be a multiple of num_heads ({num_heads})."
             )
         self.num_heads = num_heads
-        self.norm1, self.norm2 = nn.LayerNorm(dim), nn.LayerNorm(dim)
         self.qkv, self.proj = nn.Linear(dim, 3 * dim), nn.Linear(dim, dim)
-        hidden = int(dim * mlp_ratio)
-        self.mlp = nn.Sequential(nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, dim))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         n, t, d = x.shape
-        q, k, v = self.qkv(self.norm1(x)).view(n, t, 3, self.num_heads, -1).permute(2, 0, 3, 1, 4)
-        attn = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(n, t, d)
-        x = x + self.proj(attn)
-        return x + self.mlp(self.norm2(x))
+        q, k, v = self.qkv(x).view(n, t, 3, self.num_heads, -1).permute(2, 0, 3, 1, 4)
+        return self.proj(F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(n, t, d))
+
+
+class Mlp(nn.Module):
+    """``fc2(GELU(fc1(x)))``: the transformer block's MLP."""
+
+    def __init__(self, dim: int, hidden: int) -> None:
+        super().__init__()
+        self.fc1, self.act, self.fc2 = nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fc2(self.act(self.fc1(x)))
+
+
+class LayerScale(nn.Module):
+    """A learned per-channel scale ``x * gamma``, ``gamma`` starting at ``init``."""
+
+    def __init__(self, dim: int, init: float) -> None:
+        super().__init__()
+        self.gamma = nn.Parameter(torch.full((dim,), init))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.gamma
+
+
+# Keys of a ViTBlock state dict written before the block took DINOv2's module names.
+_LEGACY_KEYS = {"qkv.": "attn.qkv.", "proj.": "attn.proj.", "mlp.0.": "mlp.fc1.", "mlp.2.": "mlp.fc2."}
+
+
+class ViTBlock(nn.Module):
+    """Pre-norm transformer block: ``x + ls1(attn(norm1(x)))``, then
+    ``x + ls2(mlp(norm2(x)))`` (self-attention and a GELU MLP, both residual).
+
+    ``layer_scale``: initial value of the LayerScales ``ls1``/``ls2`` (DINOv2: 1e-5), None
+    for none. ``eps``: the LayerNorms' epsilon. Module names are DINOv2's (``attn.qkv``,
+    ``mlp.fc1``, ``ls1.gamma``, ...), so its checkpoints load as they are; a state dict of
+    the earlier layout (``qkv``, ``proj``, ``mlp.0``, ``mlp.2``) loads too.
+    """
+
+    def __init__(
+        self,
+        dim: int,
+        num_heads: int,
+        mlp_ratio: float = 4.0,
+        layer_scale: float | None = None,
+        eps: float = 1e-5,
+    ) -> None:
+        super().__init__()
+        # Registered as the earlier layout was (norms, attention, MLP): an optimizer state
+        # refers to the parameters by this order.
+        self.norm1, self.norm2 = nn.LayerNorm(dim, eps=eps), nn.LayerNorm(dim, eps=eps)
+        self.attn = SelfAttention(dim, num_heads)
+        self.mlp = Mlp(dim, int(dim * mlp_ratio))
+        self.ls1 = nn.Identity() if layer_scale is None else LayerScale(dim, layer_scale)
+        self.ls2 = nn.Identity() if layer_scale is None else LayerScale(dim, layer_scale)
+        self.register_load_state_dict_pre_hook(_rename_legacy_keys)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = x + self.ls1(self.attn(self.norm1(x)))
+        return x + self.ls2(self.mlp(self.norm2(x)))
+
+
+def _rename_legacy_keys(
+    module: nn.Module, state_dict: dict[str, Any], prefix: str, *args: Any
+) -> None:
+    """Load-state-dict pre-hook of ViTBlock: renames the earlier layout's keys in place."""
+    for key in [k for k in state_dict if k.startswith(prefix)]:
+        local = key[len(prefix) :]
+        for old, new in _LEGACY_KEYS.items():
+            if local.startswith(old):
+                state_dict[prefix + new + local[len(old) :]] = state_dict.pop(key)
+                break
 
 
 class ViT(nn.Module):

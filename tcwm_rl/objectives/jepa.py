@@ -8,9 +8,9 @@ from tensordict import NestedKey, TensorDict, TensorDictBase
 from torch.nn import functional as F
 from torchrl.objectives import LossModule
 
-from tcwm_rl.diagnostics import effective_rank
 from tcwm_rl.models.world_model import LatentWorldModel
 from tcwm_rl.objectives.sigreg import SIGReg
+from tcwm_rl.objectives.statistics import effective_rank
 
 
 class JEPALoss(LossModule):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import functools
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, replace
+from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -17,51 +19,93 @@ EVAL_ACTIONS = ("best", "sample", "mean")
 AUTOCAST_DTYPES = {None: None, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
 
+@dataclass(frozen=True)
+class MPCConfig:
+    """The search settings of :class:`LatentMPC` (what each does: ``docs/planner.md``).
+
+    Example:
+        >>> MPCConfig(schedule="cem", num_samples=300, num_elites=30, iterations=30).horizon
+        3
+    """
+
+    horizon: int = 3
+    num_samples: int = 512
+    num_elites: int = 64
+    iterations: int = 6
+    temperature: float = 0.5
+    min_std: float = 0.05
+    max_std: float = 2.0
+    num_policy_samples: int = 24
+    warm_start: bool = True
+    schedule: str = "mppi"
+    action_low: float = -1.0
+    action_high: float = 1.0
+    autocast_dtype: str | None = None
+    eval_action: str = "best"
+    rollout_threads: int = 1
+
+    def __post_init__(self) -> None:
+        if self.rollout_threads < 1:
+            raise ValueError(
+                f"LatentMPC: rollout_threads must be >= 1 (1: one batched rollout), "
+                f"got {self.rollout_threads}."
+            )
+        if self.eval_action not in EVAL_ACTIONS:
+            raise ValueError(
+                f"LatentMPC: eval_action must be one of {EVAL_ACTIONS}, got {self.eval_action!r}."
+            )
+        if self.schedule not in SCHEDULES:
+            raise ValueError(
+                f"LatentMPC: schedule must be one of {SCHEDULES}, got {self.schedule!r}."
+            )
+        if self.num_policy_samples >= self.num_samples:
+            raise ValueError(
+                f"LatentMPC: num_policy_samples ({self.num_policy_samples}) must be below "
+                f"num_samples ({self.num_samples}), which counts every candidate."
+            )
+        if self.num_elites > self.num_samples:
+            raise ValueError(
+                f"LatentMPC: num_elites ({self.num_elites}) exceeds num_samples "
+                f"({self.num_samples})."
+            )
+        if not 0 < self.min_std <= self.max_std:
+            raise ValueError(
+                f"LatentMPC: need 0 < min_std <= max_std, got {self.min_std}, {self.max_std}."
+            )
+        if self.horizon < 1 or self.iterations < 1 or self.num_samples < 1:
+            raise ValueError("LatentMPC: horizon, iterations and num_samples must be >= 1.")
+        if self.autocast_dtype not in AUTOCAST_DTYPES:
+            raise ValueError(
+                f"LatentMPC: autocast_dtype must be one of {list(AUTOCAST_DTYPES)}, "
+                f"got {self.autocast_dtype!r}."
+            )
+
+
 class LatentMPC(TensorDictModuleBase):
-    """Model-predictive control over a ``LatentWorldModel`` with a pluggable ``cost`` module.
+    """Sampling-based model-predictive control over a ``LatentWorldModel``, scored by a
+    pluggable ``cost`` module (lower is better): MPPI (TD-MPC / TD-MPC2) or CEM (LeWM, TC-WM).
 
-    Reads the encoder's observation key(s) and, if present, ``is_init`` (TorchRL's
-    ``InitTracker``: resets the warm start of the envs that just reset); writes ``action``.
-    Plans for a batch of envs in one call: candidates are ``[B, S, T, A]`` and each time
-    step is one batched dynamics call over ``B x S``.
+    Reads the encoder's observation key(s), ``context_keys``, the goal observation keys of
+    ``goal_keys`` and, if present, ``is_init``; writes ``action``. Plans for a batch of envs in
+    one call, each time step one batched dynamics call over envs x candidates. Written instead
+    of torchrl's ``MPPIPlanner``/``CEMPlanner``: those copy the whole input TensorDict per
+    candidate, skip the max-subtraction (NaN with large rewards) and never warm-start.
+    ``docs/planner.md`` describes each step and setting.
 
-    Per call (the world model in eval mode: no dropout or augmentation), encode, then score
-    ``num_samples`` candidates per iteration: ``num_policy_samples`` policy-prior rollouts
-    (drawn once per call) and Gaussian sequences around the warm-started mean (the previous
-    solution shifted by one step) for the rest, as in TD-MPC2; score them with ``cost``
-    (lower is better), refit mean/std on the ``num_elites`` best for ``iterations`` rounds,
-    std clamped to ``[min_std, max_std]``.
-    ``schedule="mppi"``: softmax(-temperature * (cost - min cost)) weights (max-subtracted,
-    so large returns cannot overflow); when exploring (TorchRL's RANDOM exploration type) the
-    action is drawn from the elites by those weights plus std-scaled noise (TD-MPC2); under
-    DETERMINISTIC ``eval_action`` picks it: the lowest-cost elite's (``"best"``), one
-    drawn by the weights without noise (``"sample"``, TD-MPC2's evaluation) or the weighted
-    mean (``"mean"``). ``schedule="cem"``: equal elite weights, the action
-    is the refit mean.
-    Written instead of torchrl's ``MPPIPlanner``/``CEMPlanner``: those copy the whole input
-    TensorDict per candidate, skip the max-subtraction (NaN with large rewards) and start from
-    mean 0 / std 1 on every call (no warm start).
+    Args:
+        world_model: encodes observations and rolls candidates out.
+        cost: reads ``latent [B, S, T+1, Z]``, ``action [B, S, T, A]`` (+ context), writes
+            ``cost [B, S]``.
+        action_dim: size of one action.
+        config: the search settings; keyword arguments (``num_samples=256``, ...) replace
+            single fields of it (or of the defaults).
+        context_keys: input keys broadcast over candidates to the cost.
+        goal_keys: encoder in key -> goal observation key (``{"pixels": "goal_pixels"}``):
+            the goal is encoded once per episode and given to the cost as ``goal_latent``.
 
-    ``autocast_dtype="bfloat16"`` plans under ``torch.autocast`` (matmuls in bf16: 1.6-2.1x
-    faster on CPUs with AMX / avx512_bf16; costs are compared in float32).
-
-    ``rollout_threads > 1`` (CPU) splits the candidates into that many chunks and rolls out
-    and scores each on its own Python thread with one torch thread apiece (torch's thread
-    count is set to 1 for the call and restored after): at LeWM's sizes on 2 cores this beats
-    one batched rollout over torch's own threads, whose per-op parallel overhead is paid
-    hundreds of times per rollout (benchmarks/lewm_planning.py). The result is the same up to
-    float rounding.
-
-    Extra context for cost modules is passed through ``context_keys``: those keys are read
-    from the input and broadcast over candidates. ``goal_keys`` (encoder in key -> goal
-    observation key, e.g. ``{"pixels": "goal_pixels"}``) makes the planner encode the goal
-    observation once per episode (at ``is_init`` or a new batch) and hand it to the cost as
-    ``goal_latent``.
-
-    With a window-aware world model (``world_model.history`` > 1, LeWM / TC-WM) the planner
-    keeps the latents of the frames it has seen this episode and the actions it returned,
-    and rolls candidates out from that context. Such a batch of envs must reset together
-    (``is_init`` all or none), as the goal-reaching evaluation does.
+    Example:
+        >>> planner = LatentMPC(world_model, cost, action_dim=2, num_samples=64, num_elites=8)
+        >>> planner(td)["action"]  # doctest: +SKIP
     """
 
     def __init__(
@@ -69,58 +113,18 @@ class LatentMPC(TensorDictModuleBase):
         world_model: LatentWorldModel,
         cost: TensorDictModuleBase,
         action_dim: int,
-        horizon: int = 3,
-        num_samples: int = 512,
-        num_elites: int = 64,
-        iterations: int = 6,
-        temperature: float = 0.5,
-        min_std: float = 0.05,
-        max_std: float = 2.0,
-        num_policy_samples: int = 24,
-        warm_start: bool = True,
-        schedule: str = "mppi",
-        action_low: float = -1.0,
-        action_high: float = 1.0,
+        config: MPCConfig | None = None,
+        *,
         context_keys: tuple[str, ...] = (),
         goal_keys: dict[str, str] | None = None,
-        autocast_dtype: str | None = None,
-        eval_action: str = "best",
-        rollout_threads: int = 1,
+        **settings: Any,
     ) -> None:
         super().__init__()
-        if rollout_threads < 1:
-            raise ValueError(
-                f"LatentMPC: rollout_threads must be >= 1 (1: one batched rollout), "
-                f"got {rollout_threads}."
-            )
-        if eval_action not in EVAL_ACTIONS:
-            raise ValueError(
-                f"LatentMPC: eval_action must be one of {EVAL_ACTIONS}, got {eval_action!r}."
-            )
-        if schedule not in SCHEDULES:
-            raise ValueError(f"LatentMPC: schedule must be one of {SCHEDULES}, got {schedule!r}.")
-        if num_policy_samples >= num_samples:
-            raise ValueError(
-                f"LatentMPC: num_policy_samples ({num_policy_samples}) must be below num_samples "
-                f"({num_samples}), which counts every candidate."
-            )
-        if num_elites > num_samples:
-            raise ValueError(
-                f"LatentMPC: num_elites ({num_elites}) exceeds num_samples ({num_samples})."
-            )
-        if not 0 < min_std <= max_std:
-            raise ValueError(f"LatentMPC: need 0 < min_std <= max_std, got {min_std}, {max_std}.")
-        if horizon < 1 or iterations < 1 or num_samples < 1:
-            raise ValueError("LatentMPC: horizon, iterations and num_samples must be >= 1.")
-        if num_policy_samples and world_model.policy is None:
+        config = replace(config or MPCConfig(), **settings)
+        if config.num_policy_samples and world_model.policy is None:
             raise ValueError("LatentMPC: num_policy_samples > 0 needs a world model with a policy.")
-        if num_policy_samples and world_model.history > 1:
+        if config.num_policy_samples and world_model.history > 1:
             raise ValueError("LatentMPC: policy samples need a history-1 (Markov) world model.")
-        if autocast_dtype not in AUTOCAST_DTYPES:
-            raise ValueError(
-                f"LatentMPC: autocast_dtype must be one of {list(AUTOCAST_DTYPES)}, "
-                f"got {autocast_dtype!r}."
-            )
         goal_keys = dict(goal_keys or {})
         missing = [k for k in world_model.encoder.in_keys if k not in goal_keys]
         if goal_keys and missing:
@@ -128,24 +132,19 @@ class LatentMPC(TensorDictModuleBase):
                 f"LatentMPC: goal_keys must map every encoder in key {world_model.encoder.in_keys}"
                 f" to a goal observation key; missing {missing}."
             )
-        self.world_model, self.cost = world_model, cost
-        self.action_dim, self.horizon = action_dim, horizon
-        self.num_samples, self.num_elites, self.iterations = num_samples, num_elites, iterations
-        self.temperature, self.min_std, self.max_std = temperature, min_std, max_std
-        self.num_policy_samples, self.warm_start, self.schedule = (
-            num_policy_samples,
-            warm_start,
-            schedule,
+        self.world_model, self.cost, self.action_dim, self.config = (
+            world_model,
+            cost,
+            action_dim,
+            config,
         )
-        self.action_low, self.action_high = action_low, action_high
         self.context_keys = tuple(context_keys)
         self.goal_keys = goal_keys
-        self.autocast_dtype = AUTOCAST_DTYPES[autocast_dtype]
-        self.eval_action = eval_action
-        self.rollout_threads = rollout_threads
         self.in_keys = [*world_model.encoder.in_keys, *self.context_keys, *goal_keys.values()]
         self.out_keys = ["action"]
-        self.register_buffer("_prev_mean", torch.zeros(0, horizon, action_dim), persistent=False)
+        self.register_buffer(
+            "_prev_mean", torch.zeros(0, config.horizon, action_dim), persistent=False
+        )
         self._goal_latent: torch.Tensor | None = None
         self._past_latents: list[torch.Tensor] = []
         self._past_actions: list[torch.Tensor] = []
@@ -153,7 +152,7 @@ class LatentMPC(TensorDictModuleBase):
     def reset(self) -> None:
         """Forget the warm start, goal and history of every env (call at the start of an
         evaluation)."""
-        self._prev_mean = self._prev_mean.new_zeros(0, self.horizon, self.action_dim)
+        self._prev_mean = self._prev_mean.new_zeros(0, self.config.horizon, self.action_dim)
         self._goal_latent = None
         self._past_latents, self._past_actions = [], []
 
@@ -200,8 +199,8 @@ class LatentMPC(TensorDictModuleBase):
         return torch.stack(self._past_latents, 1), torch.stack(self._past_actions, 1)
 
     def _initial_mean(self, batch: int, is_init: torch.Tensor | None, device) -> torch.Tensor:
-        if not self.warm_start or self._prev_mean.shape[0] != batch:
-            return torch.zeros(batch, self.horizon, self.action_dim, device=device)
+        if not self.config.warm_start or self._prev_mean.shape[0] != batch:
+            return torch.zeros(batch, self.config.horizon, self.action_dim, device=device)
         mean = torch.cat([self._prev_mean[:, 1:], torch.zeros_like(self._prev_mean[:, :1])], 1)
         if is_init is not None:
             mean = mean.masked_fill(is_init.reshape(batch, 1, 1), 0.0)
@@ -209,11 +208,11 @@ class LatentMPC(TensorDictModuleBase):
 
     def _policy_rollouts(self, latent: torch.Tensor) -> torch.Tensor:
         """``latent [B, Z]`` -> policy-prior action sequences ``[B, P, T, A]``."""
-        z = latent.unsqueeze(1).expand(-1, self.num_policy_samples, -1)
+        z = latent.unsqueeze(1).expand(-1, self.config.num_policy_samples, -1)
         actions = []
-        for t in range(self.horizon):
+        for t in range(self.config.horizon):
             actions.append(self.world_model.policy_action(z))
-            if t + 1 < self.horizon:
+            if t + 1 < self.config.horizon:
                 z = self.world_model.next_latent(z, actions[-1])
         return torch.stack(actions, dim=-2)
 
@@ -222,7 +221,7 @@ class LatentMPC(TensorDictModuleBase):
     ) -> torch.Tensor:
         """Costs ``[B, S]`` of candidates ``actions [B, S, T, A]``, over ``rollout_threads``
         chunks of the candidates in parallel when that is > 1."""
-        chunks = actions.tensor_split(min(self.rollout_threads, actions.shape[1]), dim=1)
+        chunks = actions.tensor_split(min(self.config.rollout_threads, actions.shape[1]), dim=1)
         if len(chunks) == 1:
             return self._score_chunk(latent, actions, context)
 
@@ -252,62 +251,62 @@ class LatentMPC(TensorDictModuleBase):
         mode, threads = self.world_model.training, torch.get_num_threads()
         self.world_model.eval()
         device_type = next(self.world_model.parameters(), torch.empty(0)).device.type
-        if self.rollout_threads > 1:
+        if self.config.rollout_threads > 1:
             torch.set_num_threads(1)
         try:
             with self._autocast(device_type):
                 return self._plan(td)
         finally:
             self.world_model.train(mode)
-            if self.rollout_threads > 1:
+            if self.config.rollout_threads > 1:
                 torch.set_num_threads(threads)
 
     def _autocast(self, device_type: str) -> torch.autocast:
-        return torch.autocast(
-            device_type, dtype=self.autocast_dtype, enabled=self.autocast_dtype is not None
-        )
+        dtype = AUTOCAST_DTYPES[self.config.autocast_dtype]
+        return torch.autocast(device_type, dtype=dtype, enabled=dtype is not None)
 
     def _plan(self, td: TensorDictBase) -> torch.Tensor:
+        c = self.config
         latent = self.world_model.encode(td.select(*self.world_model.encoder.in_keys)).get("latent")
         batch, device = latent.shape[0], latent.device
         is_init = td.get("is_init", None)
         context = self._episode_context(td, batch, is_init)
         mean = self._initial_mean(batch, is_init, device)
-        std = torch.full_like(mean, self.max_std)
-        policy_actions = self._policy_rollouts(latent) if self.num_policy_samples else None
-        for _ in range(self.iterations):
-            num_gaussian = self.num_samples - self.num_policy_samples
-            noise = torch.randn(batch, num_gaussian, self.horizon, self.action_dim, device=device)
+        std = torch.full_like(mean, c.max_std)
+        policy_actions = self._policy_rollouts(latent) if c.num_policy_samples else None
+        for _ in range(c.iterations):
+            num_gaussian = c.num_samples - c.num_policy_samples
+            noise = torch.randn(batch, num_gaussian, c.horizon, self.action_dim, device=device)
             actions = (mean.unsqueeze(1) + std.unsqueeze(1) * noise).clamp(
-                self.action_low, self.action_high
+                c.action_low, c.action_high
             )
             if policy_actions is not None:
                 actions = torch.cat([actions, policy_actions], dim=1)
             cost = self._score(latent, actions, context)
-            elite_cost, elite_idx = cost.topk(self.num_elites, dim=1, largest=False)
+            elite_cost, elite_idx = cost.topk(c.num_elites, dim=1, largest=False)
             elites = actions.gather(
-                1, elite_idx[..., None, None].expand(-1, -1, self.horizon, self.action_dim)
+                1, elite_idx[..., None, None].expand(-1, -1, c.horizon, self.action_dim)
             )
-            if self.schedule == "mppi":
-                weights = torch.softmax(-self.temperature * (elite_cost - elite_cost[:, :1]), dim=1)
+            if c.schedule == "mppi":
+                weights = torch.softmax(-c.temperature * (elite_cost - elite_cost[:, :1]), dim=1)
             else:
-                weights = torch.full_like(elite_cost, 1.0 / self.num_elites)
+                weights = torch.full_like(elite_cost, 1.0 / c.num_elites)
             w = weights[..., None, None]
             mean = (w * elites).sum(1)
             std = (w * (elites - mean.unsqueeze(1)).pow(2)).sum(1).sqrt()
-            std = std.clamp(self.min_std, self.max_std)
+            std = std.clamp(c.min_std, c.max_std)
         self._prev_mean = mean
         explore = exploration_type() in (None, ExplorationType.RANDOM)
-        if self.schedule == "cem" or not explore and self.eval_action == "mean":
+        if c.schedule == "cem" or not explore and c.eval_action == "mean":
             action = mean[:, 0]
-        elif explore or self.eval_action == "sample":
+        elif explore or c.eval_action == "sample":
             choice = torch.multinomial(weights, 1).squeeze(1)
             action = elites[torch.arange(batch, device=device), choice, 0]
             if explore:
                 action = action + std[:, 0] * torch.randn_like(action)
         else:
             action = elites[:, 0, 0]  # topk sorts: the lowest-cost elite
-        action = action.clamp(self.action_low, self.action_high)
+        action = action.clamp(c.action_low, c.action_high)
         self._remember(latent, action)
         return action
 

@@ -11,7 +11,7 @@ env: tworoom                 # a goal env: tworoom | pusht | reacher | cube (cub
 seed: 1
 device: auto                 # auto | cpu | cuda
 num_threads: 2
-output_dir: null             # null: runs/tcwm/<env>-<model>-<projection>-s<seed>
+output_dir: runs/tcwm/${env}-${model.name}-${model.projection}-s${seed}   # the run folder
 resume: false
 progress: true
 
@@ -63,3 +63,8 @@ logger:
   backend: csv
   wandb_mode: offline
   project: tcwm_rl
+
+hydra:                       # hydra's record of a run (.hydra/) goes into its run folder; in a sweep (-m) each run into its own
+  run: {dir: "${output_dir}"}
+  sweep: {dir: "runs/tcwm/multirun/${now:%Y-%m-%d_%H-%M-%S}", subdir: "${tcwm_abspath:${output_dir}}"}
+  job: {chdir: false, name: tcwm}

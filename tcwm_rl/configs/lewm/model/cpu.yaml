@@ -27,9 +27,9 @@ planner:
   max_std: 1.0
   num_policy_samples: 0
   warm_start: true
-  autocast_dtype: null       # bfloat16: plan with bf16 matmuls (1.6x at 2 threads, 2.1x at 1 on an AMX CPU)
+  autocast_dtype: null       # bfloat16: plan with bf16 matmuls (faster only on CPUs with bf16 units)
   rollout_threads: 1         # CPU: > 1 rolls the candidates out in that many chunks on parallel
-                             # threads, 1 torch thread each (benchmarks/results/lewm_planning.md)
+                             # threads, 1 torch thread each (timings: benchmarks/results/lewm_planning.md)
 cost:
-  every_step: true           # mean goal distance over the predicted path; false: the last step's (LeWM).
-                             # TwoRoom, 100 tasks: 82% vs 79% (plain expert data), 83% vs 73% (expert_contacts)
+  every_step: true           # mean goal distance over the predicted path; false: the last step's (LeWM;
+                             # the comparison is in docs/lewm.md)

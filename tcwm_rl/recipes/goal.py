@@ -1,5 +1,5 @@
-"""Pieces shared by the goal-reaching recipes (``recipes/lewm.py``, ``recipes/tcwm.py`` and
-``recipes/evaluate.py``): the dataset folder of a config, the world model of a config
+"""Pieces shared by the goal-reaching recipes (``tcwm_rl.recipes.lewm``, ``.tcwm`` and
+``.evaluate``): the dataset folder of a config, the world model of a config
 (``cfg.recipe``: lewm or tcwm), the CEM goal planner and the evaluation protocol run."""
 
 from __future__ import annotations
@@ -12,7 +12,6 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.objectives import LossModule
 
-from tcwm_rl.config import resolve_device
 from tcwm_rl.data import (
     OfflineDataset,
     collect_dataset,
@@ -33,11 +32,13 @@ from tcwm_rl.models import (
     LatentWorldModel,
     LeWMModelSize,
     TCWMModelSize,
+    make_frozen_encoder,
     make_lewm_world_model,
     make_tcwm_world_model,
 )
-from tcwm_rl.modules import FrozenEncoder, make_frozen_encoder
+from tcwm_rl.modules import FrozenEncoder
 from tcwm_rl.planners import GoalLatentCost, LatentMPC
+from tcwm_rl.recipes.config import check_run_folder, resolve_device
 
 GOAL_RECIPES = ("lewm", "tcwm")
 
@@ -183,23 +184,12 @@ def evaluate_planner(
     return {"env": cfg.env, "model": cfg.model.name, **report}
 
 
-def run_output_dir(cfg: DictConfig, *name: str) -> Path:
-    """``cfg.output_dir``, or ``runs/<recipe>/<env>-<model>[-<name>...]-s<seed>``."""
-    if cfg.output_dir is not None:
-        return Path(cfg.output_dir)
-    return Path("runs") / cfg.recipe / "-".join([cfg.env, cfg.model.name, *name, f"s{cfg.seed}"])
-
-
-def start_run(cfg: DictConfig, out: Path) -> tuple[torch.device, OfflineLoopConfig]:
+def start_run(cfg: DictConfig) -> tuple[torch.device, OfflineLoopConfig]:
     """Seed torch, set its threads and pick the device; check ``cfg.train`` and, with
-    ``resume=true``, that ``out`` holds a checkpoint, before anything is written."""
+    ``resume=true``, that the run folder holds a checkpoint, before anything is written."""
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.num_threads)
-    if cfg.resume and not (out / "checkpoint.pt").is_file():
-        raise FileNotFoundError(
-            f"resume=true but '{out / 'checkpoint.pt'}' does not exist; run without resume or "
-            "set output_dir to the folder of the run to continue."
-        )
+    check_run_folder(cfg)
     return resolve_device(cfg.device), offline_loop_config(cfg)
 
 
@@ -230,7 +220,7 @@ def make_offline_loop(
     resuming."""
     out.mkdir(parents=True, exist_ok=True)
     if not cfg.resume:
-        (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
+        (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     return OfflineLoop(
         loss,
         buffer,

@@ -14,11 +14,21 @@ seed: 1
 steps: 100000                # env steps (agent steps x action_repeat)
 device: auto                 # auto | cpu | cuda
 num_threads: 2               # torch CPU threads
-output_dir: null             # null: runs/tdmpc/<env>-<obs>-s<seed>
+output_dir: runs/tdmpc/${tcwm_slug:${env}}-${obs}-s${seed}   # the run folder ("/" in env becomes "_")
 resume: false
 eval_only: false            # true: evaluate output_dir's checkpoint (train.eval_episodes episodes,
                              # planner and random), write eval_checkpoint.json; trains nothing
 progress: true
+
+model:                       # the world model's parts, beside the widths the model= file gives. Each `_target_` is
+                             # called with its other keys plus size (the widths, a TDMPCModelSize) and obs_shape
+                             # (encoder) or action_dim (the rest), and returns an nn.Module (wrapped with the part's
+                             # TensorDict keys) or a TensorDictModule; e.g. model.encoder._target_=my_pkg.MyEncoder
+  encoder: {_target_: tcwm_rl.models.tdmpc.tdmpc_encoder}
+  dynamics: {_target_: tcwm_rl.models.tdmpc.tdmpc_dynamics}
+  reward: {_target_: tcwm_rl.models.tdmpc.tdmpc_reward}
+  value: {_target_: tcwm_rl.models.tdmpc.tdmpc_value}
+  policy: {_target_: tcwm_rl.models.tdmpc.tdmpc_policy}
 
 loss:
   discount: auto             # auto: TD-MPC2's episode-length rule, clipped to [0.95, 0.995]
@@ -50,3 +60,8 @@ logger:
   backend: csv               # csv | wandb | tensorboard
   wandb_mode: offline        # offline | online
   project: tcwm_rl
+
+hydra:                       # hydra's record of a run (.hydra/) goes into its run folder; in a sweep (-m) each run into its own
+  run: {dir: "${output_dir}"}
+  sweep: {dir: "runs/tdmpc/multirun/${now:%Y-%m-%d_%H-%M-%S}", subdir: "${tcwm_abspath:${output_dir}}"}
+  job: {chdir: false, name: tdmpc}

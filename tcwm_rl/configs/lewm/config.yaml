@@ -14,7 +14,7 @@ recipe: lewm                 # which world model the shared goal-recipe code bui
 seed: 1
 device: auto                 # auto | cpu | cuda
 num_threads: 2               # torch CPU threads
-output_dir: null             # null: runs/lewm/<env>-<model>-s<seed>
+output_dir: runs/lewm/${env}-${model.name}-s${seed}   # the run folder
 resume: false
 progress: true
 
@@ -33,7 +33,7 @@ loss:
   num_knots: 17
   rollout_weight: 0.0        # > 0: also train on the predictor's own rollout from the first frame
                              # (MSE at steps 2 ... history; not in LeWM, which is one step ahead;
-                             # PushT, 6,000 updates: 46% with 1.0 vs 50% without, docs/lewm.md)
+                             # measured in docs/lewm.md)
 
 optim:
   lr: 1.0e-3
@@ -61,3 +61,8 @@ logger:
   backend: csv               # csv | wandb | tensorboard
   wandb_mode: offline        # offline | online
   project: tcwm_rl
+
+hydra:                       # hydra's record of a run (.hydra/) goes into its run folder; in a sweep (-m) each run into its own
+  run: {dir: "${output_dir}"}
+  sweep: {dir: "runs/lewm/multirun/${now:%Y-%m-%d_%H-%M-%S}", subdir: "${tcwm_abspath:${output_dir}}"}
+  job: {chdir: false, name: lewm}

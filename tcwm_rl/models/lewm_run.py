@@ -1,0 +1,59 @@
+"""The encoder of a finished ``recipes/lewm.py`` run (its ``checkpoint.pt`` and the
+``config.yaml`` next to it) as a ``FrozenEncoder``: the ``lewm`` frozen backend."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from omegaconf import OmegaConf
+
+from tcwm_rl.models.lewm import LeWMModelSize, make_lewm_world_model
+from tcwm_rl.modules.frozen.base import FrozenEncoder, load_checked, require_weights_file
+from tcwm_rl.utils import load_checkpoint
+
+# LeWM checkpoints: JEPALoss state dict; the predictor's first action layer gives action_dim.
+LEWM_PREFIX = "world_model."
+LEWM_ACTION_KEY = "dynamics.module.action_embed.0.weight"
+
+
+def make_lewm_encoder(
+    output: str = "pooled", input_size: int | None = None, weights_path: Path | None = None
+) -> FrozenEncoder:
+    """The ``ImageEncoder`` of the LeWM run whose ``checkpoint.pt`` is ``weights_path``,
+    frozen; pooled only (one vector per frame, the projector's output), at the run's image
+    size (``input_size`` None or that size)."""
+    if output != "pooled":
+        raise ValueError(
+            "lewm backend: the LeWM encoder gives one vector per frame (its projector output), "
+            "so output='grid' is not available; use output='pooled'."
+        )
+    what = "a recipes/lewm.py run's checkpoint.pt (with the run's config.yaml next to it)"
+    path = require_weights_file(weights_path, what)
+    config_path = path.with_name("config.yaml")
+    if not config_path.is_file():
+        raise FileNotFoundError(
+            f"lewm backend: {config_path} is missing; weights_path must be {what}."
+        )
+    model_cfg = OmegaConf.to_container(OmegaConf.load(config_path).model)
+    size = LeWMModelSize(**{k: v for k, v in model_cfg.items() if k != "name"})
+    if input_size not in (None, size.image_size):
+        raise ValueError(
+            f"lewm backend: the encoder of {path} takes {size.image_size} px frames; leave "
+            f"input_size unset or set it to {size.image_size} (got {input_size})."
+        )
+    loss_state = load_checkpoint(path, {})["updater"]["loss"]
+    weights = {k[len(LEWM_PREFIX) :]: v for k, v in loss_state.items() if k.startswith(LEWM_PREFIX)}
+    if LEWM_ACTION_KEY not in weights:
+        raise ValueError(
+            f"lewm backend: {path} holds no LeWM world model ({LEWM_ACTION_KEY} missing)."
+        )
+    world_model = make_lewm_world_model(weights[LEWM_ACTION_KEY].shape[-1], size)
+    load_checked(world_model, weights, path)
+    return FrozenEncoder(
+        world_model.encoder.module,
+        backend="lewm",
+        output="pooled",
+        input_size=size.image_size,
+        out_shape=(size.latent_dim,),
+        weights_path=path,
+    )

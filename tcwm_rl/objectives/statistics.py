@@ -1,0 +1,19 @@
+"""Statistics of a batch of embeddings that a loss reports and the diagnostics reuse."""
+
+from __future__ import annotations
+
+import torch
+
+
+def effective_rank(embeddings: torch.Tensor) -> torch.Tensor:
+    """Effective rank (Roy & Vetterli 2007) of ``embeddings [N, D]``: ``exp`` of the entropy
+    of the normalised singular values of the centred matrix; 1 for a collapsed (rank-1 or
+    constant) batch, up to ``min(N, D)`` for an isotropic one."""
+    if embeddings.dim() != 2 or embeddings.shape[0] < 2:
+        raise ValueError(f"effective_rank: expected [N >= 2, D], got {list(embeddings.shape)}.")
+    x = embeddings.detach().float()
+    s = torch.linalg.svdvals(x - x.mean(0, keepdim=True))
+    if s.sum() <= 0:
+        return s.new_tensor(1.0)
+    p = s / s.sum()
+    return torch.exp(-(p * torch.log(p.clamp_min(1e-12))).sum())

@@ -1,0 +1,209 @@
+"""The recipes' configs: compose one from the package's ``tcwm_rl/configs/<recipe>/`` with
+errors that name the bad key or option and list what is valid, and run a recipe as a hydra
+app (hydra's whole command line: ``--help``, ``--cfg job``, ``-m`` sweeps)."""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+
+import hydra
+import torch
+from hydra._internal.utils import get_args_parser
+from hydra.core.config_store import ConfigStore
+from hydra.core.global_hydra import GlobalHydra
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.errors import ConfigCompositionException, MissingConfigException, OverrideParseException
+from omegaconf import DictConfig, OmegaConf
+
+CONFIGS_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+
+class ConfigError(ValueError):
+    """A config override names an unknown key or an option that does not exist."""
+
+
+def _slug(text: str) -> str:
+    """A config value as one folder name: ``dmc/cartpole-swingup`` -> ``dmc_cartpole-swingup``."""
+    return str(text).replace("/", "_")
+
+
+# The recipes' YAML names its default run folder with these (``output_dir``, hydra's run dir).
+OmegaConf.register_new_resolver("tcwm_slug", _slug, replace=True)
+OmegaConf.register_new_resolver("tcwm_abspath", lambda p: os.path.abspath(str(p)), replace=True)
+
+
+def config_dir(recipe: str | Path) -> Path:
+    """The config folder of ``recipe`` (``tdmpc``, ``lewm``, ...) inside the package, or
+    ``recipe`` itself when it is a path to a folder."""
+    path = Path(recipe)
+    if path.is_dir():
+        return path.resolve()
+    found = CONFIGS_DIR / str(recipe)
+    if not found.is_dir():
+        known = sorted(p.name for p in CONFIGS_DIR.iterdir() if p.is_dir())
+        raise ConfigError(f"recipe {recipe!r} has no configs; known recipes: {', '.join(known)}.")
+    return found
+
+
+def _groups(folder: Path) -> dict[str, list[str]]:
+    return {
+        d.name: sorted(p.stem for p in d.glob("*.yaml"))
+        for d in sorted(folder.iterdir())
+        if d.is_dir()
+    }
+
+
+@contextmanager
+def _only_hydra_entries_in_config_store() -> Iterator[None]:
+    """Hide non-hydra entries of hydra's global ConfigStore while composing: importing
+    ``torchrl.trainers.algorithms.configs`` registers groups named ``env``, ``model``,
+    ``loss``, ... that would otherwise shadow this project's keys of the same names."""
+    store = ConfigStore.instance()
+    saved = store.repo
+    store.repo = {k: v for k, v in saved.items() if k == "hydra" or k.startswith("_dummy")}
+    try:
+        yield
+    finally:
+        store.repo = saved
+
+
+def compose_config(
+    recipe: str | Path, config_name: str = "config", overrides: Sequence[str] = ()
+) -> DictConfig:
+    """Compose ``<recipe's config folder>/config_name.yaml`` with ``overrides`` (``key=value``).
+
+    Args:
+        recipe: a recipe name (``tdmpc``, ``lewm``, ``tcwm``, ``collect``) or a config folder.
+        config_name: the primary config file's name, without ``.yaml``.
+        overrides: hydra overrides, e.g. ``["model=1M", "planner.num_samples=128"]``.
+
+    Returns:
+        The composed config, read-only and struct-locked.
+
+    Raises:
+        ConfigError: an unknown key or group option, naming it and listing the valid keys and
+            the options of every group.
+
+    Example:
+        >>> compose_config("tdmpc", overrides=["model=1M"]).model.latent_dim
+        128
+    """
+    folder = config_dir(recipe)
+    GlobalHydra.instance().clear()
+    try:
+        with (
+            _only_hydra_entries_in_config_store(),
+            hydra.initialize_config_dir(config_dir=str(folder), version_base="1.3"),
+        ):
+            try:
+                cfg = hydra.compose(config_name, overrides=list(overrides))
+            except (ConfigCompositionException, MissingConfigException, ValueError) as err:
+                groups = _groups(folder)
+                keys = sorted(k for k in hydra.compose(config_name) if k not in groups)
+                options = "; ".join(f"{g}: {', '.join(v)}" for g, v in groups.items())
+                cause = err.__cause__ or err
+                raise ConfigError(
+                    f"bad config override ({cause}). Valid keys: {', '.join(keys)}. "
+                    f"Config groups and their options: {options}. Nested keys are written "
+                    "with dots, e.g. planner.num_samples=256."
+                ) from err
+    finally:
+        GlobalHydra.instance().clear()
+    OmegaConf.set_readonly(cfg, True)
+    return cfg
+
+
+def first_of_each_sweep(overrides: Sequence[str]) -> list[str]:
+    """The command line's overrides with every sweep (``seed=1,2,3``, ``range(...)``) replaced
+    by its first value and hydra's own keys (``hydra.*``) left out: one job's overrides."""
+    job = []
+    for override in OverridesParser.create().parse_overrides(list(overrides)):
+        if override.is_hydra_override():
+            continue
+        if override.is_sweep_override():
+            value = next(override.sweep_string_iterator())
+            job.append(f"{override.get_key_element()}={value}")
+        else:
+            job.append(override.input_line)
+    return job
+
+
+def check_run_folder(cfg: DictConfig) -> None:
+    """``resume=true`` and ``eval_only=true`` need a checkpoint in ``cfg.output_dir``, and
+    exclude each other: raise ``FileNotFoundError`` / ``ValueError`` saying what to set."""
+    if cfg.get("eval_only") and cfg.get("resume"):
+        raise ValueError("eval_only=true and resume=true: set one (evaluate or continue training).")
+    checkpoint = Path(cfg.output_dir) / "checkpoint.pt"
+    advice = {
+        "resume": "run without resume or set output_dir to the folder of the run to continue.",
+        "eval_only": "set output_dir to the folder of a run (and env, obs, model to that run's).",
+    }
+    for flag, what_to_do in advice.items():
+        if cfg.get(flag) and not checkpoint.is_file():
+            raise FileNotFoundError(f"{flag}=true but '{checkpoint}' does not exist; {what_to_do}")
+
+
+def check_command_line(
+    recipe: str, argv: Sequence[str], check: Callable[[DictConfig], None] | None = None
+) -> None:
+    """Compose the first job of the command line ``argv`` and run ``check`` on it before hydra
+    starts (and writes its run folder): an unknown key or option, or a config ``check``
+    refuses, exits with the message (hydra's and ours), no traceback."""
+    args = get_args_parser().parse_args(list(argv))
+    try:
+        cfg = compose_config(recipe, overrides=first_of_each_sweep(args.overrides))
+        if check is not None and not (args.help or args.hydra_help or args.cfg):
+            check(cfg)
+    except (ConfigError, OverrideParseException, ValueError, FileNotFoundError) as err:
+        sys.stderr.write(f"tcwm-{recipe}: {err}\n")
+        raise SystemExit(2) from None
+
+
+def hydra_app(
+    recipe: str,
+    task: Callable[[DictConfig], object],
+    check: Callable[[DictConfig], None] | None = None,
+) -> Callable[..., None]:
+    """A console entry point running ``task(cfg)`` under ``@hydra.main`` over the recipe's
+    package configs.
+
+    Args:
+        recipe: the config folder's name under ``tcwm_rl/configs/``.
+        task: called with the composed (read-only) config of each job.
+        check: run on the command line's first job before anything is written (e.g.
+            ``check_run_folder``); a ``ValueError`` or ``FileNotFoundError`` it raises ends
+            the program with its message.
+
+    Returns:
+        ``main(argv=None)``: runs hydra on ``argv`` (default ``sys.argv[1:]``).
+    """
+
+    @hydra.main(version_base="1.3", config_path=str(config_dir(recipe)), config_name="config")
+    def _hydra_main(cfg: DictConfig) -> None:
+        OmegaConf.set_readonly(cfg, True)
+        task(cfg)
+
+    def main(argv: Sequence[str] | None = None) -> None:
+        argv = sys.argv[1:] if argv is None else list(argv)
+        check_command_line(recipe, argv, check)
+        saved_argv, sys.argv = sys.argv, [f"tcwm-{recipe}", *argv]
+        try:
+            with _only_hydra_entries_in_config_store():
+                _hydra_main()
+        finally:
+            sys.argv = saved_argv
+
+    return main
+
+
+def resolve_device(name: str) -> torch.device:
+    """``device`` config value -> torch device: ``auto`` picks CUDA when present."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name not in ("cpu", "cuda") and not name.startswith("cuda:"):
+        raise ValueError(f"device: unknown value {name!r}; valid: auto, cpu, cuda, cuda:N.")
+    return torch.device(name)

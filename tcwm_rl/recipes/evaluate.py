@@ -1,0 +1,105 @@
+"""Evaluate a trained goal-reaching world model (a ``recipes/lewm.py`` or ``recipes/tcwm.py`` run) with LeWM's
+protocol: 50 episodes, each starting at a random state of a held-out dataset episode with
+the goal 25 env steps later in the same episode, 50 env steps of budget, success by the
+env's own criterion; a random policy on the same tasks alongside.
+
+    tcwm-evaluate run=runs/lewm/tworoom-cpu-s1
+    tcwm-evaluate run=runs/lewm/tworoom-cpu-s1 eval.episodes=100 planner.iterations=16
+    tcwm-evaluate run=runs/tcwm/tworoom-cpu-s1
+
+``run=`` is the run's output folder (its config.yaml and checkpoint.pt); any other
+``key=value`` overrides that config (eval.*, planner.*). Writes eval.json, summary.png and
+videos to ``<run>/evaluate`` (or ``out=DIR``).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from tcwm_rl.data import OfflineDataset
+from tcwm_rl.loops import load_checkpoint
+from tcwm_rl.models import LatentWorldModel
+from tcwm_rl.recipes.config import ConfigError, compose_config, resolve_device
+from tcwm_rl.recipes.goal import GOAL_RECIPES, build_world_model, evaluate_planner, prepare_dataset
+
+
+def parse_args(argv: list[str]) -> tuple[Path, Path | None, list[str]]:
+    run_dir, out, overrides = None, None, []
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        if not sep:
+            raise ConfigError(f"evaluate: expected key=value arguments, got {arg!r}.")
+        if key == "run":
+            run_dir = Path(value)
+        elif key == "out":
+            out = Path(value)
+        else:
+            overrides.append(arg)
+    if run_dir is None:
+        raise ConfigError(
+            "evaluate: give the run folder to evaluate, e.g. run=runs/lewm/tworoom-cpu-s1."
+        )
+    return run_dir, out, overrides
+
+
+def load_run_config(run_dir: Path, overrides: list[str]) -> DictConfig:
+    """The run's config.yaml over its recipe's current defaults (so a folder written before a
+    config key existed still loads, with that key's default), then ``overrides``."""
+    path = run_dir / "config.yaml"
+    if not path.is_file():
+        raise ConfigError(
+            f"evaluate: {path} does not exist; run= must be a recipe's output folder."
+        )
+    saved = OmegaConf.load(path)
+    if saved.get("recipe") not in GOAL_RECIPES:
+        raise ConfigError(
+            f"evaluate: {path} has recipe={saved.get('recipe')!r}; expected one of {GOAL_RECIPES}."
+        )
+    defaults = compose_config(saved.recipe, overrides=[f"model={saved.model.name}"])
+    cfg = OmegaConf.merge(OmegaConf.to_container(defaults), saved)
+    for item in overrides:
+        key = item.partition("=")[0]
+        if OmegaConf.select(cfg, key, default="__missing__") == "__missing__":
+            raise ConfigError(f"evaluate: unknown config key {key!r} in override {item!r}.")
+    return OmegaConf.merge(cfg, OmegaConf.from_dotlist(overrides))
+
+
+def load_world_model(cfg: DictConfig, run_dir: Path, dataset: OfflineDataset) -> LatentWorldModel:
+    """The run's world model (``cfg.recipe``) with its checkpoint's weights."""
+    state = load_checkpoint(run_dir / "checkpoint.pt", {"env": cfg.env, "model": cfg.model.name})
+    world_model = build_world_model(cfg, dataset)
+    prefix = "world_model."
+    weights = {
+        k[len(prefix) :]: v for k, v in state["updater"]["loss"].items() if k.startswith(prefix)
+    }
+    world_model.load_state_dict(weights)
+    return world_model
+
+
+def run(argv: list[str]) -> dict:
+    run_dir, out, overrides = parse_args(argv)
+    cfg = load_run_config(run_dir, overrides)
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.num_threads)
+    dataset = prepare_dataset(cfg, collect=False)
+    world_model = load_world_model(cfg, run_dir, dataset).to(resolve_device(cfg.device))
+    report = evaluate_planner(cfg, world_model, dataset, out or run_dir / "evaluate")
+    planner, random = report["planner"], report["random"]
+    print(
+        f"[evaluate] {cfg.env}: success {100 * planner['success_rate']:.0f}% "
+        f"(95% CI {100 * planner['ci_low']:.0f}-{100 * planner['ci_high']:.0f}%), random "
+        f"{100 * random['success_rate']:.0f}%, {1000 * planner['median_plan_s']:.0f} ms per plan."
+    )
+    return report
+
+
+def main(argv: list[str] | None = None) -> None:
+    run(sys.argv[1:] if argv is None else argv)
+
+
+if __name__ == "__main__":
+    main()

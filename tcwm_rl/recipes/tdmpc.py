@@ -1,0 +1,225 @@
+"""TD-MPC2 recipe: online model-based RL with MPPI planning in a learned latent space.
+
+    tcwm-tdmpc env=dmc/cartpole-swingup steps=100000 seed=1
+    tcwm-tdmpc env=mw/reach-v3 obs=state model=5M device=cuda
+    tcwm-tdmpc env=dmc/cartpole-swingup output_dir=runs/x eval_only=true
+    tcwm-tdmpc -m seed=1,2,3 steps=20000       # a sweep: one run folder per seed
+
+(``python -m tcwm_rl.recipes.tdmpc`` and ``python recipes/tdmpc.py`` are the same command.)
+Every setting is in ``tcwm_rl/configs/tdmpc/`` (``--help`` lists them, ``--cfg job`` prints the
+composed config); overrides are hydra's ``key=value``. Writes config.yaml, CSV metrics, checkpoint.pt, learning_curve.png and
+evaluation videos to the output folder; ``eval_only=true`` evaluates a run's checkpoint
+into eval_checkpoint.json.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+from torch import nn
+from torchrl.envs import RewardSum
+
+from tcwm_rl.data import make_replay_buffer
+from tcwm_rl.envs import get_max_episode_steps, make_env
+from tcwm_rl.loops import OnlineLoop, OnlineLoopConfig, TDMPCUpdater, make_logger
+from tcwm_rl.models import TDMPCModelSize, make_tdmpc_world_model
+from tcwm_rl.models.tdmpc import DEFAULT_PARTS
+from tcwm_rl.objectives import TDMPCLoss
+from tcwm_rl.planners import LatentMPC, RewardValueCost
+from tcwm_rl.recipes.config import check_run_folder, config_dir, hydra_app, resolve_device
+
+CONFIG_DIR = config_dir("tdmpc")
+
+
+# consistency_coef=auto: TD-MPC2's 20 for state; for pixels TD-MPC1's 2: with 20 the pixel
+# encoder learnt nothing from seed-phase cartpole frames (benchmarks/pixel_representation.py)
+CONSISTENCY_COEF = {"observation": 20.0, "pixels": 2.0}
+
+
+def tdmpc_discount(episode_length: int) -> float:
+    """TD-MPC2's heuristic: (L/5 - 1) / (L/5) for episode length L, clipped to [0.95, 0.995]."""
+    frac = episode_length / 5
+    return min(max((frac - 1) / frac, 0.95), 0.995)
+
+
+def auto(value, default):
+    return default if value == "auto" else value
+
+
+def tdmpc_model_size(cfg: DictConfig) -> TDMPCModelSize:
+    """The widths of ``cfg.model`` (the ``model=`` size file, without the parts)."""
+    return TDMPCModelSize(
+        **{k: v for k, v in cfg.model.items() if k != "name" and k not in DEFAULT_PARTS}
+    )
+
+
+def build_parts(
+    cfg: DictConfig, obs_shape: Sequence[int], action_dim: int, size: TDMPCModelSize
+) -> dict[str, nn.Module]:
+    """The world model's parts named in ``cfg.model`` (``encoder: {_target_: ...}``, ...):
+    each target is called with its node's other keys plus ``size`` and ``obs_shape``
+    (encoder) or ``action_dim`` (the others)."""
+    parts = {}
+    for name in DEFAULT_PARTS:
+        node = cfg.model.get(name)
+        if node is None:  # a config from before the parts were named: TD-MPC2's
+            continue
+        make = instantiate(node, _partial_=True)
+        shape = {"obs_shape": list(obs_shape)} if name == "encoder" else {"action_dim": action_dim}
+        parts[name] = make(**shape, size=size)
+    return parts
+
+
+def build_updater(
+    cfg: DictConfig,
+    obs_shape: Sequence[int],
+    action_dim: int,
+    discount: float,
+    device: torch.device | str = "cpu",
+    **parts: nn.Module,
+) -> TDMPCUpdater:
+    """World model of ``cfg.model`` for observations of ``obs_shape`` (``[D]`` state or
+    ``[C, H, W]`` pixels), its ``TDMPCLoss`` (``cfg.loss``) and optimisers (``cfg.optim``).
+    ``parts`` (``encoder=...``, ...) replace the config's parts."""
+    obs_key = "observation" if len(obs_shape) == 1 else "pixels"
+    size = tdmpc_model_size(cfg)
+    parts = {**build_parts(cfg, obs_shape, action_dim, size), **parts}
+    world_model = make_tdmpc_world_model(obs_key, obs_shape, action_dim, size, **parts)
+    world_model = world_model.to(device)
+    coefs = {k: v for k, v in cfg.loss.items() if k not in ("discount", "consistency_coef")}
+    consistency = auto(cfg.loss.consistency_coef, CONSISTENCY_COEF[obs_key])
+    loss = TDMPCLoss(world_model, discount=discount, consistency_coef=consistency, **coefs)
+    return TDMPCUpdater(loss, **cfg.optim)
+
+
+def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
+    """Wire env, world model, loss, planner, buffer, logger and loop from ``cfg``.
+
+    Args:
+        cfg: a composed ``tdmpc`` config (``compose_config("tdmpc", overrides=[...])``).
+        parts: world-model parts to use instead of the config's: ``encoder``, ``dynamics``,
+            ``reward``, ``value``, ``policy`` (``nn.Module`` or TensorDictModule, see
+            ``make_tdmpc_world_model``).
+    """
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.num_threads)
+    torch.set_flush_denormal(True)  # denormal Adam moments made CPU updates ~10% slower
+    device = resolve_device(cfg.device)
+    env_kwargs = dict(
+        obs_type=cfg.obs,
+        action_repeat=cfg.action_repeat,
+        image_size=cfg.image_size,
+        frame_stack=cfg.frame_stack,
+        device=str(device),
+    )
+    env = make_env(cfg.env, seed=cfg.seed, **env_kwargs).append_transform(RewardSum())
+    eval_env = make_env(cfg.env, seed=cfg.seed + 10_000, **env_kwargs)
+    video_env = None
+    if cfg.train.video_episodes > 0:
+        video_env = make_env(
+            cfg.env, seed=cfg.seed + 20_000, record_pixels=cfg.obs == "state", **env_kwargs
+        )
+    episode_length = get_max_episode_steps(env)
+    obs_key = "observation" if cfg.obs == "state" else "pixels"
+    action_dim = env.action_spec.shape[-1]
+    discount = auto(cfg.loss.discount, tdmpc_discount(episode_length))
+    obs_shape = env.observation_spec[obs_key].shape
+    updater = build_updater(cfg, obs_shape, action_dim, discount, device, **parts)
+    world_model = updater.loss.world_model
+    planner = LatentMPC(
+        world_model, RewardValueCost(world_model, discount), action_dim, **cfg.planner
+    )
+
+    out = Path(cfg.output_dir)
+    seed_env_steps = auto(cfg.train.seed_steps, max(1000, 5 * episode_length) * cfg.action_repeat)
+    loop_cfg = OnlineLoopConfig(
+        total_env_steps=cfg.steps,
+        action_repeat=cfg.action_repeat,
+        max_episode_steps=episode_length,
+        seed_env_steps=seed_env_steps,
+        pretrain_updates=auto(cfg.train.pretrain_updates, seed_env_steps // cfg.action_repeat),
+        updates_per_step=cfg.train.updates_per_step,
+        frames_per_batch=cfg.train.frames_per_batch,
+        eval_every=cfg.train.eval_every,
+        eval_episodes=cfg.train.eval_episodes,
+        checkpoint_every=cfg.train.checkpoint_every,
+        video_episodes=cfg.train.video_episodes,
+        log_every=cfg.train.log_every,
+    )
+    capacity = auto(cfg.train.buffer_capacity, cfg.steps // cfg.action_repeat + 1)
+    buffer = make_replay_buffer(
+        capacity, slice_len=cfg.planner.horizon, batch_size=cfg.batch_size, storage_device=device
+    )
+    meta = {
+        "recipe": "tdmpc",
+        "env": cfg.env,
+        "obs": cfg.obs,
+        "model": cfg.model.name,
+        "action_repeat": cfg.action_repeat,
+        "horizon": cfg.planner.horizon,
+    }
+    logger = make_logger(cfg.logger.backend, out, "logs", cfg.logger.wandb_mode, cfg.logger.project)
+    return OnlineLoop(
+        env,
+        eval_env,
+        planner,
+        buffer,
+        updater,
+        logger,
+        out,
+        loop_cfg,
+        meta,
+        video_env=video_env,
+        progress=cfg.progress,
+    )
+
+
+def evaluate_run(cfg: DictConfig, **parts: nn.Module) -> dict:
+    """``eval_only=true``: the planner of ``output_dir``'s checkpoint and a random policy,
+    ``train.eval_episodes`` episodes each; writes ``eval_checkpoint.json`` there."""
+    check_run_folder(cfg)
+    out = Path(cfg.output_dir)
+    report = build(cfg, **parts).evaluate_checkpoint(cfg.train.eval_episodes)
+    planner, rand = report["planner"], report["random"]
+    print(
+        f"[tdmpc] {cfg.env} checkpoint at {report['env_steps']} env steps: eval return "
+        f"{planner['mean_return']:.1f} +- {planner['std_return']:.1f} over {report['episodes']} "
+        f"episodes; random policy {rand['mean_return']:.1f}. Written to "
+        f"{out / 'eval_checkpoint.json'}"
+    )
+    return report
+
+
+def run(cfg: DictConfig, **parts: nn.Module) -> list[dict[str, float]]:
+    """Train (or with ``resume=true`` continue) the run of ``cfg``; ``parts`` as in ``build``.
+    Returns the evaluation rows."""
+    check_run_folder(cfg)
+    out = Path(cfg.output_dir)
+    loop = build(cfg, **parts)
+    out.mkdir(parents=True, exist_ok=True)
+    if not cfg.resume:
+        (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    evals = loop.run(resume=cfg.resume)
+    final = evals[-1]
+    print(
+        f"[tdmpc] {cfg.env} ({cfg.obs}, model={cfg.model.name}): eval return {final['return']:.1f} "
+        f"after {int(final['env_steps'])} env steps; random policy {loop.random_return:.1f}. "
+        f"Outputs in {out}"
+    )
+    return evals
+
+
+def train_or_evaluate(cfg: DictConfig) -> list[dict[str, float]] | dict:
+    """``run(cfg)``, or ``evaluate_run(cfg)`` with ``eval_only=true``."""
+    return evaluate_run(cfg) if cfg.eval_only else run(cfg)
+
+
+main = hydra_app("tdmpc", train_or_evaluate, check=check_run_folder)
+
+
+if __name__ == "__main__":
+    main()

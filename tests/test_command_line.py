@@ -1,0 +1,148 @@
+"""The recipes' command line is hydra's: --help, --cfg job, -m sweeps, hydra's record in the
+run folder, errors that name the bad key before anything is written, and a non-editable
+install that finds its configs from any folder."""
+
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+from omegaconf import OmegaConf
+
+from tcwm_rl.recipes import collect, lewm, tdmpc
+from tcwm_rl.recipes.config import first_of_each_sweep
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# A TD-MPC2 run of a few seconds: a short-episode env, a tiny model and planner.
+TINY_TDMPC = [
+    "env=Pendulum-v1",
+    "steps=60",
+    "train.seed_steps=40",
+    "train.pretrain_updates=2",
+    "train.eval_every=60",
+    "train.eval_episodes=1",
+    "train.video_episodes=0",
+    "model.latent_dim=16",
+    "model.enc_dim=16",
+    "model.mlp_dim=16",
+    "model.num_bins=21",
+    "planner.num_samples=8",
+    "planner.num_elites=2",
+    "planner.iterations=1",
+    "planner.num_policy_samples=2",
+    "batch_size=8",
+    "num_threads=1",
+    "progress=false",
+]
+# In-process runs leave logging alone: hydra's logging set-up closes the handlers in place,
+# and absl's (dm_control, ogbench) would then close pytest's captured stream.
+NO_LOGGING = ["hydra/job_logging=none", "hydra/hydra_logging=none"]
+
+
+def test_help_lists_the_groups_and_keys(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        lewm.main(["--help", *NO_LOGGING])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    assert "env: cube, pusht, reacher, tworoom" in out and "model: cpu, paper" in out
+    assert "sigreg_weight: 0.1" in out
+    assert out.startswith("lewm")  # the app is named after its recipe
+
+
+def test_cfg_job_prints_the_composed_config(capsys):
+    tdmpc.main(["--cfg", "job", "model=1M", "seed=7", *NO_LOGGING])
+    cfg = OmegaConf.create(capsys.readouterr().out)
+    assert cfg.model.name == "1M" and cfg.model.latent_dim == 128 and cfg.seed == 7
+    assert "hydra" not in cfg
+
+
+@pytest.mark.parametrize(
+    "override, named",
+    [("planer.num_samples=3", "planer"), ("model=7M", "model/7M"), ("model=9", "model")],
+)
+def test_a_bad_override_exits_naming_it_before_writing(
+    tmp_path, monkeypatch, capsys, override, named
+):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        tdmpc.main(["-m", override, "seed=1,2", *NO_LOGGING])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert named in err and "Valid keys: action_repeat" in err and "model: 19M, 1M, 5M, cpu" in err
+    assert "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_first_of_each_sweep_is_one_job():
+    job = first_of_each_sweep(["seed=3,1,2", "model=1M", "hydra.verbose=true", "steps=range(5,9)"])
+    assert job == ["seed=3", "model=1M", "steps=5"]
+
+
+def test_a_sweep_makes_one_run_folder_per_job_with_hydras_record(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    tdmpc.main(["-m", "seed=1,2", *TINY_TDMPC, *NO_LOGGING])
+    runs = tmp_path / "runs" / "tdmpc"
+    assert sorted(p.name for p in runs.iterdir()) == [
+        "Pendulum-v1-state-s1",
+        "Pendulum-v1-state-s2",
+        "multirun",
+    ]
+    for seed in (1, 2):
+        run = runs / f"Pendulum-v1-state-s{seed}"
+        assert (run / "checkpoint.pt").is_file()
+        assert OmegaConf.load(run / "config.yaml").seed == seed
+        assert f"seed={seed}" in (run / ".hydra" / "overrides.yaml").read_text()
+    assert capsys.readouterr().out.count("[tdmpc] Pendulum-v1") == 2
+
+
+def test_output_dir_wins_and_is_hydras_run_dir(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    collect.main(
+        [
+            "episodes=1",
+            "episode_steps=2",
+            "image_size=16",
+            "out=data",
+            "progress=false",
+            *NO_LOGGING,
+        ]
+    )
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["data"]  # no hydra record, no log
+    tdmpc.main([*TINY_TDMPC, "output_dir=elsewhere/run", *NO_LOGGING])
+    assert (tmp_path / "elsewhere" / "run" / ".hydra" / "config.yaml").is_file()
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.slow
+def test_a_non_editable_install_runs_from_an_empty_folder(tmp_path):
+    """The wheel (what ``pip install .`` installs) holds the configs: its recipes run from a
+    folder that is not the repository."""
+    wheels = tmp_path / "wheels"
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(wheels), str(ROOT)],
+        check=True,
+    )
+    (wheel,) = wheels.glob("tcwm_rl-*.whl")
+    site = tmp_path / "site"
+    zipfile.ZipFile(wheel).extractall(site)
+    assert (
+        "tcwm-tdmpc = tcwm_rl.recipes.tdmpc:main"
+        in next(site.glob("tcwm_rl-*.dist-info/entry_points.txt")).read_text()
+    )
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    env = {**os.environ, "PYTHONPATH": str(site)}
+
+    def run(*args: str) -> str:
+        done = subprocess.run(
+            [sys.executable, *args], cwd=empty, env=env, capture_output=True, text=True, check=True
+        )
+        return done.stdout
+
+    assert run("-c", "import tcwm_rl; print(tcwm_rl.__file__)").startswith(str(site))
+    assert "model: cpu, paper" in run("-m", "tcwm_rl.recipes.lewm", "--help")
+    run("-m", "tcwm_rl", "collect", "episodes=1", "episode_steps=2", "image_size=16", "out=d")
+    assert (empty / "d" / "meta.json").is_file()
