@@ -2,6 +2,7 @@
 run folder, errors that name the bad key before anything is written, and a non-editable
 install that finds its configs from any folder."""
 
+import json
 import os
 import subprocess
 import sys
@@ -11,8 +12,8 @@ from pathlib import Path
 import pytest
 from omegaconf import OmegaConf
 
-from tcwm_rl.recipes import collect, lewm, tdmpc
-from tcwm_rl.recipes.config import first_of_each_sweep
+from tcwm_rl.recipes import collect, evaluate, lewm, tdmpc
+from tcwm_rl.recipes.config import compose_config, first_of_each_sweep
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -146,3 +147,29 @@ def test_a_non_editable_install_runs_from_an_empty_folder(tmp_path):
     assert "model: cpu, paper" in run("-m", "tcwm_rl.recipes.lewm", "--help")
     run("-m", "tcwm_rl", "collect", "episodes=1", "episode_steps=2", "image_size=16", "out=d")
     assert (empty / "d" / "meta.json").is_file()
+
+
+def test_evaluate_has_hydras_command_line_over_the_runs_config(
+    tmp_path, monkeypatch, capsys, lewm_tiny
+):
+    run = tmp_path / "run"
+    lewm.run(
+        compose_config(
+            "lewm",
+            overrides=[*lewm_tiny, f"dataset.path={tmp_path / 'data'}", f"output_dir={run}"]
+            + ["train.steps=2", "eval.episodes=1", "eval.videos=0"],
+        )
+    )
+    capsys.readouterr()
+    evaluate.main([f"run={run}", "--cfg", "job", "eval.episodes=3", *NO_LOGGING])
+    assert OmegaConf.create(capsys.readouterr().out).eval.episodes == 3  # the run's config
+    with pytest.raises(SystemExit) as exit_info:
+        evaluate.main([f"run={run}", "planner.nope=3", *NO_LOGGING])
+    assert exit_info.value.code == 2 and "planner.nope" in capsys.readouterr().err
+    out = tmp_path / "sweep"
+    evaluate.main(
+        [f"run={run}", f"out={out}", "-m", "eval.seed=0,1", "eval.episodes=1", *NO_LOGGING]
+    )
+    for job in ("0", "1"):
+        assert json.loads((out / job / "eval.json").read_text())["planner"]["episodes"] == 1
+        assert (out / job / ".hydra" / "overrides.yaml").is_file()

@@ -163,6 +163,37 @@ def check_command_line(
         raise SystemExit(2) from None
 
 
+def run_hydra(
+    app: str,
+    task: Callable[[DictConfig], object],
+    argv: Sequence[str],
+    config_dir: Path | None = None,
+    config: DictConfig | None = None,
+) -> None:
+    """Run ``task(cfg)`` under ``@hydra.main`` on the command line ``argv``, over
+    ``config_dir/config.yaml`` or over the in-memory ``config`` (given to hydra through its
+    ConfigStore); ``app`` names the program (``tcwm-<app>``) in hydra's help."""
+    name = "config" if config is None else f"tcwm_{app}_config"
+
+    @hydra.main(
+        version_base="1.3",
+        config_path=None if config_dir is None else str(config_dir),
+        config_name=name,
+    )
+    def _hydra_main(cfg: DictConfig) -> None:
+        OmegaConf.set_readonly(cfg, True)
+        task(cfg)
+
+    saved_argv, sys.argv = sys.argv, [f"tcwm-{app}", *argv]
+    try:
+        with _only_hydra_entries_in_config_store():
+            if config is not None:
+                ConfigStore.instance().store(name=name, node=config)
+            _hydra_main()
+    finally:
+        sys.argv = saved_argv
+
+
 def hydra_app(
     recipe: str,
     task: Callable[[DictConfig], object],
@@ -182,20 +213,10 @@ def hydra_app(
         ``main(argv=None)``: runs hydra on ``argv`` (default ``sys.argv[1:]``).
     """
 
-    @hydra.main(version_base="1.3", config_path=str(config_dir(recipe)), config_name="config")
-    def _hydra_main(cfg: DictConfig) -> None:
-        OmegaConf.set_readonly(cfg, True)
-        task(cfg)
-
     def main(argv: Sequence[str] | None = None) -> None:
         argv = sys.argv[1:] if argv is None else list(argv)
         check_command_line(recipe, argv, check)
-        saved_argv, sys.argv = sys.argv, [f"tcwm-{recipe}", *argv]
-        try:
-            with _only_hydra_entries_in_config_store():
-                _hydra_main()
-        finally:
-            sys.argv = saved_argv
+        run_hydra(recipe, task, argv, config_dir=config_dir(recipe))
 
     return main
 

@@ -1,5 +1,5 @@
-"""Evaluate a trained goal-reaching world model (a ``recipes/lewm.py`` or ``recipes/tcwm.py`` run) with LeWM's
-protocol: 50 episodes, each starting at a random state of a held-out dataset episode with
+"""Evaluate a trained goal-reaching world model (a ``tcwm-lewm`` or ``tcwm-tcwm`` run) with
+LeWM's protocol: 50 episodes, each starting at a random state of a held-out dataset episode with
 the goal 25 env steps later in the same episode, 50 env steps of budget, success by the
 env's own criterion; a random policy on the same tasks alongside.
 
@@ -7,9 +7,11 @@ env's own criterion; a random policy on the same tasks alongside.
     tcwm-evaluate run=runs/lewm/tworoom-cpu-s1 eval.episodes=100 planner.iterations=16
     tcwm-evaluate run=runs/tcwm/tworoom-cpu-s1
 
-``run=`` is the run's output folder (its config.yaml and checkpoint.pt); any other
+``run=`` is the run's output folder (its config.yaml and checkpoint); any other
 ``key=value`` overrides that config (eval.*, planner.*). Writes eval.json, summary.png and
-videos to ``<run>/evaluate`` (or ``out=DIR``).
+videos to ``<run>/evaluate`` (or ``out=DIR``). Hydra's command line works over the run's
+config: ``--help`` (with ``run=``) lists its keys, ``--cfg job`` prints it, ``-m eval.seed=0,1``
+evaluates once per value, each into its own folder under ``out``.
 """
 
 from __future__ import annotations
@@ -18,12 +20,21 @@ import sys
 from pathlib import Path
 
 import torch
+from hydra._internal.utils import get_args_parser
+from hydra.core.hydra_config import HydraConfig
+from hydra.errors import OverrideParseException
 from omegaconf import DictConfig, OmegaConf
 
 from tcwm_rl.data import OfflineDataset
 from tcwm_rl.loops import load_checkpoint
 from tcwm_rl.models import LatentWorldModel
-from tcwm_rl.recipes.config import ConfigError, compose_config, resolve_device
+from tcwm_rl.recipes.config import (
+    ConfigError,
+    compose_config,
+    first_of_each_sweep,
+    resolve_device,
+    run_hydra,
+)
 from tcwm_rl.recipes.goal import GOAL_RECIPES, build_world_model, evaluate_planner, prepare_dataset
 
 
@@ -80,14 +91,14 @@ def load_world_model(cfg: DictConfig, run_dir: Path, dataset: OfflineDataset) ->
     return world_model
 
 
-def run(argv: list[str]) -> dict:
-    run_dir, out, overrides = parse_args(argv)
-    cfg = load_run_config(run_dir, overrides)
+def evaluate(cfg: DictConfig, run_dir: Path, out: Path) -> dict:
+    """LeWM's protocol for the model of ``run_dir`` under ``cfg`` (its config, with any
+    overrides): writes eval.json, summary.png and videos to ``out``, prints one line."""
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.num_threads)
     dataset = prepare_dataset(cfg, collect=False)
     world_model = load_world_model(cfg, run_dir, dataset).to(resolve_device(cfg.device))
-    report = evaluate_planner(cfg, world_model, dataset, out or run_dir / "evaluate")
+    report = evaluate_planner(cfg, world_model, dataset, out)
     planner, random = report["planner"], report["random"]
     print(
         f"[evaluate] {cfg.env}: success {100 * planner['success_rate']:.0f}% "
@@ -97,8 +108,40 @@ def run(argv: list[str]) -> dict:
     return report
 
 
+def run(argv: list[str]) -> dict:
+    """``run=DIR [out=DIR] [key=value ...]`` from Python: the report of ``evaluate``."""
+    run_dir, out, overrides = parse_args(argv)
+    return evaluate(load_run_config(run_dir, overrides), run_dir, out or run_dir / "evaluate")
+
+
 def main(argv: list[str] | None = None) -> None:
-    run(sys.argv[1:] if argv is None else argv)
+    """``tcwm-evaluate run=DIR [out=DIR] [key=value ...]`` with hydra's command line over
+    the run's own config: ``--help`` lists its keys, ``--cfg job`` prints it, ``-m`` sweeps
+    (e.g. ``-m eval.seed=0,1,2``: one folder per job under ``out``)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    paths = [a for a in argv if a.partition("=")[0] in ("run", "out")]
+    rest = [a for a in argv if a not in paths]
+    args = get_args_parser().parse_args(rest)
+    if not paths and (args.help or args.hydra_help):
+        print(__doc__)
+        return
+    try:
+        run_dir, out, _ = parse_args(paths)
+        load_run_config(run_dir, first_of_each_sweep(args.overrides))  # bad keys fail here
+    except (ConfigError, OverrideParseException) as err:
+        sys.stderr.write(f"tcwm-evaluate: {err}\n")
+        raise SystemExit(2) from None
+    out = out or run_dir / "evaluate"
+    layout = {"run": {"dir": str(out)}, "sweep": {"dir": str(out), "subdir": "${hydra.job.num}"}}
+    config = OmegaConf.merge(
+        load_run_config(run_dir, []),
+        {"hydra": {**layout, "job": {"chdir": False, "name": "evaluate"}}},
+    )
+
+    def task(cfg: DictConfig) -> None:
+        evaluate(cfg, run_dir, Path(HydraConfig.get().runtime.output_dir))
+
+    run_hydra("evaluate", task, rest, config=config)
 
 
 if __name__ == "__main__":
