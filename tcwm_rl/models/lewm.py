@@ -6,8 +6,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
-from tensordict.nn import TensorDictModule
+from torch import nn
 
+from tcwm_rl.models.parts import as_part, check_part_names
 from tcwm_rl.models.world_model import LatentWorldModel
 from tcwm_rl.modules import (
     ActionConditionedPredictor,
@@ -51,7 +52,7 @@ def make_window_predictor(action_dim: int, size: WindowPredictorSize) -> ActionC
 
 @dataclass(frozen=True)
 class LeWMModelSize:
-    """Widths of a LeWM model (``configs/lewm/model/*.yaml`` hold the named sizes).
+    """Widths of a LeWM model (``tcwm_rl/configs/lewm/model/*.yaml`` hold the named sizes).
 
     ``encoder="conv"``: ``SmallConvNet`` (CPU scale, 64 px); ``"vit"``: a ViT (ViT-tiny at
     224 px, patch 14, in the paper).
@@ -75,13 +76,9 @@ class LeWMModelSize:
     history: int = 3
 
 
-def make_lewm_world_model(action_dim: int, size: LeWMModelSize) -> LatentWorldModel:
-    """LeWM world model over uint8 ``pixels`` ``[..., 3, H, W]``.
-
-    Keys: encoder ``pixels -> latent``; dynamics ``latent, action -> ("next", "latent")``
-    on windows (``history = size.history``): latents ``[..., h, Z]`` and action blocks
-    ``[..., h, action_dim]`` -> predictions ``[..., h, Z]``.
-    """
+def lewm_encoder(size: LeWMModelSize) -> nn.Module:
+    """LeWM's image encoder: the backbone of ``size.encoder`` (a small conv net or a ViT) and
+    a BatchNorm projector to ``size.latent_dim``; uint8 pixels in."""
     if size.encoder == "conv":
         backbone = SmallConvNet(size.image_size, size.conv_channels, size.backbone_dim)
     elif size.encoder == "vit":
@@ -90,14 +87,43 @@ def make_lewm_world_model(action_dim: int, size: LeWMModelSize) -> LatentWorldMo
         )
     else:
         raise ValueError(f"LeWM encoder must be one of {ENCODERS}, got {size.encoder!r}.")
-    encoder = ImageEncoder(
-        backbone, Projector(backbone.out_dim, size.projector_dim, size.latent_dim), size.image_size
-    )
-    predictor = make_window_predictor(action_dim, size)
+    projector = Projector(backbone.out_dim, size.projector_dim, size.latent_dim)
+    return ImageEncoder(backbone, projector, size.image_size)
+
+
+def window_predictor(action_dim: int, size: WindowPredictorSize) -> nn.Module:
+    """The predictor part of LeWM and TC-WM (``make_window_predictor``)."""
+    return make_window_predictor(action_dim, size)
+
+
+# The TensorDict keys of each part (the predictor works on windows [..., h, *]).
+LEWM_PARTS = {
+    "encoder": (["pixels"], ["latent"]),
+    "predictor": (["latent", "action"], [("next", "latent")]),
+}
+
+
+def make_lewm_world_model(
+    action_dim: int, size: LeWMModelSize, **parts: nn.Module
+) -> LatentWorldModel:
+    """LeWM world model over uint8 ``pixels`` ``[..., 3, H, W]``.
+
+    Keys: encoder ``pixels -> latent``; dynamics ``latent, action -> ("next", "latent")``
+    on windows (``history = size.history``): latents ``[..., h, Z]`` and action blocks
+    ``[..., h, action_dim]`` -> predictions ``[..., h, Z]``.
+
+    Args:
+        parts: replacements for ``encoder`` or ``predictor`` (an ``nn.Module`` taking and
+            returning that part's tensors, or a TensorDictModule with its keys).
+    """
+    check_part_names(parts, LEWM_PARTS, "make_lewm_world_model")
+    defaults = {
+        "encoder": lambda: lewm_encoder(size),
+        "predictor": lambda: window_predictor(action_dim, size),
+    }
+    built = {name: parts[name] if name in parts else make() for name, make in defaults.items()}
     return LatentWorldModel(
-        encoder=TensorDictModule(encoder, in_keys=["pixels"], out_keys=["latent"]),
-        dynamics=TensorDictModule(
-            predictor, in_keys=["latent", "action"], out_keys=[("next", "latent")]
-        ),
+        encoder=as_part("encoder", built["encoder"], *LEWM_PARTS["encoder"]),
+        dynamics=as_part("predictor", built["predictor"], *LEWM_PARTS["predictor"]),
         history=size.history,
     )

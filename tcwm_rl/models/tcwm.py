@@ -6,10 +6,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from tensordict.nn import TensorDictModule
 from torch import nn
 
-from tcwm_rl.models.lewm import make_window_predictor
+from tcwm_rl.models.lewm import window_predictor
+from tcwm_rl.models.parts import as_part, check_part_names
 from tcwm_rl.models.world_model import LatentWorldModel
 from tcwm_rl.modules import mlp
 from tcwm_rl.modules.projection import LinearDecoder, TaskCentricProjection, TCWMEncoder
@@ -40,8 +40,45 @@ class TCWMModelSize:
     history: int = 3
 
 
+def tcwm_projection(embed_dim: int, proprio_dim: int, size: TCWMModelSize) -> nn.Module:
+    """TC-WM's projection of [frozen embedding ; proprio embedding] to the latent
+    (``size.projection``: linear, or the random / mlp ablations)."""
+    return TaskCentricProjection(
+        embed_dim,
+        proprio_dim,
+        size.latent_dim,
+        aligned_dim=size.aligned_dim,
+        proprio_embed_dim=size.proprio_embed_dim,
+        kind=size.projection,
+    )
+
+
+def tcwm_decoder(embed_dim: int, size: TCWMModelSize) -> nn.Module:
+    """latent -> the frozen embedding, linearly."""
+    return LinearDecoder(size.latent_dim, embed_dim)
+
+
+def tcwm_proprio_head(proprio_dim: int, size: TCWMModelSize) -> nn.Module:
+    """latent -> proprio, an MLP of one hidden layer."""
+    return mlp(size.latent_dim, [size.proprio_head_dim], proprio_dim)
+
+
+# The TensorDict keys of each part; the projection sits inside the encoder (TCWMEncoder).
+TCWM_PARTS = {
+    "projection": (["pixels", "proprio"], ["latent"]),
+    "predictor": (["latent", "action"], [("next", "latent")]),
+    "decoder": (["latent"], ["embedding_reconstruction"]),
+    "proprio_head": (["latent"], ["proprio_prediction"]),
+}
+
+
 def make_tcwm_world_model(
-    frozen: nn.Module, embed_dim: int, proprio_dim: int, action_dim: int, size: TCWMModelSize
+    frozen: nn.Module,
+    embed_dim: int,
+    proprio_dim: int,
+    action_dim: int,
+    size: TCWMModelSize,
+    **parts: nn.Module,
 ) -> LatentWorldModel:
     """TC-WM world model over uint8 ``pixels [..., 3, H, W]`` and ``proprio [..., P]``.
 
@@ -50,32 +87,25 @@ def make_tcwm_world_model(
     dynamics ``latent, action -> ("next", "latent")`` on windows (``history``) of
     ``[..., h, Z]`` and ``[..., h, action_dim]``; decoder ``latent -> embedding_reconstruction``
     ``[..., embed_dim]``; proprio_head ``latent -> proprio_prediction [..., proprio_dim]``.
+
+    Args:
+        parts: replacements for ``projection`` (a ``TaskCentricProjection``-like module:
+            ``(embedding [..., embed_dim], proprio [..., P]) -> latent``, with ``aligned_dim``),
+            ``predictor``, ``decoder`` or ``proprio_head``.
     """
-    projection = TaskCentricProjection(
-        embed_dim,
-        proprio_dim,
-        size.latent_dim,
-        aligned_dim=size.aligned_dim,
-        proprio_embed_dim=size.proprio_embed_dim,
-        kind=size.projection,
-    )
-    predictor = make_window_predictor(action_dim, size)
+    check_part_names(parts, TCWM_PARTS, "make_tcwm_world_model")
+    defaults = {
+        "projection": lambda: tcwm_projection(embed_dim, proprio_dim, size),
+        "predictor": lambda: window_predictor(action_dim, size),
+        "decoder": lambda: tcwm_decoder(embed_dim, size),
+        "proprio_head": lambda: tcwm_proprio_head(proprio_dim, size),
+    }
+    built = {name: parts[name] if name in parts else make() for name, make in defaults.items()}
+    encoder = TCWMEncoder(frozen, built["projection"])
     return LatentWorldModel(
-        encoder=TensorDictModule(
-            TCWMEncoder(frozen, projection), in_keys=["pixels", "proprio"], out_keys=["latent"]
-        ),
-        dynamics=TensorDictModule(
-            predictor, in_keys=["latent", "action"], out_keys=[("next", "latent")]
-        ),
-        decoder=TensorDictModule(
-            LinearDecoder(size.latent_dim, embed_dim),
-            in_keys=["latent"],
-            out_keys=["embedding_reconstruction"],
-        ),
-        proprio_head=TensorDictModule(
-            mlp(size.latent_dim, [size.proprio_head_dim], proprio_dim),
-            in_keys=["latent"],
-            out_keys=["proprio_prediction"],
-        ),
+        encoder=as_part("encoder", encoder, *TCWM_PARTS["projection"]),
+        dynamics=as_part("predictor", built["predictor"], *TCWM_PARTS["predictor"]),
+        decoder=as_part("decoder", built["decoder"], *TCWM_PARTS["decoder"]),
+        proprio_head=as_part("proprio_head", built["proprio_head"], *TCWM_PARTS["proprio_head"]),
         history=size.history,
     )

@@ -5,9 +5,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 
+from tcwm_rl.models.parts import as_part, check_part_names
 from tcwm_rl.models.world_model import LatentWorldModel
 from tcwm_rl.modules import (
     ConvEncoder,
@@ -105,22 +105,6 @@ DEFAULT_PARTS = {
 }
 
 
-def as_part(name: str, module: nn.Module, obs_key: str) -> TensorDictModuleBase:
-    """``module`` as the world model's part ``name``: a TensorDictModule as it is, a plain
-    ``nn.Module`` wrapped with that part's keys (``PART_KEYS``)."""
-    if isinstance(module, TensorDictModuleBase):
-        return module
-    if not isinstance(module, nn.Module):
-        raise TypeError(
-            f"the world model's {name} must be an nn.Module or a TensorDictModule, got "
-            f"{type(module).__name__}."
-        )
-    in_keys, out_keys = PART_KEYS[name]
-    return TensorDictModule(
-        module, in_keys=[obs_key if k == "obs" else k for k in in_keys], out_keys=out_keys
-    )
-
-
 def make_tdmpc_world_model(
     obs_key: str,
     obs_shape: Sequence[int],
@@ -139,16 +123,13 @@ def make_tdmpc_world_model(
             (an ``nn.Module`` taking and returning that part's tensors, or a TensorDictModule
             with its keys); the others are TD-MPC2's (``tdmpc_encoder``, ...).
     """
-    unknown = sorted(set(parts) - set(DEFAULT_PARTS))
-    if unknown:
-        raise TypeError(
-            f"make_tdmpc_world_model: unknown part(s) {unknown}; the parts are "
-            f"{', '.join(DEFAULT_PARTS)}."
-        )
+    check_part_names(parts, DEFAULT_PARTS, "make_tdmpc_world_model")
     modules = {}
     for name, default in DEFAULT_PARTS.items():
         module = parts.get(name)
         if module is None:
             module = default(obs_shape, size) if name == "encoder" else default(action_dim, size)
-        modules[name] = as_part(name, module, obs_key)
+        in_keys, out_keys = PART_KEYS[name]
+        in_keys = [obs_key if k == "obs" else k for k in in_keys]
+        modules[name] = as_part(name, module, in_keys, out_keys)
     return LatentWorldModel(**modules, two_hot=TwoHot(size.num_bins, size.vmin, size.vmax))

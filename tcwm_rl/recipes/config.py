@@ -6,9 +6,10 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import hydra
 import torch
@@ -17,6 +18,7 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import ConfigCompositionException, MissingConfigException, OverrideParseException
+from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 CONFIGS_DIR = Path(__file__).resolve().parent.parent / "configs"
@@ -219,6 +221,31 @@ def hydra_app(
         run_hydra(recipe, task, argv, config_dir=config_dir(recipe))
 
     return main
+
+
+def build_parts(
+    parts_cfg: DictConfig | None, args: Mapping[str, Mapping[str, Any]]
+) -> dict[str, Any]:
+    """The parts named in a config's ``model.parts``: each node (``{_target_: ..., key: value}``)
+    is called with its keys plus ``args[name]`` (what the recipe knows: sizes, dims).
+
+    Args:
+        parts_cfg: ``cfg.model.parts``; None (a config from before parts were named) builds none,
+            so the model builder uses its defaults.
+        args: part name -> keyword arguments the recipe passes to it.
+
+    Raises:
+        ConfigError: a part the recipe does not have, naming the ones it has.
+    """
+    parts = {}
+    for name, node in (parts_cfg or {}).items():
+        if name not in args:
+            raise ConfigError(
+                f"model.parts.{name}: this recipe has no such part; its parts are "
+                f"{', '.join(args)}."
+            )
+        parts[name] = instantiate(node, _partial_=True)(**args[name])
+    return parts
 
 
 def resolve_device(name: str) -> torch.device:

@@ -8,7 +8,9 @@ import json
 from pathlib import Path
 
 import torch
+from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
+from torch import nn
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.objectives import LossModule
 
@@ -37,8 +39,8 @@ from tcwm_rl.models import (
     make_tcwm_world_model,
 )
 from tcwm_rl.modules import FrozenEncoder
-from tcwm_rl.planners import GoalLatentCost, LatentMPC
-from tcwm_rl.recipes.config import check_run_folder, resolve_device
+from tcwm_rl.planners import LatentMPC
+from tcwm_rl.recipes.config import build_parts, check_run_folder, resolve_device
 
 GOAL_RECIPES = ("lewm", "tcwm")
 
@@ -101,45 +103,73 @@ def build_frozen_encoder(cfg: DictConfig) -> FrozenEncoder:
 
 
 def lewm_model_size(cfg: DictConfig) -> LeWMModelSize:
-    """A LeWM config's ``model`` (``configs/lewm/model/``, plus its env_model/ file)."""
-    return LeWMModelSize(**{k: v for k, v in cfg.model.items() if k != "name"})
+    """A LeWM config's widths (``tcwm_rl/configs/lewm/model/``, plus its env_model/ file)."""
+    return LeWMModelSize(**{k: v for k, v in cfg.model.items() if k not in ("name", "parts")})
+
+
+def tcwm_model_size(cfg: DictConfig) -> TCWMModelSize:
+    """A TC-WM config's widths (``tcwm_rl/configs/tcwm/model/``)."""
+    skip = ("name", "image_size", "parts")
+    return TCWMModelSize(**{k: v for k, v in cfg.model.items() if k not in skip})
 
 
 def build_world_model(
-    cfg: DictConfig, dataset: OfflineDataset, frozen: FrozenEncoder | None = None
+    cfg: DictConfig,
+    dataset: OfflineDataset,
+    frozen: FrozenEncoder | None = None,
+    **parts: nn.Module,
 ) -> LatentWorldModel:
     """The world model of ``cfg.recipe`` (``lewm``: trained encoder; ``tcwm``: ``frozen``, or
-    the config's frozen encoder, under the task-centric projection) for ``dataset``."""
+    the config's frozen encoder, under the task-centric projection) for ``dataset``.
+
+    ``parts`` (LeWM: ``encoder``, ``predictor``; TC-WM: ``projection``, ``predictor``,
+    ``decoder``, ``proprio_head``) replace the parts of ``cfg.model.parts``."""
     recipe = cfg.get("recipe", "lewm")
+    action_dim = block_dim(dataset)
     if recipe == "lewm":
-        return make_lewm_world_model(block_dim(dataset), lewm_model_size(cfg))
-    fields = {k: v for k, v in cfg.model.items() if k not in ("name", "image_size")}
+        size = lewm_model_size(cfg)
+        args = {"encoder": {"size": size}, "predictor": {"action_dim": action_dim, "size": size}}
+        parts = {**build_parts(cfg.model.get("parts"), args), **parts}
+        return make_lewm_world_model(action_dim, size, **parts)
     if recipe == "tcwm":
+        size = tcwm_model_size(cfg)
         frozen = frozen if frozen is not None else build_frozen_encoder(cfg)
         proprio_dim = dataset.steps["proprio"].shape[-1]
         embed_dim = int(torch.Size(frozen.out_shape).numel())
-        return make_tcwm_world_model(
-            frozen, embed_dim, proprio_dim, block_dim(dataset), TCWMModelSize(**fields)
-        )
+        args = {
+            "projection": {"embed_dim": embed_dim, "proprio_dim": proprio_dim, "size": size},
+            "predictor": {"action_dim": action_dim, "size": size},
+            "decoder": {"embed_dim": embed_dim, "size": size},
+            "proprio_head": {"proprio_dim": proprio_dim, "size": size},
+        }
+        parts = {**build_parts(cfg.model.get("parts"), args), **parts}
+        return make_tcwm_world_model(frozen, embed_dim, proprio_dim, action_dim, size, **parts)
     raise ValueError(f"recipe must be one of {GOAL_RECIPES}, got {recipe!r}.")
+
+
+def build_goal_cost(cfg: DictConfig, world_model: LatentWorldModel) -> nn.Module:
+    """The goal cost of ``cfg.cost`` (``GoalLatentCost`` by default, for configs from before
+    the key), called with the node's keys plus the world model's proprio head when
+    ``cost.proprio_weight`` > 0 (TC-WM's predicted-proprio term)."""
+    node = dict(cfg.cost)
+    node.setdefault("_target_", "tcwm_rl.planners.GoalLatentCost")
+    make = instantiate(node, _partial_=True)
+    if float(node.get("proprio_weight", 0.0)) > 0:
+        return make(proprio_head=world_model.proprio_head.module)
+    return make()
 
 
 def build_goal_planner(
     cfg: DictConfig, world_model: LatentWorldModel, action_dim: int
 ) -> LatentMPC:
-    """``cfg.planner`` (CEM by default) toward the goal's latent, encoded once per episode
-    from the goal observation of every encoder key (``pixels`` -> ``goal_pixels``, ...);
-    ``cfg.cost.every_step`` scores the whole predicted path, ``cfg.cost.proprio_weight`` > 0
-    adds the predicted-proprio term (TC-WM)."""
+    """``cfg.planner`` (CEM by default) with the cost of ``cfg.cost`` toward the goal's latent,
+    encoded once per episode from the goal observation of every encoder key (``pixels`` ->
+    ``goal_pixels``, ...); ``cfg.cost.every_step`` scores the whole predicted path,
+    ``cfg.cost.proprio_weight`` > 0 adds the predicted-proprio term (TC-WM)."""
     weight = float(cfg.cost.get("proprio_weight", 0.0))
-    cost = GoalLatentCost(
-        every_step=cfg.cost.every_step,
-        proprio_head=world_model.proprio_head.module if weight > 0 else None,
-        proprio_weight=weight,
-    )
     return LatentMPC(
         world_model,
-        cost,
+        build_goal_cost(cfg, world_model),
         action_dim,
         goal_keys={k: f"goal_{k}" for k in world_model.encoder.in_keys},
         context_keys=("goal_proprio",) if weight > 0 else (),

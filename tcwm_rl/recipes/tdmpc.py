@@ -26,11 +26,17 @@ from torchrl.envs import RewardSum
 from tcwm_rl.data import make_replay_buffer
 from tcwm_rl.envs import get_max_episode_steps, make_env
 from tcwm_rl.loops import OnlineLoop, OnlineLoopConfig, TDMPCUpdater, make_logger
-from tcwm_rl.models import TDMPCModelSize, make_tdmpc_world_model
+from tcwm_rl.models import LatentWorldModel, TDMPCModelSize, make_tdmpc_world_model
 from tcwm_rl.models.tdmpc import DEFAULT_PARTS
 from tcwm_rl.objectives import TDMPCLoss
-from tcwm_rl.planners import LatentMPC, RewardValueCost
-from tcwm_rl.recipes.config import check_run_folder, config_dir, hydra_app, resolve_device
+from tcwm_rl.planners import LatentMPC
+from tcwm_rl.recipes.config import (
+    build_parts,
+    check_run_folder,
+    config_dir,
+    hydra_app,
+    resolve_device,
+)
 
 CONFIG_DIR = config_dir("tdmpc")
 
@@ -51,27 +57,15 @@ def auto(value, default):
 
 
 def tdmpc_model_size(cfg: DictConfig) -> TDMPCModelSize:
-    """The widths of ``cfg.model`` (the ``model=`` size file, without the parts)."""
-    return TDMPCModelSize(
-        **{k: v for k, v in cfg.model.items() if k != "name" and k not in DEFAULT_PARTS}
-    )
+    """The widths of ``cfg.model`` (the ``model=`` size file)."""
+    return TDMPCModelSize(**{k: v for k, v in cfg.model.items() if k not in ("name", "parts")})
 
 
-def build_parts(
-    cfg: DictConfig, obs_shape: Sequence[int], action_dim: int, size: TDMPCModelSize
-) -> dict[str, nn.Module]:
-    """The world model's parts named in ``cfg.model`` (``encoder: {_target_: ...}``, ...):
-    each target is called with its node's other keys plus ``size`` and ``obs_shape``
-    (encoder) or ``action_dim`` (the others)."""
-    parts = {}
-    for name in DEFAULT_PARTS:
-        node = cfg.model.get(name)
-        if node is None:  # a config from before the parts were named: TD-MPC2's
-            continue
-        make = instantiate(node, _partial_=True)
-        shape = {"obs_shape": list(obs_shape)} if name == "encoder" else {"action_dim": action_dim}
-        parts[name] = make(**shape, size=size)
-    return parts
+def build_cost(cfg: DictConfig, world_model: LatentWorldModel, discount: float) -> nn.Module:
+    """The planner's cost of ``cfg.cost`` (TD-MPC2's ``RewardValueCost`` by default), called
+    with ``world_model`` and ``discount``."""
+    node = cfg.get("cost") or {"_target_": "tcwm_rl.planners.RewardValueCost"}
+    return instantiate(node, _partial_=True)(world_model=world_model, discount=discount)
 
 
 def build_updater(
@@ -87,7 +81,9 @@ def build_updater(
     ``parts`` (``encoder=...``, ...) replace the config's parts."""
     obs_key = "observation" if len(obs_shape) == 1 else "pixels"
     size = tdmpc_model_size(cfg)
-    parts = {**build_parts(cfg, obs_shape, action_dim, size), **parts}
+    args = {name: {"action_dim": action_dim, "size": size} for name in DEFAULT_PARTS}
+    args["encoder"] = {"obs_shape": list(obs_shape), "size": size}
+    parts = {**build_parts(cfg.model.get("parts"), args), **parts}
     world_model = make_tdmpc_world_model(obs_key, obs_shape, action_dim, size, **parts)
     world_model = world_model.to(device)
     coefs = {k: v for k, v in cfg.loss.items() if k not in ("discount", "consistency_coef")}
@@ -131,7 +127,7 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
     updater = build_updater(cfg, obs_shape, action_dim, discount, device, **parts)
     world_model = updater.loss.world_model
     planner = LatentMPC(
-        world_model, RewardValueCost(world_model, discount), action_dim, **cfg.planner
+        world_model, build_cost(cfg, world_model, discount), action_dim, **cfg.planner
     )
 
     out = Path(cfg.output_dir)

@@ -18,6 +18,16 @@ output_dir: runs/lewm/${env}-${model.name}-s${seed}   # the run folder
 resume: false
 progress: true
 
+model:
+  parts:                     # the world model's parts; each `_target_` is called with its other keys plus size (the
+                             # widths of model=, a LeWMModelSize) and, for the predictor, action_dim (one action block);
+                             # it returns an nn.Module (wrapped with the part's keys) or a TensorDictModule
+    encoder: {_target_: tcwm_rl.models.lewm.lewm_encoder}          # pixels -> latent
+    predictor: {_target_: tcwm_rl.models.lewm.window_predictor}    # windows of latent, action -> next latent
+
+cost:                        # the planner's goal cost: called with its keys (every_step comes with model=)
+  _target_: tcwm_rl.planners.GoalLatentCost
+
 dataset:
   path: null                 # null: runs/datasets/<env>-<image_size>px-fs<frame_skip>-n<episodes>-s<seed>[-<policy>]
   episodes: 400              # collected when the folder does not hold a complete dataset

@@ -45,7 +45,17 @@ train:
   lr_schedule: constant       # constant | cosine (to 0 at train.steps)
   warmup_steps: 0            # linear lr warm-up over the first updates
 
-cost:
+model:
+  parts:                     # the world model's parts; each `_target_` is called with its other keys plus size (a
+                             # TCWMModelSize) and embed_dim + proprio_dim (projection), action_dim (predictor),
+                             # embed_dim (decoder) or proprio_dim (proprio_head); it returns an nn.Module
+    projection: {_target_: tcwm_rl.models.tcwm.tcwm_projection}    # (embedding, proprio) -> latent
+    predictor: {_target_: tcwm_rl.models.lewm.window_predictor}    # windows of latent, action -> next latent
+    decoder: {_target_: tcwm_rl.models.tcwm.tcwm_decoder}          # latent -> embedding_reconstruction
+    proprio_head: {_target_: tcwm_rl.models.tcwm.tcwm_proprio_head} # latent -> proprio_prediction
+
+cost:                        # the planner's goal cost: called with its keys, plus the proprio head when weighted
+  _target_: tcwm_rl.planners.GoalLatentCost
   proprio_weight: 0.0        # > 0 adds ||proprio_head(z_T) - goal_proprio||^2 to the goal cost
   every_step: false          # true: mean goal distance over the horizon instead of the last step's
 

@@ -20,15 +20,19 @@ eval_only: false            # true: evaluate output_dir's checkpoint (train.eval
                              # planner and random), write eval_checkpoint.json; trains nothing
 progress: true
 
-model:                       # the world model's parts, beside the widths the model= file gives. Each `_target_` is
-                             # called with its other keys plus size (the widths, a TDMPCModelSize) and obs_shape
-                             # (encoder) or action_dim (the rest), and returns an nn.Module (wrapped with the part's
-                             # TensorDict keys) or a TensorDictModule; e.g. model.encoder._target_=my_pkg.MyEncoder
-  encoder: {_target_: tcwm_rl.models.tdmpc.tdmpc_encoder}
-  dynamics: {_target_: tcwm_rl.models.tdmpc.tdmpc_dynamics}
-  reward: {_target_: tcwm_rl.models.tdmpc.tdmpc_reward}
-  value: {_target_: tcwm_rl.models.tdmpc.tdmpc_value}
-  policy: {_target_: tcwm_rl.models.tdmpc.tdmpc_policy}
+model:
+  parts:                     # the world model's parts; each `_target_` is called with its other keys plus
+                             # size (the widths of model=, a TDMPCModelSize) and obs_shape (encoder) or action_dim
+                             # (the rest), and returns an nn.Module (wrapped with the part's TensorDict keys) or a
+                             # TensorDictModule: model.parts.encoder._target_=my_pkg.MyEncoder (docs/tdmpc.md)
+    encoder: {_target_: tcwm_rl.models.tdmpc.tdmpc_encoder}
+    dynamics: {_target_: tcwm_rl.models.tdmpc.tdmpc_dynamics}
+    reward: {_target_: tcwm_rl.models.tdmpc.tdmpc_reward}
+    value: {_target_: tcwm_rl.models.tdmpc.tdmpc_value}
+    policy: {_target_: tcwm_rl.models.tdmpc.tdmpc_policy}
+
+cost:                        # the planner's cost: called with world_model and discount
+  _target_: tcwm_rl.planners.RewardValueCost
 
 loss:
   discount: auto             # auto: TD-MPC2's episode-length rule, clipped to [0.95, 0.995]
