@@ -1,14 +1,14 @@
-"""Tests for the cube goal env (tcwm_rl.envs.cube, over OGBench's visual-cube-single-v0).
+"""Tests for the cube goal env (tcwm_rl.envs.cube, over OGBench's visual-cube-single-v0); the
+contract every goal env keeps is in test_goal_env_contract.py.
 
 Frames cost ~0.2 s each on CPU, so the tests take few steps at a small image size.
 """
 
 import numpy as np
 import pytest
-from torchrl.envs.utils import check_env_specs
 
-from tcwm_rl.data import POLICIES, collect_dataset, load_dataset
-from tcwm_rl.envs import GOAL_ENVS, make_goal_env
+from tcwm_rl.data import POLICIES
+from tcwm_rl.envs import GOAL_ENVS
 from tcwm_rl.envs.cube import CubeGoalEnv, CubeScriptedPusher
 from tcwm_rl.envs.goal import GOAL_ENV_CONSTRUCTORS
 
@@ -135,39 +135,6 @@ def test_scripted_pusher_moves_the_cube_more_than_random(env):
     assert np.mean(moves["scripted"]) > 3 * np.mean(moves["random"])
 
 
-def test_collect_dataset(tmp_path, env):
-    meta = collect_dataset(
-        tmp_path / "cube",
-        "cube",
-        episodes=1,
-        episode_steps=2,
-        frame_skip=2,
-        image_size=SIZE,
-        progress=False,
-    )
-    assert meta.num_episodes == 1 and meta.policy == "scripted" and meta.action_dim == 5
-    rows = load_dataset(tmp_path / "cube").steps
-    assert rows["pixels"].shape == (2, 3, SIZE, SIZE) and rows["action"].shape == (2, 10)
-    state = rows["state"][1].numpy()
-    assert state.dtype == np.float32 and state.shape == (STATE_DIM,)
-    obs, _ = env.reset(options={"state": state, "goal_state": rows["state"][0].numpy()})
-    np.testing.assert_allclose(obs["proprio"], rows["proprio"][1].numpy(), atol=1e-5)
-
-
-def test_torchrl_wrapper_specs():
-    env = make_goal_env("cube", image_size=16, seed=0)
-    check_env_specs(env)
-    td = env.rollout(2)
-    assert td["next", "pixels"].shape == (2, 3, 16, 16)
-    assert td["action"].shape == (2, 5) and td["next", "proprio"].shape == (2, 6)
-    env.close()
-
-
-def test_bad_arguments_name_the_field(env):
-    for field, value in (("image_size", 4), ("success_threshold", 0.0), ("max_episode_steps", 0)):
-        with pytest.raises(ValueError, match=field):
-            CubeGoalEnv(**{field: value})
-    with pytest.raises(ValueError, match="'state'"):
-        env.reset(options={"state": np.zeros(STATE_DIM + 1)})
-    with pytest.raises(ValueError, match="'goal_state'"):
-        env.reset(options={"goal_state": np.full(STATE_DIM, np.nan)})
+def test_a_bad_success_threshold_is_named():
+    with pytest.raises(ValueError, match="success_threshold"):
+        CubeGoalEnv(success_threshold=0.0)

@@ -1,9 +1,9 @@
-"""Tests for the TwoRoom goal env and tcwm_rl.envs.goal (make_goal_env / make_goal_gym_env)."""
+"""Tests for the TwoRoom goal env and tcwm_rl.envs.goal (make_goal_env / make_goal_gym_env);
+the contract every goal env keeps is in test_goal_env_contract.py."""
 
 import numpy as np
 import pytest
 import torch
-from gymnasium.utils.env_checker import check_env
 from torchrl.envs.utils import check_env_specs
 
 from tcwm_rl.envs import (
@@ -35,27 +35,6 @@ def _run_expert(env: TwoRoomEnv, noise: float, episodes: int = 20) -> int:
                 successes += 1
                 break
     return successes
-
-
-def test_observation_keys_dtypes_shapes(env):
-    obs, info = env.reset(seed=0)
-    assert set(obs) == {"pixels", "proprio", "goal_pixels", "goal_proprio"}
-    for key in ("pixels", "goal_pixels"):
-        assert obs[key].dtype == np.uint8 and obs[key].shape == (SIZE, SIZE, 3)
-    for key in ("proprio", "goal_proprio"):
-        assert obs[key].dtype == np.float32 and obs[key].shape == (2,)
-    assert env.observation_space.contains(obs)
-    assert isinstance(info["success"], bool)
-    np.testing.assert_array_equal(info["state"], env.get_state())
-    obs, reward, terminated, truncated, info = env.step(np.zeros(2, np.float32))
-    assert env.observation_space.contains(obs)
-    assert isinstance(reward, float) and reward <= 0
-    assert terminated is False and truncated is False
-
-
-@pytest.mark.filterwarnings("ignore::UserWarning")  # no registry spec: alternative render modes
-def test_gymnasium_env_checker(env):
-    check_env(env)
 
 
 def test_reset_to_given_state_and_goal(env):

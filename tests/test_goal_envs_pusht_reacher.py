@@ -1,15 +1,14 @@
-"""Tests for the PushT and Reacher goal envs (tcwm_rl.envs.pusht / tcwm_rl.envs.reacher)."""
+"""Tests for the PushT and Reacher goal envs (tcwm_rl.envs.pusht / tcwm_rl.envs.reacher); the
+contract every goal env keeps is in test_goal_env_contract.py."""
 
 import math
 
 import numpy as np
 import pygame
 import pytest
-from gymnasium.utils.env_checker import check_env
-from torchrl.envs.utils import check_env_specs
 
-from tcwm_rl.data import POLICIES, CorrelatedRandomPolicy, collect_dataset, load_dataset
-from tcwm_rl.envs import GOAL_ENVS, make_goal_env, make_goal_gym_env
+from tcwm_rl.data import POLICIES, CorrelatedRandomPolicy
+from tcwm_rl.envs import GOAL_ENVS, make_goal_gym_env
 from tcwm_rl.envs.pusht import (
     PushTGoalEnv,
     PushTScriptedPolicy,
@@ -19,7 +18,6 @@ from tcwm_rl.envs.pusht import (
 from tcwm_rl.envs.reacher import ReacherGoalEnv, reacher_proprio
 
 SIZE = 32
-PROPRIO_DIM = {"pusht": 2, "reacher": 6}
 
 
 @pytest.fixture(scope="module")
@@ -32,15 +30,6 @@ def reacher() -> ReacherGoalEnv:
     env = ReacherGoalEnv(image_size=SIZE)
     yield env
     env.close()
-
-
-@pytest.fixture(params=["pusht", "reacher"])
-def env(request, pusht, reacher):
-    return {"pusht": pusht, "reacher": reacher}[request.param]
-
-
-def _name(env) -> str:
-    return "pusht" if isinstance(env, PushTGoalEnv) else "reacher"
 
 
 def _advance(env, steps: int, seed: int = 0) -> np.ndarray:
@@ -57,89 +46,6 @@ def test_registered():
     assert list(POLICIES["pusht"]) == ["scripted", "random"]
     assert list(POLICIES["reacher"]) == ["correlated", "random"]
     assert isinstance(make_goal_gym_env("pusht", image_size=SIZE), PushTGoalEnv)
-
-
-def test_observation_keys_dtypes_shapes(env):
-    obs, info = env.reset(seed=0)
-    dim = PROPRIO_DIM[_name(env)]
-    assert set(obs) == {"pixels", "proprio", "goal_pixels", "goal_proprio"}
-    for key in ("pixels", "goal_pixels"):
-        assert obs[key].dtype == np.uint8 and obs[key].shape == (SIZE, SIZE, 3)
-    for key in ("proprio", "goal_proprio"):
-        assert obs[key].dtype == np.float32 and obs[key].shape == (dim,)
-    assert env.observation_space.contains(obs)
-    assert isinstance(info["success"], bool)
-    np.testing.assert_array_equal(info["state"], env.get_state())
-    obs, reward, terminated, truncated, info = env.step(np.zeros(2, np.float32))
-    assert env.observation_space.contains(obs)
-    assert isinstance(reward, float) and reward <= 0
-    assert terminated is False and truncated is False
-    assert isinstance(info["success"], bool)
-
-
-@pytest.mark.filterwarnings("ignore::UserWarning")  # no registry spec; reacher's unbounded qvel
-def test_gymnasium_env_checker(env):
-    check_env(env)
-
-
-def test_reset_to_state_reproduces_it(env):
-    state = _advance(env, 15)
-    goal = _advance(env, 5, seed=1)
-    for given in (state, state.astype(np.float32)):
-        obs, info = env.reset(options={"state": given, "goal_state": goal})
-        np.testing.assert_allclose(env.get_state(), given, rtol=0, atol=1e-9)
-        np.testing.assert_array_equal(obs["pixels"], env.render_state(given))
-        np.testing.assert_array_equal(obs["goal_pixels"], env.render_state(goal))
-        np.testing.assert_array_equal(env.goal_state, goal)
-        np.testing.assert_array_equal(info["state"], env.get_state())
-    # The next step from the reset state matches the pixels of the state it reaches.
-    obs, *_ = env.step(np.array([0.5, -0.5], np.float32))
-    np.testing.assert_array_equal(obs["pixels"], env.render_state(env.get_state()))
-
-
-def test_goal_drawn_when_missing(env):
-    obs, _ = env.reset(seed=3)
-    np.testing.assert_array_equal(obs["goal_pixels"], env.render_state(env.goal_state))
-    assert not np.array_equal(env.goal_state, env.get_state())
-
-
-@pytest.mark.parametrize("name", ["pusht", "reacher"])
-def test_torchrl_wrapper_specs(name):
-    env = make_goal_env(name, image_size=16, seed=0)
-    check_env_specs(env)
-    td = env.rollout(3)
-    assert td["next", "pixels"].shape == (3, 3, 16, 16)
-    assert td["next", "proprio"].shape == (3, PROPRIO_DIM[name])
-    assert td["next", "success"].shape == (3, 1)
-
-
-@pytest.mark.parametrize("name", ["pusht", "reacher"])
-def test_collect_dataset_rows_are_reset_states(tmp_path, name, pusht, reacher):
-    meta = collect_dataset(
-        tmp_path / name, name, episodes=2, episode_steps=4, image_size=SIZE, progress=False
-    )
-    assert meta.num_episodes == 2 and meta.policy == next(iter(POLICIES[name]))
-    rows = load_dataset(tmp_path / name).steps
-    env = {"pusht": pusht, "reacher": reacher}[name]
-    for index in (0, 3, 5):
-        state = rows["state"][index].numpy()
-        assert state.dtype == np.float32
-        obs, _ = env.reset(options={"state": state, "goal_state": rows["state"][-1].numpy()})
-        np.testing.assert_allclose(env.get_state(), state, atol=1e-5)
-        np.testing.assert_allclose(obs["proprio"], rows["proprio"][index].numpy(), atol=1e-5)
-
-
-def test_bad_arguments_name_the_field(env):
-    cls = type(env)
-    with pytest.raises(ValueError, match="image_size"):
-        cls(image_size=4)
-    with pytest.raises(ValueError, match="max_episode_steps"):
-        cls(max_episode_steps=0)
-    size = env.get_state().shape[0]
-    with pytest.raises(ValueError, match="'state'"):
-        env.reset(options={"state": np.zeros(size + 1)})
-    with pytest.raises(ValueError, match="'goal_state'"):
-        env.reset(options={"goal_state": np.full(size, np.nan)})
 
 
 # ---------------------------------------------------------------------------- PushT
