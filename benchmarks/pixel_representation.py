@@ -29,10 +29,10 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 
 from benchmarks.results_file import merge_row, write_table
-from tcwm_rl.data import make_replay_buffer
+from tcwm_rl.data import make_replay_buffer, read_buffer
 from tcwm_rl.diagnostics import effective_rank, latent_spread, linear_probe_r2
 from tcwm_rl.envs import get_max_episode_steps, make_env
-from tcwm_rl.loops import TDMPCUpdater
+from tcwm_rl.loops import TDMPCUpdater, load_checkpoint
 from tcwm_rl.modules import ConvEncoder
 from tcwm_rl.recipes.tdmpc import auto, build_updater, tdmpc_discount
 
@@ -41,7 +41,8 @@ RESULTS = ROOT / "benchmarks" / "results"
 
 
 def load_run(run_dir: Path, extra: list[str]) -> tuple[DictConfig, dict]:
-    """The run's config (with ``extra`` ``key=value`` overrides) and its checkpoint state."""
+    """The run's config (with ``extra`` ``key=value`` overrides) and its newest checkpoint's
+    state (``buffer``: the replay buffer's steps, oldest first)."""
     cfg = OmegaConf.load(run_dir / "config.yaml")
     if cfg.obs != "pixels":
         raise ValueError(
@@ -49,8 +50,9 @@ def load_run(run_dir: Path, extra: list[str]) -> tuple[DictConfig, dict]:
         )
     OmegaConf.set_struct(cfg, True)  # an unknown --extra key raises, naming it
     cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(extra))
-    state = torch.load(run_dir / "checkpoint.pt", map_location="cpu", weights_only=False)
-    return cfg, state["state"]
+    state = load_checkpoint(run_dir, {"recipe": "tdmpc"})
+    state["buffer"] = read_buffer(state.pop("replay_buffer"))
+    return cfg, state
 
 
 def make_updater(cfg: DictConfig, buffer_data: TensorDictBase) -> TDMPCUpdater:

@@ -1,16 +1,21 @@
+import json
+import os
+import shutil
+
 import pytest
 import torch
 from conftest import TINY, make_slice_batch
+from torchrl.checkpoint import CheckpointRotation
 
-from tcwm_rl.data import make_replay_buffer
+from tcwm_rl.data import make_replay_buffer, read_buffer
 from tcwm_rl.loops import (
     CheckpointError,
     OnlineLoop,
     OnlineLoopConfig,
     TDMPCUpdater,
+    find_checkpoint,
     load_checkpoint,
     load_optimizer_state,
-    save_checkpoint,
 )
 from tcwm_rl.models import make_tdmpc_world_model
 from tcwm_rl.objectives import TDMPCLoss
@@ -18,11 +23,11 @@ from tcwm_rl.objectives import TDMPCLoss
 META = {"recipe": "tdmpc", "env": "dmc/cartpole-swingup", "obs": "state", "model": "tiny"}
 
 
-def make_loop(tmp_path, seed: int) -> OnlineLoop:
+def make_loop(tmp_path, seed: int, capacity: int = 500) -> OnlineLoop:
     torch.manual_seed(seed)
     wm = make_tdmpc_world_model("observation", [5], 2, TINY)
     updater = TDMPCUpdater(TDMPCLoss(wm))
-    buffer = make_replay_buffer(500, slice_len=3, batch_size=16)
+    buffer = make_replay_buffer(capacity, slice_len=3, batch_size=16)
     cfg = OnlineLoopConfig(
         total_env_steps=100,
         action_repeat=2,
@@ -60,42 +65,122 @@ def test_resume_gives_the_same_next_updates_as_an_uninterrupted_run(tmp_path):
         assert torch.equal(a, b)
 
 
-def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
-    path = tmp_path / "checkpoint.pt"
-    save_checkpoint(path, {"value": 1}, META)
+def test_checkpoint_folder_holds_the_buffer_as_memmap_files(tmp_path):
+    loop = make_loop(tmp_path, seed=0)
+    fill(loop.buffer)
+    loop.state.agent_steps = 100
+    path = loop.save()
+    assert path == find_checkpoint(tmp_path) and path.name.startswith("checkpoint-")
+    manifest = json.loads((path / "manifest.json").read_text())
+    assert set(manifest["components"]) == {"updater", "loop", "replay_buffer", "rng"}
+    assert manifest["metadata"] == {"format": 3, "step": 200, "meta": META}
+    buffer_dir = path / manifest["components"]["replay_buffer"]["path"]
+    assert list((buffer_dir / "storage").rglob("*.memmap"))  # TorchRL's dumps, not a pickle
+    saved = load_checkpoint(tmp_path, META)
+    assert saved["loop"]["agent_steps"] == 100 and saved["updater"]["num_updates"] == 0
+    stored = read_buffer(saved["replay_buffer"])
+    assert torch.equal(stored["observation"], loop.buffer.storage[:200]["observation"])
 
-    def dies_half_way(obj, f, *args, **kwargs):
-        f.write(b"half a checkpoint")
+
+def test_a_resume_may_change_the_buffer_capacity(tmp_path):
+    first = make_loop(tmp_path, seed=0, capacity=150)
+    fill(first.buffer)  # 200 steps into 150: the oldest 50 are gone
+    first.save()
+    bigger = make_loop(tmp_path, seed=1, capacity=1000)
+    bigger.load()
+    newest = make_slice_batch(batch=40, horizon=5, seed=0).reshape(-1)[50:]
+    assert len(bigger.buffer) == 150
+    assert torch.equal(bigger.buffer.storage[:150]["observation"], newest["observation"])
+    smaller = make_loop(tmp_path, seed=1, capacity=100)
+    smaller.load()
+    assert torch.equal(smaller.buffer.storage[:100]["observation"], newest["observation"][50:])
+
+
+def test_a_save_killed_half_way_leaves_the_previous_checkpoint(tmp_path, monkeypatch):
+    loop = make_loop(tmp_path, seed=0)
+    fill(loop.buffer)
+    loop.state.agent_steps = 10
+    first = loop.save()
+    loop.state.agent_steps = 20
+
+    def dies_half_way():  # the components before it are written by then
         raise KeyboardInterrupt("killed")
 
-    monkeypatch.setattr(torch, "save", dies_half_way)
+    monkeypatch.setattr(loop.updater, "state_dict", dies_half_way)
     with pytest.raises(KeyboardInterrupt):
-        save_checkpoint(path, {"value": 2}, META)
+        loop.save()
     monkeypatch.undo()
-    assert load_checkpoint(path, META) == {"value": 1}
-    assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]
+    assert find_checkpoint(tmp_path) == first
+    assert load_checkpoint(tmp_path, META)["loop"]["agent_steps"] == 10
+    assert sorted(p.name for p in tmp_path.iterdir()) == [first.name]
+    # a SIGKILL leaves TorchRL's hidden stage folder: never read, removed by the next save
+    (tmp_path / f".{first.name}.stage-0123").mkdir()
+    assert find_checkpoint(tmp_path) == first
+    second = loop.save()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [second.name]
+
+
+def test_saves_never_replace_a_folder_and_a_kill_before_pruning_keeps_the_new_one(
+    tmp_path, monkeypatch
+):
+    """TorchRL's publish moves an existing folder aside before renaming the new one in (no
+    checkpoint between the two renames); a new name at every save means it never does."""
+    loop = make_loop(tmp_path, seed=0)
+    fill(loop.buffer)
+    renames = []
+    real_replace = os.replace
+
+    def replace(src, dst):
+        renames.append((os.fspath(dst), os.path.exists(dst)))
+        real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", replace)
+    for _ in range(3):  # the same step three times, as LeWM's save after recalibrating
+        loop.save()
+    published = [exists for dst, exists in renames if "/checkpoint-" in dst]
+    assert len(published) == 3 and not any(published)
+
+    def killed(self):
+        raise KeyboardInterrupt("killed")
+
+    monkeypatch.setattr(CheckpointRotation, "prune", killed)
+    loop.state.agent_steps = 7
+    with pytest.raises(KeyboardInterrupt):
+        loop.save()
+    assert load_checkpoint(tmp_path, META)["loop"]["agent_steps"] == 7
 
 
 def test_missing_checkpoint_is_a_clear_error(tmp_path):
-    with pytest.raises(CheckpointError, match="no checkpoint at .*checkpoint.pt"):
-        load_checkpoint(tmp_path / "checkpoint.pt", META)
+    with pytest.raises(CheckpointError, match="no checkpoint at .*checkpoint-<n>"):
+        load_checkpoint(tmp_path, META)
+    (tmp_path / "checkpoint.pt").write_bytes(b"an old run's file")
+    with pytest.raises(CheckpointError, match="checkpoint.pt is an earlier version.s single-file checkpoint"):
+        load_checkpoint(tmp_path, META)
 
 
 def test_incompatible_checkpoint_names_the_field_and_overwrites_nothing(tmp_path):
-    path = tmp_path / "checkpoint.pt"
-    save_checkpoint(path, {"value": 1}, META)
-    before = path.read_bytes()
+    loop = make_loop(tmp_path, seed=0)
+    fill(loop.buffer)
+    path = loop.save()
+    manifest = path / "manifest.json"
+    before = manifest.read_bytes()
     with pytest.raises(
         CheckpointError, match=r"env='dmc/cartpole-swingup' but this run has env='mw/reach-v3'"
     ):
-        load_checkpoint(path, {**META, "env": "mw/reach-v3"})
-    path.write_bytes(b"not a checkpoint")
+        load_checkpoint(tmp_path, {**META, "env": "mw/reach-v3"})
+    manifest.write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="cannot be read"):
         load_checkpoint(path, META)
-    path.write_bytes(before)
-    torch.save({"format": 99, "meta": META, "state": {}}, tmp_path / "future.pt")
+    future = json.loads(before)
+    future["metadata"]["format"] = 99
+    manifest.write_text(json.dumps(future))
     with pytest.raises(CheckpointError, match="format 99"):
-        load_checkpoint(tmp_path / "future.pt", META)
+        load_checkpoint(tmp_path, META)
+    manifest.write_bytes(before)
+    assert load_checkpoint(tmp_path, META)["loop"]["agent_steps"] == 0
+    shutil.rmtree(path)
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        make_loop(tmp_path, seed=0).load()
 
 
 def test_loaded_optimizer_state_takes_its_parameters_layout():

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 from omegaconf import OmegaConf
 
+from tcwm_rl.loops import find_checkpoint
 from tcwm_rl.recipes import collect, evaluate, lewm, tdmpc
 from tcwm_rl.recipes.config import compose_config, first_of_each_sweep
 
@@ -93,7 +94,7 @@ def test_a_sweep_makes_one_run_folder_per_job_with_hydras_record(tmp_path, monke
     ]
     for seed in (1, 2):
         run = runs / f"Pendulum-v1-state-s{seed}"
-        assert (run / "checkpoint.pt").is_file()
+        assert find_checkpoint(run).is_dir()
         assert OmegaConf.load(run / "config.yaml").seed == seed
         assert f"seed={seed}" in (run / ".hydra" / "overrides.yaml").read_text()
     assert capsys.readouterr().out.count("[tdmpc] Pendulum-v1") == 2

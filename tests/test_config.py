@@ -48,7 +48,7 @@ def test_bad_values_fail_at_start_and_name_the_value(override, message, tmp_path
 
 def test_resume_without_checkpoint_is_a_clear_error(tmp_path):
     cfg = compose_config(CONFIG_DIR, overrides=["resume=true", f"output_dir={tmp_path / 'run'}"])
-    with pytest.raises(FileNotFoundError, match="resume=true but .*checkpoint.pt"):
+    with pytest.raises(FileNotFoundError, match="resume=true but .* holds no checkpoint"):
         tdmpc.run(cfg)
     assert not (tmp_path / "run").exists()
 

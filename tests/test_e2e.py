@@ -3,6 +3,7 @@
 
 import pytest
 
+from tcwm_rl.loops import find_checkpoint
 from tcwm_rl.recipes import tdmpc
 from tcwm_rl.recipes.config import compose_config
 
@@ -35,6 +36,7 @@ def test_short_run_beats_random_and_writes_its_outputs(tmp_path, capsys):
     )
     assert evals[-1]["env_steps"] == 4000
     assert evals[-1]["return"] > random_return + 300, (evals, random_return)
-    for name in ("config.yaml", "checkpoint.pt", "learning_curve.png"):
+    for name in ("config.yaml", "learning_curve.png"):
         assert (tmp_path / name).is_file(), name
+    assert find_checkpoint(tmp_path).is_dir()
     assert "random policy" in capsys.readouterr().out

@@ -18,7 +18,7 @@ from tcwm_rl.envs import (
     get_max_episode_steps,
     make_env,
 )
-from tcwm_rl.envs.gym import ActionRepeat, resize_frame
+from tcwm_rl.envs.gym import repeat_action, resize_frame
 
 
 def _step(env, td, action):
@@ -157,8 +157,15 @@ def test_dmc_pixels_keys_shapes(dmc_pixels):
     assert frames.std() > 10
 
 
-def test_dmc_pixels_rendered_once_per_agent_step():
-    env = make_env("dmc/cartpole-swingup", obs_type="pixels", action_repeat=4, image_size=32)
+@pytest.mark.parametrize(
+    "kwargs, camera, size",
+    [
+        ({"obs_type": "pixels", "image_size": 32}, 0, 32),  # the observation: TD-MPC2's camera
+        ({"record_pixels": True, "image_size": 32, "video_size": 40}, "lookatcart", 40),  # video
+    ],
+)
+def test_dmc_pixels_rendered_once_per_agent_step(kwargs, camera, size):
+    env = make_env("dmc/cartpole-swingup", action_repeat=4, **kwargs)
     physics = env.base_env._env.physics
     calls = []
     original = physics.render
@@ -172,17 +179,39 @@ def test_dmc_pixels_rendered_once_per_agent_step():
         td = env.rollout(3)
     finally:
         del physics.render
-    assert td["pixels"].shape == (3, 9, 32, 32)
+    assert td["pixels"].shape[-2:] == (size, size)
     assert len(calls) == 1 + 3  # reset + one per agent step (not 4 per step)
-    assert calls[0]["camera_id"] == 0 and calls[0]["height"] == calls[0]["width"] == 32
+    assert calls[0]["camera_id"] == camera and calls[0]["height"] == calls[0]["width"] == size
 
 
 def test_dmc_record_pixels_state():
     env = make_env("dmc/cartpole-swingup", record_pixels=True, image_size=48)
     td = env.rollout(3)
     assert td["observation"].shape == (3, 5) and td["observation"].dtype == torch.float32
-    assert td["next", "pixels"].shape == (3, 3, 48, 48)  # single frame, no stack
+    # one frame (no stack) at video_size's default 256 px, whatever the image_size
+    assert td["next", "pixels"].shape == (3, 3, 256, 256)
     assert td["next", "pixels"].dtype == torch.uint8
+
+
+def _body_columns(frame: np.ndarray) -> np.ndarray:
+    """Column of every pixel of cartpole's orange cart and pole in ``frame [H, W, 3]``
+    (the floor, rails and sky are blue)."""
+    rgb = frame.astype(int)
+    return np.nonzero((rgb[..., 0] > 100) & (rgb[..., 0] > rgb[..., 2] + 60))[1]
+
+
+def test_dmc_video_camera_keeps_the_cart_in_frame():
+    """Drive the cart to the end of its rail: camera 0 sees it at the frame's edge, the
+    video camera in the middle half of the frame."""
+    size = 64
+    env = make_env("dmc/cartpole-swingup", record_pixels=True, video_size=size, seed=0)
+    td = env.reset()
+    while td["observation"][0] < 1.6:  # cart position; the rail ends at 1.8
+        td = _step(env, td, [1.0])["next"]
+    video = _body_columns(td["pixels"].permute(1, 2, 0).numpy())
+    fixed = _body_columns(env.base_env._env.physics.render(size, size, camera_id=0))
+    assert fixed.max() == size - 1  # clipped by camera 0's frame
+    assert len(video) > 50 and size / 4 < video.mean() < 3 * size / 4
 
 
 def test_is_init_only_at_reset(dmc_state):
@@ -273,32 +302,32 @@ def test_mixed_renderers_in_one_process():
     assert img[-4:].mean() > img[:4].mean()
 
 
-def test_action_repeat_success_any_substep():
+def test_repeat_action_success_any_substep():
     class Fake(gym.Env):
+        """Reward t at step t; success only at step ``success_at``; truncated at step 5."""
+
         observation_space = gym.spaces.Box(-1, 1, (1,), np.float32)
         action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
 
         def reset(self, *, seed=None, options=None):
-            self.t = 0
+            self.t, self.success_at = 0, (options or {}).get("success_at", 2)
             return np.zeros(1, np.float32), {}
 
         def step(self, action):
             self.t += 1
-            # success only on sub-step 2 (of 3), reward t
-            return (
-                np.zeros(1, np.float32),
-                float(self.t),
-                False,
-                self.t >= 5,
-                {"success": float(self.t == 2)},
-            )
+            info = {"success": float(self.t == self.success_at)}
+            return np.zeros(1, np.float32), float(self.t), False, self.t >= 5, info
 
-    env = ActionRepeat(Fake(), 3)
+    env = repeat_action(Fake(), 3)
+    assert isinstance(env, gym.wrappers.RepeatAction)
     env.reset()
     _, r, _, trunc, info = env.step(np.zeros(1))
-    assert r == 1 + 2 + 3 and info["success"] is True and not trunc
+    assert r == 1 + 2 + 3 and info["success"] is True and not trunc  # sub-step 2 of 3
     _, r, _, trunc, info = env.step(np.zeros(1))
     assert r == 4 + 5 and info["success"] is False and trunc  # stops at truncation
+    # the episode ended after 2 sub-steps: the next one's agent steps start afresh
+    env.reset(options={"success_at": 1})
+    assert env.step(np.zeros(1))[-1]["success"] is True  # sub-step 1 of 3
 
 
 # ----------------------------------------------------------------------------- gym
@@ -327,6 +356,7 @@ def test_gym_pendulum_keys_and_action_bounds(pendulum):
 def test_gym_action_repeat_sums_rewards():
     seed = 7
     env = make_env("Pendulum-v1", action_repeat=2, seed=seed)
+    assert env.base_env._env.num_repeats == 2  # gymnasium's RepeatAction
     raw = gym.make("Pendulum-v1")
     raw.reset(seed=seed)  # what env.set_seed(seed) does
     td = env.reset()
@@ -416,7 +446,7 @@ def test_unknown_obs_type_raises():
         make_env("dmc/cartpole-swingup", obs_type="rgb")
 
 
-@pytest.mark.parametrize("kwarg", ["action_repeat", "frame_stack", "image_size"])
+@pytest.mark.parametrize("kwarg", ["action_repeat", "frame_stack", "image_size", "video_size"])
 def test_bad_ints_raise(kwarg):
     with pytest.raises(ValueError, match=kwarg):
         make_env("Pendulum-v1", **{kwarg: 0})

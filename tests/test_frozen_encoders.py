@@ -12,7 +12,7 @@ from tensordict import TensorDict
 from torch import nn
 
 from tcwm_rl.data import cache_embeddings, collect_dataset, load_cached_embeddings, load_dataset
-from tcwm_rl.loops import recalibrate_batchnorm, save_checkpoint
+from tcwm_rl.loops import RunCheckpoint, Updater, recalibrate_batchnorm
 from tcwm_rl.models import (
     FROZEN_BACKENDS,
     LeWMModelSize,
@@ -194,15 +194,16 @@ LEWM_SIZE = LeWMModelSize(
 
 @pytest.fixture
 def lewm_run(tmp_path):
-    """A LeWM run folder as recipes/lewm.py writes it (checkpoint.pt of the JEPALoss state and
+    """A LeWM run folder as recipes/lewm.py writes it (a checkpoint of the JEPALoss state and
     config.yaml), with BatchNorm statistics that differ from their initial values."""
     torch.manual_seed(0)
     world_model = make_lewm_world_model(10, LEWM_SIZE)
     recalibrate_batchnorm(world_model.encoder.module, frames(64, seed=1))
     run = tmp_path / "run"
-    save_checkpoint(
-        run / "checkpoint.pt", {"updater": {"loss": JEPALoss(world_model).state_dict()}}, {}
-    )
+    loss = JEPALoss(world_model)
+    RunCheckpoint(
+        run, {}, updater=Updater(loss, {"model": torch.optim.AdamW(loss.parameters())})
+    ).save(0)
     (run / "config.yaml").write_text(
         OmegaConf.to_yaml({"model": {"name": "tiny", **asdict(LEWM_SIZE)}})
     )
@@ -211,7 +212,7 @@ def lewm_run(tmp_path):
 
 def test_lewm_encoder_matches_the_trained_model(lewm_run):
     run, world_model = lewm_run
-    encoder = make_frozen_encoder("lewm", weights_path=run / "checkpoint.pt")
+    encoder = make_frozen_encoder("lewm", weights_path=run)
     assert (encoder.input_size, encoder.out_shape, encoder.grid_hw) == (32, (16,), None)
     x = frames(2, 3)
     expected = world_model.encoder.module.eval()(x)
@@ -222,14 +223,16 @@ def test_lewm_encoder_matches_the_trained_model(lewm_run):
 def test_lewm_missing_files_and_grid_are_clear_errors(lewm_run, tmp_path):
     run, _ = lewm_run
     with pytest.raises(ValueError, match="output='pooled'"):
-        make_frozen_encoder("lewm", "grid", weights_path=run / "checkpoint.pt")
-    with pytest.raises(FileNotFoundError, match="checkpoint.pt.*config.yaml"):
+        make_frozen_encoder("lewm", "grid", weights_path=run)
+    with pytest.raises(FileNotFoundError, match="checkpoint-<n>.*config.yaml"):
         make_frozen_encoder("lewm")
     with pytest.raises(ValueError, match="32 px"):
-        make_frozen_encoder("lewm", input_size=64, weights_path=run / "checkpoint.pt")
+        make_frozen_encoder("lewm", input_size=64, weights_path=run)
+    with pytest.raises(FileNotFoundError, match="holds no checkpoint"):
+        make_frozen_encoder("lewm", weights_path=tmp_path / "elsewhere")
     (run / "config.yaml").unlink()
     with pytest.raises(FileNotFoundError, match="config.yaml is missing"):
-        make_frozen_encoder("lewm", weights_path=run / "checkpoint.pt")
+        make_frozen_encoder("lewm", weights_path=run)
 
 
 # --- embedding cache --------------------------------------------------------------------------

@@ -7,7 +7,7 @@ from tensordict import TensorDict
 
 from tcwm_rl.data import collect_dataset, load_dataset, make_window_buffer
 from tcwm_rl.diagnostics import effective_rank
-from tcwm_rl.loops import OfflineLoop, OfflineLoopConfig, recalibrate_batchnorm
+from tcwm_rl.loops import OfflineLoop, OfflineLoopConfig, find_checkpoint, recalibrate_batchnorm
 from tcwm_rl.models import LeWMModelSize, make_lewm_world_model, make_tdmpc_world_model
 from tcwm_rl.models.tdmpc import TDMPCModelSize
 from tcwm_rl.objectives import JEPALoss, SIGReg
@@ -135,7 +135,7 @@ def test_short_training_lowers_prediction_loss_and_keeps_rank(tmp_path):
     last = sum(h["pred_mse"] for h in loop.history[-3:]) / 3
     assert last < 0.6 * first
     assert loop.history[-1]["effective_rank"] > 4.0  # no collapse: SIGReg keeps it spread
-    assert (tmp_path / "run" / "checkpoint.pt").is_file()
+    assert find_checkpoint(tmp_path / "run").is_dir()
 
 
 def test_batchnorm_recalibration_makes_eval_embeddings_match_training_ones():

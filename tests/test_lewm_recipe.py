@@ -2,13 +2,14 @@
 resume, evaluate, and the errors a user meets first."""
 
 import json
+import shutil
 from pathlib import Path
 
 import pytest
 from omegaconf import OmegaConf
 
 from tcwm_rl.data import DatasetError, load_dataset
-from tcwm_rl.loops import CheckpointError, load_checkpoint
+from tcwm_rl.loops import CheckpointError, find_checkpoint, load_checkpoint
 from tcwm_rl.recipes import evaluate, lewm, tcwm
 from tcwm_rl.recipes.config import ConfigError, compose_config
 from tcwm_rl.recipes.goal import (
@@ -33,8 +34,9 @@ def tiny_cfg(tmp_path: Path, lewm_tiny: list[str]):
 def test_lewm_collects_trains_resumes_and_evaluates(tmp_path, tiny_cfg):
     report = lewm.run(tiny_cfg("train.steps=10", "loss.rollout_weight=0.5"))
     run = tmp_path / "run"
-    for name in ("config.yaml", "checkpoint.pt", "eval.json", "summary.png"):
+    for name in ("config.yaml", "eval.json", "summary.png"):
         assert (run / name).is_file(), name
+    assert find_checkpoint(run).is_dir()
     logged = run / "logs" / "scalars" / "train"
     assert (logged / "rollout_mse.csv").is_file()  # loss.rollout_weight reached the loss
     assert list((run / "videos").glob("*.gif"))
@@ -44,9 +46,9 @@ def test_lewm_collects_trains_resumes_and_evaluates(tmp_path, tiny_cfg):
     assert 0.0 <= report["planner"]["success_rate"] <= 1.0
     assert saved["planner"]["median_plan_s"] > 0
 
-    first = load_checkpoint(run / "checkpoint.pt", {"recipe": "lewm"})
+    first = load_checkpoint(run, {"recipe": "lewm"})
     lewm.run(tiny_cfg("train.steps=20", "loss.rollout_weight=0.5", "resume=true"))
-    resumed = load_checkpoint(run / "checkpoint.pt", {"recipe": "lewm"})
+    resumed = load_checkpoint(run, {"recipe": "lewm"})
     assert first["updater"]["num_updates"] == 10 and resumed["updater"]["num_updates"] == 20
 
     again = evaluate.run([f"run={run}", f"out={tmp_path / 'eval'}", "eval.episodes=2"])
@@ -74,7 +76,7 @@ def test_evaluate_errors_name_what_is_wrong(tmp_path, tiny_cfg):
     lewm.run(tiny_cfg("train.steps=2", "eval.episodes=1"))
     with pytest.raises(ConfigError, match="planner.nope"):
         evaluate.run([f"run={tmp_path / 'run'}", "planner.nope=3"])
-    (tmp_path / "run" / "checkpoint.pt").unlink()
+    shutil.rmtree(find_checkpoint(tmp_path / "run"))
     with pytest.raises(CheckpointError, match="no checkpoint"):
         evaluate.run([f"run={tmp_path / 'run'}"])
 

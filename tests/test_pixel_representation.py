@@ -8,9 +8,10 @@ import torch
 from omegaconf import OmegaConf
 from torchrl.envs.utils import RandomPolicy
 
+from tcwm_rl.data import make_replay_buffer, read_buffer
 from tcwm_rl.diagnostics import latent_spread, linear_probe_r2
 from tcwm_rl.envs import make_env
-from tcwm_rl.loops import save_checkpoint
+from tcwm_rl.loops import OnlineLoop, OnlineLoopConfig, load_checkpoint
 from tcwm_rl.recipes import tdmpc
 from tcwm_rl.recipes.config import compose_config
 
@@ -61,8 +62,14 @@ def pixel_run(tmp_path):
     data = env.rollout(60, RandomPolicy(env.action_spec), break_when_any_done=False)
     data["collector", "traj_ids"] = torch.zeros(60, dtype=torch.long)
     updater = tdmpc.build_updater(cfg, data["pixels"].shape[1:], 1, discount=0.99)
-    state = {"buffer": data, "updater": updater.state_dict(), "loop": {"agent_steps": 60}}
-    save_checkpoint(tmp_path / "checkpoint.pt", state, {"recipe": "tdmpc"})
+    buffer = make_replay_buffer(60, slice_len=3, batch_size=4)
+    buffer.extend(data)
+    loop_cfg = OnlineLoopConfig(60, 2, 500, seed_env_steps=0, pretrain_updates=0)
+    loop = OnlineLoop(
+        None, None, None, buffer, updater, None, tmp_path, loop_cfg, {"recipe": "tdmpc"}
+    )
+    loop.state.agent_steps = 60
+    loop.save()
     return tmp_path, updater
 
 
@@ -79,7 +86,7 @@ def test_probe_measures_the_checkpoints_encoder(pixel_run, probe_script, tmp_pat
     probe_script.main(["--run", str(run), "--results", str(results)])
     (row,) = json.loads(results.read_text())["runs"]
     assert row["mode"] == "checkpoint" and row["env_steps"] == 120 and row["frames"] == 12
-    data = torch.load(run / "checkpoint.pt", weights_only=False)["state"]["buffer"]
+    data = read_buffer(load_checkpoint(run, {})["replay_buffer"])
     encoder = updater.loss.world_model.encoder.module.eval()
     with torch.no_grad():
         latent = encoder(data["next", "pixels"][::5])

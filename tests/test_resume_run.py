@@ -6,8 +6,8 @@ import re
 import pytest
 import torch
 
-from tcwm_rl.data import DEFAULT_TRAJ_KEY
-from tcwm_rl.loops import load_checkpoint
+from tcwm_rl.data import DEFAULT_TRAJ_KEY, read_buffer
+from tcwm_rl.loops import find_checkpoint, load_checkpoint
 from tcwm_rl.recipes import tdmpc
 from tcwm_rl.recipes.config import compose_config
 
@@ -38,7 +38,7 @@ def test_resume_continues_counters_buffer_and_trajectory_ids(tmp_path):
     )
     tdmpc.run(first)
     meta = {"recipe": "tdmpc", "env": "Pendulum-v1"}
-    before = load_checkpoint(tmp_path / "checkpoint.pt", meta)
+    before = load_checkpoint(tmp_path, meta)
     assert before["loop"]["agent_steps"] == 200
     assert before["loop"]["wall_seconds"] > 0 and before["loop"]["peak_rss_mb"] > 50
     returns_csv = tmp_path / "logs" / "scalars" / "eval" / "return.csv"
@@ -51,11 +51,11 @@ def test_resume_continues_counters_buffer_and_trajectory_ids(tmp_path):
     evals = tdmpc.run(resumed)
     logged_steps = [int(line.split(",")[0]) for line in returns_csv.read_text().split()]
     assert logged_steps == [400, 800]  # the killed run's row past the checkpoint is gone
-    after = load_checkpoint(tmp_path / "checkpoint.pt", meta)
+    after = load_checkpoint(tmp_path, meta)
     assert after["loop"]["agent_steps"] == 400
     assert [int(e["env_steps"]) for e in evals] == [400, 800]
     assert after["updater"]["num_updates"] > before["updater"]["num_updates"]
-    traj = after["buffer"][DEFAULT_TRAJ_KEY]
+    traj = read_buffer(after["replay_buffer"])[DEFAULT_TRAJ_KEY]
     assert traj.shape == (400,)
     assert torch.all(traj[200:].min() > traj[:200].max())  # the resumed part got new ids
     # wall time adds up over the two pieces; the benchmark reads it from the eval logs
@@ -75,7 +75,8 @@ def test_resume_refuses_a_checkpoint_of_another_env(tmp_path):
         tdmpc.CONFIG_DIR, overrides=[*TINY_RUN, "steps=400", f"output_dir={tmp_path}"]
     )
     tdmpc.run(cfg)
-    stamp = (tmp_path / "checkpoint.pt").stat().st_mtime_ns
+    checkpoint = find_checkpoint(tmp_path)
+    stamp = (checkpoint / "manifest.json").stat().st_mtime_ns
     other = compose_config(
         tdmpc.CONFIG_DIR,
         overrides=[
@@ -90,7 +91,8 @@ def test_resume_refuses_a_checkpoint_of_another_env(tmp_path):
         Exception, match="env='Pendulum-v1' but this run has env='MountainCarContinuous-v0'"
     ):
         tdmpc.run(other)
-    assert (tmp_path / "checkpoint.pt").stat().st_mtime_ns == stamp
+    assert find_checkpoint(tmp_path) == checkpoint
+    assert (checkpoint / "manifest.json").stat().st_mtime_ns == stamp
 
 
 def test_a_success_env_logs_the_random_policys_success_and_the_benchmark_reads_it(
@@ -116,8 +118,9 @@ def test_eval_only_evaluates_the_checkpoint_and_writes_nothing_else(tmp_path):
         tdmpc.CONFIG_DIR, overrides=[*TINY_RUN, "steps=400", f"output_dir={tmp_path}"]
     )
     tdmpc.run(train)
-    checkpoint = tmp_path / "checkpoint.pt"
-    stamp, config_text = checkpoint.stat().st_mtime_ns, (tmp_path / "config.yaml").read_text()
+    checkpoint = find_checkpoint(tmp_path)
+    stamp = (checkpoint / "manifest.json").stat().st_mtime_ns
+    config_text = (tmp_path / "config.yaml").read_text()
     saved = load_checkpoint(checkpoint, {"recipe": "tdmpc"})["updater"]["loss"]
     overrides = [*TINY_RUN, "train.eval_episodes=2", f"output_dir={tmp_path}", "eval_only=true"]
     cfg = compose_config(tdmpc.CONFIG_DIR, overrides=overrides)
@@ -137,7 +140,8 @@ def test_eval_only_evaluates_the_checkpoint_and_writes_nothing_else(tmp_path):
     tdmpc.main(overrides)  # the recipe's entry point: seeded, so the same episodes again
     again = json.loads((tmp_path / "eval_checkpoint.json").read_text())
     assert again["planner"]["returns"] == report["planner"]["returns"]
-    assert checkpoint.stat().st_mtime_ns == stamp
+    assert find_checkpoint(tmp_path) == checkpoint
+    assert (checkpoint / "manifest.json").stat().st_mtime_ns == stamp
     assert (tmp_path / "config.yaml").read_text() == config_text
 
     from benchmarks import learning  # the benchmark's row carries the checkpoint evaluation
@@ -150,10 +154,10 @@ def test_eval_only_evaluates_the_checkpoint_and_writes_nothing_else(tmp_path):
 
 def test_eval_only_without_a_checkpoint_or_with_resume_says_so(tmp_path, capsys):
     base = [*TINY_RUN, f"output_dir={tmp_path}", "eval_only=true"]
-    with pytest.raises(FileNotFoundError, match="eval_only=true but .*checkpoint.pt"):
+    with pytest.raises(FileNotFoundError, match="eval_only=true but .* holds no checkpoint"):
         tdmpc.train_or_evaluate(compose_config("tdmpc", overrides=base))
     for argv, message in (
-        (base, "eval_only=true but .*checkpoint.pt"),
+        (base, "eval_only=true but .* holds no checkpoint"),
         ([*base, "resume=true"], "eval_only=true and resume=true"),
     ):
         with pytest.raises(SystemExit) as exit_info:  # the command line: a message, exit 2

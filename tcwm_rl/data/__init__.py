@@ -22,9 +22,11 @@ from tcwm_rl.data.offline import (
 )
 from tcwm_rl.data.replay import (
     DEFAULT_TRAJ_KEY,
-    buffer_snapshot,
+    ReplayBufferAdapter,
+    TrajectoryReplayBuffer,
+    load_buffer,
     make_replay_buffer,
-    restore_buffer,
+    read_buffer,
 )
 
 __all__ = [
@@ -37,16 +39,18 @@ __all__ = [
     "DatasetMeta",
     "DatasetWriter",
     "OfflineDataset",
-    "buffer_snapshot",
+    "ReplayBufferAdapter",
+    "TrajectoryReplayBuffer",
     "cache_embeddings",
     "collect_dataset",
     "collect_episode",
     "default_dataset_dir",
     "get_policy",
     "load_cached_embeddings",
+    "load_buffer",
     "load_dataset",
     "make_replay_buffer",
     "make_window_buffer",
+    "read_buffer",
     "read_meta",
-    "restore_buffer",
 ]

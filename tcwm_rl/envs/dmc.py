@@ -28,8 +28,13 @@ from tcwm_rl.envs.rendering import keep_egl_display_at_exit, use_small_shadow_ma
 # every other suite task already has 1000.
 DEFAULT_EPISODE_STEPS = 1000
 
-# Camera used for pixels; the default camera of quadruped looks at the floor.
+# Camera of the pixel observation (TD-MPC2's); the default camera of quadruped looks at the floor.
 _CAMERA_IDS = {"quadruped": 2}
+# Camera of ``record_pixels`` videos where it differs from the observation's: cartpole's camera
+# 0 is fixed and the cart drives out of its view, "lookatcart" turns to follow the cart. The
+# walking domains' camera 0 already tracks the body (mode trackcom); the other domains' bodies
+# have a fixed base or stay in a small arena.
+VIDEO_CAMERAS: dict[str, int | str] = {"cartpole": "lookatcart"}
 
 
 def _patch_quadruped_for_numpy2() -> None:
@@ -135,6 +140,9 @@ class ActionRepeat(_DmEnvWrapper):
     Rewards are summed, discounts multiplied, and the loop stops at the first
     ``LAST`` time step (so a time limit of 1000 physics steps gives 500 agent steps
     at ``repeat=2``). Only the final observation is returned.
+
+    Not gymnasium's ``RepeatAction``: this is a ``dm_env`` (time steps with discounts), below
+    dm_control's pixel wrapper so that only the last sub-step is rendered.
     """
 
     def __init__(self, env: dm_env.Environment, repeat: int):
@@ -253,8 +261,9 @@ def make_dmc_base(
     """Builds the TorchRL base env for ``dmc/<domain>-<task>`` (before transforms).
 
     Writes (per step, under ``"next"``): ``"observation"`` float32 ``[obs_dim]`` when
-    ``obs_type="state"``; ``"pixels"`` uint8 ``[H, W, 3]`` (HWC, camera 0, quadruped
-    camera 2) when ``obs_type="pixels"`` or ``record_pixels``; ``"reward"`` float64
+    ``obs_type="state"``; ``"pixels"`` uint8 ``[H, W, 3]`` (HWC, H = W = ``image_size``)
+    when ``obs_type="pixels"`` (camera 0, quadruped camera 2) or ``record_pixels`` (the
+    domain's :data:`VIDEO_CAMERAS` camera, else the same); ``"reward"`` float64
     ``[1]`` summed over the repeated physics steps; ``"done"``, ``"terminated"``,
     ``"truncated"`` bool ``[1]`` (the time limit gives ``truncated=True``). Reads
     ``"action"`` (float64 ``[action_dim]``, native bounds).
@@ -281,14 +290,13 @@ def make_dmc_base(
     kwargs: dict[str, Any] = {}
     if pixels:
         env = RebindGLContext(env)
+        camera = _CAMERA_IDS.get(domain, 0)
+        if obs_type == "state":  # record_pixels: a video frame
+            camera = VIDEO_CAMERAS.get(domain, camera)
         kwargs = {
             "from_pixels": True,
             "pixels_only": obs_type == "pixels",
-            "render_kwargs": {
-                "height": image_size,
-                "width": image_size,
-                "camera_id": _CAMERA_IDS.get(domain, 0),
-            },
+            "render_kwargs": {"height": image_size, "width": image_size, "camera_id": camera},
         }
     base = DMCWrapper(env, device=device, **kwargs)
     if pixels:  # pixels.Wrapper rendered once already: the EGL exit hook exists

@@ -56,6 +56,7 @@ def make_env(
     image_size: int = 64,
     frame_stack: int = 3,
     record_pixels: bool = False,
+    video_size: int = 256,
     device: str = "cpu",
 ) -> TransformedEnv:
     """Builds an environment with the package's data contract.
@@ -66,10 +67,14 @@ def make_env(
         action_repeat: physics/env steps per agent step (rewards summed; pixels
             rendered once per agent step).
         seed: seeds the task RNG; same as calling ``env.set_seed(seed)``.
-        image_size: pixel height = width.
+        image_size: height = width of the pixel observation.
         frame_stack: frames stacked on the channel dim in ``"pixels"`` mode.
         record_pixels: with ``obs_type="state"``, also write a single uint8 frame
-            ``"pixels"`` ``[3, H, W]`` (for videos; the policy ignores it).
+            ``"pixels"`` ``[3, video_size, video_size]`` (for videos; the policy ignores
+            it), from a camera that keeps the body in view (dm_control: see
+            ``dmc.VIDEO_CAMERAS``), rendered once per agent step.
+        video_size: height = width of the ``record_pixels`` frame (not of
+            ``image_size``'s pixel observation).
         device: device of the output tensors.
 
     TensorDict keys written (root after reset, under ``"next"`` after a step):
@@ -93,6 +98,7 @@ def make_env(
         ("action_repeat", action_repeat),
         ("image_size", image_size),
         ("frame_stack", frame_stack),
+        ("video_size", video_size),
     ):
         if int(value) != value or value < 1:
             raise ValueError(f"{arg} must be a positive integer, got {value!r}")
@@ -101,7 +107,8 @@ def make_env(
     common: dict[str, Any] = {
         "obs_type": obs_type,
         "action_repeat": action_repeat,
-        "image_size": image_size,
+        # the size of the one frame rendered: the observation's, or the video's
+        "image_size": image_size if obs_type == "pixels" else video_size,
         "record_pixels": record_pixels,
         "device": device,
     }

@@ -17,7 +17,7 @@ from typing import Any
 import gymnasium
 from torchrl.envs import Compose, GymWrapper, InitTracker, PermuteTransform, TransformedEnv
 
-from tcwm_rl.envs.metaworld import SuccessInfoReader
+from tcwm_rl.envs.gym import SuccessInfoReader
 from tcwm_rl.utils import LazyRegistry, require
 
 # Goal env name -> (the module defining it, its class, (suite package, extra) it needs).

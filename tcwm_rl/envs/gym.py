@@ -1,9 +1,10 @@
 """Plain gymnasium environments (any registered id, e.g. ``Pendulum-v1``).
 
-Action repeat and pixel rendering are gymnasium wrappers placed *below*
-``torchrl.envs.GymWrapper``: the repeat loop runs first and the frame is rendered
-once per agent step (TorchRL's ``frame_skip`` would render on every sub-step).
-Meta-World reuses these wrappers (see ``metaworld.py``).
+Action repeat (gymnasium's ``RepeatAction`` over :class:`SuccessOverRepeats`) and pixel
+rendering are gymnasium wrappers placed *below* ``torchrl.envs.GymWrapper``: the repeat loop
+runs first and the frame is rendered once per agent step (TorchRL's ``frame_skip`` would
+render on every sub-step). Meta-World and the goal envs reuse these wrappers and
+:class:`SuccessInfoReader`.
 """
 
 from __future__ import annotations
@@ -17,7 +18,10 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from gymnasium import spaces
+from tensordict import TensorDictBase
+from torchrl.data import Categorical, Composite
 from torchrl.envs import GymWrapper
+from torchrl.envs.gym_like import BaseInfoDictReader
 
 from tcwm_rl.envs.rendering import close_at_exit, keep_egl_display_at_exit, make_gym_context_current
 
@@ -37,32 +41,59 @@ def resize_frame(frame: np.ndarray, size: int) -> np.ndarray:
     return x[0].permute(1, 2, 0).round().clamp_(0, 255).to(torch.uint8).numpy()
 
 
-class ActionRepeat(gymnasium.Wrapper):
-    """Repeats each action ``repeat`` times: rewards summed, stops on terminated/truncated.
+class SuccessOverRepeats(gymnasium.Wrapper):
+    """Makes ``info["success"]`` the OR over the sub-steps of one agent step.
 
-    If the inner ``info`` carries ``"success"``, the returned ``info["success"]``
-    is ``True`` when any sub-step succeeded. Other info entries are from the last
-    sub-step.
+    Sits below gymnasium's ``RepeatAction(num_repeats)``, which returns the last sub-step's
+    info: each sub-step's ``info["success"]`` becomes ``True`` when it or an earlier
+    sub-step of the same agent step succeeded. An agent step is ``num_repeats`` sub-steps
+    (fewer when the episode ends: the reset after it starts afresh). An info without
+    ``"success"`` passes unchanged.
     """
 
-    def __init__(self, env: gymnasium.Env, repeat: int):
+    def __init__(self, env: gymnasium.Env, num_repeats: int):
         super().__init__(env)
-        if repeat < 1:
-            raise ValueError(f"action_repeat must be >= 1, got {repeat}")
-        self._repeat = int(repeat)
+        self._num_repeats = int(num_repeats)
+        self._sub_step, self._success = 0, False
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict]:
+        self._sub_step, self._success = 0, False
+        return self.env.reset(**kwargs)
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
-        total = 0.0
-        success = False
-        for _ in range(self._repeat):
-            obs, reward, terminated, truncated, info = self.env.step(action)
-            total += float(reward)
-            success = success or bool(info.get("success", False))
-            if terminated or truncated:
-                break
+        obs, reward, terminated, truncated, info = self.env.step(action)
         if "success" in info:
-            info = {**info, "success": success}
-        return obs, total, bool(terminated), bool(truncated), info
+            self._success = self._success or bool(info["success"])
+            info = {**info, "success": self._success}
+        self._sub_step += 1
+        if self._sub_step == self._num_repeats:  # the agent step is done
+            self._sub_step, self._success = 0, False
+        return obs, reward, terminated, truncated, info
+
+
+def repeat_action(env: gymnasium.Env, repeat: int) -> gymnasium.Env:
+    """Each action ``repeat`` times (gymnasium's ``RepeatAction``): rewards summed, stops at
+    termination or truncation, last sub-step's observation and info, except
+    ``info["success"]``: any sub-step's (:class:`SuccessOverRepeats`)."""
+    return gymnasium.wrappers.RepeatAction(SuccessOverRepeats(env, repeat), int(repeat))
+
+
+class SuccessInfoReader(BaseInfoDictReader):
+    """Writes ``info["success"]`` as a bool tensor of shape ``[1]`` under ``"success"``.
+
+    Meta-World and the goal envs report success as a Python float or bool, which TorchRL's
+    ``default_info_dict_reader`` cannot write. Missing (e.g. at reset) -> ``False``.
+    After a step the value lands at ``("next", "success")``.
+    """
+
+    def __call__(self, info_dict: dict[str, Any], tensordict: TensorDictBase) -> TensorDictBase:
+        success = bool(info_dict.get("success", False))
+        tensordict.set("success", torch.tensor([success], device=tensordict.device))
+        return tensordict
+
+    @property
+    def info_spec(self) -> Composite:
+        return Composite(success=Categorical(2, shape=(1,), dtype=torch.bool), shape=())
 
 
 class PixelObservation(gymnasium.ObservationWrapper):
@@ -152,7 +183,7 @@ def wrap_gym(
         )
     if not isinstance(env.observation_space, spaces.Box) or len(env.observation_space.shape) != 1:
         env = gymnasium.wrappers.FlattenObservation(env)
-    env = ActionRepeat(env, action_repeat)
+    env = repeat_action(env, action_repeat)
     if obs_type == "pixels" or record_pixels:
         env = PixelObservation(
             env, image_size, keep_state=obs_type == "state", flip_vertical=flip_vertical

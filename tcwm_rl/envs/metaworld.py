@@ -12,13 +12,9 @@ import math
 from typing import Any
 
 import gymnasium
-import torch
-from tensordict import TensorDictBase
-from torchrl.data import Categorical, Composite
 from torchrl.envs import GymWrapper
-from torchrl.envs.gym_like import BaseInfoDictReader
 
-from tcwm_rl.envs.gym import wrap_gym
+from tcwm_rl.envs.gym import SuccessInfoReader, wrap_gym
 from tcwm_rl.envs.rendering import use_small_shadow_map
 
 MW_CAMERA = "corner2"
@@ -39,24 +35,6 @@ def check_metaworld_task(task: str) -> None:
             f"Unknown Meta-World task {task!r} (from {'mw/' + task!r}). "
             f"Valid tasks (use 'mw/<task>'): {tasks}"
         )
-
-
-class SuccessInfoReader(BaseInfoDictReader):
-    """Writes ``info["success"]`` as a bool tensor of shape ``[1]`` under ``"success"``.
-
-    Meta-World reports success as a Python float, which TorchRL's
-    ``default_info_dict_reader`` cannot write. Missing (e.g. at reset) -> ``False``.
-    After a step the value lands at ``("next", "success")``.
-    """
-
-    def __call__(self, info_dict: dict[str, Any], tensordict: TensorDictBase) -> TensorDictBase:
-        success = bool(info_dict.get("success", False))
-        tensordict.set("success", torch.tensor([success], device=tensordict.device))
-        return tensordict
-
-    @property
-    def info_spec(self) -> Composite:
-        return Composite(success=Categorical(2, shape=(1,), dtype=torch.bool), shape=())
 
 
 class ReseedOnReset(gymnasium.Wrapper):

@@ -1,6 +1,6 @@
 """Training loops, evaluation, checkpoints and logging."""
 
-from tcwm_rl.loops.checkpoint import capture_rng, load_optimizer_state, restore_rng
+from tcwm_rl.loops.checkpoint import RunCheckpoint, load_optimizer_state
 from tcwm_rl.loops.evaluation import EvalResult, evaluate, write_video
 from tcwm_rl.loops.goal_eval import (
     GoalEvalResult,
@@ -22,9 +22,9 @@ from tcwm_rl.loops.updater import (
     loss_terms,
 )
 
-# The checkpoint files live in tcwm_rl.utils (models read them too); the recipes and tests
-# import them from here.
-from tcwm_rl.utils import CheckpointError, load_checkpoint, save_checkpoint
+# Reading checkpoints lives in tcwm_rl.utils (models read them too); the recipes and tests
+# import it from here.
+from tcwm_rl.utils import CheckpointError, check_checkpoint, find_checkpoint, load_checkpoint
 
 __all__ = [
     "LOGGER_BACKENDS",
@@ -39,11 +39,13 @@ __all__ = [
     "OnlineLoop",
     "OnlineLoopConfig",
     "RandomBlockPolicy",
+    "RunCheckpoint",
     "TDMPCUpdater",
     "Updater",
-    "capture_rng",
+    "check_checkpoint",
     "evaluate",
     "evaluate_goal_reaching",
+    "find_checkpoint",
     "load_checkpoint",
     "load_optimizer_state",
     "loss_terms",
@@ -52,9 +54,7 @@ __all__ = [
     "plot_goal_eval",
     "plot_learning_curve",
     "recalibrate_batchnorm",
-    "restore_rng",
     "run_goal_evaluation",
     "sample_goal_tasks",
-    "save_checkpoint",
     "write_video",
 ]

@@ -1,40 +1,83 @@
-"""The RNG state that makes a resumed run continue exactly, and optimizer state restored in
-its parameters' memory layout (the checkpoint files: ``tcwm_rl.utils.checkpoint``)."""
+"""The checkpoints of a run folder through ``torchrl.checkpoint`` (the one save/load path of
+the online and the offline loop), and optimizer state restored in its parameters' memory
+layout. Reading them without live objects: ``tcwm_rl.utils.checkpoint``."""
 
 from __future__ import annotations
 
-import random
+import shutil
+from collections.abc import Collection
+from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
+from torchrl.checkpoint import Checkpoint, CheckpointRotation, GlobalRNGState
+from torchrl.checkpoint import CheckpointError as TorchRLCheckpointError
+from torchrl.data import ReplayBuffer
+
+from tcwm_rl.data.replay import ReplayBufferAdapter
+from tcwm_rl.utils.checkpoint import (
+    CHECKPOINT_FORMAT,
+    CHECKPOINT_PREFIX,
+    CheckpointError,
+    check_checkpoint,
+)
 
 
-def capture_rng() -> dict[str, Any]:
-    """The state of Python's, NumPy's and torch's generators (CUDA too when present)."""
-    state = {
-        "python": random.getstate(),
-        "numpy": np.random.get_state(),
-        "torch": torch.get_rng_state(),
-    }
-    if torch.cuda.is_available():
-        state["cuda"] = torch.cuda.get_rng_state_all()
-    return state
+class RunCheckpoint:
+    """The checkpoints of the run folder ``run_dir``, identified by ``meta`` (env, model size,
+    ...: checked on load, ``CheckpointError`` naming the field).
 
+    ``save(step)`` writes ``<run_dir>/checkpoint-<n>/``, a TorchRL ``Checkpoint`` folder:
+    ``manifest.json`` (its metadata: ``meta``, ``step``, the format) and one folder per
+    component of ``components`` plus ``rng`` (``GlobalRNGState``). Objects with
+    ``state_dict``/``load_state_dict`` go through TorchRL's state-dict adapter (tensors as
+    memmap files); replay buffers through their own ``dumps``/``loads`` (memmap storage,
+    ``ReplayBufferAdapter``). ``CheckpointRotation`` keeps the newest only. ``load`` restores
+    the RNG last, so nothing drawn while the run's objects were built changes it.
 
-def restore_rng(state: dict[str, Any]) -> None:
-    random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
-    torch.set_rng_state(state["torch"])
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
+    Atomic: TorchRL writes the folder under a hidden stage name and publishes it with one
+    rename before deleting the older one, so a kill leaves the previous checkpoint or the new
+    one. Publishing over an existing folder would move that one aside first, leaving no
+    checkpoint between its two renames; so ``n`` counts the saves and is new every time (not
+    the step, as in ``RunCheckpointer``: LeWM saves twice at its last step, before and after
+    recalibrating BatchNorm) and no folder is ever replaced.
+    """
+
+    def __init__(self, run_dir: str | Path, meta: dict[str, Any], **components: Any) -> None:
+        self.run_dir, self.meta = Path(run_dir), dict(meta)
+        self.checkpoint = Checkpoint(rng=GlobalRNGState(), **components)
+        self.checkpoint.register_adapter(ReplayBuffer, ReplayBufferAdapter())
+        self.rotation = CheckpointRotation(self.run_dir, keep_last=1, prefix=CHECKPOINT_PREFIX)
+
+    def save(self, step: int) -> Path:
+        """Write every component as the checkpoint of ``step``; returns its folder."""
+        for leftover in self.run_dir.glob(f".{CHECKPOINT_PREFIX}-*"):  # a killed save's stage
+            shutil.rmtree(leftover, ignore_errors=True)
+        numbers = [p.name.rpartition("-")[2] for p in self.run_dir.glob(f"{CHECKPOINT_PREFIX}-*")]
+        number = max((int(n) for n in numbers if n.isdigit()), default=-1) + 1
+        metadata = {"format": CHECKPOINT_FORMAT, "step": step, "meta": self.meta}
+        return self.rotation.save(self.checkpoint, step=number, metadata=metadata)
+
+    def load(self, components: Collection[str] | None = None) -> int:
+        """Restore ``components`` (default: all) from the newest checkpoint, once its format
+        and ``meta`` check out; returns the step it was saved at."""
+        path = check_checkpoint(self.run_dir, self.meta)
+        names = set(self.checkpoint.components if components is None else components)
+        try:
+            self.checkpoint.load(path, components=names - {"rng"}, map_location="cpu")
+            if "rng" in names:
+                self.checkpoint.load(path, components={"rng"})
+        except TorchRLCheckpointError as err:
+            raise CheckpointError(f"resume: checkpoint '{path}' does not load ({err}).") from err
+        return Checkpoint.manifest(path)["metadata"]["step"]
 
 
 def load_optimizer_state(optimizer: torch.optim.Optimizer, state: dict[str, Any]) -> None:
     """``optimizer.load_state_dict(state)``, then each per-parameter state tensor laid out
     in memory as its parameter (e.g. channels_last conv weights): torch 2.13's fused Adam
     steps over raw storage, so a state saved in another layout (a checkpoint written before
-    a module switched to channels_last) would scramble every update."""
+    a module switched to channels_last, or read back contiguous from memmap files) would
+    scramble every update."""
     optimizer.load_state_dict(state)
     for group in optimizer.param_groups:
         for param in group["params"]:

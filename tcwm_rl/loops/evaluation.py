@@ -1,9 +1,13 @@
-"""Episode evaluation of a policy on a TorchRL env, with optional GIF/MP4 videos."""
+"""Episode evaluation of a policy on a TorchRL env, with GIF videos that also go to the
+run's logger (wandb, TensorBoard) when it takes videos."""
 
 from __future__ import annotations
 
+import importlib.util
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import imageio.v2 as imageio
 import numpy as np
@@ -11,6 +15,17 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.record.loggers import Logger, MLFlowLogger, TensorboardLogger, WandbLogger
+
+# Logger class -> (the module its ``log_video`` encodes with, extra ``log_video`` kwargs).
+# wandb encodes through moviepy (a GIF needs no ffmpeg); TensorBoard's ``add_video`` imports
+# ``moviepy.editor``, which only moviepy < 2 has; mlflow writes MP4 with torchcodec. CSV is
+# not here: its ``log_video`` writes MP4 through torchcodec too, and the GIF is its video.
+VIDEO_LOGGERS: dict[type[Logger], tuple[str, dict[str, Any]]] = {
+    WandbLogger: ("moviepy", {"format": "gif"}),
+    TensorboardLogger: ("moviepy.editor", {}),
+    MLFlowLogger: ("torchcodec", {}),
+}
 
 
 @dataclass
@@ -29,10 +44,9 @@ class EvalResult:
         return float(np.mean(self.successes)) if self.successes else None
 
 
-def frames_from_rollout(rollout: TensorDictBase, key: str = "pixels") -> np.ndarray:
-    """``rollout[key]`` uint8 ``[T, C, H, W]`` (C = 3 x frames) -> ``[T, H, W, 3]`` (newest frame)."""
-    pixels = rollout.get(key)[..., -3:, :, :]
-    return pixels.permute(0, 2, 3, 1).cpu().numpy().astype(np.uint8)
+def frames_from_rollout(rollout: TensorDictBase, key: str = "pixels") -> torch.Tensor:
+    """``rollout[key]`` uint8 ``[T, C, H, W]`` (C = 3 x frames) -> ``[T, 3, H, W]`` (newest frame)."""
+    return rollout.get(key)[..., -3:, :, :].cpu()
 
 
 def write_video(path: str | Path, frames: np.ndarray, fps: int = 25) -> Path:
@@ -46,6 +60,45 @@ def write_video(path: str | Path, frames: np.ndarray, fps: int = 25) -> Path:
     return path
 
 
+def _importable(module: str) -> bool:
+    """Whether ``module`` (dotted: a submodule too, whose parents this imports) can be imported."""
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:  # a parent package is missing
+        return False
+
+
+def log_episode_video(
+    logger: Logger | None,
+    frames: torch.Tensor,
+    path: str | Path,
+    name: str,
+    step: int | None = None,
+    fps: int = 25,
+) -> Path:
+    """Write ``frames`` (uint8 ``[T, 3, H, W]``) as the GIF ``path`` and pass them to
+    ``logger.log_video(name, frames[None], step=step)`` for the backends of
+    :data:`VIDEO_LOGGERS` (wandb, TensorBoard, mlflow).
+
+    A CSV logger (or none) keeps the GIF only. When the package a backend encodes videos
+    with is missing, a warning names it and the GIF is still written."""
+    frames = frames.cpu()
+    path = write_video(path, frames.permute(0, 2, 3, 1).numpy().astype(np.uint8), fps=fps)
+    backend = next((v for cls, v in VIDEO_LOGGERS.items() if isinstance(logger, cls)), None)
+    if backend is None:
+        return path
+    module, kwargs = backend
+    if not _importable(module):
+        warnings.warn(
+            f"{type(logger).__name__}.log_video needs {module}, which is not installed: "
+            f"the video {name!r} is only in {path}",
+            stacklevel=2,
+        )
+        return path
+    logger.log_video(name, frames[None], step=step, fps=fps, **kwargs)
+    return path
+
+
 def evaluate(
     env: EnvBase,
     policy,
@@ -54,10 +107,14 @@ def evaluate(
     video_dir: str | Path | None = None,
     video_episodes: int = 0,
     video_prefix: str = "eval",
+    logger: Logger | None = None,
+    step: int | None = None,
 ) -> EvalResult:
     """Run ``episodes`` episodes with deterministic exploration; ``policy=None`` acts at
     random. Reads ``("next", "reward")``, ``("next", "success")`` when present and
-    ``pixels`` for the first ``video_episodes`` videos."""
+    ``pixels`` for the first ``video_episodes`` videos: ``video_dir/<prefix>_ep<i>.gif``,
+    also logged to ``logger`` as ``<prefix>/video_ep<i>`` at ``step``
+    (:func:`log_episode_video`)."""
     result = EvalResult(returns=[])
     if hasattr(policy, "reset"):
         policy.reset()
@@ -71,8 +128,11 @@ def evaluate(
             if success is not None:
                 result.successes.append(float(success.any()))
             if video_dir is not None and episode < video_episodes and "pixels" in rollout:
-                write_video(
-                    Path(video_dir) / f"{video_prefix}_ep{episode}.gif",
+                log_episode_video(
+                    logger,
                     frames_from_rollout(rollout),
+                    Path(video_dir) / f"{video_prefix}_ep{episode}.gif",
+                    f"{video_prefix}/video_ep{episode}",
+                    step,
                 )
     return result

@@ -1,14 +1,50 @@
-"""Logger factory over TorchRL's loggers (CSV by default, wandb, TensorBoard)."""
+"""The run's logger: TorchRL's loggers (``get_logger``) with the run's config as
+hyperparameters and a wandb run that ``resume=true`` continues."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
-from torchrl.record.loggers import CSVLogger, Logger
+from omegaconf import DictConfig, OmegaConf
+from torchrl.record.loggers import CSVLogger, Logger, WandbLogger, get_logger
 
 from tcwm_rl.utils import require, write_text_atomic
 
-LOGGER_BACKENDS = ("csv", "wandb", "tensorboard")
+LOGGER_BACKENDS = ("csv", "wandb", "tensorboard", "mlflow")
+
+# Backends that need a package beyond TorchRL: its module and tcwm_rl's extra share its name.
+_OPTIONAL_BACKENDS = ("wandb", "tensorboard", "mlflow")
+
+# The run folder's file holding the wandb run id, so that a resumed run logs to the same run.
+WANDB_ID_FILE = "wandb_id"
+
+
+def flat_hparams(config: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
+    """``config`` (interpolations resolved) as one level of dotted keys, e.g.
+    ``{"train.eval_every": 10000}``: the form every backend's ``log_hparams`` takes
+    (TensorBoard's takes only int, float, str and bool values: a list becomes its text)."""
+    if isinstance(config, DictConfig):
+        config = OmegaConf.to_container(config, resolve=True)
+    flat: dict[str, Any] = {}
+    for key, value in config.items():
+        if isinstance(value, Mapping):
+            flat.update({f"{key}.{k}": v for k, v in flat_hparams(value).items()})
+        elif value is None or isinstance(value, int | float | str | bool):
+            flat[str(key)] = value
+        else:
+            flat[str(key)] = str(value)
+    return flat
+
+
+def _wandb_kwargs(out_dir: Path, wandb_mode: str, project: str, resume: bool) -> dict[str, Any]:
+    """``wandb.init`` arguments; resuming, the run id saved in ``out_dir/wandb_id``."""
+    kwargs: dict[str, Any] = {"offline": wandb_mode != "online", "project": project}
+    id_file = out_dir / WANDB_ID_FILE
+    if resume and id_file.is_file():
+        kwargs["id"] = id_file.read_text().strip()
+    return kwargs
 
 
 def make_logger(
@@ -17,30 +53,40 @@ def make_logger(
     exp_name: str,
     wandb_mode: str = "offline",
     wandb_project: str = "tcwm_rl",
+    *,
+    config: DictConfig | Mapping[str, Any] | None = None,
+    resume: bool = False,
 ) -> Logger:
-    """A TorchRL logger writing under ``out_dir``; ``backend`` is one of ``LOGGER_BACKENDS``.
+    """The run's TorchRL logger (``torchrl.record.loggers.get_logger``) writing under
+    ``out_dir``; ``backend`` is one of ``LOGGER_BACKENDS``.
 
-    CSV writes ``out_dir/<exp_name>/scalars/<name>.csv``; wandb runs offline by default (no
-    network needed) and online with ``wandb_mode=online``.
+    CSV writes ``out_dir/<exp_name>/scalars/<name>.csv``, TensorBoard event files under
+    ``out_dir/<exp_name>``, wandb ``out_dir/wandb`` (offline by default: no network needed;
+    online with ``wandb_mode=online``), mlflow a file store at ``out_dir``. A new run
+    (``resume=False``) logs ``config`` as hyperparameters (:func:`flat_hparams`) and
+    writes the wandb run id to ``out_dir/wandb_id``; ``resume=True`` logs to the run of
+    that id and leaves the hyperparameters logged at its start.
+
+    Raises:
+        ValueError: an unknown backend (the message lists the valid ones).
+        ImportError: the backend's package is missing (the message names the extra).
     """
-    out_dir = str(out_dir)
-    if backend == "csv":
-        return CSVLogger(exp_name=exp_name, log_dir=out_dir)
-    if backend == "wandb":
-        require("wandb", "wandb", "logger=wandb")
-        from torchrl.record.loggers.wandb import WandbLogger
-
-        return WandbLogger(
-            exp_name=exp_name,
-            save_dir=out_dir,
-            project=wandb_project,
-            offline=wandb_mode != "online",
+    if backend not in LOGGER_BACKENDS:
+        raise ValueError(
+            f"logger: unknown backend {backend!r}; valid: {', '.join(LOGGER_BACKENDS)}."
         )
-    if backend == "tensorboard":
-        from torchrl.record.loggers.tensorboard import TensorboardLogger
-
-        return TensorboardLogger(exp_name=exp_name, log_dir=out_dir)
-    raise ValueError(f"logger: unknown backend {backend!r}; valid: {', '.join(LOGGER_BACKENDS)}.")
+    if backend in _OPTIONAL_BACKENDS:
+        require(backend, backend, f"logger.backend={backend}")
+    out_dir = Path(out_dir)
+    kwargs = {}
+    if backend == "wandb":
+        kwargs["wandb_kwargs"] = _wandb_kwargs(out_dir, wandb_mode, wandb_project, resume)
+    logger = get_logger(backend, str(out_dir), exp_name, **kwargs)
+    if isinstance(logger, WandbLogger):
+        write_text_atomic(out_dir / WANDB_ID_FILE, logger.experiment.id)
+    if config is not None and not resume:
+        logger.log_hparams(flat_hparams(config))
+    return logger
 
 
 def trim_csv_scalars(logger: Logger | None, last_step: int) -> None:

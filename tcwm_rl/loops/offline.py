@@ -1,5 +1,5 @@
 """The offline loop: replay buffer over a dataset -> loss -> optimiser, with logging,
-atomic checkpoints and exact resume."""
+atomic checkpoints and exact resume; BatchNorm statistics recomputed after training."""
 
 from __future__ import annotations
 
@@ -10,15 +10,15 @@ from typing import Any
 
 import torch
 from torch import nn
+from torch.optim.swa_utils import update_bn
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.objectives import LossModule
 from torchrl.record.loggers import Logger
 from tqdm import tqdm
 
-from tcwm_rl.loops.checkpoint import capture_rng, restore_rng
+from tcwm_rl.loops.checkpoint import RunCheckpoint
 from tcwm_rl.loops.logging import trim_csv_scalars
 from tcwm_rl.loops.updater import Updater
-from tcwm_rl.utils import load_checkpoint, save_checkpoint
 
 LR_SCHEDULES = ("constant", "cosine")
 
@@ -61,9 +61,9 @@ class OfflineLoop:
     ``device``), the ``loss_*`` terms summed (a NaN or inf term raises
     ``NonFiniteLossError``; the last checkpoint stays), backward, clip, the lr schedule of
     ``config``, ``optimizer.step()``. Scalars of the loss output go to ``logger`` under
-    ``train/``. The checkpoint (``output_dir/checkpoint.pt``) holds the updater (loss modules,
-    optimiser, update count), the logged history and the RNG state, so ``run(resume=True)``
-    continues exactly; ``meta`` is stored with it and must match on resume.
+    ``train/``. The checkpoint (``output_dir/checkpoint-<n>/``, ``RunCheckpoint``) holds the
+    updater (loss modules, optimiser, update count), the logged history and the RNG state, so
+    ``run(resume=True)`` continues exactly; ``meta`` is stored with it and must match on resume.
     """
 
     def __init__(
@@ -84,11 +84,10 @@ class OfflineLoop:
             loss, {"model": optimizer}, grad_clip=config.grad_clip, lr_factor=config.lr_factor
         )
         self.history: list[dict[str, float]] = []
+        self.checkpoints = RunCheckpoint(
+            self.output_dir, self.meta, updater=self.updater, loop=self
+        )
         self._saved_at = -1
-
-    @property
-    def checkpoint_path(self) -> Path:
-        return self.output_dir / "checkpoint.pt"
 
     @property
     def num_updates(self) -> int:
@@ -131,43 +130,32 @@ class OfflineLoop:
             for key, value in metrics.items():
                 self.logger.log_scalar(f"train/{key}", value, step=self.num_updates)
 
+    def state_dict(self) -> dict[str, Any]:
+        return {"history": self.history}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.history = list(state["history"])
+
     def save(self) -> Path:
-        state = {
-            "updater": self.updater.state_dict(),
-            "history": self.history,
-            "rng": capture_rng(),
-        }
-        path = save_checkpoint(self.checkpoint_path, state, self.meta)
+        """Checkpoint now (also after ``run``: e.g. recomputed BatchNorm statistics)."""
+        path = self.checkpoints.save(self.num_updates)
         self._saved_at = self.num_updates
         return path
 
     def load(self) -> None:
-        state = load_checkpoint(self.checkpoint_path, self.meta)
-        self.updater.load_state_dict(state["updater"])
-        self.history = list(state["history"])
-        restore_rng(state["rng"])
+        self.checkpoints.load()
         self._saved_at = self.num_updates
 
 
-@torch.no_grad()
 def recalibrate_batchnorm(module: nn.Module, frames: torch.Tensor, batch_size: int = 256) -> int:
     """Recompute every BatchNorm's running statistics of ``module`` as the exact average
-    over ``frames`` (fed through ``module`` in train mode, no gradients), then leave it in
-    eval mode; returns the number of BatchNorm layers reset.
+    over ``frames`` (``torch.optim.swa_utils.update_bn`` over ``batch_size`` chunks: train
+    mode, no gradients), then leave it in eval mode; returns the number of BatchNorm layers.
 
     Running averages with momentum lag behind an encoder that is still changing fast, and
     eval-mode embeddings then drift away from the training-mode ones the predictor learnt
     on (seen on TwoRoom: latent norm 65 in eval vs 8 in training); an exact pass fixes it.
     """
-    norms = [m for m in module.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
-    momenta = [m.momentum for m in norms]
-    for m in norms:
-        m.reset_running_stats()
-        m.momentum = None  # cumulative average
-    module.train()
-    for start in range(0, len(frames), batch_size):
-        module(frames[start : start + batch_size])
-    for m, momentum in zip(norms, momenta, strict=True):
-        m.momentum = momentum
+    update_bn(frames.split(batch_size), module)
     module.eval()
-    return len(norms)
+    return sum(isinstance(m, nn.modules.batchnorm._BatchNorm) for m in module.modules())

@@ -5,29 +5,34 @@ from __future__ import annotations
 import resource
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import EnvBase
 from torchrl.record.loggers import Logger
 from tqdm.auto import tqdm
 
-from tcwm_rl.data.replay import DEFAULT_TRAJ_KEY, buffer_snapshot, restore_buffer
-from tcwm_rl.loops.checkpoint import capture_rng, restore_rng
+from tcwm_rl.data.replay import DEFAULT_TRAJ_KEY
+from tcwm_rl.loops.checkpoint import RunCheckpoint
 from tcwm_rl.loops.evaluation import EvalResult, evaluate
 from tcwm_rl.loops.logging import trim_csv_scalars
 from tcwm_rl.loops.plot import plot_learning_curve
 from tcwm_rl.loops.updater import Updater
-from tcwm_rl.utils import load_checkpoint, save_checkpoint, write_json_atomic
+from tcwm_rl.utils import write_json_atomic
 
 
 @dataclass
 class OnlineLoopConfig:
-    """Counts are in env steps (agent steps x ``action_repeat``), as TD-MPC2 reports them."""
+    """Counts are in env steps (agent steps x ``action_repeat``), as TD-MPC2 reports them; a
+    ``total_env_steps`` that is not a multiple of ``action_repeat`` rounds up to whole agent
+    steps."""
 
     total_env_steps: int
     action_repeat: int
@@ -45,17 +50,22 @@ class OnlineLoopConfig:
 
 @dataclass
 class LoopState:
+    """What a checkpoint keeps of the loop (``OnlineLoop.state_dict``)."""
+
     agent_steps: int = 0
     updates_due: float = 0.0
     pretrained: bool = False
     traj_offset: int = 0  # added to this collector's trajectory ids
     next_traj_id: int = 0  # one more than the largest id in the buffer
-    evals: list[dict[str, float]] = field(default_factory=list)
+    random_return: float | None = None  # the random policy's mean evaluation return
+    # one row per evaluation: env_steps, return (mean), return_std, returns (per episode), ...
+    evals: list[dict[str, Any]] = field(default_factory=list)
+    # (env steps, return) of every finished training episode, at the end of its batch
+    train_returns: list[tuple[int, float]] = field(default_factory=list)
     last_eval: int = 0
     last_checkpoint: int = 0
     last_log: int = 0
-    # seconds of running summed over resumed pieces (0 in a checkpoint from before this field)
-    wall_seconds: float = 0.0
+    wall_seconds: float = 0.0  # seconds of running summed over resumed pieces
     peak_rss_mb: float = 0.0  # the largest resident set of any piece so far
 
 
@@ -65,18 +75,48 @@ def peak_rss_mb() -> float:
     return peak / (2**20 if sys.platform == "darwin" else 2**10)
 
 
+class _StepProgress(TensorDictModuleBase):
+    """``policy`` (``None``: the env's random actions, as ``env.rollout`` draws them) with
+    ``bar`` ticking once per agent step: an evaluation's progress, seen from outside it."""
+
+    def __init__(
+        self, policy: TensorDictModuleBase | None, rand_action: Callable, bar: tqdm
+    ) -> None:
+        super().__init__()
+        self.policy, self._rand_action, self._bar = policy, rand_action, bar
+        self.in_keys = list(getattr(policy, "in_keys", []))
+        self.out_keys = list(getattr(policy, "out_keys", ["action"]))
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        td = self._rand_action(td) if self.policy is None else self.policy(td)
+        self._bar.update()
+        return td
+
+    def reset(self) -> None:
+        if hasattr(self.policy, "reset"):
+            self.policy.reset()
+
+
 class OnlineLoop:
     """Trains ``updater`` from data that ``policy`` collects in ``env``.
 
     Seed phase: random actions for ``seed_env_steps`` (the Collector's ``init_random_frames``),
     then ``pretrain_updates`` updates at once; afterwards ``updates_per_step`` updates per
-    agent step. Evaluates every ``eval_every`` env steps on ``eval_env`` (deterministic
-    planner), logs to ``logger``, checkpoints to ``out_dir/checkpoint.pt`` every
-    ``checkpoint_every`` env steps (models, optimisers, buffer, RNG, counters), and at the
-    end writes ``learning_curve.png`` and videos from ``video_env``. A resumed run continues
-    from the checkpoint's counters with a fresh episode. Each evaluation row (and the
-    ``eval/`` logs) carries ``wall_min``, the minutes the run has spent so far summed over
-    its resumed pieces, and ``peak_rss_mb``, the largest peak resident set of any piece.
+    agent step, until exactly ``total_env_steps`` (the last collector batch is cut). Batches go
+    to ``buffer`` as they come, their ``("collector", "traj_ids")`` moved past the ids it
+    holds (a resumed run's collector counts from 0 again); ``("next", "episode_reward")``
+    (TorchRL's ``RewardSum``) gives the training-episode returns. Evaluates
+    every ``eval_every`` env steps on ``eval_env`` (deterministic planner), logs to ``logger``
+    (``eval/return``, ``eval/return_std``, ``train/episode_return``, ...), checkpoints to
+    ``out_dir/checkpoint-<n>/`` (``RunCheckpoint``: updater, replay buffer, loop state, RNG)
+    every ``checkpoint_every`` env steps and at the end, then writes ``learning_curve.png``
+    (evaluations and training-episode returns) and videos from ``video_env``. A resumed run
+    continues from the checkpoint's counters with a fresh episode; a finished one collects
+    nothing more. Each evaluation row keeps the per-episode ``returns`` and carries
+    ``wall_min``, the minutes the run has spent so far summed over its resumed pieces, and
+    ``peak_rss_mb``, the largest peak resident set of any piece. ``progress`` shows tqdm
+    bars (rate, ETA) on stderr: env steps, and for the pretraining updates, each evaluation
+    and the videos.
     """
 
     def __init__(
@@ -98,16 +138,22 @@ class OnlineLoop:
         self.logger, self.out_dir, self.cfg, self.meta = logger, Path(out_dir), config, meta
         self.progress = progress
         self.state = LoopState()
-        self.random_return: float | None = None
+        self.checkpoints = RunCheckpoint(
+            self.out_dir, meta, updater=updater, replay_buffer=buffer, loop=self
+        )
         self._clock = (time.perf_counter(), 0.0)  # (start of this piece, wall before it)
-
-    @property
-    def checkpoint_path(self) -> Path:
-        return self.out_dir / "checkpoint.pt"
 
     @property
     def env_steps(self) -> int:
         return self.state.agent_steps * self.cfg.action_repeat
+
+    @property
+    def total_agent_steps(self) -> int:
+        return -(-self.cfg.total_env_steps // self.cfg.action_repeat)
+
+    @property
+    def random_return(self) -> float | None:
+        return self.state.random_return
 
     def _account(self) -> None:
         """Bring ``wall_seconds`` and ``peak_rss_mb`` up to now."""
@@ -116,25 +162,19 @@ class OnlineLoop:
         self.state.peak_rss_mb = max(self.state.peak_rss_mb, peak_rss_mb())
 
     # --- checkpoints ----------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return asdict(self.state)
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.state = LoopState(**state)
+        self.state.traj_offset = self.state.next_traj_id  # a new collector counts from 0 again
+
     def save(self) -> Path:
         self._account()
-        state = {
-            "updater": self.updater.state_dict(),
-            "buffer": buffer_snapshot(self.buffer),
-            "loop": asdict(self.state),
-            "random_return": self.random_return,
-            "rng": capture_rng(),
-        }
-        return save_checkpoint(self.checkpoint_path, state, self.meta)
+        return self.checkpoints.save(self.env_steps)
 
     def load(self) -> None:
-        state = load_checkpoint(self.checkpoint_path, self.meta)
-        self.updater.load_state_dict(state["updater"])
-        restore_buffer(self.buffer, state["buffer"])
-        self.state = LoopState(**state["loop"])
-        self.state.traj_offset = self.state.next_traj_id  # a new collector counts from 0 again
-        self.random_return = state["random_return"]
-        restore_rng(state["rng"])
+        self.checkpoints.load()
 
     def evaluate_checkpoint(self, episodes: int) -> dict[str, Any]:
         """Evaluate the checkpoint's models for ``episodes`` episodes on ``eval_env``, and a
@@ -143,14 +183,12 @@ class OnlineLoop:
         checkpoint."""
         if episodes < 1:
             raise ValueError(f"evaluate_checkpoint: episodes must be >= 1, got {episodes}.")
-        state = load_checkpoint(self.checkpoint_path, self.meta)
-        self.updater.load_state_dict(state["updater"])
         report: dict[str, Any] = {
-            "env_steps": state["loop"]["agent_steps"] * self.cfg.action_repeat,
+            "env_steps": self.checkpoints.load({"updater"}),
             "episodes": episodes,
         }
         for name, policy in (("planner", self.policy), ("random", None)):
-            result = evaluate(self.eval_env, policy, episodes, self.cfg.max_episode_steps)
+            result = self._episodes(self.eval_env, policy, episodes, f"eval {name}")
             report[name] = {
                 "mean_return": result.mean_return,
                 "std_return": float(np.std(result.returns)),
@@ -167,29 +205,54 @@ class OnlineLoop:
             for name, value in metrics.items():
                 self.logger.log_scalar(f"{prefix}/{name}", value, step=self.env_steps)
 
-    def _update(self, count: int) -> dict[str, float]:
+    def _bar(self, total: int, desc: str | None, unit: str) -> tqdm:
+        """An inner phase's bar (cleared when done); none without ``desc`` or with
+        ``progress=False``."""
+        return tqdm(
+            total=total,
+            desc=desc,
+            unit=unit,
+            leave=False,
+            disable=not self.progress or desc is None,
+            dynamic_ncols=True,
+        )
+
+    def _update(self, count: int, desc: str | None = None) -> dict[str, float]:
+        """``count`` updates on buffer samples; with ``desc``, under a progress bar."""
         metrics: dict[str, float] = {}
-        for _ in range(count):
-            metrics = self.updater.step(self.buffer.sample())
+        with self._bar(count, desc, "update") as bar:
+            for _ in range(count):
+                metrics = self.updater.step(self.buffer.sample())
+                bar.update()
         return metrics
 
+    def _episodes(self, env: EnvBase, policy, episodes: int, desc: str, **video) -> EvalResult:
+        """``evaluate`` (``video``: its video arguments) under a bar of agent steps whose
+        total assumes full-length episodes."""
+        with self._bar(episodes * self.cfg.max_episode_steps, desc, "step") as bar:
+            ticking = _StepProgress(policy, env.rand_action, bar)
+            return evaluate(env, ticking, episodes, self.cfg.max_episode_steps, **video)
+
     def _evaluate(self) -> EvalResult:
-        result = evaluate(
-            self.eval_env, self.policy, self.cfg.eval_episodes, self.cfg.max_episode_steps
-        )
-        row = {"env_steps": self.env_steps, "return": result.mean_return}
+        episodes = self.cfg.eval_episodes
+        result = self._episodes(self.eval_env, self.policy, episodes, f"eval ({episodes} ep)")
+        row: dict[str, Any] = {
+            "env_steps": self.env_steps,
+            "return": result.mean_return,
+            "return_std": float(np.std(result.returns)),
+        }
         if result.success_rate is not None:
             row["success"] = result.success_rate
         self._account()
         row["wall_min"] = round(self.state.wall_seconds / 60, 2)
         row["peak_rss_mb"] = round(self.state.peak_rss_mb, 1)
-        self.state.evals.append(row)
         self._log({k: v for k, v in row.items() if k != "env_steps"}, "eval")
+        self.state.evals.append({**row, "returns": result.returns})
         return result
 
     def _collector(self) -> Collector:
-        remaining = -(-self.cfg.total_env_steps // self.cfg.action_repeat) - self.state.agent_steps
         fpb = self.cfg.frames_per_batch
+        remaining = self.total_agent_steps - self.state.agent_steps
         seed_left = max(
             0, self.cfg.seed_env_steps // self.cfg.action_repeat - self.state.agent_steps
         )
@@ -197,29 +260,17 @@ class OnlineLoop:
             self.env,
             self.policy,
             frames_per_batch=fpb,
-            total_frames=max(fpb, -(-remaining // fpb) * fpb),
+            total_frames=-(-remaining // fpb) * fpb,
             init_random_frames=-(-seed_left // fpb) * fpb or None,
         )
 
-    # --- main -----------------------------------------------------------------------------
-    def run(self, resume: bool = False) -> list[dict[str, float]]:
-        if resume:
-            self.load()
-            trim_csv_scalars(self.logger, self.env_steps)
-        self._clock = (time.perf_counter(), self.state.wall_seconds)
-        if not resume:
-            baseline = evaluate(
-                self.eval_env, None, self.cfg.eval_episodes, self.cfg.max_episode_steps
-            )
-            self.random_return = baseline.mean_return
-            scalars = {"return": self.random_return}
-            if baseline.success_rate is not None:
-                scalars["success"] = baseline.success_rate
-            self._log(scalars, "random")
+    def _collect(self) -> None:
+        """Collect, train, evaluate and checkpoint up to ``total_agent_steps``."""
+        if self.state.agent_steps >= self.total_agent_steps:
+            return  # a finished run, resumed
         seed_agent_steps = self.cfg.seed_env_steps // self.cfg.action_repeat
-        total_agent_steps = -(-self.cfg.total_env_steps // self.cfg.action_repeat)
         bar = tqdm(
-            total=self.cfg.total_env_steps,
+            total=self.total_agent_steps * self.cfg.action_repeat,
             initial=self.env_steps,
             disable=not self.progress,
             desc="env steps",
@@ -228,7 +279,10 @@ class OnlineLoop:
         collector = self._collector()
         try:
             for batch in collector:
-                batch = batch.reshape(-1)
+                # the last batch cut to end at the total ([E, T]: the time steps that reach it)
+                envs = batch.numel() // batch.shape[-1]
+                left = self.total_agent_steps - self.state.agent_steps
+                batch = batch[..., : -(-left // envs)]
                 traj = batch.get(DEFAULT_TRAJ_KEY) + self.state.traj_offset
                 batch.set(DEFAULT_TRAJ_KEY, traj)
                 self.state.next_traj_id = max(self.state.next_traj_id, int(traj.max()) + 1)
@@ -238,7 +292,7 @@ class OnlineLoop:
                 metrics = {}
                 if self.state.agent_steps >= seed_agent_steps:
                     if not self.state.pretrained:
-                        metrics = self._update(self.cfg.pretrain_updates)
+                        metrics = self._update(self.cfg.pretrain_updates, "pretraining")
                         self.state.pretrained = True
                     else:
                         self.state.updates_due += self.cfg.updates_per_step * batch.numel()
@@ -253,43 +307,70 @@ class OnlineLoop:
                     self.state.last_eval = self.env_steps
                     result = self._evaluate()
                     bar.set_postfix(eval_return=f"{result.mean_return:.1f}")
+                if self.state.agent_steps >= self.total_agent_steps:
+                    break  # run() writes the last checkpoint
                 if self.env_steps - self.state.last_checkpoint >= self.cfg.checkpoint_every:
                     self.state.last_checkpoint = self.env_steps
                     self.save()
-                if self.state.agent_steps >= total_agent_steps:
-                    break
         finally:
             collector.shutdown()
             bar.close()
-        if not self.state.evals or self.state.evals[-1]["env_steps"] != self.env_steps:
+
+    # --- main -----------------------------------------------------------------------------
+    def run(self, resume: bool = False) -> list[dict[str, Any]]:
+        """Train to ``total_env_steps`` (``resume``: from the checkpoint); returns the
+        evaluation rows."""
+        if resume:
+            self.load()
+            trim_csv_scalars(self.logger, self.env_steps)
+        self._clock = (time.perf_counter(), self.state.wall_seconds)
+        if not resume:
+            episodes = self.cfg.eval_episodes
+            baseline = self._episodes(self.eval_env, None, episodes, f"random ({episodes} ep)")
+            self.state.random_return = baseline.mean_return
+            scalars = {"return": baseline.mean_return}
+            if baseline.success_rate is not None:
+                scalars["success"] = baseline.success_rate
+            self._log(scalars, "random")
+        start = self.env_steps
+        self._collect()
+        evaluated = not self.state.evals or self.state.evals[-1]["env_steps"] != self.env_steps
+        if evaluated:
             self._evaluate()
-        self.save()
+        if evaluated or self.env_steps > start:  # a finished run, resumed, has nothing new
+            self.save()
         self._finish()
         return self.state.evals
 
-    def _episode_log(self, batch) -> None:
+    def _episode_log(self, batch: TensorDictBase) -> None:
+        """Reads ``("next", "done")`` and ``("next", "episode_reward")`` (TorchRL's
+        ``RewardSum``): the returns of the episodes that ended in ``batch``."""
         done = batch.get(("next", "done")).reshape(-1)
-        if done.any() and self.logger is not None:
-            returns = batch.get(("next", "episode_reward"), None)
-            if returns is not None:
-                self._log({"episode_return": float(returns.reshape(-1)[done].mean())}, "train")
+        returns = batch.get(("next", "episode_reward"), None)
+        if not done.any() or returns is None:
+            return
+        ended = returns.reshape(-1)[done].tolist()
+        self.state.train_returns += [(self.env_steps, r) for r in ended]
+        self._log({"episode_return": float(np.mean(ended))}, "train")
 
     def _finish(self) -> None:
-        steps = [int(r["env_steps"]) for r in self.state.evals]
-        returns = [r["return"] for r in self.state.evals]
         plot_learning_curve(
-            steps,
-            returns,
+            [int(r["env_steps"]) for r in self.state.evals],
+            [r["return"] for r in self.state.evals],
             self.out_dir / "learning_curve.png",
             title=str(self.meta.get("env", "")),
-            random_return=self.random_return,
+            random_return=self.state.random_return,
+            stds=[r["return_std"] for r in self.state.evals],
+            train_returns=self.state.train_returns,
         )
         if self.video_env is not None and self.cfg.video_episodes > 0:
-            evaluate(
+            self._episodes(
                 self.video_env,
                 self.policy,
                 self.cfg.video_episodes,
-                self.cfg.max_episode_steps,
+                "video",
                 video_dir=self.out_dir / "videos",
                 video_episodes=self.cfg.video_episodes,
+                logger=self.logger,
+                step=self.env_steps,
             )

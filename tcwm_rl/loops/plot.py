@@ -7,6 +7,7 @@ figure is drawn.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -15,22 +16,33 @@ if TYPE_CHECKING:
 
 
 def plot_learning_curve(
-    steps: list[int],
-    returns: list[float],
+    steps: Sequence[int],
+    returns: Sequence[float],
     path: str | Path,
     title: str,
     random_return: float | None = None,
+    stds: Sequence[float] | None = None,
+    train_returns: Sequence[tuple[int, float]] = (),
 ) -> Path:
-    """Evaluation return against env steps, with the random policy's return as a line."""
+    """Evaluation return against env steps (with a +-1 std band when ``stds`` is given), the
+    returns of the training episodes (``(env steps, return)`` pairs) as light dots, and the
+    random policy's return as a line."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(5, 3.2), dpi=120)
     ax = fig.subplots()
-    ax.plot(steps, returns, marker="o", label="agent")
+    if train_returns:
+        x, y = zip(*train_returns, strict=True)
+        ax.scatter(x, y, s=10, color="tab:blue", alpha=0.3, linewidths=0, label="training episodes")
+    ax.plot(steps, returns, marker="o", color="tab:blue", label="evaluation")
+    if stds is not None:
+        low = [r - s for r, s in zip(returns, stds, strict=True)]
+        high = [r + s for r, s in zip(returns, stds, strict=True)]
+        ax.fill_between(steps, low, high, color="tab:blue", alpha=0.15, linewidth=0)
     if random_return is not None:
         ax.axhline(random_return, color="gray", linestyle="--", label="random policy")
     ax.set_xlabel("env steps")
-    ax.set_ylabel("evaluation return")
+    ax.set_ylabel("return")
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend()

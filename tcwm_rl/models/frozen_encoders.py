@@ -11,7 +11,7 @@ Backends (``FROZEN_BACKENDS``):
 - ``dinov2_vits14`` (``tcwm_rl.modules.frozen.dinov2``): from a local
   ``dinov2_vits14_pretrain.pth``; default 224 px.
 - ``lewm`` (``tcwm_rl.models.lewm_run``): the ``ImageEncoder`` of a ``recipes/lewm.py`` run
-  (``checkpoint.pt`` with its ``config.yaml``); pooled only. It builds a world model, so
+  (its checkpoint folder with its ``config.yaml``); pooled only. It builds a world model, so
   this registry lives in ``models`` rather than next to the backbones in ``modules``.
 """
 
@@ -43,8 +43,8 @@ def make_frozen_encoder(
 ) -> FrozenEncoder:
     """The frozen encoder ``backend`` (one of ``FROZEN_BACKENDS``) giving ``output``
     (``"pooled"`` or ``"grid"``) at ``input_size`` px (None: the backend's default).
-    ``weights_path``: the weights file (dinov2: ``dinov2_vits14_pretrain.pth``; lewm: a run's
-    ``checkpoint.pt``; efficientnet: None uses the file shipped in its package).
+    ``weights_path``: the weights file (dinov2: ``dinov2_vits14_pretrain.pth``; lewm: a LeWM
+    run's folder; efficientnet: None uses the file shipped in its package).
     ``feature_stride``: which feature map, one of ``FEATURE_STRIDES[backend]`` (None: the
     backend's last one)."""
     if backend not in FROZEN_BACKENDS:

@@ -1,5 +1,5 @@
-"""The encoder of a finished ``recipes/lewm.py`` run (its ``checkpoint.pt`` and the
-``config.yaml`` next to it) as a ``FrozenEncoder``: the ``lewm`` frozen backend."""
+"""The encoder of a finished ``recipes/lewm.py`` run (its newest ``checkpoint-<n>/`` and its
+``config.yaml``) as a ``FrozenEncoder``: the ``lewm`` frozen backend."""
 
 from __future__ import annotations
 
@@ -8,8 +8,13 @@ from pathlib import Path
 from omegaconf import OmegaConf
 
 from tcwm_rl.models.lewm import LeWMModelSize, make_lewm_world_model
-from tcwm_rl.modules.frozen.base import FrozenEncoder, load_checked, require_weights_file
-from tcwm_rl.utils import load_checkpoint
+from tcwm_rl.modules.frozen.base import (
+    WEIGHTS_CONFIG_KEY,
+    FrozenEncoder,
+    load_checked,
+    require_weights_file,
+)
+from tcwm_rl.utils import CheckpointError, find_checkpoint, load_checkpoint
 
 # LeWM checkpoints: JEPALoss state dict; the predictor's first action layer gives action_dim.
 LEWM_PREFIX = "world_model."
@@ -19,17 +24,27 @@ LEWM_ACTION_KEY = "dynamics.module.action_embed.0.weight"
 def make_lewm_encoder(
     output: str = "pooled", input_size: int | None = None, weights_path: Path | None = None
 ) -> FrozenEncoder:
-    """The ``ImageEncoder`` of the LeWM run whose ``checkpoint.pt`` is ``weights_path``,
-    frozen; pooled only (one vector per frame, the projector's output), at the run's image
-    size (``input_size`` None or that size)."""
+    """The ``ImageEncoder`` of the LeWM run in the folder ``weights_path`` (or of its
+    checkpoint folder ``weights_path``), frozen; pooled only (one vector per frame, the
+    projector's output), at the run's image size (``input_size`` None or that size). Its
+    ``weights_path`` is the checkpoint's ``manifest.json``, new at every save: what the
+    embedding cache keys on."""
     if output != "pooled":
         raise ValueError(
             "lewm backend: the LeWM encoder gives one vector per frame (its projector output), "
             "so output='grid' is not available; use output='pooled'."
         )
-    what = "a recipes/lewm.py run's checkpoint.pt (with the run's config.yaml next to it)"
-    path = require_weights_file(weights_path, what)
-    config_path = path.with_name("config.yaml")
+    what = "a recipes/lewm.py run folder (its checkpoint-<n>/ and config.yaml)"
+    if weights_path is None:
+        require_weights_file(weights_path, what)  # raises, naming the config key
+    try:
+        path = find_checkpoint(weights_path)
+    except CheckpointError as err:
+        raise FileNotFoundError(
+            f"weights_path {weights_path} holds no checkpoint; expected {what} there (config "
+            f"key {WEIGHTS_CONFIG_KEY})."
+        ) from err
+    config_path = path.parent / "config.yaml"
     if not config_path.is_file():
         raise FileNotFoundError(
             f"lewm backend: {config_path} is missing; weights_path must be {what}."
@@ -55,5 +70,5 @@ def make_lewm_encoder(
         output="pooled",
         input_size=size.image_size,
         out_shape=(size.latent_dim,),
-        weights_path=path,
+        weights_path=path / "manifest.json",
     )

@@ -20,6 +20,10 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import ConfigCompositionException, MissingConfigException, OverrideParseException
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
+from torchrl.record.loggers import Logger
+
+from tcwm_rl.loops import make_logger
+from tcwm_rl.utils import CheckpointError, find_checkpoint
 
 CONFIGS_DIR = Path(__file__).resolve().parent.parent / "configs"
 
@@ -139,14 +143,19 @@ def check_run_folder(cfg: DictConfig) -> None:
     exclude each other: raise ``FileNotFoundError`` / ``ValueError`` saying what to set."""
     if cfg.get("eval_only") and cfg.get("resume"):
         raise ValueError("eval_only=true and resume=true: set one (evaluate or continue training).")
-    checkpoint = Path(cfg.output_dir) / "checkpoint.pt"
     advice = {
         "resume": "run without resume or set output_dir to the folder of the run to continue.",
         "eval_only": "set output_dir to the folder of a run (and env, obs, model to that run's).",
     }
     for flag, what_to_do in advice.items():
-        if cfg.get(flag) and not checkpoint.is_file():
-            raise FileNotFoundError(f"{flag}=true but '{checkpoint}' does not exist; {what_to_do}")
+        if cfg.get(flag):
+            try:
+                find_checkpoint(cfg.output_dir)
+            except CheckpointError:
+                raise FileNotFoundError(
+                    f"{flag}=true but '{cfg.output_dir}' holds no checkpoint (checkpoint-<n>/); "
+                    f"{what_to_do}"
+                ) from None
 
 
 def check_command_line(
@@ -246,6 +255,20 @@ def build_parts(
             )
         parts[name] = instantiate(node, _partial_=True)(**args[name])
     return parts
+
+
+def run_logger(cfg: DictConfig, out: Path, resume: bool) -> Logger:
+    """The logger of ``cfg.logger`` writing under the run folder ``out``; a new run (not
+    ``resume``) logs the whole config as hyperparameters, a resumed wandb run continues."""
+    return make_logger(
+        cfg.logger.backend,
+        out,
+        "logs",
+        cfg.logger.wandb_mode,
+        cfg.logger.project,
+        config=cfg,
+        resume=resume,
+    )
 
 
 def resolve_device(name: str) -> torch.device:

@@ -80,8 +80,8 @@ def load_run_config(run_dir: Path, overrides: list[str]) -> DictConfig:
 
 
 def load_world_model(cfg: DictConfig, run_dir: Path, dataset: OfflineDataset) -> LatentWorldModel:
-    """The run's world model (``cfg.recipe``) with its checkpoint's weights."""
-    state = load_checkpoint(run_dir / "checkpoint.pt", {"env": cfg.env, "model": cfg.model.name})
+    """The run's world model (``cfg.recipe``) with the weights of its newest checkpoint."""
+    state = load_checkpoint(run_dir, {"env": cfg.env, "model": cfg.model.name})
     world_model = build_world_model(cfg, dataset)
     prefix = "world_model."
     weights = {

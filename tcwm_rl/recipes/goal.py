@@ -26,7 +26,6 @@ from tcwm_rl.loops import (
     OfflineLoop,
     OfflineLoopConfig,
     RandomBlockPolicy,
-    make_logger,
     run_goal_evaluation,
     sample_goal_tasks,
 )
@@ -40,7 +39,7 @@ from tcwm_rl.models import (
 )
 from tcwm_rl.modules import FrozenEncoder
 from tcwm_rl.planners import LatentMPC
-from tcwm_rl.recipes.config import build_parts, check_run_folder, resolve_device
+from tcwm_rl.recipes.config import build_parts, check_run_folder, resolve_device, run_logger
 
 GOAL_RECIPES = ("lewm", "tcwm")
 
@@ -257,7 +256,7 @@ def make_offline_loop(
         optimizer,
         loop_config,
         out,
-        make_logger(cfg.logger.backend, out, "logs", cfg.logger.wandb_mode, cfg.logger.project),
+        run_logger(cfg, out, resume=cfg.resume),
         meta={"recipe": cfg.recipe, "env": cfg.env, "model": cfg.model.name},
         device=device,
     )

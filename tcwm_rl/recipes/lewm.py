@@ -7,7 +7,7 @@ trajectories (next-embedding MSE + SIGReg), then goal-image planning with CEM.
 
 Every setting is in ``tcwm_rl/configs/lewm/`` (``--help`` lists them). The dataset folder is
 collected first when it does not hold a complete dataset (``recipes/collect.py`` does the
-same step alone). Writes config.yaml, CSV metrics, checkpoint.pt, eval.json, a summary
+same step alone). Writes config.yaml, CSV metrics, the checkpoint (checkpoint-<n>/), eval.json, a summary
 figure and episode videos to the output folder.
 """
 

@@ -10,7 +10,7 @@ frozen embedding and transformer dynamics, planned toward a goal image with the 
 
 Every setting is in ``tcwm_rl/configs/tcwm/`` (``--help`` lists them). The dataset is LeWM's (collected first when its folder
 does not hold a complete one); frozen embeddings are computed once per frame and cached
-under the dataset folder. Writes config.yaml, CSV metrics, checkpoint.pt, eval.json, a
+under the dataset folder. Writes config.yaml, CSV metrics, the checkpoint (checkpoint-<n>/), eval.json, a
 summary figure and episode videos to the output folder.
 """
 

@@ -7,9 +7,9 @@
 
 (``python -m tcwm_rl.recipes.tdmpc`` and ``python recipes/tdmpc.py`` are the same command.)
 Every setting is in ``tcwm_rl/configs/tdmpc/`` (``--help`` lists them, ``--cfg job`` prints the
-composed config); overrides are hydra's ``key=value``. Writes config.yaml, CSV metrics, checkpoint.pt, learning_curve.png and
-evaluation videos to the output folder; ``eval_only=true`` evaluates a run's checkpoint
-into eval_checkpoint.json.
+composed config); overrides are hydra's ``key=value``. Writes config.yaml, CSV metrics, the
+checkpoint (checkpoint-<n>/), learning_curve.png and evaluation videos to the output folder;
+``eval_only=true`` evaluates a run's checkpoint into eval_checkpoint.json.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from torchrl.envs import RewardSum
 
 from tcwm_rl.data import make_replay_buffer
 from tcwm_rl.envs import get_max_episode_steps, make_env
-from tcwm_rl.loops import OnlineLoop, OnlineLoopConfig, TDMPCUpdater, make_logger
+from tcwm_rl.loops import OnlineLoop, OnlineLoopConfig, TDMPCUpdater
 from tcwm_rl.models import LatentWorldModel, TDMPCModelSize, make_tdmpc_world_model
 from tcwm_rl.models.tdmpc import DEFAULT_PARTS
 from tcwm_rl.objectives import TDMPCLoss
@@ -36,6 +36,7 @@ from tcwm_rl.recipes.config import (
     config_dir,
     hydra_app,
     resolve_device,
+    run_logger,
 )
 
 CONFIG_DIR = config_dir("tdmpc")
@@ -117,7 +118,11 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
     video_env = None
     if cfg.train.video_episodes > 0:
         video_env = make_env(
-            cfg.env, seed=cfg.seed + 20_000, record_pixels=cfg.obs == "state", **env_kwargs
+            cfg.env,
+            seed=cfg.seed + 20_000,
+            record_pixels=cfg.obs == "state",
+            video_size=cfg.video_size,
+            **env_kwargs,
         )
     episode_length = get_max_episode_steps(env)
     obs_key = "observation" if cfg.obs == "state" else "pixels"
@@ -140,7 +145,7 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
         pretrain_updates=auto(cfg.train.pretrain_updates, seed_env_steps // cfg.action_repeat),
         updates_per_step=cfg.train.updates_per_step,
         frames_per_batch=cfg.train.frames_per_batch,
-        eval_every=cfg.train.eval_every,
+        eval_every=auto(cfg.train.eval_every, min(10_000, max(1, cfg.steps // 4))),
         eval_episodes=cfg.train.eval_episodes,
         checkpoint_every=cfg.train.checkpoint_every,
         video_episodes=cfg.train.video_episodes,
@@ -158,7 +163,8 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
         "action_repeat": cfg.action_repeat,
         "horizon": cfg.planner.horizon,
     }
-    logger = make_logger(cfg.logger.backend, out, "logs", cfg.logger.wandb_mode, cfg.logger.project)
+    # eval_only attaches to the run: it logs no hyperparameters over the run's own
+    logger = run_logger(cfg, out, resume=cfg.resume or cfg.eval_only)
     return OnlineLoop(
         env,
         eval_env,

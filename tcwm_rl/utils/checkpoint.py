@@ -1,60 +1,86 @@
-"""Checkpoint files: ``{"format", "meta", "state"}`` written atomically with ``torch.save``
-and read back with a check of their format and of the ``meta`` fields that identify a run."""
+"""Reading a run's checkpoints: ``<run>/checkpoint-<n>/``, ``torchrl.checkpoint`` folders
+(``manifest.json`` and one folder per component) that ``tcwm_rl.loops.RunCheckpoint``
+writes, with a check of their format and of the ``meta`` fields that identify a run."""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
 
-import torch
+from torchrl.checkpoint import (
+    Checkpoint,
+    JSONCheckpointAdapter,
+    StateDictCheckpointAdapter,
+    resolve_checkpoint_path,
+)
+from torchrl.checkpoint import CheckpointError as TorchRLCheckpointError
 
-from tcwm_rl.utils.files import atomic_write
+# 3: torchrl.checkpoint folders checkpoint-<n>/, the format and meta in the manifest's metadata
+# (2: one torch.save file, checkpoint.pt)
+CHECKPOINT_FORMAT = 3
+CHECKPOINT_PREFIX = "checkpoint"  # <run>/checkpoint-<n>: n counts the run folder's saves
 
-# 2: both loops keep their learner under "updater" (loss, optimisers by name, update count)
-CHECKPOINT_FORMAT = 2
+# Components a reader gets without the live object (state dicts, JSON values); the others
+# (a replay buffer's dumps) come as the folder holding their files.
+_READABLE = {StateDictCheckpointAdapter.adapter_id, JSONCheckpointAdapter.adapter_id}
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(TorchRLCheckpointError):
     """A checkpoint is missing, unreadable or belongs to another configuration."""
 
 
-def save_checkpoint(path: str | Path, state: dict[str, Any], meta: dict[str, Any]) -> Path:
-    """Write ``{"format", "meta", "state"}`` to ``path`` through ``atomic_write`` (a killed
-    run leaves either the previous checkpoint or the new one, never half of one)."""
+def find_checkpoint(path: str | Path) -> Path:
+    """The newest checkpoint of the run folder ``path`` (``path`` itself when it is a
+    checkpoint folder); ``CheckpointError`` when there is none."""
     path = Path(path)
-    with atomic_write(path, "wb") as f:
-        torch.save({"format": CHECKPOINT_FORMAT, "meta": meta, "state": state}, f)
-    return path
-
-
-def load_checkpoint(path: str | Path, expected_meta: dict[str, Any]) -> dict[str, Any]:
-    """Read a checkpoint written by ``save_checkpoint`` and return its ``state``.
-
-    Raises ``CheckpointError`` when the file is missing or unreadable, when its format
-    differs, or when a ``meta`` field (env, obs type, model size, ...) differs from
-    ``expected_meta``; the message names the field and both values.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(
-            f"resume: no checkpoint at '{path}'. Start without resume=true, or point "
-            "output_dir at the folder of the run to continue."
-        )
+    if (path / "manifest.json").is_file():
+        return path
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:
+        return resolve_checkpoint_path(path, prefix=CHECKPOINT_PREFIX)
+    except FileNotFoundError:
+        pass
+    old = " (its checkpoint.pt is an earlier version's single-file checkpoint, which this version does not read)"
+    raise CheckpointError(
+        f"resume: no checkpoint at '{path}' (a folder {CHECKPOINT_PREFIX}-<n>/)"
+        f"{old if (path / 'checkpoint.pt').is_file() else ''}. Start without resume=true, or "
+        "point output_dir at the folder of the run to continue."
+    )
+
+
+def check_checkpoint(path: str | Path, expected_meta: dict[str, Any]) -> Path:
+    """``find_checkpoint(path)``, checked: raises ``CheckpointError`` when it cannot be read,
+    when its format differs, or when a ``meta`` field (env, obs type, model size, ...)
+    differs from ``expected_meta``; the message names the field and both values."""
+    path = find_checkpoint(path)
+    try:
+        info = Checkpoint.manifest(path)["metadata"]
+    except (TorchRLCheckpointError, OSError, ValueError, KeyError) as err:
         raise CheckpointError(f"resume: checkpoint '{path}' cannot be read ({err}).") from err
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+    if info.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(
-            f"resume: checkpoint '{path}' has format {found!r}; this version reads format "
-            f"{CHECKPOINT_FORMAT}."
+            f"resume: checkpoint '{path}' has format {info.get('format')!r}; this version reads "
+            f"format {CHECKPOINT_FORMAT}."
         )
     for field, expected in expected_meta.items():
-        found = payload["meta"].get(field)
+        found = info["meta"].get(field)
         if found != expected:
             raise CheckpointError(
                 f"resume: checkpoint '{path}' was written with {field}={found!r} but this run "
                 f"has {field}={expected!r}; use the same {field} or another output_dir."
             )
-    return payload["state"]
+    return path
+
+
+def load_checkpoint(path: str | Path, expected_meta: dict[str, Any]) -> dict[str, Any]:
+    """The components of the checkpoint ``check_checkpoint(path, expected_meta)``, by name,
+    without live objects: state dicts and JSON values as saved (tensors on the CPU), and a
+    component saved through its own files (the replay buffer: ``tcwm_rl.data.read_buffer``)
+    as the folder holding them."""
+    path = check_checkpoint(path, expected_meta)
+    state: dict[str, Any] = {}
+    for name, record in Checkpoint.manifest(path)["components"].items():
+        if record["adapter"] in _READABLE:
+            state[name] = Checkpoint.read_component(path, name, map_location="cpu")
+        else:
+            state[name] = path / record["path"]
+    return state

@@ -68,7 +68,7 @@ eval:
                              # (same env, image size, frame skip): from its held-out episodes instead
 
 logger:
-  backend: csv               # csv | wandb | tensorboard
+  backend: csv               # csv | wandb | tensorboard | mlflow (each but csv needs its extra)
   wandb_mode: offline        # offline | online
   project: tcwm_rl
 

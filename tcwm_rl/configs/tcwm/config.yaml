@@ -70,7 +70,7 @@ eval:
                              # (same env, image size, frame skip): from its held-out episodes instead
 
 logger:
-  backend: csv
+  backend: csv               # csv | wandb | tensorboard | mlflow (each but csv needs its extra)
   wandb_mode: offline
   project: tcwm_rl
 

@@ -9,9 +9,11 @@ env: dmc/cartpole-swingup    # dmc/<domain>-<task> | mw/<task>-v3 | a gymnasium 
 obs: state                   # state | pixels
 action_repeat: 2
 image_size: 64
+video_size: 256              # evaluation videos (obs=state): height = width, own camera
 frame_stack: 3
 seed: 1
-steps: 100000                # env steps (agent steps x action_repeat)
+steps: 100000                # env steps (agent steps x action_repeat), collected exactly; not a multiple
+                             # of action_repeat: rounded up to whole agent steps
 device: auto                 # auto | cpu | cuda
 num_threads: 2               # torch CPU threads
 output_dir: runs/tdmpc/${tcwm_slug:${env}}-${obs}-s${seed}   # the run folder ("/" in env becomes "_")
@@ -53,7 +55,7 @@ train:
   pretrain_updates: auto     # updates after seeding; auto: one per seed agent step
   updates_per_step: 1.0      # per agent step
   frames_per_batch: 4        # agent steps per collector batch
-  eval_every: 10000          # env steps
+  eval_every: auto           # env steps; auto: min(10000, steps // 4), so a short run has a curve
   eval_episodes: 5
   checkpoint_every: 10000    # env steps
   video_episodes: 1
@@ -61,7 +63,7 @@ train:
   buffer_capacity: auto      # auto: every agent step of the run
 
 logger:
-  backend: csv               # csv | wandb | tensorboard
+  backend: csv               # csv | wandb | tensorboard | mlflow (each but csv needs its extra)
   wandb_mode: offline        # offline | online
   project: tcwm_rl
 

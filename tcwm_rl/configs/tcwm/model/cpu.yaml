@@ -5,7 +5,7 @@ frozen:
   backend: efficientnet_lite0  # efficientnet_lite0 | dinov2_vits14 | lewm
   output: pooled               # pooled | grid (the last feature map as patches)
   input_size: 96
-  weights_path: null           # dinov2_vits14: the .pth file; lewm: a LeWM run's checkpoint.pt
+  weights_path: null           # dinov2_vits14: the .pth file; lewm: a LeWM run's folder
   feature_stride: null         # efficientnet_lite0: 32 (null: the last map) | 16 | 8
 model:
   name: cpu

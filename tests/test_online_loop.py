@@ -1,0 +1,121 @@
+"""The online loop (tcwm_rl.loops.online) on a tiny TD-MPC2 run: exact step counts, the
+evaluation rows, the training returns behind the learning curve, progress bars, and a
+finished run resumed."""
+
+import re
+
+import numpy as np
+import pytest
+import torch
+from test_resume_run import TINY_RUN
+
+from tcwm_rl.envs import make_env
+from tcwm_rl.loops import evaluate, find_checkpoint, load_checkpoint, plot_learning_curve
+from tcwm_rl.loops import online as online_module
+from tcwm_rl.recipes import tdmpc
+from tcwm_rl.recipes.config import compose_config
+
+# 201 env steps at action_repeat 2: 101 agent steps (one Pendulum episode is 100), so 202
+RUN = [*TINY_RUN, "steps=201", "train.eval_every=auto", "train.eval_episodes=2"]
+RUN += ["train.checkpoint_every=100"]
+
+
+def tiny_loop(out, *extra: str) -> online_module.OnlineLoop:
+    return tdmpc.build(
+        compose_config(tdmpc.CONFIG_DIR, overrides=[*RUN, *extra, f"output_dir={out}"])
+    )
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    loop = tiny_loop(out)
+    return out, loop, loop.run()
+
+
+def test_a_run_collects_exactly_its_steps_rounded_up_to_whole_agent_steps(finished):
+    out, loop, evals = finished
+    assert loop.cfg.eval_every == 50  # auto: min(10000, steps // 4)
+    assert loop.state.agent_steps == 101 and len(loop.buffer) == 101
+    assert evals[-1]["env_steps"] == 202 and loop.env_steps == 202
+    saved = load_checkpoint(out, loop.meta)
+    assert saved["loop"]["agent_steps"] == 101
+
+
+def test_evaluation_rows_keep_the_std_and_every_episodes_return(finished):
+    out, _, evals = finished
+    assert [e["env_steps"] for e in evals] == [56, 112, 168, 202]
+    for row in evals:
+        assert len(row["returns"]) == 2
+        assert row["return"] == pytest.approx(sum(row["returns"]) / 2)
+        assert row["return_std"] == pytest.approx(np.std(row["returns"]))
+    logged = (out / "logs" / "scalars" / "eval" / "return_std.csv").read_text().split()
+    assert [int(line.split(",")[0]) for line in logged] == [56, 112, 168, 202]
+    assert not (out / "logs" / "scalars" / "eval" / "returns.csv").exists()  # scalars only
+
+
+def test_training_returns_are_kept_for_the_learning_curve(finished):
+    out, loop, _ = finished
+    ((steps, value),) = loop.state.train_returns  # the one episode that ended, at 200
+    assert steps == 200 and value < 0
+    assert (out / "learning_curve.png").is_file()
+    assert load_checkpoint(out, loop.meta)["loop"]["train_returns"] == [(200, value)]
+
+
+def test_a_finished_run_resumed_collects_nothing_and_writes_no_checkpoint(finished, monkeypatch):
+    out, first, evals = finished
+    checkpoint = find_checkpoint(out)
+    stamp = (checkpoint / "manifest.json").stat().st_mtime_ns
+
+    def no_collector(*args, **kwargs):
+        raise AssertionError("a finished run built a collector")
+
+    monkeypatch.setattr(online_module, "Collector", no_collector)
+    resumed = tiny_loop(out, "resume=true")
+    assert resumed.run(resume=True) == evals
+    assert (
+        resumed.state.agent_steps == 101
+        and resumed.state.train_returns == first.state.train_returns
+    )
+    assert find_checkpoint(out) == checkpoint
+    assert (checkpoint / "manifest.json").stat().st_mtime_ns == stamp
+
+
+def test_progress_bars_show_rates_on_stderr_and_none_without_progress(tmp_path, capsys):
+    # seed 100 agent steps, then 40 pretraining updates; one evaluation at the end
+    loop = tiny_loop(
+        tmp_path,
+        "progress=true",
+        "steps=208",
+        "train.pretrain_updates=40",
+        "train.eval_every=100000",
+        "train.eval_episodes=1",
+    )
+    loop.run()
+    err = capsys.readouterr().err
+    assert re.search(r"pretraining.*\d+(\.\d+)?(update/s|s/update)", err), err[-2000:]
+    assert re.search(r"eval \(1 ep\).*\d+(\.\d+)?(step/s|s/step)", err)
+    assert "random (1 ep)" in err and "env steps" in err
+    loop.progress = False
+    loop._update(3, "pretraining")
+    loop._episodes(loop.eval_env, None, 1, "eval")
+    assert capsys.readouterr().err == ""
+
+
+def test_the_random_baseline_under_its_bar_acts_as_the_envs_own_random_policy(tmp_path):
+    loop = tiny_loop(tmp_path)
+    env = make_env("Pendulum-v1", seed=3)
+    torch.manual_seed(0)
+    expected = evaluate(env, None, 2, 100).returns
+    env.set_seed(3)
+    torch.manual_seed(0)
+    assert loop._episodes(env, None, 2, "random").returns == expected
+
+
+def test_learning_curve_draws_the_training_returns(tmp_path):
+    evals = ([0, 100, 200], [1.0, 5.0, 9.0])
+    bare = plot_learning_curve(*evals, tmp_path / "bare.png", "t", 0.5, stds=[0.0, 1.0, 1.0])
+    dots = plot_learning_curve(
+        *evals, tmp_path / "dots.png", "t", 0.5, train_returns=[(50, 2.0), (150, 7.0)]
+    )
+    assert bare.read_bytes() != dots.read_bytes()
