@@ -68,6 +68,34 @@ TCWM_TINY = [
 ]
 
 
+# Overrides of a TD-MPC2 run of seconds (Pendulum, a tiny model and planner).
+TDMPC_TINY = [
+    "env=Pendulum-v1",
+    "progress=false",
+    "batch_size=16",
+    "model.latent_dim=16",
+    "model.enc_dim=32",
+    "model.mlp_dim=32",
+    "planner.num_samples=16",
+    "planner.num_elites=4",
+    "planner.iterations=1",
+    "planner.num_policy_samples=2",
+    "train.seed_steps=200",
+    "train.pretrain_updates=5",
+    "train.eval_every=400",
+    "train.eval_episodes=1",
+    "train.checkpoint_every=400",
+    "train.video_episodes=0",
+    "num_threads=1",
+]
+
+
+@pytest.fixture(scope="session")
+def tdmpc_tiny() -> tuple[str, ...]:
+    """``key=value`` overrides of a TD-MPC2 run at a tiny scale (seconds)."""
+    return tuple(TDMPC_TINY)
+
+
 @pytest.fixture
 def lewm_tiny() -> list[str]:
     """``key=value`` overrides of a LeWM run at a tiny scale (seconds)."""

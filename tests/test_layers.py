@@ -31,7 +31,13 @@ ORDER = (
 # Package data only (config files): imports nothing of tcwm_rl.
 DATA_ONLY = ("configs",)
 SUITES = ("dm_control", "metaworld", "ogbench", "gym_pusht")
-LIGHT_PACKAGES = ("tcwm_rl.planners", "tcwm_rl.objectives", "tcwm_rl.loops", "tcwm_rl.data", "tcwm_rl.models")
+LIGHT_PACKAGES = (
+    "tcwm_rl.planners",
+    "tcwm_rl.objectives",
+    "tcwm_rl.loops",
+    "tcwm_rl.data",
+    "tcwm_rl.models",
+)
 
 
 def layer_of(module: str, package_dir: Path) -> str | None:

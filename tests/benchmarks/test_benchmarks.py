@@ -108,7 +108,12 @@ def test_tworoom_wall_probe_reads_a_run(tmp_path, lewm_tiny):
     from tcwm_rl.recipes.config import compose_config
 
     run, results = tmp_path / "run", tmp_path / "probe.json"
-    overrides = [*lewm_tiny, f"dataset.path={tmp_path / 'data'}", f"output_dir={run}", "eval.episodes=1"]
+    overrides = [
+        *lewm_tiny,
+        f"dataset.path={tmp_path / 'data'}",
+        f"output_dir={run}",
+        "eval.episodes=1",
+    ]
     overrides.append("train.steps=50")
     lewm.run(compose_config(lewm.CONFIG_DIR, overrides=overrides))
     tworoom_wall_probe.main(["--runs", str(run), "--label", "tiny", "--results", str(results)])

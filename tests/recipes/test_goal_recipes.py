@@ -25,7 +25,11 @@ def tiny_cfg(tmp_path: Path, lewm_tiny: list[str]):
     """A tiny LeWM config writing under ``tmp_path``, plus the ``key=value`` overrides given."""
 
     def make(*extra: str):
-        overrides = [*lewm_tiny, f"dataset.path={tmp_path / 'data'}", f"output_dir={tmp_path / 'run'}"]
+        overrides = [
+            *lewm_tiny,
+            f"dataset.path={tmp_path / 'data'}",
+            f"output_dir={tmp_path / 'run'}",
+        ]
         return compose_config(lewm.CONFIG_DIR, overrides=[*overrides, *extra])
 
     return make

@@ -16,7 +16,7 @@ from tcwm_rl.loops import find_checkpoint
 from tcwm_rl.recipes import collect, evaluate, lewm, tdmpc
 from tcwm_rl.recipes.config import compose_config, first_of_each_sweep
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 # A TD-MPC2 run of a few seconds: a short-episode env, a tiny model and planner.
 TINY_TDMPC = [

@@ -1,6 +1,5 @@
 """End to end: a short TD-MPC2 run on an easy task beats a random policy."""
 
-
 import pytest
 
 from tcwm_rl.loops import find_checkpoint

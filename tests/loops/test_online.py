@@ -7,7 +7,6 @@ import re
 import numpy as np
 import pytest
 import torch
-from test_resume_run import TINY_RUN
 
 from tcwm_rl.envs import make_env
 from tcwm_rl.loops import evaluate, find_checkpoint, load_checkpoint, plot_learning_curve
@@ -16,18 +15,22 @@ from tcwm_rl.recipes import tdmpc
 from tcwm_rl.recipes.config import compose_config
 
 # 201 env steps at action_repeat 2: 101 agent steps (one Pendulum episode is 100), so 202
-RUN = [*TINY_RUN, "steps=201", "train.eval_every=auto", "train.eval_episodes=2"]
-RUN += ["train.checkpoint_every=100"]
-
-
-def tiny_loop(out, *extra: str) -> online_module.OnlineLoop:
-    return tdmpc.build(
-        compose_config(tdmpc.CONFIG_DIR, overrides=[*RUN, *extra, f"output_dir={out}"])
-    )
+RUN = ["steps=201", "train.eval_every=auto", "train.eval_episodes=2", "train.checkpoint_every=100"]
 
 
 @pytest.fixture(scope="module")
-def finished(tmp_path_factory):
+def tiny_loop(tdmpc_tiny):
+    """``tiny_loop(out, *overrides)``: the online loop of a tiny TD-MPC2 run writing to ``out``."""
+
+    def build(out, *extra: str) -> online_module.OnlineLoop:
+        overrides = [*tdmpc_tiny, *RUN, *extra, f"output_dir={out}"]
+        return tdmpc.build(compose_config(tdmpc.CONFIG_DIR, overrides=overrides))
+
+    return build
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory, tiny_loop):
     out = tmp_path_factory.mktemp("run")
     loop = tiny_loop(out)
     return out, loop, loop.run()
@@ -62,7 +65,9 @@ def test_training_returns_are_kept_for_the_learning_curve(finished):
     assert load_checkpoint(out, loop.meta)["loop"]["train_returns"] == [(200, value)]
 
 
-def test_a_finished_run_resumed_collects_nothing_and_writes_no_checkpoint(finished, monkeypatch):
+def test_a_finished_run_resumed_collects_nothing_and_writes_no_checkpoint(
+    finished, monkeypatch, tiny_loop
+):
     out, first, evals = finished
     checkpoint = find_checkpoint(out)
     stamp = (checkpoint / "manifest.json").stat().st_mtime_ns
@@ -81,7 +86,7 @@ def test_a_finished_run_resumed_collects_nothing_and_writes_no_checkpoint(finish
     assert (checkpoint / "manifest.json").stat().st_mtime_ns == stamp
 
 
-def test_progress_bars_show_rates_on_stderr_and_none_without_progress(tmp_path, capsys):
+def test_progress_bars_show_rates_on_stderr_and_none_without_progress(tmp_path, capsys, tiny_loop):
     # seed 100 agent steps, then 40 pretraining updates; one evaluation at the end
     loop = tiny_loop(
         tmp_path,
@@ -102,7 +107,7 @@ def test_progress_bars_show_rates_on_stderr_and_none_without_progress(tmp_path, 
     assert capsys.readouterr().err == ""
 
 
-def test_the_random_baseline_under_its_bar_acts_as_the_envs_own_random_policy(tmp_path):
+def test_the_random_baseline_under_its_bar_acts_as_the_envs_own_random_policy(tmp_path, tiny_loop):
     loop = tiny_loop(tmp_path)
     env = make_env("Pendulum-v1", seed=3)
     torch.manual_seed(0)

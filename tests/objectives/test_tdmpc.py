@@ -2,7 +2,6 @@ import copy
 
 import pytest
 import torch
-from conftest import make_slice_batch
 from torchrl.objectives import SoftUpdate
 
 from tcwm_rl.loops import NonFiniteLossError, TDMPCUpdater
@@ -36,9 +35,9 @@ def test_each_model_loss_term_falls_on_a_fixed_batch(tiny_wm, slice_batch, term)
     assert after < before, f"{term}: {before} -> {after}"
 
 
-def test_policy_loss_falls_against_a_fixed_model(tiny_wm):
+def test_policy_loss_falls_against_a_fixed_model(tiny_wm, slice_batch_of):
     torch.manual_seed(0)
-    slice_batch = make_slice_batch(batch=64, action_reward=True)
+    slice_batch = slice_batch_of(batch=64, action_reward=True)
     initial_policy = copy.deepcopy(tiny_wm.policy.state_dict())
     loss = TDMPCLoss(tiny_wm)
     updater = TDMPCUpdater(loss, lr=3e-3)
@@ -121,11 +120,11 @@ def test_soft_update_moves_target_q_towards_online(tiny_wm, slice_batch):
         assert torch.allclose(t, 0.5 * b + 0.5 * p)
 
 
-def test_terminated_steps_drop_the_bootstrap(tiny_wm):
+def test_terminated_steps_drop_the_bootstrap(tiny_wm, slice_batch_of):
     with torch.no_grad():  # make Q predict a large constant so bootstrapping is visible
         tiny_wm.value.module.net[-1].bias[..., -1] = 50.0
     loss = TDMPCLoss(tiny_wm, discount=0.99)  # target Q-nets are copied from here
-    batch = make_slice_batch()
+    batch = slice_batch_of()
     live = loss(batch)["td_target"]
     batch.set(("next", "terminated"), torch.ones_like(batch["next", "terminated"]))
     dead = loss(batch)["td_target"]

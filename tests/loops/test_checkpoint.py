@@ -4,7 +4,6 @@ import shutil
 
 import pytest
 import torch
-from conftest import TINY, make_slice_batch
 from torchrl.checkpoint import CheckpointRotation
 
 from tcwm_rl.data import make_replay_buffer, read_buffer
@@ -23,33 +22,48 @@ from tcwm_rl.objectives import TDMPCLoss
 META = {"recipe": "tdmpc", "env": "dmc/cartpole-swingup", "obs": "state", "model": "tiny"}
 
 
-def make_loop(tmp_path, seed: int, capacity: int = 500) -> OnlineLoop:
-    torch.manual_seed(seed)
-    wm = make_tdmpc_world_model("observation", [5], 2, TINY)
-    updater = TDMPCUpdater(TDMPCLoss(wm))
-    buffer = make_replay_buffer(capacity, slice_len=3, batch_size=16)
-    cfg = OnlineLoopConfig(
-        total_env_steps=100,
-        action_repeat=2,
-        max_episode_steps=50,
-        seed_env_steps=10,
-        pretrain_updates=1,
-    )
-    return OnlineLoop(None, None, None, buffer, updater, None, tmp_path, cfg, META, progress=False)
+@pytest.fixture
+def loop_of(tmp_path, tiny_size):
+    """``loop_of(seed, capacity=500)``: an online loop of a tiny model checkpointing to
+    ``tmp_path`` (no envs: the tests fill its buffer and update it directly)."""
+
+    def make(seed: int, capacity: int = 500) -> OnlineLoop:
+        torch.manual_seed(seed)
+        wm = make_tdmpc_world_model("observation", [5], 2, tiny_size)
+        updater = TDMPCUpdater(TDMPCLoss(wm))
+        buffer = make_replay_buffer(capacity, slice_len=3, batch_size=16)
+        cfg = OnlineLoopConfig(
+            total_env_steps=100,
+            action_repeat=2,
+            max_episode_steps=50,
+            seed_env_steps=10,
+            pretrain_updates=1,
+        )
+        return OnlineLoop(
+            None, None, None, buffer, updater, None, tmp_path, cfg, META, progress=False
+        )
+
+    return make
 
 
-def fill(buffer, seed: int = 0) -> None:
-    flat = make_slice_batch(batch=40, horizon=5, seed=seed).reshape(-1)
-    flat.set(("collector", "traj_ids"), torch.arange(40).repeat_interleave(5))
-    buffer.extend(flat)
+@pytest.fixture
+def fill(slice_batch_of):
+    """``fill(buffer, seed=0)``: 40 trajectories of 5 steps into ``buffer``."""
+
+    def extend(buffer, seed: int = 0) -> None:
+        flat = slice_batch_of(batch=40, horizon=5, seed=seed).reshape(-1)
+        flat.set(("collector", "traj_ids"), torch.arange(40).repeat_interleave(5))
+        buffer.extend(flat)
+
+    return extend
 
 
 def params(loop: OnlineLoop) -> list[torch.Tensor]:
     return [p.detach().clone() for p in loop.updater.loss.parameters()]
 
 
-def test_resume_gives_the_same_next_updates_as_an_uninterrupted_run(tmp_path):
-    first = make_loop(tmp_path, seed=0)
+def test_resume_gives_the_same_next_updates_as_an_uninterrupted_run(tmp_path, loop_of, fill):
+    first = loop_of(seed=0)
     fill(first.buffer)
     first._update(3)
     first.state.agent_steps = 123
@@ -57,7 +71,7 @@ def test_resume_gives_the_same_next_updates_as_an_uninterrupted_run(tmp_path):
     first._update(2)  # the uninterrupted run goes on
     expected = params(first)
 
-    resumed = make_loop(tmp_path, seed=99)  # other weights, empty buffer, other RNG
+    resumed = loop_of(seed=99)  # other weights, empty buffer, other RNG
     resumed.load()
     assert resumed.state.agent_steps == 123 and len(resumed.buffer) == len(first.buffer)
     resumed._update(2)
@@ -65,8 +79,8 @@ def test_resume_gives_the_same_next_updates_as_an_uninterrupted_run(tmp_path):
         assert torch.equal(a, b)
 
 
-def test_checkpoint_folder_holds_the_buffer_as_memmap_files(tmp_path):
-    loop = make_loop(tmp_path, seed=0)
+def test_checkpoint_folder_holds_the_buffer_as_memmap_files(tmp_path, loop_of, fill):
+    loop = loop_of(seed=0)
     fill(loop.buffer)
     loop.state.agent_steps = 100
     path = loop.save()
@@ -82,22 +96,24 @@ def test_checkpoint_folder_holds_the_buffer_as_memmap_files(tmp_path):
     assert torch.equal(stored["observation"], loop.buffer.storage[:200]["observation"])
 
 
-def test_a_resume_may_change_the_buffer_capacity(tmp_path):
-    first = make_loop(tmp_path, seed=0, capacity=150)
+def test_a_resume_may_change_the_buffer_capacity(tmp_path, loop_of, fill, slice_batch_of):
+    first = loop_of(seed=0, capacity=150)
     fill(first.buffer)  # 200 steps into 150: the oldest 50 are gone
     first.save()
-    bigger = make_loop(tmp_path, seed=1, capacity=1000)
+    bigger = loop_of(seed=1, capacity=1000)
     bigger.load()
-    newest = make_slice_batch(batch=40, horizon=5, seed=0).reshape(-1)[50:]
+    newest = slice_batch_of(batch=40, horizon=5, seed=0).reshape(-1)[50:]
     assert len(bigger.buffer) == 150
     assert torch.equal(bigger.buffer.storage[:150]["observation"], newest["observation"])
-    smaller = make_loop(tmp_path, seed=1, capacity=100)
+    smaller = loop_of(seed=1, capacity=100)
     smaller.load()
     assert torch.equal(smaller.buffer.storage[:100]["observation"], newest["observation"][50:])
 
 
-def test_a_save_killed_half_way_leaves_the_previous_checkpoint(tmp_path, monkeypatch):
-    loop = make_loop(tmp_path, seed=0)
+def test_a_save_killed_half_way_leaves_the_previous_checkpoint(
+    tmp_path, monkeypatch, loop_of, fill
+):
+    loop = loop_of(seed=0)
     fill(loop.buffer)
     loop.state.agent_steps = 10
     first = loop.save()
@@ -121,11 +137,11 @@ def test_a_save_killed_half_way_leaves_the_previous_checkpoint(tmp_path, monkeyp
 
 
 def test_saves_never_replace_a_folder_and_a_kill_before_pruning_keeps_the_new_one(
-    tmp_path, monkeypatch
+    tmp_path, monkeypatch, loop_of, fill
 ):
     """TorchRL's publish moves an existing folder aside before renaming the new one in (no
     checkpoint between the two renames); a new name at every save means it never does."""
-    loop = make_loop(tmp_path, seed=0)
+    loop = loop_of(seed=0)
     fill(loop.buffer)
     renames = []
     real_replace = os.replace
@@ -154,12 +170,14 @@ def test_missing_checkpoint_is_a_clear_error(tmp_path):
     with pytest.raises(CheckpointError, match="no checkpoint at .*checkpoint-<n>"):
         load_checkpoint(tmp_path, META)
     (tmp_path / "checkpoint.pt").write_bytes(b"an old run's file")
-    with pytest.raises(CheckpointError, match="checkpoint.pt is an earlier version.s single-file checkpoint"):
+    with pytest.raises(
+        CheckpointError, match="checkpoint.pt is an earlier version.s single-file checkpoint"
+    ):
         load_checkpoint(tmp_path, META)
 
 
-def test_incompatible_checkpoint_names_the_field_and_overwrites_nothing(tmp_path):
-    loop = make_loop(tmp_path, seed=0)
+def test_incompatible_checkpoint_names_the_field_and_overwrites_nothing(tmp_path, loop_of, fill):
+    loop = loop_of(seed=0)
     fill(loop.buffer)
     path = loop.save()
     manifest = path / "manifest.json"
@@ -180,7 +198,7 @@ def test_incompatible_checkpoint_names_the_field_and_overwrites_nothing(tmp_path
     assert load_checkpoint(tmp_path, META)["loop"]["agent_steps"] == 0
     shutil.rmtree(path)
     with pytest.raises(CheckpointError, match="no checkpoint"):
-        make_loop(tmp_path, seed=0).load()
+        loop_of(seed=0).load()
 
 
 def test_loaded_optimizer_state_takes_its_parameters_layout():

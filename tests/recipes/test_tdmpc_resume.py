@@ -11,30 +11,10 @@ from tcwm_rl.loops import find_checkpoint, load_checkpoint
 from tcwm_rl.recipes import tdmpc
 from tcwm_rl.recipes.config import compose_config
 
-TINY_RUN = [
-    "env=Pendulum-v1",
-    "progress=false",
-    "batch_size=16",
-    "model.latent_dim=16",
-    "model.enc_dim=32",
-    "model.mlp_dim=32",
-    "planner.num_samples=16",
-    "planner.num_elites=4",
-    "planner.iterations=1",
-    "planner.num_policy_samples=2",
-    "train.seed_steps=200",
-    "train.pretrain_updates=5",
-    "train.eval_every=400",
-    "train.eval_episodes=1",
-    "train.checkpoint_every=400",
-    "train.video_episodes=0",
-    "num_threads=1",
-]
 
-
-def test_resume_continues_counters_buffer_and_trajectory_ids(tmp_path):
+def test_resume_continues_counters_buffer_and_trajectory_ids(tmp_path, tdmpc_tiny):
     first = compose_config(
-        tdmpc.CONFIG_DIR, overrides=[*TINY_RUN, "steps=400", f"output_dir={tmp_path}"]
+        tdmpc.CONFIG_DIR, overrides=[*tdmpc_tiny, "steps=400", f"output_dir={tmp_path}"]
     )
     tdmpc.run(first)
     meta = {"recipe": "tdmpc", "env": "Pendulum-v1"}
@@ -46,7 +26,7 @@ def test_resume_continues_counters_buffer_and_trajectory_ids(tmp_path):
         f.write("600,0.0\n")  # logged after the checkpoint by a run killed later
     resumed = compose_config(
         tdmpc.CONFIG_DIR,
-        overrides=[*TINY_RUN, "steps=800", f"output_dir={tmp_path}", "resume=true"],
+        overrides=[*tdmpc_tiny, "steps=800", f"output_dir={tmp_path}", "resume=true"],
     )
     evals = tdmpc.run(resumed)
     logged_steps = [int(line.split(",")[0]) for line in returns_csv.read_text().split()]
@@ -70,9 +50,9 @@ def test_resume_continues_counters_buffer_and_trajectory_ids(tmp_path):
     assert learning.summarize("Pendulum-v1", 1, 800, [], tmp_path)["wall_s"] is None
 
 
-def test_resume_refuses_a_checkpoint_of_another_env(tmp_path):
+def test_resume_refuses_a_checkpoint_of_another_env(tmp_path, tdmpc_tiny):
     cfg = compose_config(
-        tdmpc.CONFIG_DIR, overrides=[*TINY_RUN, "steps=400", f"output_dir={tmp_path}"]
+        tdmpc.CONFIG_DIR, overrides=[*tdmpc_tiny, "steps=400", f"output_dir={tmp_path}"]
     )
     tdmpc.run(cfg)
     checkpoint = find_checkpoint(tmp_path)
@@ -80,7 +60,7 @@ def test_resume_refuses_a_checkpoint_of_another_env(tmp_path):
     other = compose_config(
         tdmpc.CONFIG_DIR,
         overrides=[
-            *TINY_RUN,
+            *tdmpc_tiny,
             "env=MountainCarContinuous-v0",
             "steps=800",
             f"output_dir={tmp_path}",
@@ -96,11 +76,11 @@ def test_resume_refuses_a_checkpoint_of_another_env(tmp_path):
 
 
 def test_a_success_env_logs_the_random_policys_success_and_the_benchmark_reads_it(
-    tmp_path, monkeypatch
+    tmp_path, monkeypatch, tdmpc_tiny
 ):
     cfg = compose_config(
         tdmpc.CONFIG_DIR,
-        overrides=[*TINY_RUN, "env=mw/reach-v3", "steps=400", f"output_dir={tmp_path}"],
+        overrides=[*tdmpc_tiny, "env=mw/reach-v3", "steps=400", f"output_dir={tmp_path}"],
     )
     tdmpc.run(cfg)
     random_dir = tmp_path / "logs" / "scalars" / "random"
@@ -113,16 +93,16 @@ def test_a_success_env_logs_the_random_policys_success_and_the_benchmark_reads_i
     assert "% success)" in learning.table([row])
 
 
-def test_eval_only_evaluates_the_checkpoint_and_writes_nothing_else(tmp_path):
+def test_eval_only_evaluates_the_checkpoint_and_writes_nothing_else(tmp_path, tdmpc_tiny):
     train = compose_config(
-        tdmpc.CONFIG_DIR, overrides=[*TINY_RUN, "steps=400", f"output_dir={tmp_path}"]
+        tdmpc.CONFIG_DIR, overrides=[*tdmpc_tiny, "steps=400", f"output_dir={tmp_path}"]
     )
     tdmpc.run(train)
     checkpoint = find_checkpoint(tmp_path)
     stamp = (checkpoint / "manifest.json").stat().st_mtime_ns
     config_text = (tmp_path / "config.yaml").read_text()
     saved = load_checkpoint(checkpoint, {"recipe": "tdmpc"})["updater"]["loss"]
-    overrides = [*TINY_RUN, "train.eval_episodes=2", f"output_dir={tmp_path}", "eval_only=true"]
+    overrides = [*tdmpc_tiny, "train.eval_episodes=2", f"output_dir={tmp_path}", "eval_only=true"]
     cfg = compose_config(tdmpc.CONFIG_DIR, overrides=overrides)
 
     loop = tdmpc.build(cfg)
@@ -152,8 +132,8 @@ def test_eval_only_evaluates_the_checkpoint_and_writes_nothing_else(tmp_path):
     assert "(2 episodes; random " in learning.table([row])
 
 
-def test_eval_only_without_a_checkpoint_or_with_resume_says_so(tmp_path, capsys):
-    base = [*TINY_RUN, f"output_dir={tmp_path}", "eval_only=true"]
+def test_eval_only_without_a_checkpoint_or_with_resume_says_so(tmp_path, capsys, tdmpc_tiny):
+    base = [*tdmpc_tiny, f"output_dir={tmp_path}", "eval_only=true"]
     with pytest.raises(FileNotFoundError, match="eval_only=true but .* holds no checkpoint"):
         tdmpc.train_or_evaluate(compose_config("tdmpc", overrides=base))
     for argv, message in (

@@ -1,4 +1,3 @@
-
 import pytest
 
 from tcwm_rl.recipes import tdmpc
