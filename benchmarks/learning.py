@@ -4,6 +4,8 @@ and the evaluation return at the end, next to a random policy's.
     python -m benchmarks.learning --envs dmc/cartpole-swingup dmc/reacher-easy --seeds 1 2
     python -m benchmarks.learning --envs mw/reach-v3 --seeds 1 --extra model=1M
 
+Steps are agent steps, TD-MPC2's unit (``--steps`` is the recipe's ``steps``); the tables show
+physics steps (agent steps x action_repeat) beside them.
 Each run is a subprocess of the recipe (its own output folder under --out); a run folder's
 ``eval_checkpoint.json`` (``recipes/tdmpc.py ... eval_only=true``) fills the checkpoint-eval
 column (``--from-run``); results go to
@@ -21,14 +23,21 @@ import sys
 import time
 from pathlib import Path
 
+from omegaconf import OmegaConf
+
 from benchmarks.results_file import merge_row
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"
+UNITS = (
+    "Steps are agent steps, TD-MPC2's unit: read its published curves at `agent steps` (a row "
+    "at 100000 physics steps is at the paper's 50k); `physics steps` = agent steps x "
+    "action_repeat."
+)
 
 
 def read_curve(run_dir: Path, name: str) -> list[tuple[int, float]]:
-    """``eval/<name>.csv`` as (env steps, value), one per step: a run resumed from an earlier
+    """``eval/<name>.csv`` as (agent steps, value), one per step: a run resumed from an earlier
     checkpoint logs some steps again, and the later value is the surviving one."""
     path = run_dir / "logs" / "scalars" / "eval" / f"{name}.csv"
     if not path.is_file():
@@ -90,6 +99,7 @@ def checkpoint_eval(run_dir: Path) -> dict | None:
     report = json.loads(path.read_text())
     planner, random = report["planner"], report["random"]
     return {
+        "agent_steps": report["agent_steps"],
         "env_steps": report["env_steps"],
         "episodes": report["episodes"],
         "mean_return": planner["mean_return"],
@@ -108,18 +118,23 @@ def summarize(
     wall_s: float | None = None,
     peak_rss_mb: float | None = None,
 ) -> dict:
-    """The row of a finished (or resumed-and-finished) run folder, from its CSV logs; wall
-    time and peak memory, when not given, from the run's own accounting (``logged_cost``)."""
+    """The row of a finished (or resumed-and-finished) run folder, from its CSV logs and
+    ``config.yaml`` (its action_repeat); ``steps`` in agent steps. Wall time and peak memory,
+    when not given, from the run's own accounting (``logged_cost``)."""
     if wall_s is None and peak_rss_mb is None:
         wall_s, peak_rss_mb = logged_cost(run_dir)
+    action_repeat = OmegaConf.load(run_dir / "config.yaml").action_repeat
     curve = read_curve(run_dir, "return")
     success = read_curve(run_dir, "success")
+    last = curve[-1][0] if curve else 0
     return {
         "env": env,
         "seed": seed,
         "steps": steps,
+        "action_repeat": action_repeat,
         "overrides": extra,
-        "env_steps_reached": curve[-1][0] if curve else 0,
+        "agent_steps_reached": last,
+        "env_steps_reached": last * action_repeat,
         "final_return": curve[-1][1] if curve else None,
         "best_return": max(v for _, v in curve) if curve else None,
         "final_success": success[-1][1] if success else None,
@@ -132,10 +147,15 @@ def summarize(
     }
 
 
-def reached(row: dict) -> str:
-    """``steps``, or ``reached of steps (stopped)`` for a run that did not finish."""
-    got = row.get("env_steps_reached", row["steps"])
-    return str(row["steps"]) if got >= row["steps"] else f"{got} of {row['steps']} (stopped)"
+def reached(row: dict, per_agent_step: int = 1) -> str:
+    """``steps``, or ``reached of steps (stopped)`` for a run that did not finish; in agent
+    steps, or with ``per_agent_step=action_repeat`` in physics steps."""
+    got, asked = row["agent_steps_reached"] * per_agent_step, row["steps"] * per_agent_step
+    return str(asked) if got >= asked else f"{got} of {asked} (stopped)"
+
+
+def kilo(steps: int) -> str:
+    return f"{steps / 1000:g}k"
 
 
 def fmt(value: float | None, scale: float, spec: str) -> str:
@@ -149,15 +169,16 @@ def checkpoint_cell(row: dict) -> str:
         return "-"
     success = "" if ev["success_rate"] is None else f", {100 * ev['success_rate']:.0f}% success"
     return (
-        f"{ev['env_steps'] // 1000}k: {ev['mean_return']:.0f} +- {ev['std_return']:.0f} "
+        f"{kilo(ev['agent_steps'])} ({kilo(ev['env_steps'])} physics): "
+        f"{ev['mean_return']:.0f} +- {ev['std_return']:.0f} "
         f"({ev['episodes']} episodes{success}; random {ev['random_mean_return']:.0f})"
     )
 
 
 def table(rows: list[dict]) -> str:
     lines = [
-        "| env | seed | env steps | overrides | final return | success | random | eval curve (env steps: return) | checkpoint eval | wall (min) | peak RSS (MB) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| env | seed | agent steps | physics steps | overrides | final return | success | random | eval curve (agent steps: return) | checkpoint eval | wall (min) | peak RSS (MB) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         success = "" if r["final_success"] is None else f"{100 * r['final_success']:.0f}%"
@@ -165,9 +186,9 @@ def table(rows: list[dict]) -> str:
         if r.get("random_success") is not None:
             random += f" ({100 * r['random_success']:.0f}% success)"
         lines.append(
-            f"| {r['env']} | {r['seed']} | {reached(r)} | {' '.join(r['overrides'])} | "
-            f"{r['final_return']:.1f} | {success} | {random} | "
-            f"{', '.join(f'{s // 1000}k: {v:.0f}' for s, v in r['curve'])} | "
+            f"| {r['env']} | {r['seed']} | {reached(r)} | {reached(r, r['action_repeat'])} | "
+            f"{' '.join(r['overrides'])} | {r['final_return']:.1f} | {success} | {random} | "
+            f"{', '.join(f'{kilo(s)}: {v:.0f}' for s, v in r['curve'])} | "
             f"{checkpoint_cell(r)} | {fmt(r['wall_s'], 1 / 60, '.1f')} | {fmt(r['peak_rss_mb'], 1, '.0f')} |"
         )
     return "\n".join(lines)
@@ -179,7 +200,9 @@ def main() -> None:
     )
     parser.add_argument("--envs", nargs="+", default=["dmc/cartpole-swingup"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2])
-    parser.add_argument("--steps", type=int, default=100_000)
+    parser.add_argument(
+        "--steps", type=int, default=100_000, help="agent steps (TD-MPC2's unit), per run"
+    )
     parser.add_argument("--extra", nargs="*", default=[], help="recipe overrides, key=value")
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_learning")
     parser.add_argument("--results", type=Path, default=RESULTS / "learning.json")
@@ -215,8 +238,8 @@ def main() -> None:
         f"\n- {r['env']} s{r['seed']}: {r['note']}" for r in payload["runs"] if r.get("note")
     )
     md.write_text(
-        f"# TD-MPC2 learning benchmark\n\nMachine: {payload['machine']}\n\n{table(payload['runs'])}\n"
-        + (f"\nNotes:{notes}\n" if notes else "")
+        f"# TD-MPC2 learning benchmark\n\nMachine: {payload['machine']}\n\n{UNITS}\n\n"
+        f"{table(payload['runs'])}\n" + (f"\nNotes:{notes}\n" if notes else "")
     )
     print(table(payload["runs"]))
 

@@ -9,10 +9,11 @@ across a run's replay-buffer frames, and how much of the reward a linear read-ou
 Without ``--train``: the checkpoint's own encoder. With ``--train N``: a fresh world model of
 the run's config (plus ``--extra`` overrides) trained for N updates on the checkpoint's
 replay buffer, measured every ``--every`` updates; on the buffer of a run checkpointed when
-seeding ends, that is the pretraining burst (``--conv-init torch`` restarts the convs at
-torch's default init, to compare with ConvEncoder's orthogonal one).
+seeding ends, that is the pretraining burst; its convs start orthogonal (``conv_init``, the cpu
+size's), and ``--conv-init torch`` restarts them at torch's default init (TD-MPC2's).
 
-Measured on every 5th buffer frame, encoder in eval mode (no shift): the latent's spread
+Measured on every 5th buffer frame, encoder in eval mode, unshifted (``shift_in_eval=False``
+whatever the run's config; see ``with_measured_encoder``): the latent's spread
 (mean per-dim std across frames; a latent that ignores its input has ~0), its effective
 rank, the conv features' spread, and the held-out R^2 of a ridge probe from the latent of
 each next frame to its reward. Rows go to ``results/pixel_representation.json`` and ``.md``.
@@ -48,11 +49,21 @@ def load_run(run_dir: Path, extra: list[str]) -> tuple[DictConfig, dict]:
         raise ValueError(
             f"--run: '{run_dir}' is a run with obs={cfg.obs}; this probe needs pixels."
         )
+    cfg = with_measured_encoder(cfg)
     OmegaConf.set_struct(cfg, True)  # an unknown --extra key raises, naming it
     cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(extra))
     state = load_checkpoint(run_dir, {"recipe": "tdmpc"})
     state["buffer"] = read_buffer(state.pop("replay_buffer"))
     return cfg, state
+
+
+def with_measured_encoder(cfg: DictConfig) -> DictConfig:
+    """``cfg`` with the pixel encoder options this probe measured with: the encoder in eval
+    mode unshifted (``shift_in_eval=False``), a fresh model's convs orthogonal (``--conv-init
+    torch`` restarts them afterwards), and a shift of 4: the runs in
+    results/pixel_representation.md predate the options and shifted by 4."""
+    options = {"shift_pad": 4, "shift_in_eval": False, "conv_init": "orthogonal"}
+    return OmegaConf.merge(cfg, {"model": options})
 
 
 def make_updater(cfg: DictConfig, buffer_data: TensorDictBase) -> TDMPCUpdater:

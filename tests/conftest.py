@@ -163,3 +163,48 @@ def slice_batch() -> TensorDict:
 def slice_batch_of():
     """``make_slice_batch`` itself, for tests that need other sizes or seeds."""
     return make_slice_batch
+
+
+TDMPC2_FIXTURES = os.path.join(os.path.dirname(__file__), "fixtures", "tdmpc2_reference")
+
+
+@pytest.fixture(scope="session")
+def tdmpc2_reference():
+    """``load(variant)``: the official TD-MPC2's golden outputs (``"q2"``: 2 Q-nets, no
+    dropout; ``"q5"``: 5 Q-nets, dropout 0.01), fixtures/tdmpc2_reference/README.md."""
+    cache = {}
+
+    def load(variant: str) -> dict:
+        if variant not in cache:
+            path = os.path.join(TDMPC2_FIXTURES, f"tdmpc2_small_{variant}.pt")
+            cache[variant] = torch.load(path, weights_only=True)
+        return cache[variant]
+
+    return load
+
+
+def reference_batch(fx: dict) -> TensorDict:
+    """The reference's time-major batch (obs ``[T+1, B]``, ...) as our slices ``[B, T]``."""
+    b = fx["batch"]
+
+    def batch_major(x):
+        return x.transpose(0, 1).contiguous()
+
+    return TensorDict(
+        {
+            "observation": batch_major(b["obs"][:-1]),
+            "action": batch_major(b["action"]),
+            "next": {
+                "observation": batch_major(b["obs"][1:]),
+                "reward": batch_major(b["reward"]),
+                "terminated": batch_major(b["terminated"]).bool(),
+            },
+        },
+        batch_size=[b["action"].shape[1], b["action"].shape[0]],
+    )
+
+
+@pytest.fixture(scope="session")
+def reference_slices():
+    """``reference_slices(fx)``: the fixture's batch as a ``[B, T]`` TensorDict of slices."""
+    return reference_batch

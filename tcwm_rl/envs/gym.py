@@ -71,11 +71,16 @@ class SuccessOverRepeats(gymnasium.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def repeat_action(env: gymnasium.Env, repeat: int) -> gymnasium.Env:
+def repeat_action(
+    env: gymnasium.Env, repeat: int, success_over_repeats: bool = True
+) -> gymnasium.Env:
     """Each action ``repeat`` times (gymnasium's ``RepeatAction``): rewards summed, stops at
     termination or truncation, last sub-step's observation and info, except
-    ``info["success"]``: any sub-step's (:class:`SuccessOverRepeats`)."""
-    return gymnasium.wrappers.RepeatAction(SuccessOverRepeats(env, repeat), int(repeat))
+    ``info["success"]``: any sub-step's (:class:`SuccessOverRepeats`), or with
+    ``success_over_repeats=False`` the last sub-step's too."""
+    if success_over_repeats:
+        env = SuccessOverRepeats(env, repeat)
+    return gymnasium.wrappers.RepeatAction(env, int(repeat))
 
 
 class SuccessInfoReader(BaseInfoDictReader):
@@ -169,13 +174,15 @@ def wrap_gym(
     record_pixels: bool,
     device: str,
     flip_vertical: bool = False,
+    success_over_repeats: bool = True,
 ) -> GymWrapper:
     """Adds action repeat (+ pixels) below a ``GymWrapper``.
 
     Writes ``"observation"`` (native dtype, flat) for ``obs_type="state"``,
     ``"pixels"`` uint8 ``[H, W, 3]`` for ``obs_type="pixels"`` or ``record_pixels``,
     ``"reward"`` summed over the sub-steps, ``"done"``/``"terminated"``/``"truncated"``.
-    Reads ``"action"`` in the native bounds.
+    Reads ``"action"`` in the native bounds. ``info["success"]`` is any sub-step's, or the
+    last one's with ``success_over_repeats=False`` (:func:`repeat_action`).
     """
     if not isinstance(env.action_space, spaces.Box):  # make_env raises ValueError only
         raise ValueError(  # noqa: TRY004
@@ -183,7 +190,7 @@ def wrap_gym(
         )
     if not isinstance(env.observation_space, spaces.Box) or len(env.observation_space.shape) != 1:
         env = gymnasium.wrappers.FlattenObservation(env)
-    env = repeat_action(env, action_repeat)
+    env = repeat_action(env, action_repeat, success_over_repeats)
     if obs_type == "pixels" or record_pixels:
         env = PixelObservation(
             env, image_size, keep_state=obs_type == "state", flip_vertical=flip_vertical

@@ -4,6 +4,13 @@ Built with ``gymnasium.make("Meta-World/MT1", env_name=..., seed=...)`` (one
 task family, goals drawn from the 50 MT1 variations at each reset), then the same
 action-repeat / pixel wrappers as plain gymnasium envs, then
 ``torchrl.envs.GymWrapper`` with an info reader for ``"success"``.
+
+Episodes are TD-MPC2's (``envs/metaworld.py``, ``trainer/online_trainer.py``): 200 env steps
+(its 100 agent steps of its fixed action repeat 2, where Meta-World's own limit is 500), the
+camera its videos use (``corner2`` moved to (0.75, 0.075, 0.7): v3's ``corner4``, the same
+pixels), and an episode succeeds when its last env step does (its evaluation reads the
+final step's ``info["success"]``). ``make_metaworld_base``'s options restore the long
+episode, the old camera and success at any step.
 """
 
 from __future__ import annotations
@@ -17,7 +24,11 @@ from torchrl.envs import GymWrapper
 from tcwm_rl.envs.gym import SuccessInfoReader, wrap_gym
 from tcwm_rl.envs.rendering import use_small_shadow_map
 
-MW_CAMERA = "corner2"
+# TD-MPC2 moves corner2 to (0.75, 0.075, 0.7) (``model.cam_pos[2]``); v3's corner4 is that camera
+MW_CAMERA = "corner4"
+# TD-MPC2's episode: Timeout(100) agent steps of its action repeat 2
+MW_EPISODE_ENV_STEPS = 200
+EPISODE_SUCCESS: tuple[str, ...] = ("final", "any")
 
 
 def metaworld_tasks() -> list[str]:
@@ -77,19 +88,36 @@ def make_metaworld_base(
     image_size: int = 64,
     record_pixels: bool = False,
     device: str = "cpu",
+    episode_env_steps: int | None = MW_EPISODE_ENV_STEPS,
+    camera: str = MW_CAMERA,
+    episode_success: str = "final",
 ) -> tuple[GymWrapper, int]:
     """Builds the TorchRL base env for ``mw/<task>`` (before transforms).
 
     Writes ``"observation"`` float64 ``[39]`` (state), ``"pixels"`` uint8
-    ``[H, W, 3]`` (camera ``corner2``, flipped upright) for pixels/``record_pixels``,
-    ``"reward"`` summed over sub-steps, ``"success"`` bool ``[1]`` (any sub-step
-    succeeded), ``"done"``/``"terminated"``/``"truncated"`` (truncated at the
-    env's ``max_path_length`` = 500 env steps). Reads ``"action"`` float32 ``[4]``.
+    ``[H, W, 3]`` (``camera``, flipped upright) for pixels/``record_pixels``,
+    ``"reward"`` summed over sub-steps, ``"success"`` bool ``[1]`` (see
+    ``episode_success``), ``"done"``/``"terminated"``/``"truncated"`` (truncated after
+    ``episode_env_steps``). Reads ``"action"`` float32 ``[4]``. The base env's attribute
+    ``episode_success`` tells evaluation how to read an episode's success.
+
+    Args:
+        episode_env_steps: env steps per episode; TD-MPC2's 200 (100 agent steps at action
+            repeat 2). ``None``: Meta-World's ``max_path_length``, 500 (250 agent steps).
+        camera: the camera of pixel observations and videos; TD-MPC2's ``"corner4"``
+            (``"corner2"``: the wider view used before).
+        episode_success: ``"final"`` (TD-MPC2): ``"success"`` is the last sub-step's
+            ``info["success"]``, and an episode succeeds when its last step does;
+            ``"any"``: any sub-step's, and an episode succeeds when any step does.
 
     Returns:
         The env and the episode length in agent steps.
     """
     check_metaworld_task(task)
+    if episode_success not in EPISODE_SUCCESS:
+        raise ValueError(
+            f"episode_success must be one of {list(EPISODE_SUCCESS)}, got {episode_success!r}"
+        )
     import metaworld  # noqa: F401  (registers "Meta-World/*" ids)
 
     kwargs: dict[str, Any] = {}
@@ -98,14 +126,22 @@ def make_metaworld_base(
             "render_mode": "rgb_array",
             "width": image_size,
             "height": image_size,
-            "camera_name": MW_CAMERA,
+            "camera_name": camera,
         }
     env = gymnasium.make(
         "Meta-World/MT1", env_name=task, seed=seed, disable_env_checker=True, **kwargs
     )
-    env_steps = int(env.unwrapped.max_path_length)
+    max_path_length = int(env.unwrapped.max_path_length)
+    env_steps = max_path_length if episode_env_steps is None else int(episode_env_steps)
+    if not 1 <= env_steps <= max_path_length:
+        raise ValueError(
+            f"episode_env_steps must be in [1, {max_path_length}] (Meta-World's "
+            f"max_path_length), got {episode_env_steps!r}"
+        )
     use_small_shadow_map(env.unwrapped.model)
     env = ReseedOnReset(env, task, seed)
+    if env_steps < max_path_length:
+        env = gymnasium.wrappers.TimeLimit(env, env_steps)
     base = wrap_gym(
         env,
         obs_type=obs_type,
@@ -114,6 +150,8 @@ def make_metaworld_base(
         record_pixels=record_pixels,
         device=device,
         flip_vertical=True,
+        success_over_repeats=episode_success == "any",
     )
     base.set_info_dict_reader(SuccessInfoReader())
+    base.episode_success = episode_success
     return base, math.ceil(env_steps / action_repeat)

@@ -114,8 +114,13 @@ def evaluate(
     random. Reads ``("next", "reward")``, ``("next", "success")`` when present and
     ``pixels`` for the first ``video_episodes`` videos: ``video_dir/<prefix>_ep<i>.gif``,
     also logged to ``logger`` as ``<prefix>/video_ep<i>`` at ``step``
-    (:func:`log_episode_video`)."""
+    (:func:`log_episode_video`).
+
+    An episode succeeds when its last step's ``success`` is True if the env says
+    ``episode_success = "final"`` (Meta-World, as TD-MPC2's evaluation), else when any
+    step's is."""
     result = EvalResult(returns=[])
+    final_success = getattr(env, "episode_success", "any") == "final"
     if hasattr(policy, "reset"):
         policy.reset()
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
@@ -126,7 +131,8 @@ def evaluate(
             result.returns.append(float(rollout.get(("next", "reward")).sum()))
             success = rollout.get(("next", "success"), None)
             if success is not None:
-                result.successes.append(float(success.any()))
+                episode_success = success[-1] if final_success else success
+                result.successes.append(float(episode_success.any()))
             if video_dir is not None and episode < video_episodes and "pixels" in rollout:
                 log_episode_video(
                     logger,

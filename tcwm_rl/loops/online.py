@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torchrl.checkpoint import Checkpoint
 from torchrl.collectors import Collector
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import EnvBase
@@ -26,31 +27,32 @@ from tcwm_rl.loops.logging import trim_csv_scalars
 from tcwm_rl.loops.plot import plot_learning_curve
 from tcwm_rl.loops.updater import Updater
 from tcwm_rl.utils import write_json_atomic
+from tcwm_rl.utils.checkpoint import CheckpointError, find_checkpoint
 
 
 @dataclass
 class OnlineLoopConfig:
-    """Counts are in env steps (agent steps x ``action_repeat``), as TD-MPC2 reports them; a
-    ``total_env_steps`` that is not a multiple of ``action_repeat`` rounds up to whole agent
-    steps."""
+    """Counts are in agent steps, TD-MPC2's unit (its ``steps``, ``eval_freq``, ``seed_steps``);
+    each agent step is ``action_repeat`` env (physics) steps."""
 
-    total_env_steps: int
+    total_steps: int
     action_repeat: int
-    max_episode_steps: int  # agent steps per episode
-    seed_env_steps: int
+    max_episode_steps: int
+    seed_steps: int
     pretrain_updates: int
     updates_per_step: float = 1.0
-    frames_per_batch: int = 4  # agent steps per collector batch
-    eval_every: int = 10_000
+    frames_per_batch: int = 4
+    eval_every: int = 5_000
     eval_episodes: int = 5
-    checkpoint_every: int = 10_000
+    checkpoint_every: int = 5_000
     video_episodes: int = 1
-    log_every: int = 1_000
+    log_every: int = 500
 
 
 @dataclass
 class LoopState:
-    """What a checkpoint keeps of the loop (``OnlineLoop.state_dict``)."""
+    """What a checkpoint keeps of the loop (``OnlineLoop.state_dict``); its step counts are
+    agent steps."""
 
     agent_steps: int = 0
     updates_due: float = 0.0
@@ -58,15 +60,17 @@ class LoopState:
     traj_offset: int = 0  # added to this collector's trajectory ids
     next_traj_id: int = 0  # one more than the largest id in the buffer
     random_return: float | None = None  # the random policy's mean evaluation return
-    # one row per evaluation: env_steps, return (mean), return_std, returns (per episode), ...
+    # one row per evaluation: agent_steps, env_steps (physics), return (mean), return_std,
+    # returns (per episode), ...
     evals: list[dict[str, Any]] = field(default_factory=list)
-    # (env steps, return) of every finished training episode, at the end of its batch
+    # (agent steps, return) of every finished training episode, at the end of its batch
     train_returns: list[tuple[int, float]] = field(default_factory=list)
     last_eval: int = 0
     last_checkpoint: int = 0
     last_log: int = 0
     wall_seconds: float = 0.0  # seconds of running summed over resumed pieces
     peak_rss_mb: float = 0.0  # the largest resident set of any piece so far
+    step_unit: str = "agent"  # absent from checkpoints that counted env steps
 
 
 def peak_rss_mb() -> float:
@@ -100,23 +104,25 @@ class _StepProgress(TensorDictModuleBase):
 class OnlineLoop:
     """Trains ``updater`` from data that ``policy`` collects in ``env``.
 
-    Seed phase: random actions for ``seed_env_steps`` (the Collector's ``init_random_frames``),
+    Every count is in agent steps (``config``; env steps = agent steps x ``action_repeat``).
+    Seed phase: random actions for ``seed_steps`` (the Collector's ``init_random_frames``),
     then ``pretrain_updates`` updates at once; afterwards ``updates_per_step`` updates per
-    agent step, until exactly ``total_env_steps`` (the last collector batch is cut). Batches go
+    agent step, until exactly ``total_steps`` (the last collector batch is cut). Batches go
     to ``buffer`` as they come, their ``("collector", "traj_ids")`` moved past the ids it
     holds (a resumed run's collector counts from 0 again); ``("next", "episode_reward")``
     (TorchRL's ``RewardSum``) gives the training-episode returns. Evaluates
-    every ``eval_every`` env steps on ``eval_env`` (deterministic planner), logs to ``logger``
-    (``eval/return``, ``eval/return_std``, ``train/episode_return``, ...), checkpoints to
-    ``out_dir/checkpoint-<n>/`` (``RunCheckpoint``: updater, replay buffer, loop state, RNG)
-    every ``checkpoint_every`` env steps and at the end, then writes ``learning_curve.png``
-    (evaluations and training-episode returns) and videos from ``video_env``. A resumed run
-    continues from the checkpoint's counters with a fresh episode; a finished one collects
-    nothing more. Each evaluation row keeps the per-episode ``returns`` and carries
-    ``wall_min``, the minutes the run has spent so far summed over its resumed pieces, and
-    ``peak_rss_mb``, the largest peak resident set of any piece. ``progress`` shows tqdm
-    bars (rate, ETA) on stderr: env steps, and for the pretraining updates, each evaluation
-    and the videos.
+    every ``eval_every`` steps on ``eval_env`` (deterministic planner), logs to ``logger`` at
+    step = agent steps (``eval/return``, ``eval/return_std``, ``eval/env_steps``,
+    ``train/episode_return``, ...), checkpoints to ``out_dir/checkpoint-<n>/``
+    (``RunCheckpoint`` at step = agent steps: updater, replay buffer, loop state, RNG) every
+    ``checkpoint_every`` steps and at the end, then writes ``learning_curve.png`` (evaluations
+    and training-episode returns against agent steps, physics steps on the top axis) and
+    videos from ``video_env``. A resumed run continues from the checkpoint's counters with a
+    fresh episode; a finished one collects nothing more. Each evaluation row carries
+    ``agent_steps`` and ``env_steps``, keeps the per-episode ``returns`` and has ``wall_min``,
+    the minutes the run has spent so far summed over its resumed pieces, and ``peak_rss_mb``,
+    the largest peak resident set of any piece. ``progress`` shows tqdm bars (rate, ETA) on
+    stderr: agent steps, and for the pretraining updates, each evaluation and the videos.
     """
 
     def __init__(
@@ -148,10 +154,6 @@ class OnlineLoop:
         return self.state.agent_steps * self.cfg.action_repeat
 
     @property
-    def total_agent_steps(self) -> int:
-        return -(-self.cfg.total_env_steps // self.cfg.action_repeat)
-
-    @property
     def random_return(self) -> float | None:
         return self.state.random_return
 
@@ -166,25 +168,35 @@ class OnlineLoop:
         return asdict(self.state)
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state.get("step_unit") != "agent":
+            raise CheckpointError(
+                f"resume: the checkpoint in '{self.out_dir}' counts env (physics) steps, as runs "
+                "did before steps counted agent steps (TD-MPC2's unit); continue it with the "
+                "version that wrote it, or start a new run in another output_dir."
+            )
         self.state = LoopState(**state)
         self.state.traj_offset = self.state.next_traj_id  # a new collector counts from 0 again
 
     def save(self) -> Path:
         self._account()
-        return self.checkpoints.save(self.env_steps)
+        return self.checkpoints.save(self.state.agent_steps)
 
     def load(self) -> None:
         self.checkpoints.load()
 
     def evaluate_checkpoint(self, episodes: int) -> dict[str, Any]:
         """Evaluate the checkpoint's models for ``episodes`` episodes on ``eval_env``, and a
-        random policy for as many; write ``eval_checkpoint.json`` (per-episode returns and
-        successes, their means and standard deviations). Trains nothing and writes no
-        checkpoint."""
+        random policy for as many; write ``eval_checkpoint.json`` (its agent and env steps,
+        per-episode returns and successes, their means and standard deviations). Trains
+        nothing and writes no checkpoint."""
         if episodes < 1:
             raise ValueError(f"evaluate_checkpoint: episodes must be >= 1, got {episodes}.")
+        self.checkpoints.load({"updater"})
+        # the loop state's agent_steps: agent steps in checkpoints of every version
+        loop = Checkpoint.read_component(find_checkpoint(self.out_dir), "loop")
         report: dict[str, Any] = {
-            "env_steps": self.checkpoints.load({"updater"}),
+            "agent_steps": loop["agent_steps"],
+            "env_steps": loop["agent_steps"] * self.cfg.action_repeat,
             "episodes": episodes,
         }
         for name, policy in (("planner", self.policy), ("random", None)):
@@ -203,7 +215,7 @@ class OnlineLoop:
     def _log(self, metrics: dict[str, float], prefix: str) -> None:
         if self.logger is not None:
             for name, value in metrics.items():
-                self.logger.log_scalar(f"{prefix}/{name}", value, step=self.env_steps)
+                self.logger.log_scalar(f"{prefix}/{name}", value, step=self.state.agent_steps)
 
     def _bar(self, total: int, desc: str | None, unit: str) -> tqdm:
         """An inner phase's bar (cleared when done); none without ``desc`` or with
@@ -237,6 +249,7 @@ class OnlineLoop:
         episodes = self.cfg.eval_episodes
         result = self._episodes(self.eval_env, self.policy, episodes, f"eval ({episodes} ep)")
         row: dict[str, Any] = {
+            "agent_steps": self.state.agent_steps,
             "env_steps": self.env_steps,
             "return": result.mean_return,
             "return_std": float(np.std(result.returns)),
@@ -246,16 +259,14 @@ class OnlineLoop:
         self._account()
         row["wall_min"] = round(self.state.wall_seconds / 60, 2)
         row["peak_rss_mb"] = round(self.state.peak_rss_mb, 1)
-        self._log({k: v for k, v in row.items() if k != "env_steps"}, "eval")
+        self._log({k: v for k, v in row.items() if k != "agent_steps"}, "eval")
         self.state.evals.append({**row, "returns": result.returns})
         return result
 
     def _collector(self) -> Collector:
         fpb = self.cfg.frames_per_batch
-        remaining = self.total_agent_steps - self.state.agent_steps
-        seed_left = max(
-            0, self.cfg.seed_env_steps // self.cfg.action_repeat - self.state.agent_steps
-        )
+        remaining = self.cfg.total_steps - self.state.agent_steps
+        seed_left = max(0, self.cfg.seed_steps - self.state.agent_steps)
         return Collector(
             self.env,
             self.policy,
@@ -265,15 +276,14 @@ class OnlineLoop:
         )
 
     def _collect(self) -> None:
-        """Collect, train, evaluate and checkpoint up to ``total_agent_steps``."""
-        if self.state.agent_steps >= self.total_agent_steps:
+        """Collect, train, evaluate and checkpoint up to ``total_steps``."""
+        if self.state.agent_steps >= self.cfg.total_steps:
             return  # a finished run, resumed
-        seed_agent_steps = self.cfg.seed_env_steps // self.cfg.action_repeat
         bar = tqdm(
-            total=self.total_agent_steps * self.cfg.action_repeat,
-            initial=self.env_steps,
+            total=self.cfg.total_steps,
+            initial=self.state.agent_steps,
             disable=not self.progress,
-            desc="env steps",
+            desc=f"agent steps (x{self.cfg.action_repeat} = physics steps)",
             dynamic_ncols=True,
         )
         collector = self._collector()
@@ -281,16 +291,16 @@ class OnlineLoop:
             for batch in collector:
                 # the last batch cut to end at the total ([E, T]: the time steps that reach it)
                 envs = batch.numel() // batch.shape[-1]
-                left = self.total_agent_steps - self.state.agent_steps
+                left = self.cfg.total_steps - self.state.agent_steps
                 batch = batch[..., : -(-left // envs)]
                 traj = batch.get(DEFAULT_TRAJ_KEY) + self.state.traj_offset
                 batch.set(DEFAULT_TRAJ_KEY, traj)
                 self.state.next_traj_id = max(self.state.next_traj_id, int(traj.max()) + 1)
                 self.buffer.extend(batch)
                 self.state.agent_steps += batch.numel()
-                bar.update(batch.numel() * self.cfg.action_repeat)
+                bar.update(batch.numel())
                 metrics = {}
-                if self.state.agent_steps >= seed_agent_steps:
+                if self.state.agent_steps >= self.cfg.seed_steps:
                     if not self.state.pretrained:
                         metrics = self._update(self.cfg.pretrain_updates, "pretraining")
                         self.state.pretrained = True
@@ -300,17 +310,17 @@ class OnlineLoop:
                         self.state.updates_due -= count
                         metrics = self._update(count)
                 self._episode_log(batch)
-                if metrics and self.env_steps - self.state.last_log >= self.cfg.log_every:
+                if metrics and self.state.agent_steps - self.state.last_log >= self.cfg.log_every:
                     self._log(metrics, "train")
-                    self.state.last_log = self.env_steps
-                if self.env_steps - self.state.last_eval >= self.cfg.eval_every:
-                    self.state.last_eval = self.env_steps
+                    self.state.last_log = self.state.agent_steps
+                if self.state.agent_steps - self.state.last_eval >= self.cfg.eval_every:
+                    self.state.last_eval = self.state.agent_steps
                     result = self._evaluate()
                     bar.set_postfix(eval_return=f"{result.mean_return:.1f}")
-                if self.state.agent_steps >= self.total_agent_steps:
+                if self.state.agent_steps >= self.cfg.total_steps:
                     break  # run() writes the last checkpoint
-                if self.env_steps - self.state.last_checkpoint >= self.cfg.checkpoint_every:
-                    self.state.last_checkpoint = self.env_steps
+                if self.state.agent_steps - self.state.last_checkpoint >= self.cfg.checkpoint_every:
+                    self.state.last_checkpoint = self.state.agent_steps
                     self.save()
         finally:
             collector.shutdown()
@@ -318,11 +328,11 @@ class OnlineLoop:
 
     # --- main -----------------------------------------------------------------------------
     def run(self, resume: bool = False) -> list[dict[str, Any]]:
-        """Train to ``total_env_steps`` (``resume``: from the checkpoint); returns the
+        """Train to ``total_steps`` (``resume``: from the checkpoint); returns the
         evaluation rows."""
         if resume:
             self.load()
-            trim_csv_scalars(self.logger, self.env_steps)
+            trim_csv_scalars(self.logger, self.state.agent_steps)
         self._clock = (time.perf_counter(), self.state.wall_seconds)
         if not resume:
             episodes = self.cfg.eval_episodes
@@ -332,12 +342,13 @@ class OnlineLoop:
             if baseline.success_rate is not None:
                 scalars["success"] = baseline.success_rate
             self._log(scalars, "random")
-        start = self.env_steps
+        start = self.state.agent_steps
         self._collect()
-        evaluated = not self.state.evals or self.state.evals[-1]["env_steps"] != self.env_steps
+        last = self.state.evals[-1]["agent_steps"] if self.state.evals else None
+        evaluated = last != self.state.agent_steps
         if evaluated:
             self._evaluate()
-        if evaluated or self.env_steps > start:  # a finished run, resumed, has nothing new
+        if evaluated or self.state.agent_steps > start:  # a finished run, resumed, has nothing new
             self.save()
         self._finish()
         return self.state.evals
@@ -350,15 +361,16 @@ class OnlineLoop:
         if not done.any() or returns is None:
             return
         ended = returns.reshape(-1)[done].tolist()
-        self.state.train_returns += [(self.env_steps, r) for r in ended]
+        self.state.train_returns += [(self.state.agent_steps, r) for r in ended]
         self._log({"episode_return": float(np.mean(ended))}, "train")
 
     def _finish(self) -> None:
         plot_learning_curve(
-            [int(r["env_steps"]) for r in self.state.evals],
+            [int(r["agent_steps"]) for r in self.state.evals],
             [r["return"] for r in self.state.evals],
             self.out_dir / "learning_curve.png",
             title=str(self.meta.get("env", "")),
+            action_repeat=self.cfg.action_repeat,
             random_return=self.state.random_return,
             stds=[r["return_std"] for r in self.state.evals],
             train_returns=self.state.train_returns,
@@ -372,5 +384,5 @@ class OnlineLoop:
                 video_dir=self.out_dir / "videos",
                 video_episodes=self.cfg.video_episodes,
                 logger=self.logger,
-                step=self.env_steps,
+                step=self.state.agent_steps,
             )

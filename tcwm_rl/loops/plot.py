@@ -23,13 +23,15 @@ def plot_learning_curve(
     random_return: float | None = None,
     stds: Sequence[float] | None = None,
     train_returns: Sequence[tuple[int, float]] = (),
+    action_repeat: int = 1,
 ) -> Path:
-    """Evaluation return against env steps (with a +-1 std band when ``stds`` is given), the
-    returns of the training episodes (``(env steps, return)`` pairs) as light dots, and the
-    random policy's return as a line."""
+    """Evaluation return against agent steps (with a +-1 std band when ``stds`` is given), the
+    returns of the training episodes (``(agent steps, return)`` pairs) as light dots, and the
+    random policy's return as a line; the top axis counts env (physics) steps, agent steps x
+    ``action_repeat``."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(5, 3.2), dpi=120)
+    fig = Figure(figsize=(5, 3.4), dpi=120)
     ax = fig.subplots()
     if train_returns:
         x, y = zip(*train_returns, strict=True)
@@ -41,7 +43,11 @@ def plot_learning_curve(
         ax.fill_between(steps, low, high, color="tab:blue", alpha=0.15, linewidth=0)
     if random_return is not None:
         ax.axhline(random_return, color="gray", linestyle="--", label="random policy")
-    ax.set_xlabel("env steps")
+    ax.set_xlabel("agent steps")
+    physics = ax.secondary_xaxis(
+        "top", functions=(lambda x: x * action_repeat, lambda x: x / action_repeat)
+    )
+    physics.set_xlabel(f"physics steps (agent steps x {action_repeat})")
     ax.set_ylabel("return")
     ax.set_title(title)
     ax.grid(alpha=0.3)

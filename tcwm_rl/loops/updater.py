@@ -102,23 +102,40 @@ class Updater:
         self.check_parameters()
         self.loss.train()
         out = self.loss(batch)
-        terms = loss_terms(out, self.num_updates)
-        for opt in self.optimizers.values():
-            opt.zero_grad(set_to_none=True)
+        norms = self._optimise(loss_terms(out, self.num_updates), list(self.optimizers))
+        return self._finish(out, norms)
+
+    def _optimise(self, terms: dict[str, torch.Tensor], names: list[str]) -> dict[str, float]:
+        """Backward of the sum of ``terms``, then for each optimiser of ``names``: clip its
+        parameters' gradients, set its lrs by the schedule, step. Returns the norms before
+        clipping, by optimiser name."""
+        for name in names:
+            self.optimizers[name].zero_grad(set_to_none=True)
         sum(terms.values()).backward()
         clip = self.grad_clip if self.grad_clip > 0 else math.inf
-        norms = [float(nn.utils.clip_grad_norm_(p, clip)) for p in self._params.values()]
-        factor = self.lr_factor(self.num_updates) if self.lr_factor is not None else 1.0
-        for name, opt in self.optimizers.items():
+        factor = self._lr_factor()
+        norms = {}
+        for name in names:
+            norms[name] = float(nn.utils.clip_grad_norm_(self._params[name], clip))
+            opt = self.optimizers[name]
             if self.lr_factor is not None:
                 for group, base in zip(opt.param_groups, self._base_lrs[name], strict=True):
                     group["lr"] = base * factor
             opt.step()
+        return norms
+
+    def _lr_factor(self) -> float:
+        return self.lr_factor(self.num_updates) if self.lr_factor is not None else 1.0
+
+    def _finish(self, out: TensorDictBase, norms: dict[str, float]) -> dict[str, float]:
+        """Target update, count, and the metrics of ``step``."""
         if self.target_updater is not None:
             self.target_updater.step()
+        factor = self._lr_factor()
         self.num_updates += 1
         metrics = {k: float(v.detach()) for k, v in out.items()}
-        metrics["grad_norm"] = norms[0] if math.isfinite(norms[0]) else float("nan")
+        first = norms[next(iter(self.optimizers))]
+        metrics["grad_norm"] = first if math.isfinite(first) else float("nan")
         if self.lr_factor is not None:
             metrics["lr_factor"] = factor
         return metrics
@@ -138,9 +155,11 @@ class Updater:
 
 
 class TDMPCUpdater(Updater):
-    """TD-MPC2's optimisers: Adam on the world model (encoder at ``lr * enc_lr_scale``) and
-    a separate Adam on the policy prior (eps 1e-5), each clipped to ``grad_clip``, then
-    ``SoftUpdate`` of the target Q-nets at ``tau``."""
+    """TD-MPC2's update (``tdmpc2.py: TDMPC2._update``): Adam on the world model (encoder at
+    ``lr * enc_lr_scale``) steps on the model terms first; then the policy terms are computed
+    on the detached latent rollout against the *updated* Q-nets and a separate Adam on the
+    policy prior (eps 1e-5) steps; each clipped to ``grad_clip``; then ``SoftUpdate`` of the
+    target Q-nets at ``tau``. ``step`` also returns ``policy_grad_norm``."""
 
     def __init__(
         self,
@@ -167,3 +186,14 @@ class TDMPCUpdater(Updater):
             grad_clip=grad_clip,
             target_updater=SoftUpdate(loss, tau=tau),
         )
+
+    def step(self, batch: TensorDictBase) -> dict[str, float]:
+        self.check_parameters()
+        self.loss.train()
+        model_out, latents = self.loss.model_terms(batch)
+        norms = self._optimise(loss_terms(model_out, self.num_updates), ["model"])
+        policy_out = self.loss.policy_terms(latents)
+        norms.update(self._optimise(loss_terms(policy_out, self.num_updates), ["policy"]))
+        metrics = self._finish(model_out.update(policy_out), norms)
+        metrics["policy_grad_norm"] = norms["policy"]
+        return metrics

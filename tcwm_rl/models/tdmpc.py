@@ -17,6 +17,8 @@ from tcwm_rl.modules import (
     StateEncoder,
     TanhGaussianPolicy,
     TwoHot,
+    mlp,
+    trunc_normal_init_,
     zero_last_layer_,
 )
 
@@ -38,20 +40,32 @@ class TDMPCModelSize:
     num_channels: int = 32
     log_std_min: float = -10.0
     log_std_max: float = 2.0
+    # the pixel encoder's options, TD-MPC2's by default (common/layers.py: conv, ShiftAug):
+    # shift by up to 3 px, in eval mode too (ShiftAug has no switch), torch's conv init
+    shift_pad: int = 3
+    shift_in_eval: bool = True
+    conv_init: str = "default"
 
 
 def tdmpc_encoder(obs_shape: Sequence[int], size: TDMPCModelSize) -> nn.Module:
     """TD-MPC2's encoder: an MLP for a state vector ``[D]``, a conv net for stacked frames
-    ``[C, H, W]``; both end in SimNorm."""
+    ``[C, H, W]`` (``ConvEncoder`` with ``size.shift_pad``, ``shift_in_eval``, ``conv_init``;
+    ``model=cpu`` sets its own, ``configs/tdmpc/model/cpu.yaml``); both end in SimNorm.
+    A latent narrower or wider than the conv output (512 at 64x64) adds a projection,
+    an extension: TD-MPC2's pixel latent is the conv output."""
     if len(obs_shape) == 1:
         hidden = [size.enc_dim] * max(size.num_enc_layers - 1, 1)
-        return StateEncoder(obs_shape[0], size.latent_dim, hidden, size.simnorm_group)
+        encoder = StateEncoder(obs_shape[0], size.latent_dim, hidden, size.simnorm_group)
+        return trunc_normal_init_(encoder)
     if len(obs_shape) == 3:
         return ConvEncoder(
             obs_shape[0],
             size.latent_dim,
             image_size=obs_shape[-1],
             channels=size.num_channels,
+            shift_pad=size.shift_pad,
+            shift_in_eval=size.shift_in_eval,
+            conv_init=size.conv_init,
             simnorm_group=size.simnorm_group,
         )
     raise ValueError(
@@ -60,32 +74,49 @@ def tdmpc_encoder(obs_shape: Sequence[int], size: TDMPCModelSize) -> nn.Module:
     )
 
 
+# Every default part starts as the reference's (``common/init.py: weight_init``):
+# trunc-normal(0.02) Linear weights, zero biases, and the reward and Q heads at zero.
+
+
 def tdmpc_dynamics(action_dim: int, size: TDMPCModelSize) -> nn.Module:
     """(latent, action) -> next latent, through SimNorm."""
     hidden = [size.mlp_dim, size.mlp_dim]
-    return LatentActionMLP(
-        size.latent_dim, action_dim, hidden, size.latent_dim, SimNorm(size.simnorm_group)
+    return trunc_normal_init_(
+        LatentActionMLP(
+            size.latent_dim, action_dim, hidden, size.latent_dim, SimNorm(size.simnorm_group)
+        )
     )
 
 
 def tdmpc_reward(action_dim: int, size: TDMPCModelSize) -> nn.Module:
     """(latent, action) -> two-hot reward logits; the last layer starts at zero."""
     hidden = [size.mlp_dim, size.mlp_dim]
-    return zero_last_layer_(LatentActionMLP(size.latent_dim, action_dim, hidden, size.num_bins))
+    head = LatentActionMLP(size.latent_dim, action_dim, hidden, size.num_bins)
+    return zero_last_layer_(trunc_normal_init_(head))
 
 
 def tdmpc_value(action_dim: int, size: TDMPCModelSize) -> nn.Module:
-    """(latent, action) -> two-hot logits of ``num_q`` Q-nets ``[num_q, ..., num_bins]``."""
+    """(latent, action) -> two-hot logits of ``num_q`` Q-nets ``[num_q, ..., num_bins]``;
+    each head starts at zero."""
     hidden = [size.mlp_dim, size.mlp_dim]
-    return QEnsemble(size.latent_dim, action_dim, hidden, size.num_q, size.num_bins, size.q_dropout)
+    q = QEnsemble(size.latent_dim, action_dim, hidden, size.num_q, size.num_bins, size.q_dropout)
+    return zero_last_layer_(trunc_normal_init_(q))
 
 
 def tdmpc_policy(action_dim: int, size: TDMPCModelSize) -> nn.Module:
-    """latent -> (action, action_mean, log_std, log_prob): the tanh-Gaussian policy prior."""
+    """latent -> (action, action_mean, log_std, log_prob, gaussian_log_prob): the
+    tanh-Gaussian policy prior."""
     hidden = [size.mlp_dim, size.mlp_dim]
-    return TanhGaussianPolicy(
-        size.latent_dim, action_dim, hidden, size.log_std_min, size.log_std_max
+    return trunc_normal_init_(
+        TanhGaussianPolicy(size.latent_dim, action_dim, hidden, size.log_std_min, size.log_std_max)
     )
+
+
+def tdmpc_termination(action_dim: int, size: TDMPCModelSize) -> nn.Module:
+    """latent -> termination logit ``[..., 1]`` (the reference's ``episodic`` head; it reads
+    the latent only, ``action_dim`` is unused)."""
+    del action_dim
+    return trunc_normal_init_(mlp(size.latent_dim, [size.mlp_dim, size.mlp_dim], 1))
 
 
 # The TensorDict keys each part reads and writes ("obs" stands for the observation key).
@@ -94,7 +125,8 @@ PART_KEYS: dict[str, tuple[list[str], list]] = {
     "dynamics": (["latent", "action"], [("next", "latent")]),
     "reward": (["latent", "action"], ["reward_logits"]),
     "value": (["latent", "action"], ["q_logits"]),
-    "policy": (["latent"], ["action", "action_mean", "log_std", "log_prob"]),
+    "policy": (["latent"], ["action", "action_mean", "log_std", "log_prob", "gaussian_log_prob"]),
+    "termination": (["latent"], ["termination_logit"]),
 }
 DEFAULT_PARTS = {
     "encoder": tdmpc_encoder,
@@ -103,6 +135,8 @@ DEFAULT_PARTS = {
     "value": tdmpc_value,
     "policy": tdmpc_policy,
 }
+# Built only for an episodic task (``episodic=True``), as the reference's ``_termination``.
+EPISODIC_PARTS = {"termination": tdmpc_termination}
 
 
 def make_tdmpc_world_model(
@@ -110,22 +144,27 @@ def make_tdmpc_world_model(
     obs_shape: Sequence[int],
     action_dim: int,
     size: TDMPCModelSize,
+    episodic: bool = False,
     **parts: nn.Module,
 ) -> LatentWorldModel:
     """TD-MPC2 world model for a state vector (``obs_key="observation"``, shape ``[D]``) or
     stacked uint8 frames (``obs_key="pixels"``, shape ``[C, H, W]``).
 
     Keys: encoder ``obs_key -> latent``; dynamics ``latent, action -> ("next", "latent")``;
-    reward ``-> reward_logits``; value ``-> q_logits``; policy ``latent -> action, ...``.
+    reward ``-> reward_logits``; value ``-> q_logits``; policy ``latent -> action, ...``;
+    termination (``episodic`` only) ``latent -> termination_logit``.
 
     Args:
-        parts: replacements for ``encoder``, ``dynamics``, ``reward``, ``value`` or ``policy``
-            (an ``nn.Module`` taking and returning that part's tensors, or a TensorDictModule
-            with its keys); the others are TD-MPC2's (``tdmpc_encoder``, ...).
+        episodic: add the termination head (tasks whose episodes can end early).
+        parts: replacements for ``encoder``, ``dynamics``, ``reward``, ``value``, ``policy``
+            or ``termination`` (an ``nn.Module`` taking and returning that part's tensors, or
+            a TensorDictModule with its keys); the others are TD-MPC2's (``tdmpc_encoder``, ...).
     """
-    check_part_names(parts, DEFAULT_PARTS, "make_tdmpc_world_model")
+    check_part_names(parts, {**DEFAULT_PARTS, **EPISODIC_PARTS}, "make_tdmpc_world_model")
+    if "termination" in parts and not episodic:
+        raise ValueError("make_tdmpc_world_model: a termination part needs episodic=True.")
     modules = {}
-    for name, default in DEFAULT_PARTS.items():
+    for name, default in {**DEFAULT_PARTS, **(EPISODIC_PARTS if episodic else {})}.items():
         module = parts.get(name)
         if module is None:
             module = default(obs_shape, size) if name == "encoder" else default(action_dim, size)

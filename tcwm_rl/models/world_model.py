@@ -13,7 +13,7 @@ from tcwm_rl.modules.two_hot import TwoHot
 
 class LatentWorldModel(nn.Module):
     """Holds ``encoder`` and ``dynamics`` and optional ``reward``, ``value``, ``policy``,
-    ``decoder`` and ``proprio_head`` TensorDictModules.
+    ``decoder``, ``proprio_head`` and ``termination`` TensorDictModules.
 
     Expected keys (the defaults of ``make_tdmpc_world_model``; any keys work as long as the
     modules agree):
@@ -22,7 +22,9 @@ class LatentWorldModel(nn.Module):
     - ``dynamics``: reads ``latent``, ``action``; writes ``("next", "latent")``.
     - ``reward``: reads ``latent``, ``action``; writes ``reward_logits`` (two-hot bins).
     - ``value``: reads ``latent``, ``action``; writes ``q_logits`` ``[..., num_q, bins]``.
-    - ``policy``: reads ``latent``; writes ``action``, ``action_mean``, ``log_std``, ``log_prob``.
+    - ``policy``: reads ``latent``; writes ``action``, ``action_mean``, ``log_std``, ``log_prob``,
+      ``gaussian_log_prob``.
+    - ``termination`` (episodic tasks): reads ``latent``; writes ``termination_logit`` ``[..., 1]``.
 
     Besides the TensorDict interface (``encode``, ``step``) it offers tensor-level calls
     (``encode_obs``, ``next_latent``, ``rollout``, ``predict_reward``, ``q_logits``,
@@ -46,6 +48,7 @@ class LatentWorldModel(nn.Module):
         policy: TensorDictModule | None = None,
         decoder: TensorDictModule | None = None,
         proprio_head: TensorDictModule | None = None,
+        termination: TensorDictModule | None = None,
         two_hot: TwoHot | None = None,
         history: int = 1,
     ) -> None:
@@ -56,6 +59,7 @@ class LatentWorldModel(nn.Module):
         self.encoder, self.dynamics = encoder, dynamics
         self.reward, self.value, self.policy = reward, value, policy
         self.decoder, self.proprio_head = decoder, proprio_head
+        self.termination = termination
         self.two_hot = two_hot
 
     # --- TensorDict interface -------------------------------------------------------------
@@ -147,6 +151,10 @@ class LatentWorldModel(nn.Module):
         a ``QEnsemble`` runs only the two drawn members."""
         logits = pair_logits(self._require("value"), latent, action)
         return reduce_q(self._two_hot().decode(logits), reduction)
+
+    def termination_logit(self, latent: torch.Tensor) -> torch.Tensor:
+        """Logit ``[..., 1]`` that the episode has ended on reaching ``latent``."""
+        return self._require("termination")(latent)
 
     def policy_action(self, latent: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
         return self._require("policy")(latent, deterministic)[0]

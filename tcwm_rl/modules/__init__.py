@@ -4,6 +4,7 @@ TensorDictModules with explicit keys)."""
 from tcwm_rl.modules.encoders import ConvEncoder, RandomShift, StateEncoder
 from tcwm_rl.modules.ensemble import EnsembleLayerNorm, EnsembleLinear, QEnsemble
 from tcwm_rl.modules.frozen import FrozenEncoder, frozen_encoder_module
+from tcwm_rl.modules.init import trunc_normal_init_, zero_last_layer_
 from tcwm_rl.modules.mlp import (
     LatentActionMLP,
     Mish,
@@ -11,7 +12,6 @@ from tcwm_rl.modules.mlp import (
     SimNorm,
     SparseDropout,
     mlp,
-    zero_last_layer_,
 )
 from tcwm_rl.modules.policy import TanhGaussianPolicy
 from tcwm_rl.modules.predictor import ActionConditionedPredictor, AdaLNZeroBlock
@@ -42,5 +42,6 @@ __all__ = [
     "ViTBlock",
     "frozen_encoder_module",
     "mlp",
+    "trunc_normal_init_",
     "zero_last_layer_",
 ]

@@ -24,24 +24,36 @@ class StateEncoder(nn.Module):
 
 
 class RandomShift(nn.Module):
-    """DrQ random-shift augmentation: pad by ``pad`` (replicate) and crop back at a random
-    integer offset per image. Identity in eval mode. Input ``[N, C, H, W]`` of any dtype
-    (uint8 frames shift before they become floats).
+    """Random-shift augmentation (DrQ, TD-MPC2's ``ShiftAug``): pad by ``pad`` (replicate)
+    and crop back at a random integer offset in ``[-pad, pad]`` per image and axis. Input
+    ``[N, C, H, W]`` of any dtype (uint8 frames shift before they become floats).
 
-    DrQ and TD-MPC2 crop with ``grid_sample`` at pixel centres, which gives these values;
-    one gather of each image's pixels at clamped indices (the replicate padding) skips the
-    bilinear sampling and the padded copy, several times faster on CPU."""
+    TD-MPC2 (``common/layers.py: ShiftAug``, pad 3) crops with ``grid_sample`` at pixel
+    centres: the same crops up to float rounding of the bilinear weights (within 0.002 on the
+    0-255 scale; rounded, equal), and on CPU from the same torch seed the same offsets. Here one
+    gather of each image's pixels at clamped indices (the replicate padding) skips the
+    bilinear sampling and the padded copy, several times faster on CPU.
 
-    def __init__(self, pad: int = 4) -> None:
+    Args:
+        pad: the largest shift in pixels; 0 is the identity.
+        in_eval: shift in eval mode too. ``True`` is TD-MPC2's: its ``ShiftAug`` has no
+            train/eval switch, so every encoding shifts (acting, planning, evaluation
+            episodes, TD targets). ``False`` (DrQ's use) shifts in training mode only.
+    """
+
+    def __init__(self, pad: int = 3, in_eval: bool = True) -> None:
         super().__init__()
-        self.pad = pad
+        if int(pad) != pad or pad < 0:
+            raise ValueError(f"RandomShift pad must be a non-negative integer, got {pad!r}.")
+        self.pad, self.in_eval = int(pad), bool(in_eval)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if not self.training or self.pad == 0:
+        if self.pad == 0 or not (self.training or self.in_eval):
             return x
         n, c, h, w = x.shape
         if h != w:
             raise ValueError(f"RandomShift expects square images, got {h}x{w}.")
+        # one draw of [N, 2] integers in [0, 2 pad], as ShiftAug's: (x, y) offset + pad
         shift = torch.randint(0, 2 * self.pad + 1, (n, 2), device=x.device) - self.pad
         pixels = torch.arange(h, device=x.device)
         cols = (pixels + shift[:, :1]).clamp_(0, w - 1)  # [N, W]
@@ -49,15 +61,45 @@ class RandomShift(nn.Module):
         index = (rows[:, :, None] * w + cols[:, None, :]).reshape(n, 1, h * w)
         return x.reshape(n, c, h * w).gather(2, index.expand(n, c, h * w)).reshape(n, c, h, w)
 
+    def extra_repr(self) -> str:
+        return f"pad={self.pad}, in_eval={self.in_eval}"
+
+
+CONV_INITS: tuple[str, ...] = ("default", "orthogonal")
+
 
 class ConvEncoder(nn.Module):
     """Stacked uint8 frames ``[..., C, 64, 64]`` -> SimNorm latent ``[..., latent_dim]``.
 
-    TD-MPC2's pixel encoder (4 convs, 32 channels) with random-shift augmentation during
-    training; the frames are converted to float here, never in the replay buffer. The convs
-    start orthogonal with ReLU gain (TD-MPC1, DrQ-v2), not at torch's default, which shrinks
-    a small object's signal through the four convs: conv features of cartpole frames differ
-    by 0.002 across frames at the default and 0.05 orthogonal.
+    TD-MPC2's pixel encoder (``common/layers.py: conv``): random shift (pad 3), x / 255 - 0.5,
+    Conv2d(C, 32, 7, s2) ReLU, Conv2d(32, 32, 5, s2) ReLU, Conv2d(32, 32, 3, s2) ReLU,
+    Conv2d(32, 32, 3, s1), Flatten, SimNorm, at torch's default conv init (TD-MPC2's
+    ``weight_init`` touches only Linear and Embedding layers); the flat conv output (512 for
+    64x64 frames and 32 channels) is the latent. The defaults are TD-MPC2's. The frames are
+    converted to float here, never in the replay buffer.
+
+    Extensions and deviations (named options; the ``cpu`` model size uses them):
+
+    - ``latent_dim != conv_dim`` adds Linear -> LayerNorm before SimNorm (TD-MPC2 cannot run at
+      such a latent: its pixel latent is the conv output). The norm as the state encoder ends:
+      without it the projection's outputs grew to ~20 during pretraining, saturating every
+      SimNorm group (latent std across frames 2e-9, effective rank 3.2; with it 8e-4 and 13.3).
+    - ``conv_init="orthogonal"``: the convs start orthogonal with ReLU gain, zero bias (TD-MPC1,
+      DrQ-v2). Torch's default shrinks a small object's signal through the four convs: conv
+      features of cartpole frames differ by 0.002 across frames at the default and 0.05
+      orthogonal (benchmarks/pixel_representation.py).
+    - ``shift_pad``, ``shift_in_eval``: see :class:`RandomShift` (TD-MPC2: 3, True).
+
+    Args:
+        in_channels: C (3 x stacked frames).
+        latent_dim: the latent width; the conv output's width (512 at 64x64, 32 channels)
+            needs no projection.
+        image_size: H = W of the frames.
+        channels: conv channels (TD-MPC2's ``num_channels``).
+        shift_pad: random shift in pixels (0: none).
+        shift_in_eval: shift in eval mode too (TD-MPC2), or in training mode only.
+        conv_init: ``"default"`` (torch's, TD-MPC2) or ``"orthogonal"``.
+        simnorm_group: SimNorm group size.
     """
 
     def __init__(
@@ -66,11 +108,17 @@ class ConvEncoder(nn.Module):
         latent_dim: int,
         image_size: int = 64,
         channels: int = 32,
-        shift_pad: int = 4,
+        shift_pad: int = 3,
+        shift_in_eval: bool = True,
+        conv_init: str = "default",
         simnorm_group: int = 8,
     ) -> None:
         super().__init__()
-        self.augment = RandomShift(shift_pad)
+        if conv_init not in CONV_INITS:
+            raise ValueError(
+                f"ConvEncoder conv_init must be one of {list(CONV_INITS)}, got {conv_init!r}."
+            )
+        self.augment = RandomShift(shift_pad, in_eval=shift_in_eval)
         self.convs = nn.Sequential(
             nn.Conv2d(in_channels, channels, 7, stride=2),
             nn.ReLU(inplace=True),
@@ -81,22 +129,21 @@ class ConvEncoder(nn.Module):
             nn.Conv2d(channels, channels, 3, stride=1),
             nn.Flatten(),
         )
-        for conv in self.convs:
-            if isinstance(conv, nn.Conv2d):
-                nn.init.orthogonal_(conv.weight, nn.init.calculate_gain("relu"))
-                nn.init.zeros_(conv.bias)
+        if conv_init == "orthogonal":
+            for conv in self.convs:
+                if isinstance(conv, nn.Conv2d):
+                    nn.init.orthogonal_(conv.weight, nn.init.calculate_gain("relu"))
+                    nn.init.zeros_(conv.bias)
         with torch.no_grad():
             conv_dim = self.convs(torch.zeros(1, in_channels, image_size, image_size)).shape[-1]
-        # Linear -> LayerNorm before SimNorm, as the state encoder ends: without the norm the
-        # projection's outputs grew to ~20 during pretraining, saturating every SimNorm group
-        # (latent std across frames 2e-9, effective rank 3.2; with it 8e-4 and 13.3)
         self.project = (
             nn.Identity()
             if conv_dim == latent_dim
             else nn.Sequential(nn.Linear(conv_dim, latent_dim), nn.LayerNorm(latent_dim))
         )
         self.simnorm = SimNorm(simnorm_group)
-        self.in_channels, self.image_size = in_channels, image_size
+        self.in_channels, self.image_size, self.conv_dim = in_channels, image_size, conv_dim
+        self.conv_init = conv_init
         self.convs.to(memory_format=torch.channels_last)  # ~1.5x faster convs on CPU
 
     def forward(self, pixels: torch.Tensor) -> torch.Tensor:
@@ -111,7 +158,10 @@ class ConvEncoder(nn.Module):
 
     def conv_features(self, pixels: torch.Tensor) -> torch.Tensor:
         """Frames ``[N, C, H, W]`` (uint8 or float in [0, 255]) -> flat conv features
-        ``[N, conv_dim]``, shifted in training mode; what the projection reads."""
+        ``[N, conv_dim]``, shifted as :attr:`augment` says; what the projection reads."""
         x = self.augment(pixels)
         x = x.to(torch.float32, memory_format=torch.channels_last, copy=True)
         return self.convs(x.div_(255.0).sub_(0.5))
+
+    def extra_repr(self) -> str:
+        return f"conv_init={self.conv_init!r}"

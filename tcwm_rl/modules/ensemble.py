@@ -111,10 +111,11 @@ class QEnsemble(nn.Module):
         return x.transpose(0, 1).reshape(*lead, x.shape[0], self.num_bins)  # [..., E, bins]
 
     def draw_pair(self, device: torch.device | str | None = None) -> torch.Tensor | None:
-        """Indices of two members drawn at random, or ``None`` (all) when ``num_q == 2``."""
-        if self.num_q == 2:
-            return None
-        return torch.randperm(self.num_q, device=device)[:2]
+        """Indices of two members drawn at random, or ``None`` (all) when ``num_q == 2``.
+        The ``randperm`` is drawn either way, as the reference's ``WorldModel.Q`` does, so
+        the random stream after it is the reference's."""
+        pair = torch.randperm(self.num_q, device=device)[:2]
+        return None if self.num_q == 2 else pair
 
     def member(self, index: int) -> nn.Sequential:
         """Member ``index`` as a plain ``nn.Sequential`` of ``nn.Linear``/``nn.LayerNorm``

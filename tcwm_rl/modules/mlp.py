@@ -159,18 +159,6 @@ def mlp(
     return nn.Sequential(*layers)
 
 
-def zero_last_layer_(module: nn.Module) -> nn.Module:
-    """Zero the weights and bias of the last ``nn.Linear`` in ``module`` (TD-MPC2 inits the
-    reward and Q heads this way so early predictions are exactly 0)."""
-    last = [m for m in module.modules() if isinstance(m, nn.Linear)]
-    if not last:
-        raise ValueError("zero_last_layer_: the module holds no nn.Linear.")
-    nn.init.zeros_(last[-1].weight)
-    if last[-1].bias is not None:
-        nn.init.zeros_(last[-1].bias)
-    return module
-
-
 class LatentActionMLP(nn.Module):
     """``f([latent ; action])``: the shape of TD-MPC2's dynamics and reward heads.
 

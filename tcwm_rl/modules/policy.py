@@ -14,11 +14,14 @@ _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 
 
 class TanhGaussianPolicy(nn.Module):
-    """Latent ``[..., Z]`` -> ``(action, mean, log_std, log_prob)``.
+    """Latent ``[..., Z]`` -> ``(action, mean, log_std, log_prob, gaussian_log_prob)``.
 
     ``action`` and ``mean`` are squashed by tanh into [-1, 1]; ``log_std`` is bounded to
-    ``[log_std_min, log_std_max]``; ``log_prob`` ``[..., 1]`` includes the tanh correction.
-    With ``deterministic=True`` the action is the squashed mean.
+    ``[log_std_min, log_std_max]``; ``log_prob`` ``[..., 1]`` includes the tanh correction,
+    ``gaussian_log_prob`` ``[..., 1]`` is the log-density of the sample before the tanh (what
+    TD-MPC2's scaled entropy reads, ``world_model.py: pi``). The one draw is
+    ``randn_like(mean)``, as in the reference, so a seed gives its numbers. With
+    ``deterministic=True`` the action is the squashed mean.
     """
 
     def __init__(
@@ -36,14 +39,14 @@ class TanhGaussianPolicy(nn.Module):
 
     def forward(
         self, latent: torch.Tensor, deterministic: bool = False
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         mean, raw_log_std = self.net(latent).chunk(2, dim=-1)
         log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (
             torch.tanh(raw_log_std) + 1
         )
         eps = torch.zeros_like(mean) if deterministic else torch.randn_like(mean)
         pre_tanh = mean + eps * log_std.exp()
-        log_prob = (-0.5 * eps.pow(2) - log_std - _HALF_LOG_2PI).sum(-1, keepdim=True)
+        gaussian_log_prob = (-0.5 * eps.pow(2) - log_std - _HALF_LOG_2PI).sum(-1, keepdim=True)
         action = torch.tanh(pre_tanh)
-        log_prob = log_prob - torch.log(torch.relu(1 - action.pow(2)) + 1e-6).sum(-1, keepdim=True)
-        return action, torch.tanh(mean), log_std, log_prob
+        correction = torch.log(torch.relu(1 - action.pow(2)) + 1e-6).sum(-1, keepdim=True)
+        return action, torch.tanh(mean), log_std, gaussian_log_prob - correction, gaussian_log_prob

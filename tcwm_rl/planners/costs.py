@@ -17,7 +17,9 @@ class RewardValueCost(TensorDictModuleBase):
     ``cost`` ``[..., S]``. The reward head runs once per step, over ``[..., S]`` rows: one
     call over all T steps made a whole plan 9% / 7% slower at TD-MPC2's 1M / our cpu size on
     a 2-core Xeon (its activations outgrow the L2 cache). The terminal value is Q(z_T, pi(z_T)), the average
-    of two drawn ensemble members.
+    of two drawn ensemble members. With a ``termination`` head (episodic tasks) a trajectory
+    counts neither reward nor value after the first latent predicted terminal (probability
+    > 0.5), as the reference's ``TDMPC2._estimate_value``.
     """
 
     in_keys = ["latent", "action"]
@@ -31,14 +33,18 @@ class RewardValueCost(TensorDictModuleBase):
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         latents, actions = td.get("latent"), td.get("action")
-        horizon = actions.shape[-2]
+        wm, horizon = self.world_model, actions.shape[-2]
         value = torch.zeros_like(actions[..., 0, 0])
+        alive = torch.ones_like(value)
         for t in range(horizon):  # one call per step: see the class docstring
-            reward = self.world_model.predict_reward(latents[..., t, :], actions[..., t, :])
-            value = value + self.discount**t * reward.squeeze(-1)
+            reward = wm.predict_reward(latents[..., t, :], actions[..., t, :])
+            value = value + self.discount**t * alive * reward.squeeze(-1)
+            if wm.termination is not None:
+                ended = wm.termination_logit(latents[..., t + 1, :]).squeeze(-1) > 0
+                alive = alive.masked_fill(ended, 0.0)
         terminal = latents[..., -1, :]
-        q = self.world_model.predict_q(terminal, self.world_model.policy_action(terminal), "avg")
-        value = value + self.discount**horizon * q.squeeze(-1)
+        q = wm.predict_q(terminal, wm.policy_action(terminal), "avg")
+        value = value + self.discount**horizon * alive * q.squeeze(-1)
         td.set("cost", -value)
         return td
 

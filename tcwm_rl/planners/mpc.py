@@ -43,6 +43,7 @@ class MPCConfig:
     autocast_dtype: str | None = None
     eval_action: str = "best"
     rollout_threads: int = 1
+    nan_cost: float = float("inf")
 
     def __post_init__(self) -> None:
         if self.rollout_threads < 1:
@@ -149,6 +150,12 @@ class LatentMPC(TensorDictModuleBase):
         self._past_latents: list[torch.Tensor] = []
         self._past_actions: list[torch.Tensor] = []
 
+    @property
+    def warm_start_mean(self) -> torch.Tensor:
+        """The last plan's mean action sequence ``[B, T, A]`` (the next plan starts from it
+        shifted by one step; empty before the first plan)."""
+        return self._prev_mean
+
     def reset(self) -> None:
         """Forget the warm start, goal and history of every env (call at the start of an
         evaluation)."""
@@ -243,7 +250,8 @@ class LatentMPC(TensorDictModuleBase):
         for key, value in context.items():
             td.set(key, value.unsqueeze(1).expand(-1, actions.shape[1], *value.shape[1:]))
         cost = self.cost(td).get("cost").float()
-        return torch.nan_to_num(cost, nan=float("inf"), posinf=float("inf"))
+        nan = self.config.nan_cost
+        return torch.nan_to_num(cost, nan=nan, posinf=float("inf") if nan == float("inf") else None)
 
     @torch.no_grad()
     def plan(self, td: TensorDictBase) -> torch.Tensor:
@@ -276,12 +284,13 @@ class LatentMPC(TensorDictModuleBase):
         policy_actions = self._policy_rollouts(latent) if c.num_policy_samples else None
         for _ in range(c.iterations):
             num_gaussian = c.num_samples - c.num_policy_samples
-            noise = torch.randn(batch, num_gaussian, c.horizon, self.action_dim, device=device)
-            actions = (mean.unsqueeze(1) + std.unsqueeze(1) * noise).clamp(
+            # drawn time-major, as the reference: one seed gives its candidates
+            noise = torch.randn(c.horizon, batch, num_gaussian, self.action_dim, device=device)
+            actions = (mean.unsqueeze(1) + std.unsqueeze(1) * noise.permute(1, 2, 0, 3).contiguous()).clamp(
                 c.action_low, c.action_high
             )
-            if policy_actions is not None:
-                actions = torch.cat([actions, policy_actions], dim=1)
+            if policy_actions is not None:  # first, as the reference orders its candidates
+                actions = torch.cat([policy_actions, actions], dim=1)
             cost = self._score(latent, actions, context)
             elite_cost, elite_idx = cost.topk(c.num_elites, dim=1, largest=False)
             elites = actions.gather(
@@ -300,7 +309,7 @@ class LatentMPC(TensorDictModuleBase):
         if c.schedule == "cem" or not explore and c.eval_action == "mean":
             action = mean[:, 0]
         elif explore or c.eval_action == "sample":
-            choice = torch.multinomial(weights, 1).squeeze(1)
+            choice = gumbel_sample(weights)
             action = elites[torch.arange(batch, device=device), choice, 0]
             if explore:
                 action = action + std[:, 0] * torch.randn_like(action)
@@ -315,6 +324,14 @@ class LatentMPC(TensorDictModuleBase):
         action = self.plan(flat)
         td.set("action", action.reshape(*td.batch_size, self.action_dim))
         return td
+
+
+def gumbel_sample(weights: torch.Tensor) -> torch.Tensor:
+    """One index per row of ``weights [B, K]`` (each row sums to 1), drawn with probability
+    ``weights``: the arg-max of ``log w - log e`` with ``e ~ Exp(1)`` (the Gumbel-max trick,
+    the reference's ``math.gumbel_softmax_sample``, which draws the same ``e``)."""
+    exponential = torch.empty_like(weights).exponential_()
+    return (weights.log() - exponential.log()).argmax(-1)
 
 
 @functools.cache

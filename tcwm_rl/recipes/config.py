@@ -139,10 +139,20 @@ def first_of_each_sweep(overrides: Sequence[str]) -> list[str]:
 
 
 def check_run_folder(cfg: DictConfig) -> None:
-    """``resume=true`` and ``eval_only=true`` need a checkpoint in ``cfg.output_dir``, and
-    exclude each other: raise ``FileNotFoundError`` / ``ValueError`` saying what to set."""
+    """``resume=true`` and ``eval_only=true`` need a checkpoint in ``cfg.output_dir`` (or, for
+    ``eval_only``, a ``checkpoint=`` file), and exclude each other: raise
+    ``FileNotFoundError`` / ``ValueError`` saying what to set."""
     if cfg.get("eval_only") and cfg.get("resume"):
         raise ValueError("eval_only=true and resume=true: set one (evaluate or continue training).")
+    if cfg.get("checkpoint"):  # a reference implementation's checkpoint file, evaluated
+        if not cfg.get("eval_only"):
+            raise ValueError(
+                f"checkpoint={cfg.checkpoint}: a reference checkpoint is evaluated, not trained "
+                "on; add eval_only=true."
+            )
+        if not Path(cfg.checkpoint).is_file():
+            raise FileNotFoundError(f"checkpoint={cfg.checkpoint}: no such file.")
+        return
     advice = {
         "resume": "run without resume or set output_dir to the folder of the run to continue.",
         "eval_only": "set output_dir to the folder of a run (and env, obs, model to that run's).",

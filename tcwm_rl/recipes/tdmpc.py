@@ -14,6 +14,7 @@ checkpoint (checkpoint-<n>/), learning_curve.png and evaluation videos to the ou
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -27,7 +28,7 @@ from tcwm_rl.data import make_replay_buffer
 from tcwm_rl.envs import get_max_episode_steps, make_env
 from tcwm_rl.loops import OnlineLoop, OnlineLoopConfig, TDMPCUpdater
 from tcwm_rl.models import LatentWorldModel, TDMPCModelSize, make_tdmpc_world_model
-from tcwm_rl.models.tdmpc import DEFAULT_PARTS
+from tcwm_rl.models.tdmpc import DEFAULT_PARTS, EPISODIC_PARTS
 from tcwm_rl.objectives import TDMPCLoss
 from tcwm_rl.planners import LatentMPC
 from tcwm_rl.recipes.config import (
@@ -40,11 +41,76 @@ from tcwm_rl.recipes.config import (
 )
 
 CONFIG_DIR = config_dir("tdmpc")
+LOG = logging.getLogger(__name__)
 
 
-# consistency_coef=auto: TD-MPC2's 20 for state; for pixels TD-MPC1's 2: with 20 the pixel
-# encoder learnt nothing from seed-phase cartpole frames (benchmarks/pixel_representation.py)
-CONSISTENCY_COEF = {"observation": 20.0, "pixels": 2.0}
+# consistency_coef=auto: TD-MPC2's 20; at model=cpu with pixels TD-MPC1's 2: with 20 the
+# pixel encoder learnt nothing from seed-phase cartpole frames (benchmarks/pixel_representation.py)
+CPU_PIXEL_CONSISTENCY_COEF = 2.0
+REFERENCE_CONSISTENCY_COEF = 20.0
+# TD-MPC2's values (tdmpc2/config.yaml, tdmpc2.py) of the settings a paper-size run may change;
+# any other value there makes the run "not the reference" (reference_deviations).
+REFERENCE = {
+    "batch_size": 256,
+    "action_repeat": 2,
+    "frame_stack": 3,
+    "image_size": 64,
+    "episodic": False,
+    "extra_iterations_high_dim": 2,
+    "model.q_dropout": 0.01,
+    "model.simnorm_group": 8,
+    "model.num_bins": 101,
+    "model.shift_pad": 3,
+    "model.shift_in_eval": True,
+    "model.conv_init": "default",
+    "loss.discount": "auto",
+    "loss.rho": 0.5,
+    "loss.consistency_coef": "auto",
+    "loss.reward_coef": 0.1,
+    "loss.value_coef": 0.1,
+    "loss.termination_coef": 1.0,
+    "loss.entropy_coef": 1e-4,
+    "optim.lr": 3e-4,
+    "optim.enc_lr_scale": 0.3,
+    "optim.grad_clip": 20.0,
+    "optim.tau": 0.01,
+    "planner.horizon": 3,
+    "planner.num_samples": 512,
+    "planner.num_elites": 64,
+    "planner.iterations": 6,
+    "planner.num_policy_samples": 24,
+    "planner.temperature": 0.5,
+    "planner.min_std": 0.05,
+    "planner.max_std": 2.0,
+    "planner.schedule": "mppi",
+    "planner.eval_action": "sample",
+    "planner.nan_cost": 0.0,
+    "planner.warm_start": True,
+    "train.seed_steps": "auto",
+    "train.updates_per_step": 1.0,
+}
+
+
+def reference_deviations(cfg: DictConfig) -> list[str]:
+    """``key=value (reference R)`` for each setting of ``cfg`` that differs from TD-MPC2's
+    (``REFERENCE``); empty at a paper size run as published. ``model=cpu`` is not checked."""
+    out = []
+    for key, reference in REFERENCE.items():
+        value = OmegaConf.select(cfg, key, default=reference)
+        if value != reference:
+            out.append(f"{key}={value} (reference {reference})")
+    return out
+
+
+def warn_if_not_reference(cfg: DictConfig) -> None:
+    """One log line naming the deviations when a paper size (``model=1M``, ...) runs with any."""
+    deviations = [] if cfg.model.name == "cpu" else reference_deviations(cfg)
+    if deviations:
+        LOG.warning(
+            "model=%s differs from the TD-MPC2 reference in %s: this run is not the reference.",
+            cfg.model.name,
+            ", ".join(deviations),
+        )
 
 
 def tdmpc_discount(episode_length: int) -> float:
@@ -55,6 +121,13 @@ def tdmpc_discount(episode_length: int) -> float:
 
 def auto(value, default):
     return default if value == "auto" else value
+
+
+def planner_iterations(cfg: DictConfig, action_dim: int) -> int:
+    """``planner.iterations``, plus ``extra_iterations_high_dim`` for ``action_dim >= 20``
+    (TD-MPC2's heuristic for large action spaces, ``tdmpc2.py: TDMPC2.__init__``)."""
+    extra = cfg.get("extra_iterations_high_dim", 0)  # a run's config from before the key: 0
+    return cfg.planner.iterations + extra * (action_dim >= 20)
 
 
 def tdmpc_model_size(cfg: DictConfig) -> TDMPCModelSize:
@@ -82,13 +155,17 @@ def build_updater(
     ``parts`` (``encoder=...``, ...) replace the config's parts."""
     obs_key = "observation" if len(obs_shape) == 1 else "pixels"
     size = tdmpc_model_size(cfg)
-    args = {name: {"action_dim": action_dim, "size": size} for name in DEFAULT_PARTS}
+    episodic = bool(cfg.get("episodic", False))
+    names = {**DEFAULT_PARTS, **(EPISODIC_PARTS if episodic else {})}
+    args = {name: {"action_dim": action_dim, "size": size} for name in names}
     args["encoder"] = {"obs_shape": list(obs_shape), "size": size}
     parts = {**build_parts(cfg.model.get("parts"), args), **parts}
-    world_model = make_tdmpc_world_model(obs_key, obs_shape, action_dim, size, **parts)
+    world_model = make_tdmpc_world_model(obs_key, obs_shape, action_dim, size, episodic, **parts)
     world_model = world_model.to(device)
     coefs = {k: v for k, v in cfg.loss.items() if k not in ("discount", "consistency_coef")}
-    consistency = auto(cfg.loss.consistency_coef, CONSISTENCY_COEF[obs_key])
+    cpu_pixels = obs_key == "pixels" and cfg.model.name == "cpu"
+    default = CPU_PIXEL_CONSISTENCY_COEF if cpu_pixels else REFERENCE_CONSISTENCY_COEF
+    consistency = auto(cfg.loss.consistency_coef, default)
     loss = TDMPCLoss(world_model, discount=discount, consistency_coef=consistency, **coefs)
     return TDMPCUpdater(loss, **cfg.optim)
 
@@ -102,6 +179,7 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
             ``reward``, ``value``, ``policy`` (``nn.Module`` or TensorDictModule, see
             ``make_tdmpc_world_model``).
     """
+    warn_if_not_reference(cfg)
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.num_threads)
     torch.set_flush_denormal(True)  # denormal Adam moments made CPU updates ~10% slower
@@ -132,26 +210,29 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
     updater = build_updater(cfg, obs_shape, action_dim, discount, device, **parts)
     world_model = updater.loss.world_model
     planner = LatentMPC(
-        world_model, build_cost(cfg, world_model, discount), action_dim, **cfg.planner
+        world_model,
+        build_cost(cfg, world_model, discount),
+        action_dim,
+        **{**cfg.planner, "iterations": planner_iterations(cfg, action_dim)},
     )
 
     out = Path(cfg.output_dir)
-    seed_env_steps = auto(cfg.train.seed_steps, max(1000, 5 * episode_length) * cfg.action_repeat)
+    seed_steps = auto(cfg.train.seed_steps, max(1000, 5 * episode_length))  # agent steps
     loop_cfg = OnlineLoopConfig(
-        total_env_steps=cfg.steps,
+        total_steps=cfg.steps,
         action_repeat=cfg.action_repeat,
         max_episode_steps=episode_length,
-        seed_env_steps=seed_env_steps,
-        pretrain_updates=auto(cfg.train.pretrain_updates, seed_env_steps // cfg.action_repeat),
+        seed_steps=seed_steps,
+        pretrain_updates=auto(cfg.train.pretrain_updates, seed_steps),
         updates_per_step=cfg.train.updates_per_step,
         frames_per_batch=cfg.train.frames_per_batch,
-        eval_every=auto(cfg.train.eval_every, min(10_000, max(1, cfg.steps // 4))),
+        eval_every=auto(cfg.train.eval_every, min(5_000, max(1, cfg.steps // 4))),
         eval_episodes=cfg.train.eval_episodes,
         checkpoint_every=cfg.train.checkpoint_every,
         video_episodes=cfg.train.video_episodes,
         log_every=cfg.train.log_every,
     )
-    capacity = auto(cfg.train.buffer_capacity, cfg.steps // cfg.action_repeat + 1)
+    capacity = auto(cfg.train.buffer_capacity, cfg.steps + 1)
     buffer = make_replay_buffer(
         capacity, slice_len=cfg.planner.horizon, batch_size=cfg.batch_size, storage_device=device
     )
@@ -188,7 +269,8 @@ def evaluate_run(cfg: DictConfig, **parts: nn.Module) -> dict:
     report = build(cfg, **parts).evaluate_checkpoint(cfg.train.eval_episodes)
     planner, rand = report["planner"], report["random"]
     print(
-        f"[tdmpc] {cfg.env} checkpoint at {report['env_steps']} env steps: eval return "
+        f"[tdmpc] {cfg.env} checkpoint at {report['agent_steps']} agent steps "
+        f"({report['env_steps']} physics steps): eval return "
         f"{planner['mean_return']:.1f} +- {planner['std_return']:.1f} over {report['episodes']} "
         f"episodes; random policy {rand['mean_return']:.1f}. Written to "
         f"{out / 'eval_checkpoint.json'}"
@@ -209,7 +291,8 @@ def run(cfg: DictConfig, **parts: nn.Module) -> list[dict[str, float]]:
     final = evals[-1]
     print(
         f"[tdmpc] {cfg.env} ({cfg.obs}, model={cfg.model.name}): eval return {final['return']:.1f} "
-        f"after {int(final['env_steps'])} env steps; random policy {loop.random_return:.1f}. "
+        f"after {final['agent_steps']} agent steps ({final['env_steps']} physics steps); random "
+        f"policy {loop.random_return:.1f}. "
         f"Outputs in {out}"
     )
     return evals

@@ -64,7 +64,7 @@ def pixel_run(tmp_path):
     updater = tdmpc.build_updater(cfg, data["pixels"].shape[1:], 1, discount=0.99)
     buffer = make_replay_buffer(60, slice_len=3, batch_size=4)
     buffer.extend(data)
-    loop_cfg = OnlineLoopConfig(60, 2, 500, seed_env_steps=0, pretrain_updates=0)
+    loop_cfg = OnlineLoopConfig(60, 2, 500, seed_steps=0, pretrain_updates=0)
     loop = OnlineLoop(
         None, None, None, buffer, updater, None, tmp_path, loop_cfg, {"recipe": "tdmpc"}
     )

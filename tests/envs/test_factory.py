@@ -221,65 +221,12 @@ def test_is_init_only_at_reset(dmc_state):
 
 
 # ----------------------------------------------------------------------------- mw
+# (Meta-World's own tests: tests/envs/test_metaworld.py)
 
 
 @pytest.fixture(scope="module")
 def mw_state():
     return make_env("mw/reach-v3", seed=0)
-
-
-def test_mw_state_keys_shapes(mw_state):
-    env = mw_state
-    assert torch.equal(env.action_spec.space.low, -torch.ones(4))
-    assert torch.equal(env.action_spec.space.high, torch.ones(4))
-    td = env.rollout(5)
-    _assert_common(td, 4)
-    assert td["observation"].dtype == torch.float32 and td["observation"].shape == (5, 39)
-    assert td["next", "success"].dtype == torch.bool
-    assert td["next", "success"].shape == (5, 1)
-    assert env.observation_spec["success"].dtype == torch.bool
-    assert get_max_episode_steps(env) == 250
-
-
-def test_mw_episode_truncated_at_max_path_length(mw_state):
-    td = mw_state.rollout(1000)
-    assert td.shape == (250,)  # 500 env steps / action repeat 2
-    assert td["next", "truncated"][-1].item()
-    assert not td["next", "terminated"].any()
-
-
-def test_mw_success_true_when_at_goal(mw_state):
-    """Drive the hand to the goal (obs[36:39]) with a P-controller: success turns True."""
-    env = mw_state
-    td = env.reset()
-    success = []
-    for _ in range(60):
-        obs = td["observation"].numpy()
-        a = np.clip(10.0 * (obs[36:39] - obs[0:3]), -1, 1)
-        out = _step(env, td, np.concatenate([a, [0.0]]))
-        success.append(out["next", "success"].item())
-        td = out["next"]
-    assert not success[0] and any(success)
-
-
-def test_mw_seed_reproducible():
-    def goals(env, n=3):  # goal position is obs[36:39], redrawn at each reset
-        return torch.stack([env.reset()["observation"][36:39] for _ in range(n)])
-
-    a = goals(make_env("mw/reach-v3", seed=3))
-    other = make_env("mw/reach-v3", seed=4)
-    assert torch.equal(a, goals(make_env("mw/reach-v3", seed=3)))
-    assert not torch.equal(a[0], goals(other)[0])
-    other.set_seed(3)  # same as building with seed=3 (Meta-World's reset ignores seed)
-    assert torch.equal(a, goals(other))
-
-
-def test_mw_pixels():
-    env = make_env("mw/reach-v3", obs_type="pixels", image_size=32, frame_stack=2)
-    td = env.rollout(2)
-    assert td["pixels"].shape == (2, 6, 32, 32) and td["pixels"].dtype == torch.uint8
-    assert "observation" not in td.keys()  # noqa: SIM118 (TensorDict has no `in`)
-    assert td["next", "success"].dtype == torch.bool
 
 
 def test_mixed_renderers_in_one_process():
@@ -296,10 +243,10 @@ def test_mixed_renderers_in_one_process():
     assert torch.equal(reset_frame(dmc), dmc_ref)
     assert torch.equal(reset_frame(mw), mw_ref)
     assert torch.equal(reset_frame(dmc), dmc_ref)
-    # Meta-World's corner camera renders upside down; we flip it: the floor
-    # (light grey) is at the bottom, the dark background at the top
-    img = mw_ref.float().mean(0)
-    assert img[-4:].mean() > img[:4].mean()
+    # Meta-World's corner cameras render upside down; we flip it: in the left half (the arm
+    # is on the right) the grey background is at the top, the brown table at the bottom
+    red_minus_blue = (mw_ref[0].float() - mw_ref[2].float())[:, :16]
+    assert red_minus_blue[-4:].mean() > 20 + red_minus_blue[:4].mean()
 
 
 def test_repeat_action_success_any_substep():
@@ -328,6 +275,11 @@ def test_repeat_action_success_any_substep():
     # the episode ended after 2 sub-steps: the next one's agent steps start afresh
     env.reset(options={"success_at": 1})
     assert env.step(np.zeros(1))[-1]["success"] is True  # sub-step 1 of 3
+    last = repeat_action(Fake(), 3, success_over_repeats=False)  # the last sub-step's success
+    last.reset(options={"success_at": 3})
+    assert last.step(np.zeros(1))[-1]["success"] == 1.0
+    last.reset(options={"success_at": 2})
+    assert last.step(np.zeros(1))[-1]["success"] == 0.0
 
 
 # ----------------------------------------------------------------------------- gym

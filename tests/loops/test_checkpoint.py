@@ -33,10 +33,10 @@ def loop_of(tmp_path, tiny_size):
         updater = TDMPCUpdater(TDMPCLoss(wm))
         buffer = make_replay_buffer(capacity, slice_len=3, batch_size=16)
         cfg = OnlineLoopConfig(
-            total_env_steps=100,
+            total_steps=100,
             action_repeat=2,
             max_episode_steps=50,
-            seed_env_steps=10,
+            seed_steps=10,
             pretrain_updates=1,
         )
         return OnlineLoop(
@@ -87,7 +87,7 @@ def test_checkpoint_folder_holds_the_buffer_as_memmap_files(tmp_path, loop_of, f
     assert path == find_checkpoint(tmp_path) and path.name.startswith("checkpoint-")
     manifest = json.loads((path / "manifest.json").read_text())
     assert set(manifest["components"]) == {"updater", "loop", "replay_buffer", "rng"}
-    assert manifest["metadata"] == {"format": 3, "step": 200, "meta": META}
+    assert manifest["metadata"] == {"format": 3, "step": 100, "meta": META}  # agent steps
     buffer_dir = path / manifest["components"]["replay_buffer"]["path"]
     assert list((buffer_dir / "storage").rglob("*.memmap"))  # TorchRL's dumps, not a pickle
     saved = load_checkpoint(tmp_path, META)

@@ -1,6 +1,6 @@
-"""The online loop (tcwm_rl.loops.online) on a tiny TD-MPC2 run: exact step counts, the
-evaluation rows, the training returns behind the learning curve, progress bars, and a
-finished run resumed."""
+"""The online loop (tcwm_rl.loops.online) on a tiny TD-MPC2 run: exact step counts in agent
+steps, the evaluation rows in both units, the training returns behind the learning curve,
+progress bars, a finished run resumed, and a checkpoint that counted env steps refused."""
 
 import re
 
@@ -9,13 +9,26 @@ import pytest
 import torch
 
 from tcwm_rl.envs import make_env
-from tcwm_rl.loops import evaluate, find_checkpoint, load_checkpoint, plot_learning_curve
+from tcwm_rl.loops import (
+    CheckpointError,
+    evaluate,
+    find_checkpoint,
+    load_checkpoint,
+    plot_learning_curve,
+)
 from tcwm_rl.loops import online as online_module
 from tcwm_rl.recipes import tdmpc
 from tcwm_rl.recipes.config import compose_config
 
-# 201 env steps at action_repeat 2: 101 agent steps (one Pendulum episode is 100), so 202
-RUN = ["steps=201", "train.eval_every=auto", "train.eval_episodes=2", "train.checkpoint_every=100"]
+# 101 agent steps at action_repeat 2 (202 physics steps; one Pendulum episode is 100 agent
+# steps), the first 100 random
+RUN = [
+    "steps=101",
+    "train.seed_steps=100",
+    "train.eval_every=auto",
+    "train.eval_episodes=2",
+    "train.checkpoint_every=50",
+]
 
 
 @pytest.fixture(scope="module")
@@ -36,33 +49,56 @@ def finished(tmp_path_factory, tiny_loop):
     return out, loop, loop.run()
 
 
-def test_a_run_collects_exactly_its_steps_rounded_up_to_whole_agent_steps(finished):
+def test_steps_n_collects_exactly_n_agent_steps_and_n_times_action_repeat_physics(finished):
     out, loop, evals = finished
-    assert loop.cfg.eval_every == 50  # auto: min(10000, steps // 4)
+    assert loop.cfg.eval_every == 25  # auto: min(5000, steps // 4)
     assert loop.state.agent_steps == 101 and len(loop.buffer) == 101
-    assert evals[-1]["env_steps"] == 202 and loop.env_steps == 202
+    assert evals[-1]["agent_steps"] == 101 and evals[-1]["env_steps"] == 202
+    assert loop.env_steps == 202
     saved = load_checkpoint(out, loop.meta)
     assert saved["loop"]["agent_steps"] == 101
 
 
-def test_evaluation_rows_keep_the_std_and_every_episodes_return(finished):
+def test_step_counts_are_agent_steps_with_tdmpc2s_auto_rules(tmp_path, tdmpc_tiny):
+    autos = ["train.seed_steps=auto", "train.pretrain_updates=auto", "train.eval_every=auto"]
+    cfg = compose_config(
+        tdmpc.CONFIG_DIR, overrides=[*tdmpc_tiny, *autos, "steps=30000", f"output_dir={tmp_path}"]
+    )
+    loop = tdmpc.build(cfg)
+    # Pendulum: episodes of 100 agent steps, so seed steps max(1000, 5 x 100)
+    assert (loop.cfg.total_steps, loop.cfg.action_repeat) == (30000, 2)
+    assert (loop.cfg.seed_steps, loop.cfg.pretrain_updates) == (1000, 1000)
+    assert loop.cfg.eval_every == 5000  # min(5000, steps // 4)
+    assert loop.buffer.storage.max_size == 30001  # one per agent step
+    defaults = compose_config(tdmpc.CONFIG_DIR).train
+    assert (defaults.checkpoint_every, defaults.log_every) == (5000, 500)
+
+
+def test_evaluation_rows_carry_both_units_the_std_and_every_episodes_return(finished):
     out, _, evals = finished
+    assert [e["agent_steps"] for e in evals] == [28, 56, 84, 101]
     assert [e["env_steps"] for e in evals] == [56, 112, 168, 202]
     for row in evals:
         assert len(row["returns"]) == 2
         assert row["return"] == pytest.approx(sum(row["returns"]) / 2)
         assert row["return_std"] == pytest.approx(np.std(row["returns"]))
-    logged = (out / "logs" / "scalars" / "eval" / "return_std.csv").read_text().split()
-    assert [int(line.split(",")[0]) for line in logged] == [56, 112, 168, 202]
-    assert not (out / "logs" / "scalars" / "eval" / "returns.csv").exists()  # scalars only
+    scalars = out / "logs" / "scalars" / "eval"
+
+    def logged(name: str) -> list[tuple[int, float]]:  # (logger step, value)
+        lines = (scalars / f"{name}.csv").read_text().split()
+        return [(int(step), float(value)) for step, value in (x.split(",") for x in lines)]
+
+    assert logged("env_steps") == [(28, 56), (56, 112), (84, 168), (101, 202)]
+    assert [step for step, _ in logged("return_std")] == [28, 56, 84, 101]  # agent steps
+    assert not (scalars / "returns.csv").exists()  # scalars only
 
 
-def test_training_returns_are_kept_for_the_learning_curve(finished):
+def test_training_returns_are_kept_in_agent_steps_for_the_learning_curve(finished):
     out, loop, _ = finished
-    ((steps, value),) = loop.state.train_returns  # the one episode that ended, at 200
-    assert steps == 200 and value < 0
+    ((steps, value),) = loop.state.train_returns  # the one episode that ended, at 100
+    assert steps == 100 and value < 0
     assert (out / "learning_curve.png").is_file()
-    assert load_checkpoint(out, loop.meta)["loop"]["train_returns"] == [(200, value)]
+    assert load_checkpoint(out, loop.meta)["loop"]["train_returns"] == [(100, value)]
 
 
 def test_a_finished_run_resumed_collects_nothing_and_writes_no_checkpoint(
@@ -91,7 +127,7 @@ def test_progress_bars_show_rates_on_stderr_and_none_without_progress(tmp_path, 
     loop = tiny_loop(
         tmp_path,
         "progress=true",
-        "steps=208",
+        "steps=104",
         "train.pretrain_updates=40",
         "train.eval_every=100000",
         "train.eval_episodes=1",
@@ -100,7 +136,7 @@ def test_progress_bars_show_rates_on_stderr_and_none_without_progress(tmp_path, 
     err = capsys.readouterr().err
     assert re.search(r"pretraining.*\d+(\.\d+)?(update/s|s/update)", err), err[-2000:]
     assert re.search(r"eval \(1 ep\).*\d+(\.\d+)?(step/s|s/step)", err)
-    assert "random (1 ep)" in err and "env steps" in err
+    assert "random (1 ep)" in err and "agent steps (x2 = physics steps)" in err
     loop.progress = False
     loop._update(3, "pretraining")
     loop._episodes(loop.eval_env, None, 1, "eval")
@@ -124,3 +160,15 @@ def test_learning_curve_draws_the_training_returns(tmp_path):
         *evals, tmp_path / "dots.png", "t", 0.5, train_returns=[(50, 2.0), (150, 7.0)]
     )
     assert bare.read_bytes() != dots.read_bytes()
+
+
+def test_resuming_a_checkpoint_that_counted_env_steps_is_a_clear_error(
+    tmp_path, monkeypatch, tiny_loop
+):
+    loop = tiny_loop(tmp_path)
+    old = loop.state_dict()
+    del old["step_unit"]  # as checkpoints were before steps counted agent steps
+    monkeypatch.setattr(loop, "state_dict", lambda: old)
+    loop.save()
+    with pytest.raises(CheckpointError, match="counts env \\(physics\\) steps.*version"):
+        tiny_loop(tmp_path, "resume=true").run(resume=True)

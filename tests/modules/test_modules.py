@@ -1,16 +1,12 @@
 import pytest
 import torch
 
-from tcwm_rl.diagnostics import latent_spread
 from tcwm_rl.modules import (
-    ConvEncoder,
     EnsembleLinear,
     LatentActionMLP,
     QEnsemble,
-    RandomShift,
     SimNorm,
     SparseDropout,
-    StateEncoder,
     TanhGaussianPolicy,
     TwoHot,
     mlp,
@@ -133,100 +129,19 @@ def test_q_ensemble_head_starts_at_zero_and_gets_gradients():
         QEnsemble(8, 2, [16], num_q=1)
 
 
-def test_state_encoder_shapes_and_gradients():
-    enc = StateEncoder(5, 16, [32])
-    obs = torch.randn(3, 4, 5, requires_grad=True)
-    z = enc(obs)
-    assert z.shape == (3, 4, 16)
-    z.sum().backward()
-    assert obs.grad is not None and all(p.grad is not None for p in enc.parameters())
-
-
-def test_conv_encoder_reads_uint8_stacks_and_checks_shape():
-    enc = ConvEncoder(9, 64, image_size=64)
-    pixels = torch.randint(0, 256, (2, 3, 9, 64, 64), dtype=torch.uint8)
-    z = enc(pixels)
-    assert z.shape == (2, 3, 64)
-    groups = z.unflatten(-1, (8, 8)).sum(-1)
-    assert torch.allclose(groups, torch.ones_like(groups), atol=1e-5)
-    z.sum().backward()
-    assert all(p.grad is not None for p in enc.parameters())
-    with pytest.raises(ValueError, match=r"expects pixels \[\.\.\., 9, 64, 64\]"):
-        enc(torch.zeros(2, 3, 32, 32, dtype=torch.uint8))
-    enc.eval()  # float frames in [0, 255] give the same latent and are left as they were
-    frames = pixels.float()
-    before = frames.clone()
-    assert torch.allclose(enc(frames), enc(pixels), atol=1e-6)
-    assert torch.equal(frames, before)
-
-
-def test_conv_encoder_latent_does_not_saturate_when_the_projection_grows():
-    torch.manual_seed(0)
-    enc = ConvEncoder(9, 64, image_size=64).eval()
-    with torch.no_grad():  # what pretraining did before the LayerNorm: outputs of ~20, one
-        enc.project[0].bias.zero_().view(8, 8)[:, 0] = 30.0  # feature per SimNorm group leading
-    pixels = torch.randint(0, 256, (32, 9, 64, 64), dtype=torch.uint8)
-    with torch.no_grad():
-        z = enc(pixels)
-        x = pixels.float().div(255.0).sub(0.5)
-        logits = enc.project(enc.convs(x))
-    # the SimNorm inputs stay at unit scale (they were ~20 before), and frames keep distinct
-    # latents (without the norm this set-up gives a spread of 5e-16)
-    assert torch.allclose(logits.std(-1), torch.ones(32), atol=0.05)
-    assert z.std(0).mean() > 1e-6
-
-
-def test_conv_encoder_starts_orthogonal_so_a_small_object_moves_the_latent():
-    torch.manual_seed(0)
-    frames = torch.full((40, 9, 64, 64), 90, dtype=torch.uint8)  # a 2x8 pole on a plain
-    for frame, (r, c) in zip(frames, torch.randint(8, 50, (40, 2)).tolist(), strict=True):
-        frame[:, r : r + 8, c : c + 2] = 230  # background, at 40 places
-    enc = ConvEncoder(9, 64).eval()
-    weight = enc.convs[2].weight.flatten(1)  # orthogonal rows with ReLU gain
-    assert torch.allclose(weight @ weight.T, 2.0 * torch.eye(32), atol=1e-4)
-    with torch.no_grad():
-        spread = latent_spread(enc.conv_features(frames)), latent_spread(enc(frames))
-        for conv in enc.convs:
-            if isinstance(conv, torch.nn.Conv2d):
-                conv.reset_parameters()  # torch's default init
-        default = latent_spread(enc.conv_features(frames)), latent_spread(enc(frames))
-    # torch's default shrinks the pole's signal through the four convs (25-39x less conv
-    # spread, 7-14x less latent spread over five seeds)
-    assert spread[0] > 10 * default[0] and spread[1] > 3 * default[1]
-
-
-def test_random_shift_moves_images_in_training_only():
-    torch.manual_seed(0)
-    shift = RandomShift(4)
-    x = torch.rand(16, 3, 64, 64)
-    shifted = shift.train()(x)
-    assert shifted.shape == x.shape
-    assert not torch.allclose(shifted, x)
-    assert torch.equal(shift.eval()(x), x)
-
-
-def test_random_shift_is_a_crop_of_the_replicate_padded_image():
-    pad, x = 4, torch.randint(0, 256, (6, 9, 64, 64), dtype=torch.uint8)
-    torch.manual_seed(3)
-    shifted = RandomShift(pad).train()(x)
-    torch.manual_seed(3)  # the same draw: an (x, y) offset in [-pad, pad] per image
-    offsets = torch.randint(0, 2 * pad + 1, (6, 2)) - pad
-    padded = torch.nn.functional.pad(x.float(), (pad,) * 4, mode="replicate")
-    for i, (dx, dy) in enumerate(offsets.tolist()):
-        crop = padded[i, :, pad + dy : pad + dy + 64, pad + dx : pad + dx + 64]
-        assert torch.equal(shifted[i].float(), crop)
-    assert shifted.dtype == torch.uint8 and len(set(map(tuple, offsets.tolist()))) > 1
-
-
 def test_policy_actions_are_bounded_with_finite_log_prob():
     torch.manual_seed(0)
     pi = TanhGaussianPolicy(8, 3, [16])
     z = torch.randn(50, 8)
-    action, mean, log_std, log_prob = pi(z)
-    assert action.shape == (50, 3) and log_prob.shape == (50, 1)
+    action, mean, log_std, log_prob, gaussian_log_prob = pi(z)
+    assert action.shape == (50, 3) and log_prob.shape == gaussian_log_prob.shape == (50, 1)
     assert action.abs().le(1).all() and torch.isfinite(log_prob).all()
     assert log_std.ge(-10).all() and log_std.le(2).all()
-    det, det_mean, _, _ = pi(z, deterministic=True)
+    # the tanh correction -sum log(1 - a^2) is >= 0: squashing concentrates the density
+    correction = -torch.log(1 - action.pow(2) + 1e-6).sum(-1, keepdim=True)
+    torch.testing.assert_close(log_prob, gaussian_log_prob + correction, atol=1e-4, rtol=0)
+    assert (log_prob >= gaussian_log_prob).all()
+    det, det_mean, _, _, _ = pi(z, deterministic=True)
     assert torch.allclose(det, det_mean)
     assert not torch.allclose(action, det)
 

@@ -8,7 +8,7 @@ from tcwm_rl.recipes.config import compose_config
 
 SHORT_RUN = [
     "env=Pendulum-v1",
-    "steps=4000",
+    "steps=2000",  # agent steps: 4000 physics steps
     "seed=3",
     "progress=false",
     "batch_size=128",
@@ -16,7 +16,7 @@ SHORT_RUN = [
     "planner.num_elites=16",
     "planner.iterations=3",
     "planner.num_policy_samples=8",
-    "train.seed_steps=1000",
+    "train.seed_steps=500",
     "train.pretrain_updates=300",
     "train.eval_every=100000",
     "train.eval_episodes=2",
@@ -33,7 +33,7 @@ def test_short_run_beats_random_and_writes_its_outputs(tmp_path, capsys):
     random_return = float(
         (tmp_path / "logs" / "scalars" / "random" / "return.csv").read_text().split(",")[1]
     )
-    assert evals[-1]["env_steps"] == 4000
+    assert evals[-1]["agent_steps"] == 2000 and evals[-1]["env_steps"] == 4000
     assert evals[-1]["return"] > random_return + 300, (evals, random_return)
     for name in ("config.yaml", "learning_curve.png"):
         assert (tmp_path / name).is_file(), name

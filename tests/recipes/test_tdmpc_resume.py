@@ -14,7 +14,7 @@ from tcwm_rl.recipes.config import compose_config
 
 def test_resume_continues_counters_buffer_and_trajectory_ids(tmp_path, tdmpc_tiny):
     first = compose_config(
-        tdmpc.CONFIG_DIR, overrides=[*tdmpc_tiny, "steps=400", f"output_dir={tmp_path}"]
+        tdmpc.CONFIG_DIR, overrides=[*tdmpc_tiny, "steps=200", f"output_dir={tmp_path}"]
     )
     tdmpc.run(first)
     meta = {"recipe": "tdmpc", "env": "Pendulum-v1"}
@@ -23,17 +23,17 @@ def test_resume_continues_counters_buffer_and_trajectory_ids(tmp_path, tdmpc_tin
     assert before["loop"]["wall_seconds"] > 0 and before["loop"]["peak_rss_mb"] > 50
     returns_csv = tmp_path / "logs" / "scalars" / "eval" / "return.csv"
     with returns_csv.open("a") as f:
-        f.write("600,0.0\n")  # logged after the checkpoint by a run killed later
+        f.write("300,0.0\n")  # logged after the checkpoint by a run killed later
     resumed = compose_config(
         tdmpc.CONFIG_DIR,
-        overrides=[*tdmpc_tiny, "steps=800", f"output_dir={tmp_path}", "resume=true"],
+        overrides=[*tdmpc_tiny, "steps=400", f"output_dir={tmp_path}", "resume=true"],
     )
     evals = tdmpc.run(resumed)
     logged_steps = [int(line.split(",")[0]) for line in returns_csv.read_text().split()]
-    assert logged_steps == [400, 800]  # the killed run's row past the checkpoint is gone
+    assert logged_steps == [200, 400]  # agent steps; the killed run's row past 200 is gone
     after = load_checkpoint(tmp_path, meta)
     assert after["loop"]["agent_steps"] == 400
-    assert [int(e["env_steps"]) for e in evals] == [400, 800]
+    assert [(e["agent_steps"], e["env_steps"]) for e in evals] == [(200, 400), (400, 800)]
     assert after["updater"]["num_updates"] > before["updater"]["num_updates"]
     traj = read_buffer(after["replay_buffer"])[DEFAULT_TRAJ_KEY]
     assert traj.shape == (400,)
@@ -43,16 +43,17 @@ def test_resume_continues_counters_buffer_and_trajectory_ids(tmp_path, tdmpc_tin
     assert evals[1]["wall_min"] * 60 > before["loop"]["wall_seconds"] - 0.01
     from benchmarks import learning
 
-    row = learning.summarize("Pendulum-v1", 1, 800, [], tmp_path)
+    row = learning.summarize("Pendulum-v1", 1, 400, [], tmp_path)
+    assert (row["agent_steps_reached"], row["env_steps_reached"]) == (400, 800)
     assert row["wall_s"] == pytest.approx(evals[1]["wall_min"] * 60, abs=0.01)
     assert row["peak_rss_mb"] == evals[1]["peak_rss_mb"]
-    (tmp_path / "logs" / "scalars" / "eval" / "wall_min.csv").write_text("800,1.0\n")
-    assert learning.summarize("Pendulum-v1", 1, 800, [], tmp_path)["wall_s"] is None
+    (tmp_path / "logs" / "scalars" / "eval" / "wall_min.csv").write_text("400,1.0\n")
+    assert learning.summarize("Pendulum-v1", 1, 400, [], tmp_path)["wall_s"] is None
 
 
 def test_resume_refuses_a_checkpoint_of_another_env(tmp_path, tdmpc_tiny):
     cfg = compose_config(
-        tdmpc.CONFIG_DIR, overrides=[*tdmpc_tiny, "steps=400", f"output_dir={tmp_path}"]
+        tdmpc.CONFIG_DIR, overrides=[*tdmpc_tiny, "steps=200", f"output_dir={tmp_path}"]
     )
     tdmpc.run(cfg)
     checkpoint = find_checkpoint(tmp_path)
@@ -62,7 +63,7 @@ def test_resume_refuses_a_checkpoint_of_another_env(tmp_path, tdmpc_tiny):
         overrides=[
             *tdmpc_tiny,
             "env=MountainCarContinuous-v0",
-            "steps=800",
+            "steps=400",
             f"output_dir={tmp_path}",
             "resume=true",
         ],
@@ -80,14 +81,14 @@ def test_a_success_env_logs_the_random_policys_success_and_the_benchmark_reads_i
 ):
     cfg = compose_config(
         tdmpc.CONFIG_DIR,
-        overrides=[*tdmpc_tiny, "env=mw/reach-v3", "steps=400", f"output_dir={tmp_path}"],
+        overrides=[*tdmpc_tiny, "env=mw/reach-v3", "steps=200", f"output_dir={tmp_path}"],
     )
     tdmpc.run(cfg)
     random_dir = tmp_path / "logs" / "scalars" / "random"
     assert {p.name for p in random_dir.iterdir()} == {"return.csv", "success.csv"}
     from benchmarks import learning
 
-    row = learning.summarize("mw/reach-v3", 1, 400, [], tmp_path)
+    row = learning.summarize("mw/reach-v3", 1, 200, [], tmp_path)
     assert row["random_success"] in (0.0, 1.0)  # one evaluation episode
     assert row["final_success"] is not None
     assert "% success)" in learning.table([row])
@@ -95,7 +96,7 @@ def test_a_success_env_logs_the_random_policys_success_and_the_benchmark_reads_i
 
 def test_eval_only_evaluates_the_checkpoint_and_writes_nothing_else(tmp_path, tdmpc_tiny):
     train = compose_config(
-        tdmpc.CONFIG_DIR, overrides=[*tdmpc_tiny, "steps=400", f"output_dir={tmp_path}"]
+        tdmpc.CONFIG_DIR, overrides=[*tdmpc_tiny, "steps=200", f"output_dir={tmp_path}"]
     )
     tdmpc.run(train)
     checkpoint = find_checkpoint(tmp_path)
@@ -110,7 +111,7 @@ def test_eval_only_evaluates_the_checkpoint_and_writes_nothing_else(tmp_path, td
     loaded = loop.updater.loss.state_dict()
     assert saved.keys() == loaded.keys()
     assert all(torch.equal(saved[k], loaded[k]) for k in saved)  # the trained weights planned
-    assert report["env_steps"] == 400 and report["episodes"] == 2
+    assert report["agent_steps"] == 200 and report["env_steps"] == 400 and report["episodes"] == 2
     for name in ("planner", "random"):
         assert len(report[name]["returns"]) == 2
         assert report[name]["mean_return"] == pytest.approx(sum(report[name]["returns"]) / 2)
@@ -126,9 +127,11 @@ def test_eval_only_evaluates_the_checkpoint_and_writes_nothing_else(tmp_path, td
 
     from benchmarks import learning  # the benchmark's row carries the checkpoint evaluation
 
-    row = learning.summarize("Pendulum-v1", 1, 400, [], tmp_path)
+    row = learning.summarize("Pendulum-v1", 1, 200, [], tmp_path)
     assert row["checkpoint_eval"]["episodes"] == 2
     assert row["checkpoint_eval"]["mean_return"] == pytest.approx(report["planner"]["mean_return"])
+    assert "| 200 | 400 |" in learning.table([row])  # agent steps, physics steps
+    assert "0.2k (0.4k physics): " in learning.table([row])
     assert "(2 episodes; random " in learning.table([row])
 
 

@@ -1,9 +1,9 @@
 # TD-MPC2 recipe (recipes/tdmpc.py). Every number of the recipe lives here.
 # `model=` picks a size and the matching planner/batch scale: cpu (default, minutes on
 # 2 CPU cores) or TD-MPC2's 1M / 5M / 19M (GPU scale).
-defaults:
-  - model: cpu
+defaults:                    # _self_ first: a model= size file may set train.* too (its eval episodes)
   - _self_
+  - model: cpu
 
 env: dmc/cartpole-swingup    # dmc/<domain>-<task> | mw/<task>-v3 | a gymnasium id
 obs: state                   # state | pixels
@@ -12,8 +12,11 @@ image_size: 64
 video_size: 256              # evaluation videos (obs=state): height = width, own camera
 frame_stack: 3
 seed: 1
-steps: 100000                # env steps (agent steps x action_repeat), collected exactly; not a multiple
-                             # of action_repeat: rounded up to whole agent steps
+steps: 100000                # agent steps, collected exactly: TD-MPC2's unit (its steps, eval_freq, seed_steps);
+                             # physics (env) steps = steps x action_repeat
+episodic: false              # true: a termination head, in the TD target and planning (tasks that can end early)
+extra_iterations_high_dim: 2 # added to planner.iterations when action_dim >= 20 (TD-MPC2's heuristic)
+checkpoint: null             # an official TD-MPC2 checkpoint (.pt, single-task) to evaluate with eval_only=true
 device: auto                 # auto | cpu | cuda
 num_threads: 2               # torch CPU threads
 output_dir: runs/tdmpc/${tcwm_slug:${env}}-${obs}-s${seed}   # the run folder ("/" in env becomes "_")
@@ -39,7 +42,8 @@ cost:                        # the planner's cost: called with world_model and d
 loss:
   discount: auto             # auto: TD-MPC2's episode-length rule, clipped to [0.95, 0.995]
   rho: 0.5
-  consistency_coef: auto     # auto: 20 (TD-MPC2) for state, 2 (TD-MPC1) for pixels
+  consistency_coef: auto     # auto: 20 (TD-MPC2); at model=cpu with obs=pixels 2 (TD-MPC1)
+  termination_coef: 1.0      # the termination head's BCE (episodic=true)
   reward_coef: 0.1
   value_coef: 0.1
   entropy_coef: 1.0e-4
@@ -50,17 +54,17 @@ optim:
   grad_clip: 20.0
   tau: 0.01
 
-train:
-  seed_steps: auto           # env steps of random actions; auto: max(1000, 5 x episode length) agent steps
-  pretrain_updates: auto     # updates after seeding; auto: one per seed agent step
+train:                       # every count in agent steps, as steps
+  seed_steps: auto           # random actions first; auto: max(1000, 5 x episode length), TD-MPC2's rule
+  pretrain_updates: auto     # updates after seeding; auto: one per seed step
   updates_per_step: 1.0      # per agent step
-  frames_per_batch: 4        # agent steps per collector batch
-  eval_every: auto           # env steps; auto: min(10000, steps // 4), so a short run has a curve
+  frames_per_batch: 4        # per collector batch
+  eval_every: auto           # auto: min(5000, steps // 4), so a short run has a curve
   eval_episodes: 5
-  checkpoint_every: 10000    # env steps
+  checkpoint_every: 5000
   video_episodes: 1
-  log_every: 1000            # env steps
-  buffer_capacity: auto      # auto: every agent step of the run
+  log_every: 500
+  buffer_capacity: auto      # auto: steps + 1, every agent step of the run
 
 logger:
   backend: csv               # csv | wandb | tensorboard | mlflow (each but csv needs its extra)

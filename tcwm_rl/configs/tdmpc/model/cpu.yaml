@@ -11,6 +11,10 @@ model:
   simnorm_group: 8
   num_channels: 32
   q_dropout: 0.0            # TD-MPC2 uses 0.01; the learning benchmarks ran without
+  # the pixel encoder's options (TD-MPC2: shift_pad 3, shift_in_eval true, conv_init default)
+  shift_pad: 4              # DrQ-v2's pad (pixel runs and benchmarks/pixel_representation.py used 4)
+  shift_in_eval: false      # DrQ's use: shift in updates only, not when acting (TD-MPC2 shifts always)
+  conv_init: orthogonal     # torch's default: conv features of cartpole frames differ by 0.002; orthogonal 0.05
 batch_size: 256
 planner:
   horizon: 3
@@ -23,3 +27,4 @@ planner:
   max_std: 2.0
   schedule: mppi
   eval_action: best         # action when evaluating: best elite | sample (TD-MPC2) | mean
+  nan_cost: .inf            # a NaN-valued candidate counts worst (TD-MPC2: 0.0, as a value of 0)
