@@ -526,7 +526,9 @@ def markdown(results: list[dict], meta: dict) -> str:
             "per update (model loss, backward, clip, Adam step; actor loss on the detached "
             "latents, backward, clip, Adam step; target-Q lerp), with the optimisers "
             "`TdMpc2TrainerConfig`'s factory builds (non-fused Adam). Ours is "
-            "`TDMPCUpdater.step` (one summed backward, fused Adam, `SoftUpdate`)."
+            "`TDMPCUpdater.step` (as TD-MPC2's `_update`: the model loss, backward, clip, "
+            "Adam step, then the policy loss against the updated Q-nets, backward, clip, Adam "
+            "step; fused Adam; `SoftUpdate`)."
         ),
         (
             f"- Candidates per planning iteration (policy trajectories included, as in "

@@ -194,11 +194,18 @@ class OnlineLoop:
         self.checkpoints.load({"updater"})
         # the loop state's agent_steps: agent steps in checkpoints of every version
         loop = Checkpoint.read_component(find_checkpoint(self.out_dir), "loop")
-        report: dict[str, Any] = {
-            "agent_steps": loop["agent_steps"],
-            "env_steps": loop["agent_steps"] * self.cfg.action_repeat,
-            "episodes": episodes,
-        }
+        return self.evaluate_models(episodes, {"agent_steps": loop["agent_steps"]})
+
+    def evaluate_models(self, episodes: int, source: dict[str, Any]) -> dict[str, Any]:
+        """Evaluate the models as they are (e.g. weights loaded from a reference checkpoint)
+        like ``evaluate_checkpoint``; ``source`` (``agent_steps`` if known, the checkpoint's
+        path, ...) heads the report in ``eval_checkpoint.json``."""
+        if episodes < 1:
+            raise ValueError(f"evaluate_models: episodes must be >= 1, got {episodes}.")
+        report: dict[str, Any] = dict(source)
+        if "agent_steps" in report:
+            report["env_steps"] = report["agent_steps"] * self.cfg.action_repeat
+        report["episodes"] = episodes
         for name, policy in (("planner", self.policy), ("random", None)):
             result = self._episodes(self.eval_env, policy, episodes, f"eval {name}")
             report[name] = {

@@ -21,9 +21,11 @@ from pathlib import Path
 import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict
 from torch import nn
 from torchrl.envs import RewardSum
 
+from tcwm_rl.convert import from_tdmpc2, load_tdmpc2_state_dict, tdmpc2_target_q
 from tcwm_rl.data import make_replay_buffer
 from tcwm_rl.envs import get_max_episode_steps, make_env
 from tcwm_rl.loops import OnlineLoop, OnlineLoopConfig, TDMPCUpdater
@@ -232,7 +234,8 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
         video_episodes=cfg.train.video_episodes,
         log_every=cfg.train.log_every,
     )
-    capacity = auto(cfg.train.buffer_capacity, cfg.steps + 1)
+    # auto: every agent step of the run, at most TD-MPC2's buffer_size (1M)
+    capacity = auto(cfg.train.buffer_capacity, min(cfg.steps + 1, 1_000_000))
     buffer = make_replay_buffer(
         capacity, slice_len=cfg.planner.horizon, batch_size=cfg.batch_size, storage_device=device
     )
@@ -262,20 +265,40 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
 
 
 def evaluate_run(cfg: DictConfig, **parts: nn.Module) -> dict:
-    """``eval_only=true``: the planner of ``output_dir``'s checkpoint and a random policy,
-    ``train.eval_episodes`` episodes each; writes ``eval_checkpoint.json`` there."""
+    """``eval_only=true``: the planner of ``output_dir``'s checkpoint (or of the official
+    TD-MPC2 checkpoint file ``checkpoint=``) and a random policy, ``train.eval_episodes``
+    episodes each; writes ``eval_checkpoint.json`` to ``output_dir``."""
     check_run_folder(cfg)
     out = Path(cfg.output_dir)
-    report = build(cfg, **parts).evaluate_checkpoint(cfg.train.eval_episodes)
+    loop = build(cfg, **parts)
+    if cfg.get("checkpoint"):
+        load_reference_checkpoint(loop.updater.loss, cfg.checkpoint)
+        report = loop.evaluate_models(cfg.train.eval_episodes, {"checkpoint": str(cfg.checkpoint)})
+        what = f"TD-MPC2 checkpoint {cfg.checkpoint}"
+    else:
+        report = loop.evaluate_checkpoint(cfg.train.eval_episodes)
+        what = (
+            f"checkpoint at {report['agent_steps']} agent steps ({report['env_steps']} "
+            "physics steps)"
+        )
     planner, rand = report["planner"], report["random"]
     print(
-        f"[tdmpc] {cfg.env} checkpoint at {report['agent_steps']} agent steps "
-        f"({report['env_steps']} physics steps): eval return "
+        f"[tdmpc] {cfg.env} {what}: eval return "
         f"{planner['mean_return']:.1f} +- {planner['std_return']:.1f} over {report['episodes']} "
         f"episodes; random policy {rand['mean_return']:.1f}. Written to "
         f"{out / 'eval_checkpoint.json'}"
     )
     return report
+
+
+def load_reference_checkpoint(loss: TDMPCLoss, path: str | Path) -> None:
+    """The official TD-MPC2 checkpoint at ``path`` into ``loss``'s world model and target
+    Q-nets; ``CheckpointMismatchError`` names every key that does not fit the config's model
+    (another size, obs or action dim, a multi-task checkpoint)."""
+    state = load_tdmpc2_state_dict(path)
+    from_tdmpc2(state, loss.world_model)
+    target = tdmpc2_target_q(state, loss.world_model.value.module)
+    loss.target_qnet_params.data.update_(TensorDict(target, []).unflatten_keys("."))
 
 
 def run(cfg: DictConfig, **parts: nn.Module) -> list[dict[str, float]]:

@@ -5,6 +5,7 @@ import torch
 from torchrl.objectives import SoftUpdate
 
 from tcwm_rl.loops import NonFiniteLossError, TDMPCUpdater
+from tcwm_rl.models.tdmpc import make_tdmpc_world_model
 from tcwm_rl.objectives import TDMPCLoss
 
 TERMS = ("loss_consistency", "loss_reward", "loss_value", "loss_policy")
@@ -150,3 +151,25 @@ def test_nan_loss_stops_with_a_message(tiny_wm, slice_batch):
     slice_batch["next", "reward"][0, 0] = float("nan")
     with pytest.raises(NonFiniteLossError, match="loss_value became nan|loss_reward became nan"):
         updater.step(slice_batch)
+
+
+def test_episodic_model_learns_its_termination_head(slice_batch_of, tiny_size):
+    """episodic=True: a termination head whose BCE on the rolled-out next latents is a loss
+    term (unweighted over the horizon, as the reference's) and falls with training."""
+    torch.manual_seed(0)
+    wm = make_tdmpc_world_model("observation", [5], 2, tiny_size, episodic=True)
+    batch = slice_batch_of()
+    ended = batch["next", "observation"][..., :1] > 0.5  # a learnable function of the state
+    batch.set(("next", "terminated"), ended)
+    loss = TDMPCLoss(wm, termination_coef=1.0)
+    out, latents = loss.model_terms(batch)
+    logits = wm.termination_logit(latents[1:])  # [T, B, 1], the rolled-out next latents
+    expected = torch.nn.functional.binary_cross_entropy_with_logits(
+        logits, ended.transpose(0, 1).float()
+    )
+    assert torch.allclose(out["loss_termination"], expected, atol=1e-6)
+    updater = TDMPCUpdater(loss)
+    first = updater.step(batch)["termination_bce"]
+    for _ in range(60):
+        last = updater.step(batch)["termination_bce"]
+    assert last < 0.8 * first

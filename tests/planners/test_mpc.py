@@ -6,6 +6,7 @@ from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from tcwm_rl.models import LatentWorldModel
+from tcwm_rl.models.tdmpc import make_tdmpc_world_model
 from tcwm_rl.planners import GoalLatentCost, LatentMPC, MPCConfig, RewardValueCost
 
 
@@ -68,9 +69,9 @@ def test_planner_finds_the_optimum_of_a_quadratic_cost(schedule, eval_action):
         planner(td)
     assert td["action"].shape == (4, 2)
     assert torch.allclose(td["action"], TARGET[0].expand(4, 2), atol=0.06)
-    assert torch.allclose(planner._prev_mean, TARGET.expand(4, 3, 2), atol=0.06)
+    assert torch.allclose(planner.warm_start_mean, TARGET.expand(4, 3, 2), atol=0.06)
     if schedule == "cem" or eval_action == "mean":  # the refit mean's first action
-        assert torch.equal(td["action"], planner._prev_mean[:, 0])
+        assert torch.equal(td["action"], planner.warm_start_mean[:, 0])
 
 
 def test_warm_start_shifts_the_previous_mean_and_resets_on_is_init():
@@ -187,6 +188,30 @@ def test_reward_value_cost_and_policy_samples_on_a_tdmpc_model(tiny_wm):
     expected = (rewards * 0.9 ** torch.arange(3.0)).sum(-1) + 0.9**3 * q.squeeze(-1)
     assert rewards.abs().min() > 0 and q.abs().min() > 0
     assert torch.allclose(cost["cost"], -expected, atol=1e-5)
+
+
+def test_reward_value_cost_stops_counting_after_a_predicted_end(tiny_size):
+    """With a termination head a trajectory counts no reward or value after the first latent
+    predicted terminal (the reference's _estimate_value)."""
+    torch.manual_seed(0)
+    wm = make_tdmpc_world_model("observation", [5], 2, tiny_size, episodic=True)
+    with torch.no_grad():
+        for param in [*wm.reward.parameters(), *wm.value.parameters()]:
+            param.normal_(0.0, 0.5)
+        head = wm.termination.module[-1]
+        head.weight.zero_()
+    latents, actions = torch.randn(4, 6, 4, 16), torch.rand(4, 6, 3, 2)
+    td = TensorDict({"latent": latents, "action": actions}, [4, 6])
+    rewards = wm.predict_reward(latents[..., :-1, :], actions).squeeze(-1)
+    with torch.no_grad():
+        head.bias.fill_(-5.0)  # never ends: the plain sum
+    torch.manual_seed(5)
+    alive = RewardValueCost(wm, 0.9)(td.clone())["cost"]
+    with torch.no_grad():
+        head.bias.fill_(5.0)  # ends at the first step: only the first reward counts
+    ended = RewardValueCost(wm, 0.9)(td.clone())["cost"]
+    torch.testing.assert_close(ended, -rewards[..., 0])
+    assert not torch.allclose(alive, ended)
 
 
 def test_planner_rejects_bad_settings(tiny_wm):

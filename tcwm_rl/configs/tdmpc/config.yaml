@@ -1,6 +1,6 @@
 # TD-MPC2 recipe (recipes/tdmpc.py). Every number of the recipe lives here.
 # `model=` picks a size and the matching planner/batch scale: cpu (default, minutes on
-# 2 CPU cores) or TD-MPC2's 1M / 5M / 19M (GPU scale).
+# 2 CPU cores) or TD-MPC2's 1M / 5M / 19M / 48M / 317M (GPU scale), each exactly the reference.
 defaults:                    # _self_ first: a model= size file may set train.* too (its eval episodes)
   - _self_
   - model: cpu
@@ -64,7 +64,7 @@ train:                       # every count in agent steps, as steps
   checkpoint_every: 5000
   video_episodes: 1
   log_every: 500
-  buffer_capacity: auto      # auto: steps + 1, every agent step of the run
+  buffer_capacity: auto      # auto: steps + 1 (every agent step of the run), at most 1M (TD-MPC2's buffer_size)
 
 logger:
   backend: csv               # csv | wandb | tensorboard | mlflow (each but csv needs its extra)

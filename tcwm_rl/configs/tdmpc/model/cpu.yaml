@@ -26,5 +26,5 @@ planner:
   min_std: 0.05
   max_std: 2.0
   schedule: mppi
-  eval_action: best         # action when evaluating: best elite | sample (TD-MPC2) | mean
-  nan_cost: .inf            # a NaN-valued candidate counts worst (TD-MPC2: 0.0, as a value of 0)
+  eval_action: sample       # action when evaluating: sample (TD-MPC2: an elite by its weight) | best | mean
+  nan_cost: 0.0             # a NaN-valued candidate counts as value 0, as TD-MPC2 (inf: worst)
