@@ -208,3 +208,44 @@ def reference_batch(fx: dict) -> TensorDict:
 def reference_slices():
     """``reference_slices(fx)``: the fixture's batch as a ``[B, T]`` TensorDict of slices."""
     return reference_batch
+
+
+@pytest.fixture(scope="session")
+def reference_cem_solver():
+    """stable-worldmodel 0.1.1's ``CEMSolver`` class (LeWM's planner), loaded from its files
+    without running the package's ``__init__`` (which imports its whole dependency set);
+    skips when the reference is not installed (``pip install --no-deps
+    stable-worldmodel==0.1.1 einops loguru``)."""
+    import importlib.util
+    import sys
+    import types
+    from typing import Protocol, runtime_checkable
+
+    spec = importlib.util.find_spec("stable_worldmodel")
+    if spec is None or not spec.submodule_search_locations:
+        pytest.skip("stable-worldmodel 0.1.1 is not installed (pip install --no-deps ...)")
+    pytest.importorskip("loguru")
+    root = next(iter(spec.submodule_search_locations))
+    saved = {k: v for k, v in sys.modules.items() if k.startswith("stable_worldmodel")}
+    package = types.ModuleType("stable_worldmodel")
+    package.__path__ = [root]
+    protocols = types.ModuleType("stable_worldmodel.protocols")
+
+    @runtime_checkable
+    class Actionable(Protocol):  # the protocol's one method (stable_worldmodel/protocols.py)
+        def get_action(self, *args, **kwargs): ...
+
+    protocols.Actionable = Actionable
+    solver = types.ModuleType("stable_worldmodel.solver")
+    solver.__path__ = [os.path.join(root, "solver")]
+    sys.modules.update(
+        {"stable_worldmodel": package, "stable_worldmodel.protocols": protocols,
+         "stable_worldmodel.solver": solver}
+    )
+    try:
+        cem = importlib.import_module("stable_worldmodel.solver.cem")
+    finally:
+        for key in [k for k in sys.modules if k.startswith("stable_worldmodel")]:
+            del sys.modules[key]
+        sys.modules.update(saved)
+    return cem.CEMSolver

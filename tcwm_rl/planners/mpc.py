@@ -44,6 +44,12 @@ class MPCConfig:
     eval_action: str = "best"
     rollout_threads: int = 1
     nan_cost: float = float("inf")
+    # stable-worldmodel's CEMSolver (LeWM's planner) where these are flipped: candidate 0 is
+    # the mean itself, the elite std is the unbiased one and unclamped, actions unclamped
+    mean_candidate: bool = False
+    unbiased_std: bool = False
+    clamp_std: bool = True
+    clamp_actions: bool = True
 
     def __post_init__(self) -> None:
         if self.rollout_threads < 1:
@@ -75,6 +81,15 @@ class MPCConfig:
             )
         if self.horizon < 1 or self.iterations < 1 or self.num_samples < 1:
             raise ValueError("LatentMPC: horizon, iterations and num_samples must be >= 1.")
+        if self.unbiased_std and self.schedule != "cem":
+            raise ValueError(
+                "LatentMPC: unbiased_std applies to equal elite weights (schedule='cem')."
+            )
+        if self.mean_candidate and self.num_policy_samples:
+            raise ValueError(
+                "LatentMPC: mean_candidate replaces a Gaussian candidate; use it without "
+                "policy samples."
+            )
         if self.autocast_dtype not in AUTOCAST_DTYPES:
             raise ValueError(
                 f"LatentMPC: autocast_dtype must be one of {list(AUTOCAST_DTYPES)}, "
@@ -213,6 +228,17 @@ class LatentMPC(TensorDictModuleBase):
             mean = mean.masked_fill(is_init.reshape(batch, 1, 1), 0.0)
         return mean
 
+    def _noise(self, batch: int, device) -> torch.Tensor:
+        """Standard normal ``[B, S, T, A]`` for the Gaussian candidates, drawn in the layout of
+        the planner each schedule follows, so one seed gives its candidates: MPPI time-major
+        as TD-MPC2's ``_plan``, CEM as stable-worldmodel's ``CEMSolver``."""
+        c = self.config
+        num = c.num_samples - c.num_policy_samples
+        if c.schedule == "mppi":
+            noise = torch.randn(c.horizon, batch, num, self.action_dim, device=device)
+            return noise.permute(1, 2, 0, 3)
+        return torch.randn(batch, num, c.horizon, self.action_dim, device=device)
+
     def _policy_rollouts(self, latent: torch.Tensor) -> torch.Tensor:
         """``latent [B, Z]`` -> policy-prior action sequences ``[B, P, T, A]``."""
         z = latent.unsqueeze(1).expand(-1, self.config.num_policy_samples, -1)
@@ -283,13 +309,12 @@ class LatentMPC(TensorDictModuleBase):
         std = torch.full_like(mean, c.max_std)
         policy_actions = self._policy_rollouts(latent) if c.num_policy_samples else None
         for _ in range(c.iterations):
-            num_gaussian = c.num_samples - c.num_policy_samples
-            # drawn time-major, as the reference: one seed gives its candidates
-            noise = torch.randn(c.horizon, batch, num_gaussian, self.action_dim, device=device)
-            actions = (mean.unsqueeze(1) + std.unsqueeze(1) * noise.permute(1, 2, 0, 3).contiguous()).clamp(
-                c.action_low, c.action_high
-            )
-            if policy_actions is not None:  # first, as the reference orders its candidates
+            actions = mean.unsqueeze(1) + std.unsqueeze(1) * self._noise(batch, device)
+            if c.clamp_actions:
+                actions = actions.clamp(c.action_low, c.action_high)
+            if c.mean_candidate:
+                actions[:, 0] = mean
+            if policy_actions is not None:  # first, as TD-MPC2 orders its candidates
                 actions = torch.cat([policy_actions, actions], dim=1)
             cost = self._score(latent, actions, context)
             elite_cost, elite_idx = cost.topk(c.num_elites, dim=1, largest=False)
@@ -301,9 +326,14 @@ class LatentMPC(TensorDictModuleBase):
             else:
                 weights = torch.full_like(elite_cost, 1.0 / c.num_elites)
             w = weights[..., None, None]
-            mean = (w * elites).sum(1)
-            std = (w * (elites - mean.unsqueeze(1)).pow(2)).sum(1).sqrt()
-            std = std.clamp(c.min_std, c.max_std)
+            # equal weights: the plain mean, as stable-worldmodel's CEMSolver computes it
+            mean = (w * elites).sum(1) if c.schedule == "mppi" else elites.mean(1)
+            if c.unbiased_std:  # equal weights only (checked): torch.std's n - 1
+                std = elites.std(1)
+            else:
+                std = (w * (elites - mean.unsqueeze(1)).pow(2)).sum(1).sqrt()
+            if c.clamp_std:
+                std = std.clamp(c.min_std, c.max_std)
         self._prev_mean = mean
         explore = exploration_type() in (None, ExplorationType.RANDOM)
         if c.schedule == "cem" or not explore and c.eval_action == "mean":
@@ -315,7 +345,8 @@ class LatentMPC(TensorDictModuleBase):
                 action = action + std[:, 0] * torch.randn_like(action)
         else:
             action = elites[:, 0, 0]  # topk sorts: the lowest-cost elite
-        action = action.clamp(c.action_low, c.action_high)
+        if c.clamp_actions:
+            action = action.clamp(c.action_low, c.action_high)
         self._remember(latent, action)
         return action
 

@@ -226,6 +226,10 @@ def test_planner_rejects_bad_settings(tiny_wm):
         LatentMPC(integrator_model(), cost, 2, num_policy_samples=4)
     with pytest.raises(TypeError, match="num_sample"):
         LatentMPC(tiny_wm, cost, 2, num_sample=8)  # a misspelt setting is named
+    with pytest.raises(ValueError, match="unbiased_std applies to equal elite weights"):
+        LatentMPC(tiny_wm, cost, 2, unbiased_std=True)  # MPPI weights its elites
+    with pytest.raises(ValueError, match="mean_candidate replaces a Gaussian candidate"):
+        LatentMPC(tiny_wm, cost, 2, mean_candidate=True, num_policy_samples=4)
 
 
 def test_keyword_settings_replace_single_fields_of_a_config(tiny_wm):

@@ -32,9 +32,12 @@ planner:
   num_elites: 30
   iterations: 30
   min_std: 0.05
-  max_std: 1.0
+  max_std: 1.0               # the initial std (stable-worldmodel's CEMSolver var_scale 1)
   num_policy_samples: 0
   warm_start: true
+  mean_candidate: true       # as CEMSolver: candidate 0 is the current mean,
+  unbiased_std: true         # the elites' unbiased std, unclamped
+  clamp_std: false           # (tests/planners/test_cem_reference_parity.py)
   autocast_dtype: null       # bfloat16: plan with bf16 matmuls (faster only on CPUs with bf16 units)
   rollout_threads: 1         # CPU: > 1 rolls the candidates out in that many chunks on parallel
                              # threads, 1 torch thread each (benchmarks/results/lewm_planning.md)
