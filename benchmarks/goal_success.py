@@ -91,6 +91,7 @@ def run_one(
         "variant": variant,
         "env": env,
         "seed": seed,
+        "criterion": SUCCESS_CRITERION.get(env, "the env's"),
         "overrides": [*extra, *(reevaluate or [])],
         "success": report["planner"]["success_rate"],
         "ci": [report["planner"]["ci_low"], report["planner"]["ci_high"]],
@@ -106,20 +107,26 @@ def run_one(
     }
 
 
+# What "success" meant in a row: PushT's is stable-worldmodel's eval_state since the rows
+# that say "block only", which were measured with the lenient block-position criterion.
+SUCCESS_CRITERION = {"pusht": "agent + block (reference)"}
+
+
 def _or_dash(value: object) -> str:
     return "-" if value is None else str(value)
 
 
 def table(rows: list[dict]) -> str:
     lines = [
-        "| recipe | variant | env | seed | overrides | success (95% CI) | random | held at start "
-        "| episodes | plan ms | dataset min | train min (updates) | wall min | peak RSS MB |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| recipe | variant | env | seed | overrides | success criterion | success (95% CI) "
+        "| random | held at start | episodes | plan ms | dataset min | train min (updates) "
+        "| wall min | peak RSS MB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r.get('recipe', 'lewm')} | {r.get('variant', '')} | {r['env']} | {r['seed']} | "
-            f"{' '.join(r['overrides'])} | "
+            f"{' '.join(r['overrides'])} | {r.get('criterion', '-')} | "
             f"{100 * r['success']:.0f}% ({100 * r['ci'][0]:.0f}-{100 * r['ci'][1]:.0f}) | "
             f"{100 * r['random_success']:.0f}% | {_or_dash(r.get('held_at_start'))} | "
             f"{r['episodes']} | {1000 * r['plan_s']:.0f} | "

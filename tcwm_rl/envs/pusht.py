@@ -2,10 +2,10 @@
 
 Physics is gym-pusht's ``gym_pusht/PushT-v0`` (pymunk, 512 x 512 px arena, y down,
 image row = y). Its fixed goal zone and coverage reward are not used: the goal is a
-sampled state and success is judged against it: block position within 20 px and
-angle within pi/9 (DINO-WM's and stable-worldmodel's ``eval_state`` bound the joint
-distance of ``[agent_x, agent_y, block_x, block_y]`` by 20 px instead:
-``success_with_agent=True``). Frames are drawn from a state by a separate,
+sampled state and success is judged against it as stable-worldmodel's (and DINO-WM's)
+``eval_state`` judges it: the joint distance of ``[agent_x, agent_y, block_x, block_y]``
+within 20 px and the block angle within pi/9 (``success_block_only=True``, a lenient
+criterion, measures the block position alone). Frames are drawn from a state by a separate,
 never-stepped copy of gym-pusht's scene, without the green goal-zone overlay.
 
 State ``[agent_x, agent_y, block_x, block_y, block_angle]`` (px, px, px, px, rad):
@@ -87,15 +87,16 @@ def reset_to_state_arg(state: np.ndarray) -> np.ndarray:
 
 
 def goal_errors(
-    state: np.ndarray, goal_state: np.ndarray, with_agent: bool = False
+    state: np.ndarray, goal_state: np.ndarray, block_only: bool = False
 ) -> tuple[float, float]:
     """(position distance in px, absolute wrapped angle difference in rad).
 
-    The distance is the block's, or with ``with_agent`` that of the stacked agent and
-    block positions ``[agent_x, agent_y, block_x, block_y]`` (DINO-WM's ``eval_state``).
+    The distance is that of the stacked agent and block positions ``[agent_x, agent_y,
+    block_x, block_y]`` (stable-worldmodel's ``envs/pusht/env.py: eval_state``), or with
+    ``block_only`` the block's alone (lenient).
     """
     state, goal_state = np.asarray(state, np.float64), np.asarray(goal_state, np.float64)
-    start = 0 if with_agent else 2
+    start = 2 if block_only else 0
     distance = float(np.linalg.norm(state[start:4] - goal_state[start:4]))
     return distance, abs(wrap_angle(state[4] - goal_state[4]))
 
@@ -141,10 +142,11 @@ class PushTGoalEnv(PixelGoalEnv):
     Args:
         image_size: rendered height = width (>= 8).
         max_delta: PD target offset in px at full action.
-        success_distance: block position error counted as success, px.
+        success_distance: agent-and-block position error counted as success, px.
         success_angle: block angle error counted as success, rad.
-        success_with_agent: measure ``success_distance`` on the stacked agent and block
-            positions, as DINO-WM / stable-worldmodel do (see :func:`goal_errors`).
+        success_block_only: a lenient criterion: measure ``success_distance`` on the block
+            position alone, not on the stacked agent and block positions as
+            stable-worldmodel's ``eval_state`` does (see :func:`goal_errors`).
         max_episode_steps: steps before ``truncated``.
         render_mode: ``"rgb_array"`` or None.
 
@@ -160,7 +162,7 @@ class PushTGoalEnv(PixelGoalEnv):
         max_delta: float = DEFAULT_MAX_DELTA,
         success_distance: float = DEFAULT_SUCCESS_DISTANCE,
         success_angle: float = DEFAULT_SUCCESS_ANGLE,
-        success_with_agent: bool = False,
+        success_block_only: bool = False,
         max_episode_steps: int = 100,
         render_mode: str | None = "rgb_array",
     ):
@@ -172,7 +174,7 @@ class PushTGoalEnv(PixelGoalEnv):
         self.max_delta = float(max_delta)
         self.success_distance = float(success_distance)
         self.success_angle = float(success_angle)
-        self.success_with_agent = bool(success_with_agent)
+        self.success_block_only = bool(success_block_only)
 
         self._pusht: PushTEnv = gymnasium.make(PUSHT_ENV_ID, obs_type="state").unwrapped
         self._canvas = _Canvas(self.image_size)
@@ -193,15 +195,15 @@ class PushTGoalEnv(PixelGoalEnv):
         goal_state: np.ndarray,
         distance: float = DEFAULT_SUCCESS_DISTANCE,
         angle: float = DEFAULT_SUCCESS_ANGLE,
-        with_agent: bool = False,
+        block_only: bool = False,
     ) -> bool:
-        """True if the block is strictly within ``distance`` px and ``angle`` rad of the goal's.
-
-        The agent position is ignored unless ``with_agent`` (see :func:`goal_errors`). Pass
-        ``env.success_distance``, ``env.success_angle``, ``env.success_with_agent`` for an
-        env built with other settings.
+        """True if the stacked agent and block positions are strictly within ``distance`` px
+        and the block angle within ``angle`` rad of the goal's (stable-worldmodel's
+        ``eval_state``; ``block_only``: the block position alone, see :func:`goal_errors`).
+        Pass ``env.success_distance``, ``env.success_angle``, ``env.success_block_only``
+        for an env built with other settings.
         """
-        position_error, angle_error = goal_errors(state, goal_state, with_agent)
+        position_error, angle_error = goal_errors(state, goal_state, block_only)
         return position_error < distance and angle_error < angle
 
     def render_state(self, state: np.ndarray) -> np.ndarray:
@@ -235,7 +237,7 @@ class PushTGoalEnv(PixelGoalEnv):
 
     def _info(self, state: np.ndarray) -> dict[str, Any]:
         success = self.is_success(
-            state, self._goal, self.success_distance, self.success_angle, self.success_with_agent
+            state, self._goal, self.success_distance, self.success_angle, self.success_block_only
         )
         return {"success": success, "state": state}
 
@@ -275,7 +277,7 @@ class PushTGoalEnv(PixelGoalEnv):
         self._pusht.step(target)
         self._steps += 1
         state = self.get_state()
-        position_error, angle_error = goal_errors(state, self._goal, self.success_with_agent)
+        position_error, angle_error = goal_errors(state, self._goal, self.success_block_only)
         reward = -(position_error / self.success_distance + angle_error / self.success_angle)
         truncated = self._steps >= self.max_episode_steps
         return self._observation(), reward, False, truncated, self._info(state)

@@ -109,22 +109,27 @@ def test_pusht_actions_are_relative_moves(pusht):
 def test_pusht_success_boundaries(pusht, offset, angle, success):
     goal = np.array([400.0, 100.0, 250.0, 250.0, 6.2])
     direction = np.array([0.6, 0.8])
-    state = np.r_[100.0, 400.0, goal[2:4] + offset * direction, goal[4] + angle]
+    state = np.r_[goal[:2], goal[2:4] + offset * direction, goal[4] + angle]  # agent at its goal
     assert PushTGoalEnv.is_success(state, goal) is success
     _, info = pusht.reset(options={"state": state, "goal_state": goal})
-    assert info["success"] is success  # the agent position does not matter
+    assert info["success"] is success
 
 
-def test_pusht_success_with_agent_counts_the_agent_distance():
+def test_pusht_success_counts_the_agent_as_the_reference():
+    """stable-worldmodel's eval_state: the norm over [agent_x, agent_y, block_x, block_y]
+    below 20 px; ``success_block_only`` (lenient) measures the block alone."""
     goal = np.array([400.0, 100.0, 250.0, 250.0, 0.0])
     state = goal + np.array([12.0, 0.0, 0.0, 12.0, 0.0])  # joint distance 12 * sqrt(2) ~ 17
-    assert PushTGoalEnv.is_success(state, goal, with_agent=True)
+    assert PushTGoalEnv.is_success(state, goal)
     far = goal + np.array([15.0, 0.0, 0.0, 15.0, 0.0])  # ~21.2 px jointly, 15 px for the block
-    assert PushTGoalEnv.is_success(far, goal) and not PushTGoalEnv.is_success(
-        far, goal, with_agent=True
-    )
-    env = PushTGoalEnv(image_size=8, success_with_agent=True)
+    assert not PushTGoalEnv.is_success(far, goal)
+    assert PushTGoalEnv.is_success(far, goal, block_only=True)
+    away = goal + np.array([300.0, 300.0, 0.0, 0.0, 0.0])  # the block on its goal, agent away
+    assert not PushTGoalEnv.is_success(away, goal)
+    env = PushTGoalEnv(image_size=8)
     assert env.reset(options={"state": far, "goal_state": goal})[1]["success"] is False
+    lenient = PushTGoalEnv(image_size=8, success_block_only=True)
+    assert lenient.reset(options={"state": far, "goal_state": goal})[1]["success"] is True
 
 
 def test_pusht_scripted_policy_moves_the_block_more_than_random(pusht):
