@@ -36,7 +36,13 @@ def load_tdmpc2_state_dict(path: str | Path) -> dict[str, torch.Tensor]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint: no file at {path} (give an official TD-MPC2 .pt).")
-    loaded = torch.load(path, map_location="cpu", weights_only=False)
+    try:  # tensors and plain containers only: a checkpoint file runs no code
+        loaded = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises UnpicklingError or RuntimeError variants
+        raise CheckpointMismatchError(
+            f"checkpoint {path}: not loadable as tensors ({type(err).__name__}: "
+            f"{str(err).splitlines()[0]}); TD-MPC2's TDMPC2.save files are."
+        ) from err
     if not isinstance(loaded, Mapping):
         raise CheckpointMismatchError(
             f"checkpoint {path}: holds a {type(loaded).__name__}, not a TD-MPC2 state dict."

@@ -2,6 +2,8 @@
 not fit (state dicts of the official layout: the fixture's, and ones written by to_tdmpc2 at
 the paper's widths; no download)."""
 
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -122,3 +124,7 @@ def test_not_a_checkpoint_file_is_refused(tmp_path):
     torch.save([1, 2], path)
     with pytest.raises(CheckpointMismatchError, match="not a TD-MPC2 state dict"):
         load_tdmpc2_state_dict(path)
+    code = tmp_path / "code.pt"  # a pickle of an arbitrary object is never executed
+    torch.save({"model": {"x": Path("a")}}, code)
+    with pytest.raises(CheckpointMismatchError, match="not loadable as tensors"):
+        load_tdmpc2_state_dict(code)
