@@ -85,12 +85,11 @@ def test_cem_reaches_the_goal_latent_of_a_known_model(history):
     state = torch.tensor([[0.0, 0.0], [0.5, -0.5]])
     goal = torch.tensor([[0.6, -0.4], [-0.3, 0.2]])
     start_dist = (state - goal).norm(dim=-1)
-    for step in range(16):
+    for step in range(12):
         action = planner(obs(state, goal, is_init=step == 0)).get("action")
         assert action.abs().max() <= 1.0
         state = state + 0.1 * action  # the true system is the model
-    # within 20% of the start distance: 24 seeds x 2 envs ended at 1-15% (median 5%)
-    assert ((state - goal).norm(dim=-1) < 0.2 * start_dist).all()
+    assert ((state - goal).norm(dim=-1) < 0.1 * start_dist).all()
 
 
 def test_bf16_autocast_planning_matches_float32_closely():
