@@ -15,7 +15,7 @@ checkpoint (checkpoint-<n>/), learning_curve.png and evaluation videos to the ou
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import torch
@@ -292,10 +292,14 @@ def evaluate_run(cfg: DictConfig, **parts: nn.Module) -> dict:
 
 
 def load_reference_checkpoint(loss: TDMPCLoss, path: str | Path) -> None:
-    """The official TD-MPC2 checkpoint at ``path`` into ``loss``'s world model and target
+    """The official TD-MPC2 checkpoint file at ``path`` into ``loss`` (``load_reference_state``)."""
+    load_reference_state(loss, load_tdmpc2_state_dict(path))
+
+
+def load_reference_state(loss: TDMPCLoss, state: Mapping[str, torch.Tensor]) -> None:
+    """An official TD-MPC2 ``WorldModel`` state dict into ``loss``'s world model and target
     Q-nets; ``CheckpointMismatchError`` names every key that does not fit the config's model
     (another size, obs or action dim, a multi-task checkpoint)."""
-    state = load_tdmpc2_state_dict(path)
     from_tdmpc2(state, loss.world_model)
     target = tdmpc2_target_q(state, loss.world_model.value.module)
     loss.target_qnet_params.data.update_(TensorDict(target, []).unflatten_keys("."))

@@ -9,7 +9,6 @@ parts before the first dropout draw (TD target, consistency, reward) are compare
 
 import pytest
 import torch
-from tensordict import TensorDict
 
 from tcwm_rl.convert import from_tdmpc2, tdmpc2_target_q, to_tdmpc2
 from tcwm_rl.loops import TDMPCUpdater
@@ -17,6 +16,7 @@ from tcwm_rl.models.tdmpc import TDMPCModelSize, make_tdmpc_world_model
 from tcwm_rl.modules import TwoHot
 from tcwm_rl.objectives import TDMPCLoss
 from tcwm_rl.objectives.running_scale import RunningScale
+from tcwm_rl.recipes.tdmpc import load_reference_state
 
 DROPOUT = {"q2": 0.0, "q5": 0.01}
 FORWARD_ATOL = 1e-5
@@ -94,10 +94,8 @@ def test_two_hot_and_running_scale_match_the_reference(tdmpc2_reference):
 
 def reference_updater(fx, variant, weights):
     state = {k: v.clone() for k, v in fx[weights]["state_dict"].items()}
-    wm = from_tdmpc2(state, q_dropout=DROPOUT[variant])
-    loss = TDMPCLoss(wm, discount=fx["discount"])
-    target = tdmpc2_target_q(state, wm.value.module)
-    loss.target_qnet_params.data.update_(TensorDict(target, []).unflatten_keys("."))
+    loss = TDMPCLoss(from_tdmpc2(state, q_dropout=DROPOUT[variant]), discount=fx["discount"])
+    load_reference_state(loss, state)  # the recipe's loader: weights and target Q-nets
     return TDMPCUpdater(loss)
 
 
