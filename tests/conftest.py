@@ -239,8 +239,11 @@ def reference_cem_solver():
     solver = types.ModuleType("stable_worldmodel.solver")
     solver.__path__ = [os.path.join(root, "solver")]
     sys.modules.update(
-        {"stable_worldmodel": package, "stable_worldmodel.protocols": protocols,
-         "stable_worldmodel.solver": solver}
+        {
+            "stable_worldmodel": package,
+            "stable_worldmodel.protocols": protocols,
+            "stable_worldmodel.solver": solver,
+        }
     )
     try:
         cem = importlib.import_module("stable_worldmodel.solver.cem")
@@ -249,3 +252,27 @@ def reference_cem_solver():
             del sys.modules[key]
         sys.modules.update(saved)
     return cem.CEMSolver
+
+
+@pytest.fixture(scope="session")
+def reference_lewm():
+    """stable-worldmodel 0.1.1's LeWM model code (``wm/lewm/module.py``, ``wm/lewm/lewm.py``,
+    ``wm/loss.py``: they import only torch and einops), loaded from its files without the
+    package's ``__init__``, as a namespace of its modules' names; skips when the reference
+    or einops is not installed."""
+    import importlib.util
+    from types import SimpleNamespace
+
+    spec = importlib.util.find_spec("stable_worldmodel")
+    if spec is None or not spec.submodule_search_locations:
+        pytest.skip("stable-worldmodel 0.1.1 is not installed (pip install --no-deps ...)")
+    pytest.importorskip("einops")
+    root = next(iter(spec.submodule_search_locations))
+    names = {}
+    for relative in ("wm/lewm/module.py", "wm/lewm/lewm.py", "wm/loss.py"):
+        name = "_reference_" + relative.replace("/", "_")[:-3]
+        loader = importlib.util.spec_from_file_location(name, os.path.join(root, relative))
+        module = importlib.util.module_from_spec(loader)
+        loader.loader.exec_module(module)
+        names.update({k: v for k, v in vars(module).items() if not k.startswith("_")})
+    return SimpleNamespace(**names)

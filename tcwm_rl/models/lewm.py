@@ -21,8 +21,26 @@ from tcwm_rl.modules import (
 ENCODERS = ("conv", "vit")
 
 
+@dataclass(frozen=True)
+class PredictorLayout:
+    """How the window predictor is wired, shared by ``LeWMModelSize`` and ``TCWMModelSize``
+    (``ActionConditionedPredictor``'s options). The defaults are this package's layout;
+    LeWM's released predictor (``model=paper``) is ``predictor_input_proj=False,
+    predictor_pos_std=1.0, predictor_block_norms=True, predictor_dropout=0.1,
+    action_embedder="lewm"``."""
+
+    predictor_input_proj: bool = True  # a Linear from the latent to the width; False: none (LeWM)
+    predictor_pos_std: float = 0.02  # std of the positional embedding's init (LeWM: 1)
+    predictor_block_norms: bool = False  # LeWM's LayerNorm inside attention and MLP sublayers
+    predictor_dropout: float = 0.0  # on attention weights and sublayer outputs (LeWM: 0.1)
+    action_embedder: str = "mlp"  # mlp | lewm (LeWM's Conv1d-smoothed Embedder)
+    action_smoothed_dim: int = 10  # lewm: the smoothing width (LeWM's default)
+    action_mlp_scale: int = 4  # lewm: the embedder MLP's hidden width / the model width
+
+
 class WindowPredictorSize(Protocol):
-    """The predictor fields that ``LeWMModelSize`` and ``TCWMModelSize`` share."""
+    """The predictor fields that ``LeWMModelSize`` and ``TCWMModelSize`` share (with
+    ``PredictorLayout``'s)."""
 
     latent_dim: int
     predictor_depth: int
@@ -32,6 +50,13 @@ class WindowPredictorSize(Protocol):
     predictor_dim: int | None
     predictor_projector_dim: int | None
     history: int
+    predictor_input_proj: bool
+    predictor_pos_std: float
+    predictor_block_norms: bool
+    predictor_dropout: float
+    action_embedder: str
+    action_smoothed_dim: int
+    action_mlp_scale: int
 
 
 def make_window_predictor(action_dim: int, size: WindowPredictorSize) -> ActionConditionedPredictor:
@@ -45,17 +70,26 @@ def make_window_predictor(action_dim: int, size: WindowPredictorSize) -> ActionC
         head_dim=size.predictor_head_dim,
         mlp_dim=size.predictor_mlp_dim,
         max_history=max(size.history, 1),
+        dropout=size.predictor_dropout,
         model_dim=size.predictor_dim or size.latent_dim,
         projector_dim=size.predictor_projector_dim,
+        input_proj=size.predictor_input_proj,
+        pos_std=size.predictor_pos_std,
+        block_norms=size.predictor_block_norms,
+        action_embedder=size.action_embedder,
+        action_smoothed_dim=size.action_smoothed_dim,
+        action_mlp_scale=size.action_mlp_scale,
     )
 
 
 @dataclass(frozen=True)
-class LeWMModelSize:
+class LeWMModelSize(PredictorLayout):
     """Widths of a LeWM model (``tcwm_rl/configs/lewm/model/*.yaml`` hold the named sizes).
 
     ``encoder="conv"``: ``SmallConvNet`` (CPU scale, 64 px); ``"vit"``: a ViT (ViT-tiny at
-    224 px, patch 14, in the paper).
+    224 px, patch 14, in the paper; LeWM's HuggingFace ViT is ``vit_eps=1e-12,
+    vit_init="hf"``). ``pixel_normalization``: ``"symmetric"`` ([-1, 1]) or ``"imagenet"``
+    (LeWM's).
     """
 
     encoder: str = "conv"
@@ -66,6 +100,9 @@ class LeWMModelSize:
     vit_patch: int = 14
     vit_depth: int = 12
     vit_heads: int = 3
+    vit_eps: float = 1e-5  # the ViT's LayerNorm epsilon (LeWM's HuggingFace ViT: 1e-12)
+    vit_init: str = "default"  # default | hf (HuggingFace ViT's init, LeWM's)
+    pixel_normalization: str = "symmetric"  # symmetric | imagenet (LeWM's)
     projector_dim: int = 256
     predictor_depth: int = 2
     predictor_heads: int = 4
@@ -83,12 +120,18 @@ def lewm_encoder(size: LeWMModelSize) -> nn.Module:
         backbone = SmallConvNet(size.image_size, size.conv_channels, size.backbone_dim)
     elif size.encoder == "vit":
         backbone = ViT(
-            size.image_size, size.vit_patch, size.backbone_dim, size.vit_depth, size.vit_heads
+            size.image_size,
+            size.vit_patch,
+            size.backbone_dim,
+            size.vit_depth,
+            size.vit_heads,
+            eps=size.vit_eps,
+            init=size.vit_init,
         )
     else:
         raise ValueError(f"LeWM encoder must be one of {ENCODERS}, got {size.encoder!r}.")
     projector = Projector(backbone.out_dim, size.projector_dim, size.latent_dim)
-    return ImageEncoder(backbone, projector, size.image_size)
+    return ImageEncoder(backbone, projector, size.image_size, size.pixel_normalization)
 
 
 def window_predictor(action_dim: int, size: WindowPredictorSize) -> nn.Module:

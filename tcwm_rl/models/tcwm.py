@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 from torch import nn
 
-from tcwm_rl.models.lewm import window_predictor
+from tcwm_rl.models.lewm import PredictorLayout, window_predictor
 from tcwm_rl.models.parts import as_part, check_part_names
 from tcwm_rl.models.world_model import LatentWorldModel
 from tcwm_rl.modules import mlp
@@ -16,14 +16,15 @@ from tcwm_rl.modules.projection import LinearDecoder, TaskCentricProjection, TCW
 
 
 @dataclass(frozen=True)
-class TCWMModelSize:
+class TCWMModelSize(PredictorLayout):
     """Widths of a TC-WM model. Defaults are the paper's (latent 256 of which 64 aligned,
     proprio embedding 64, predictor depth 6 x 16 heads, MLP 2048, history 3); CPU scale is
     e.g. ``latent_dim=32, aligned_dim=8, predictor_depth=2, predictor_heads=4``.
 
     ``projection``: ``"linear"`` (TC-WM), ``"random"`` or ``"mlp"`` (ablations).
     ``predictor_dim``: the predictor's width between blocks; None: ``latent_dim``.
-    ``predictor_projector_dim``: LeWM's MLP head after the predictor; None: a Linear.
+    ``predictor_projector_dim``: LeWM's MLP head after the predictor; None: a Linear. The
+    predictor's wiring options are ``PredictorLayout``'s.
     """
 
     latent_dim: int = 256

@@ -63,7 +63,9 @@ class AdaLNZeroBlock(nn.Module):
     ``num_heads`` heads of ``head_dim`` (one fused QKV Linear, no bias, as LeWM) and projects
     back to ``dim``. Reads ``x [B, T, dim]`` and ``c [B, T, cond_dim]``, returns ``[B, T, dim]``.
     ``extend`` takes the conditioning's ``modulation(c)`` instead, so a caller that runs one
-    action at several window positions computes it once.
+    action at several window positions computes it once. ``inner_norms`` adds LeWM's own
+    affine LayerNorm at the start of each sublayer (after the modulation: its ``Attention``
+    and ``FeedForward`` each normalise their input first).
     """
 
     def __init__(
@@ -74,15 +76,18 @@ class AdaLNZeroBlock(nn.Module):
         mlp_dim: int,
         cond_dim: int | None = None,
         dropout: float = 0.0,
+        inner_norms: bool = False,
     ) -> None:
         super().__init__()
         self.num_heads, self.head_dim, self.dropout = num_heads, head_dim, dropout
         inner = num_heads * head_dim
         self.norm1 = nn.LayerNorm(dim, elementwise_affine=False, eps=1e-6)
+        self.attn_norm = nn.LayerNorm(dim) if inner_norms else nn.Identity()
         self.qkv = nn.Linear(dim, 3 * inner, bias=False)
         self.attn_out = nn.Sequential(nn.Linear(inner, dim), nn.Dropout(dropout))
         self.norm2 = nn.LayerNorm(dim, elementwise_affine=False, eps=1e-6)
         self.mlp = nn.Sequential(
+            *([nn.LayerNorm(dim)] if inner_norms else []),
             nn.Linear(dim, mlp_dim),
             nn.GELU(),
             nn.Dropout(dropout),
@@ -111,7 +116,7 @@ class AdaLNZeroBlock(nn.Module):
         lets the next call process only a new position)."""
         shift_a, scale_a, gate_a, shift_m, scale_m, gate_m = modulation.chunk(6, dim=-1)
         b, n, _ = x.shape
-        h = torch.addcmul(shift_a, self.norm1(x), 1 + scale_a)
+        h = self.attn_norm(torch.addcmul(shift_a, self.norm1(x), 1 + scale_a))
         qkv = self.qkv(h).view(b, n, 3, self.num_heads, self.head_dim)
         q, k, v = qkv.unbind(2)  # [B, n, heads, head_dim]
         if past is not None:
@@ -126,19 +131,58 @@ class AdaLNZeroBlock(nn.Module):
         return x, (k, v)
 
 
+ACTION_EMBEDDERS = ("mlp", "lewm")
+
+
+class LeWMActionEmbedder(nn.Module):
+    """LeWM's action encoder (its ``module.Embedder``): a per-step linear map of the action
+    block to ``smoothed_dim`` (LeWM's ``Conv1d`` with kernel 1 over time, held as the
+    equivalent Linear), then ``Linear -> SiLU -> Linear`` through ``mlp_scale * out_dim``:
+    ``[..., A]`` -> ``[..., out_dim]``."""
+
+    def __init__(self, action_dim: int, out_dim: int, smoothed_dim: int = 10, mlp_scale: int = 4):
+        super().__init__()
+        self.smooth = nn.Linear(action_dim, smoothed_dim)
+        self.mlp = nn.Sequential(
+            nn.Linear(smoothed_dim, mlp_scale * out_dim),
+            nn.SiLU(),
+            nn.Linear(mlp_scale * out_dim, out_dim),
+        )
+
+    def forward(self, actions: torch.Tensor) -> torch.Tensor:
+        return self.mlp(self.smooth(actions))
+
+
+def make_action_embedder(
+    kind: str, action_dim: int, out_dim: int, smoothed_dim: int = 10, mlp_scale: int = 4
+) -> nn.Module:
+    """The predictor's action embedding: ``"mlp"`` (``Linear -> SiLU -> Linear`` at
+    ``out_dim``) or ``"lewm"`` (``LeWMActionEmbedder``)."""
+    if kind == "mlp":
+        return nn.Sequential(nn.Linear(action_dim, out_dim), nn.SiLU(), nn.Linear(out_dim, out_dim))
+    if kind == "lewm":
+        return LeWMActionEmbedder(action_dim, out_dim, smoothed_dim, mlp_scale)
+    raise ValueError(f"action_embedder must be one of {ACTION_EMBEDDERS}, got {kind!r}.")
+
+
 class ActionConditionedPredictor(nn.Module):
     """LeWM predictor: ``latents [..., T, latent_dim]``, ``actions [..., T, action_dim]`` ->
     ``[..., T, latent_dim]``, where position ``t`` predicts the latent at ``t + 1`` from the
     latents and actions at positions ``<= t`` (causal attention over time).
 
     Latents go through an input Linear to the model width (``model_dim``, by default
-    ``num_heads * head_dim``) plus a learned positional embedding (``T <= max_history``);
-    actions through an MLP (``action_dim -> cond_dim -> cond_dim``, SiLU; ``cond_dim`` defaults
-    to the width) to the per-step AdaLN conditioning of ``depth`` ``AdaLNZeroBlock``s; then a
-    LayerNorm and a head back to ``latent_dim``: a Linear, or with ``projector_dim`` LeWM's
-    ``pred_proj`` (``Projector``: Linear -> BatchNorm1d -> GELU -> Linear through
-    ``projector_dim``; its BatchNorm pools all positions in train mode). Defaults are LeWM's
-    released sizes but for the head (LeWM: ``projector_dim=2048``); a CPU test size is e.g.
+    ``num_heads * head_dim``; ``input_proj=False``: none, as LeWM, whose width is the latent
+    size) plus a learned positional embedding (``T <= max_history``, initialised
+    ``N(0, pos_std^2)``; LeWM: std 1); actions through ``make_action_embedder(action_embedder)``
+    (``"mlp"``: ``action_dim -> cond_dim -> cond_dim``, SiLU; ``"lewm"``: LeWM's ``Embedder``;
+    ``cond_dim`` defaults to the width) to the per-step AdaLN conditioning of ``depth``
+    ``AdaLNZeroBlock``s (``block_norms``: LeWM's LayerNorms inside each sublayer; ``dropout``:
+    on attention weights and sublayer outputs, LeWM 0.1); then a LayerNorm and a head back to
+    ``latent_dim``: a Linear, or with ``projector_dim`` LeWM's ``pred_proj`` (``Projector``:
+    Linear -> BatchNorm1d -> GELU -> Linear through ``projector_dim``; its BatchNorm pools all
+    positions in train mode). Defaults are LeWM's released sizes but for the head and the
+    layout options (``tcwm_rl.convert.from_lewm`` maps LeWM's weights onto the layout
+    ``input_proj=False, block_norms=True, action_embedder="lewm"``); a CPU test size is e.g.
     ``depth=2, num_heads=4, head_dim=32, mlp_dim=256``. LeWM's own residual width is its
     latent size (192; attention is 16 x 64 inside): ``model_dim=latent_dim``.
     """
@@ -156,6 +200,12 @@ class ActionConditionedPredictor(nn.Module):
         cond_dim: int | None = None,
         model_dim: int | None = None,
         projector_dim: int | None = None,
+        input_proj: bool = True,
+        pos_std: float = 0.02,
+        block_norms: bool = False,
+        action_embedder: str = "mlp",
+        action_smoothed_dim: int = 10,
+        action_mlp_scale: int = 4,
     ) -> None:
         super().__init__()
         if max_history < 1:
@@ -163,14 +213,19 @@ class ActionConditionedPredictor(nn.Module):
         self.latent_dim, self.action_dim, self.max_history = latent_dim, action_dim, max_history
         width = model_dim or num_heads * head_dim
         cond_dim = cond_dim or width
-        self.input_proj = nn.Linear(latent_dim, width)
+        if not input_proj and width != latent_dim:
+            raise ValueError(
+                f"input_proj=False needs the model width ({width}) to equal latent_dim "
+                f"({latent_dim}): set model_dim={latent_dim} or keep input_proj=True."
+            )
+        self.input_proj = nn.Linear(latent_dim, width) if input_proj else nn.Identity()
         self.pos_embedding = nn.Parameter(torch.empty(max_history, width))
-        nn.init.trunc_normal_(self.pos_embedding, std=0.02)
-        self.action_embed = nn.Sequential(
-            nn.Linear(action_dim, cond_dim), nn.SiLU(), nn.Linear(cond_dim, cond_dim)
+        nn.init.normal_(self.pos_embedding, std=pos_std)
+        self.action_embed = make_action_embedder(
+            action_embedder, action_dim, cond_dim, action_smoothed_dim, action_mlp_scale
         )
         self.blocks = nn.ModuleList(
-            AdaLNZeroBlock(width, num_heads, head_dim, mlp_dim, cond_dim, dropout)
+            AdaLNZeroBlock(width, num_heads, head_dim, mlp_dim, cond_dim, dropout, block_norms)
             for _ in range(depth)
         )
         self.norm = nn.LayerNorm(width)

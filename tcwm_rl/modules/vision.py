@@ -79,7 +79,12 @@ class LayerScale(nn.Module):
 
 
 # Keys of a ViTBlock state dict written before the block took DINOv2's module names.
-_LEGACY_KEYS = {"qkv.": "attn.qkv.", "proj.": "attn.proj.", "mlp.0.": "mlp.fc1.", "mlp.2.": "mlp.fc2."}
+_LEGACY_KEYS = {
+    "qkv.": "attn.qkv.",
+    "proj.": "attn.proj.",
+    "mlp.0.": "mlp.fc1.",
+    "mlp.2.": "mlp.fc2.",
+}
 
 
 class ViTBlock(nn.Module):
@@ -127,11 +132,18 @@ def _rename_legacy_keys(
                 break
 
 
+VIT_INITS = ("default", "hf")
+
+
 class ViT(nn.Module):
     """Vision transformer returning the final CLS token: ``[N, 3, H, W]`` -> ``[N, dim]``.
 
     ViT-tiny (LeWM's paper scale): ``image_size=224, patch_size=14, dim=192, depth=12,
-    num_heads=3``.
+    num_heads=3``. LeWM's encoder is HuggingFace's ``ViTModel`` of that size, which is this
+    network with ``eps=1e-12`` in every LayerNorm (``tcwm_rl.convert.from_lewm`` maps its
+    weights here); ``init="hf"`` initialises as it does (every Linear and the patch conv
+    trunc-normal(0.02) with zero bias, CLS token and positions trunc-normal(0.02)),
+    ``"default"`` keeps torch's layer init with a zero CLS token and N(0, 0.02^2) positions.
     """
 
     def __init__(
@@ -141,19 +153,34 @@ class ViT(nn.Module):
         dim: int = 192,
         depth: int = 12,
         num_heads: int = 3,
+        eps: float = 1e-5,
+        init: str = "default",
     ) -> None:
         super().__init__()
         if image_size % patch_size:
             raise ValueError(
                 f"ViT: image_size ({image_size}) must be a multiple of patch_size ({patch_size})."
             )
+        if init not in VIT_INITS:
+            raise ValueError(f"ViT: init must be one of {VIT_INITS}, got {init!r}.")
         self.patch = nn.Conv2d(3, dim, patch_size, stride=patch_size)
         num_patches = (image_size // patch_size) ** 2
         self.cls = nn.Parameter(torch.zeros(1, 1, dim))
         self.pos = nn.Parameter(torch.randn(1, num_patches + 1, dim) * 0.02)
-        self.blocks = nn.Sequential(*[ViTBlock(dim, num_heads) for _ in range(depth)])
-        self.norm = nn.LayerNorm(dim)
+        self.blocks = nn.Sequential(*[ViTBlock(dim, num_heads, eps=eps) for _ in range(depth)])
+        self.norm = nn.LayerNorm(dim, eps=eps)
         self.out_dim = dim
+        if init == "hf":
+            self._init_as_hf()
+
+    def _init_as_hf(self) -> None:
+        """HuggingFace ViT's ``_init_weights`` (initializer_range 0.02)."""
+        for module in self.modules():
+            if isinstance(module, nn.Linear | nn.Conv2d):
+                nn.init.trunc_normal_(module.weight, std=0.02)
+                nn.init.zeros_(module.bias)
+        nn.init.trunc_normal_(self.cls, std=0.02)
+        nn.init.trunc_normal_(self.pos, std=0.02)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         tokens = self.patch(x).flatten(2).transpose(1, 2)
@@ -177,12 +204,39 @@ class Projector(nn.Module):
         return self.net(x)
 
 
-class ImageEncoder(nn.Module):
-    """uint8 frames ``[..., 3, H, W]`` -> ``projector(backbone(frames))`` ``[..., latent_dim]``."""
+PIXEL_NORMALIZATIONS = ("symmetric", "imagenet")
+IMAGENET_MEAN, IMAGENET_STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
 
-    def __init__(self, backbone: nn.Module, projector: nn.Module, image_size: int) -> None:
+
+class ImageEncoder(nn.Module):
+    """uint8 frames ``[..., 3, H, W]`` -> ``projector(backbone(frames))`` ``[..., latent_dim]``.
+
+    ``pixel_normalization``: ``"symmetric"`` scales to [-1, 1]; ``"imagenet"`` to [0, 1] then
+    per channel by ImageNet's mean and std (LeWM's ``ToImage`` transform).
+    """
+
+    def __init__(
+        self,
+        backbone: nn.Module,
+        projector: nn.Module,
+        image_size: int,
+        pixel_normalization: str = "symmetric",
+    ) -> None:
         super().__init__()
+        if pixel_normalization not in PIXEL_NORMALIZATIONS:
+            raise ValueError(
+                f"pixel_normalization must be one of {PIXEL_NORMALIZATIONS}, "
+                f"got {pixel_normalization!r}."
+            )
         self.backbone, self.projector, self.image_size = backbone, projector, image_size
+        # frames become x / divisor - offset per channel
+        if pixel_normalization == "symmetric":
+            divisor, offset = torch.full((3,), 127.5), torch.ones(3)
+        else:  # (x / 255 - mean) / std
+            std, mean = torch.tensor(IMAGENET_STD), torch.tensor(IMAGENET_MEAN)
+            divisor, offset = 255 * std, mean / std
+        self.register_buffer("pixel_divisor", divisor.view(3, 1, 1), persistent=False)
+        self.register_buffer("pixel_offset", offset.view(3, 1, 1), persistent=False)
 
     def forward(self, pixels: torch.Tensor) -> torch.Tensor:
         if pixels.shape[-3:] != (3, self.image_size, self.image_size):
@@ -192,5 +246,6 @@ class ImageEncoder(nn.Module):
             )
         lead = pixels.shape[:-3]
         x = pixels.reshape(-1, *pixels.shape[-3:])
-        x = x.to(torch.float32, memory_format=torch.channels_last, copy=True).div_(127.5).sub_(1.0)
+        x = x.to(torch.float32, memory_format=torch.channels_last, copy=True)
+        x = x.div_(self.pixel_divisor).sub_(self.pixel_offset)
         return self.projector(self.backbone(x)).reshape(*lead, -1)

@@ -62,7 +62,7 @@ def test_per_env_settings_apply_at_their_scale_only_and_the_command_line_wins():
     pusht = compose_config(LEWM, overrides=["env=pusht"])
     assert pusht.loss.sigreg_weight == 1.0 and pusht.model.predictor_depth == 4
     paper = compose_config(LEWM, overrides=["env=pusht", "model=paper"])
-    assert paper.loss.sigreg_weight == 0.1 and paper.model.predictor_depth == 6
+    assert paper.loss.sigreg_weight == 0.09 and paper.model.predictor_depth == 6
     assert paper.dataset.episodes == compose_config(LEWM, overrides=["env=cube"]).dataset.episodes
     mine = compose_config(LEWM, overrides=["env=pusht", "loss.sigreg_weight=0.3", "train.steps=7"])
     assert mine.loss.sigreg_weight == 0.3 and mine.train.steps == 7
@@ -77,7 +77,11 @@ def test_unknown_env_lists_the_goal_envs():
 def test_paper_scale_builds_lewms_released_predictor():
     size = lewm_model_size(compose_config(LEWM, overrides=["model=paper"]))
     predictor = make_lewm_world_model(10, size).dynamics.module
-    assert len(predictor.blocks) == 6 and predictor.blocks[0].mlp[0].out_features == 2048
+    block = predictor.blocks[0]
+    assert len(predictor.blocks) == 6 and block.mlp[1].out_features == 2048
+    # LeWM's layout: a LayerNorm opening each sublayer, dropout 0.1, no input Linear
+    assert isinstance(block.mlp[0], nn.LayerNorm) and isinstance(block.attn_norm, nn.LayerNorm)
+    assert block.dropout == 0.1 and isinstance(predictor.input_proj, nn.Identity)
     head = predictor.projector.net  # LeWM's pred_proj: Linear -> BatchNorm1d -> GELU -> Linear
     assert head[0].out_features == 2048 and isinstance(head[1], nn.BatchNorm1d)
     cpu = make_lewm_world_model(10, lewm_model_size(compose_config(LEWM))).dynamics.module

@@ -11,6 +11,9 @@ model:
   vit_patch: 14
   vit_depth: 12
   vit_heads: 3
+  vit_eps: 1.0e-12            # LeWM's encoder is HuggingFace's ViTModel (LayerNorm eps 1e-12, its init)
+  vit_init: hf
+  pixel_normalization: imagenet   # LeWM's ToImage: x / 255, then ImageNet mean / std
   projector_dim: 2048
   predictor_depth: 6
   predictor_heads: 16
@@ -18,6 +21,13 @@ model:
   predictor_mlp_dim: 2048
   predictor_dim: null         # width between predictor blocks; null: latent_dim (LeWM's layout)
   predictor_projector_dim: 2048     # LeWM's pred_proj: Linear-BatchNorm-GELU-Linear through 2048
+  predictor_input_proj: false       # LeWM's predictor layout (module.Predictor; weights load with
+  predictor_pos_std: 1.0            # tcwm_rl.convert.from_lewm): no input Linear, positions N(0, 1),
+  predictor_block_norms: true       # a LayerNorm inside attention and MLP, dropout 0.1,
+  predictor_dropout: 0.1            # its Conv1d-smoothed action Embedder (smoothed 10, MLP x4)
+  action_embedder: lewm
+  action_smoothed_dim: 10
+  action_mlp_scale: 4
   history: 3
 batch_size: 128
 optim:

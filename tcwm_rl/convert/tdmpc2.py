@@ -1,4 +1,4 @@
-"""State dicts of the reference implementations into ``tcwm_rl`` models.
+"""TD-MPC2's state dicts into and out of ``tcwm_rl`` models.
 
 ``from_tdmpc2`` reads a ``WorldModel.state_dict()`` of the official TD-MPC2
 (github.com/nicklashansen/tdmpc2; its ``TDMPC2.save`` writes ``{"model": state_dict}``), in
@@ -9,44 +9,26 @@ the current layout (``_Qs.params.0.weight``) or the older one its released check
 from __future__ import annotations
 
 import re
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator
 from pathlib import Path
 
 import torch
 from torch import nn
 
+from tcwm_rl.convert.common import CheckpointMismatchError, StateDict, load_tensor_file
 from tcwm_rl.models.tdmpc import TDMPCModelSize, make_tdmpc_world_model
 from tcwm_rl.models.world_model import LatentWorldModel
 from tcwm_rl.modules.ensemble import EnsembleLayerNorm, EnsembleLinear, QEnsemble
 
-StateDict = Mapping[str, torch.Tensor]
 _LEGACY_FIELDS = ("weight", "bias", "ln.weight", "ln.bias")
 # written by tensordict for its parameter containers; they hold no numbers
 _BOOKKEEPING = re.compile(r"(__batch_size|__device)$|^_(detach_|target_)?Qs\.module\.")
 
 
-class CheckpointMismatchError(ValueError):
-    """A reference state dict that does not fit the model: names each missing, extra or
-    mis-shaped key with the expected and the found shape."""
-
-
 def load_tdmpc2_state_dict(path: str | Path) -> dict[str, torch.Tensor]:
     """The model state dict of an official TD-MPC2 checkpoint file (``{"model": ...}`` or a
     bare state dict), in the current key layout."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint: no file at {path} (give an official TD-MPC2 .pt).")
-    try:  # tensors and plain containers only: a checkpoint file runs no code
-        loaded = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises UnpicklingError or RuntimeError variants
-        raise CheckpointMismatchError(
-            f"checkpoint {path}: not loadable as tensors ({type(err).__name__}: "
-            f"{str(err).splitlines()[0]}); TD-MPC2's TDMPC2.save files are."
-        ) from err
-    if not isinstance(loaded, Mapping):
-        raise CheckpointMismatchError(
-            f"checkpoint {path}: holds a {type(loaded).__name__}, not a TD-MPC2 state dict."
-        )
+    loaded = load_tensor_file(path, "an official TD-MPC2 .pt (TDMPC2.save)")
     return tdmpc2_current_layout(loaded.get("model", loaded))
 
 
@@ -230,7 +212,9 @@ def _qnet_targets(qnet: QEnsemble, prefix: str) -> dict[str, tuple]:
 
 def _count_layers(sd: StateDict, prefix: str) -> int:
     """How many layers ``<prefix>.<i>.weight`` the reference's ``mlp`` at ``prefix`` has."""
-    return len({k.split(".")[2] for k in sd if k.startswith(prefix + ".") and k.endswith(".weight")})
+    return len(
+        {k.split(".")[2] for k in sd if k.startswith(prefix + ".") and k.endswith(".weight")}
+    )
 
 
 def _same(x: torch.Tensor) -> torch.Tensor:
@@ -299,12 +283,16 @@ def _check_keys(sd: StateDict, targets: dict, wm: LatentWorldModel) -> None:
     extra = [k for k in sd if k not in targets and not known.search(k)]
     problems += [f"extra {k} {tuple(sd[k].shape)} (the model has no such part)" for k in extra]
     policy = wm.policy.module
-    bounds = {"log_std_min": policy.log_std_min, "log_std_dif": policy.log_std_max - policy.log_std_min}
+    bounds = {
+        "log_std_min": policy.log_std_min,
+        "log_std_dif": policy.log_std_max - policy.log_std_min,
+    }
     for key, ours in bounds.items():
         if key in sd and float(sd[key]) != float(ours):
-            problems.append(f"{key}: the model's policy has {ours}, the checkpoint {float(sd[key])}")
+            problems.append(
+                f"{key}: the model's policy has {ours}, the checkpoint {float(sd[key])}"
+            )
     if problems:
         raise CheckpointMismatchError(
             "the TD-MPC2 state dict does not fit the model:\n  " + "\n  ".join(problems)
         )
-

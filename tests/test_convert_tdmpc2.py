@@ -122,7 +122,7 @@ def test_not_a_checkpoint_file_is_refused(tmp_path):
         load_tdmpc2_state_dict(tmp_path / "missing.pt")
     path = tmp_path / "list.pt"
     torch.save([1, 2], path)
-    with pytest.raises(CheckpointMismatchError, match="not a TD-MPC2 state dict"):
+    with pytest.raises(CheckpointMismatchError, match="holds a list, not a state dict .give an official TD-MPC2"):
         load_tdmpc2_state_dict(path)
     code = tmp_path / "code.pt"  # a pickle of an arbitrary object is never executed
     torch.save({"model": {"x": Path("a")}}, code)
