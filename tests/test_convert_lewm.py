@@ -105,6 +105,30 @@ def test_the_size_comes_from_the_state_dict(reference_lewm, transformers):
     assert size.action_smoothed_dim == 10 and size.action_mlp_scale == 4
 
 
+TRANSFORMERS_4 = {  # transformers 5 ViT names -> transformers 4's (the released checkpoints')
+    "encoder.layers.": "encoder.encoder.layer.",
+    ".attention.q_proj.": ".attention.attention.query.",
+    ".attention.k_proj.": ".attention.attention.key.",
+    ".attention.v_proj.": ".attention.attention.value.",
+    ".attention.o_proj.": ".attention.output.dense.",
+    ".mlp.fc1.": ".intermediate.dense.",
+    ".mlp.fc2.": ".output.dense.",
+}
+
+
+def test_transformers_4_key_names_load_alike(pair):
+    reference, ours = pair
+    older = {}
+    for key, value in reference.state_dict().items():
+        for new, old in TRANSFORMERS_4.items():
+            key = key.replace(new, old)
+        older[key] = value
+    assert any(k.startswith("encoder.encoder.layer.0.attention.attention.query") for k in older)
+    loaded = from_lewm(older, config=CONFIG).state_dict()
+    for key, value in ours.state_dict().items():
+        torch.testing.assert_close(loaded[key], value, atol=0, rtol=0)
+
+
 def test_embeddings_equal_the_reference(pair):
     reference, ours = pair
     pixels = frames(4, 2)
