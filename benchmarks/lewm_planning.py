@@ -43,8 +43,12 @@ from torch.nn import functional as F
 
 from benchmarks.flops import count_gflop
 from benchmarks.machine import machine_description
-from tcwm_rl.models import LatentWorldModel, LeWMModelSize, make_lewm_world_model
-from tcwm_rl.modules import ActionConditionedPredictor
+from tcwm_rl.models import (
+    LatentWorldModel,
+    LeWMModelSize,
+    make_lewm_world_model,
+    make_window_predictor,
+)
 from tcwm_rl.objectives import JEPALoss
 from tcwm_rl.planners import GoalLatentCost, LatentMPC
 from tcwm_rl.recipes.config import compose_config
@@ -118,18 +122,14 @@ def reference_plan(iterations: int, samples: int, elites: int, horizon: int) -> 
     return plan
 
 
+def paper_size() -> LeWMModelSize:
+    """``model=paper``'s sizes and layout (configs/lewm/model/paper.yaml)."""
+    return lewm_model_size(compose_config("lewm", overrides=["model=paper"]))
+
+
 def our_paper_model() -> LatentWorldModel:
-    predictor = ActionConditionedPredictor(
-        LATENT,
-        BLOCK,
-        depth=6,
-        num_heads=16,
-        head_dim=64,
-        mlp_dim=2048,
-        max_history=HISTORY,
-        model_dim=LATENT,
-        projector_dim=2048,
-    )
+    """``model=paper``'s predictor (LeWM's layout) behind an identity encoder."""
+    predictor = make_window_predictor(BLOCK, paper_size())
     return LatentWorldModel(
         encoder=TensorDictModule(nn.Identity(), in_keys=["pixels"], out_keys=["latent"]),
         dynamics=TensorDictModule(predictor, in_keys=["latent", "action"], out_keys=["next"]),
@@ -144,7 +144,9 @@ def our_plan(
     cem: dict,
     autocast_dtype: str | None = None,
     rollout_threads: int = 1,
+    observed: int = 1,
 ) -> Callable[[], None]:
+    """One plan of ``world_model`` from ``observed`` frames of the episode (1: its first)."""
     planner = LatentMPC(
         world_model,
         GoalLatentCost(),
@@ -160,24 +162,15 @@ def our_plan(
     td = TensorDict(
         {"pixels": obs, "goal_pixels": goal, "is_init": torch.ones(1, 1, dtype=torch.bool)}, [1]
     )
+    for _ in range(observed - 1):  # earlier plans of the episode fill the window; from then
+        planner(td.clone())  # on each plan sees observed - 1 past frames (the window slides)
+        td["is_init"] = torch.zeros(1, 1, dtype=torch.bool)
     return lambda: planner(td.clone())
 
 
 def paper_train_step(batch: int = 16) -> Callable[[], None]:
     """One JEPALoss + AdamW step of the paper-scale LeWM model (ViT-tiny, 224 px)."""
-    size = LeWMModelSize(
-        encoder="vit",
-        image_size=224,
-        latent_dim=LATENT,
-        backbone_dim=192,
-        projector_dim=2048,
-        predictor_depth=6,
-        predictor_heads=16,
-        predictor_head_dim=64,
-        predictor_mlp_dim=2048,
-        predictor_projector_dim=2048,
-    )
-    loss = JEPALoss(make_lewm_world_model(BLOCK, size), sigreg_weight=0.09)
+    loss = JEPALoss(make_lewm_world_model(BLOCK, paper_size()), sigreg_weight=0.09)
     optimizer = torch.optim.AdamW(loss.parameters(), lr=5e-5)
     window = TensorDict(
         {
@@ -211,9 +204,22 @@ PAPER_PLAN_ROWS = (
     "ours, fp32, candidates split over the threads (planner.rollout_threads)",
     "ours, bf16 autocast",
 )
+MID_EPISODE = "ours, fp32, mid-episode plan (2 past frames: history 3)"
+# planning per 50-env-step episode (10 blocks of 5): (label, [(row, plans per episode)])
+EPISODES = (
+    (
+        "reference protocol (2 solves of 5 blocks, each from 1 frame), the reference",
+        [(PAPER_PLAN_ROWS[0], 2)],
+    ),
+    ("reference protocol, ours", [(PAPER_PLAN_ROWS[1], 2)]),
+    (
+        "our earlier cadence at paper scale (a solve every block, history 3), ours",
+        [(PAPER_PLAN_ROWS[1], 1), (MID_EPISODE, 9)],
+    ),
+)
 
 
-def build_rows(quick: bool, threads: int) -> dict[str, Callable[[], None]]:
+def build_rows(quick: bool, threads: int, bf16: bool = True) -> dict[str, Callable[[], None]]:
     cem = dict(PAPER_CEM, iterations=3) if quick else PAPER_CEM
     paper = our_paper_model()
     emb, goal = torch.randn(1, LATENT), torch.randn(1, LATENT)
@@ -224,15 +230,16 @@ def build_rows(quick: bool, threads: int) -> dict[str, Callable[[], None]]:
         cpu_rows[f"ours, cpu scale, env={env} ({label}), fp32"] = our_plan(
             model, frame, frame.clone(), cpu_cem
         )
-    reference, fp32, fp32_split, bf16 = PAPER_PLAN_ROWS
+    reference, fp32, fp32_split, bf16_row = PAPER_PLAN_ROWS
     split = {fp32_split: our_plan(paper, emb, goal, cem, rollout_threads=threads)}
     return {
         reference: reference_plan(
             cem["iterations"], cem["num_samples"], cem["num_elites"], cem["horizon"]
         ),
         fp32: our_plan(paper, emb, goal, cem),
+        MID_EPISODE: our_plan(paper, emb, goal, cem, observed=HISTORY),
         **(split if threads > 1 else {}),
-        bf16: our_plan(paper, emb, goal, cem, "bfloat16"),
+        **({bf16_row: our_plan(paper, emb, goal, cem, "bfloat16")} if bf16 else {}),
         **cpu_rows,
         "ours, training step at paper scale (batch 16 x 4 frames, 224 px), fp32": (
             paper_train_step(2 if quick else 16)
@@ -294,7 +301,7 @@ def markdown(payload: dict) -> str:
         "|---|---:|---:|---:|---:|---:|",
     ]
     for name, row in payload["rows"].items():
-        ratio = f"{ref / row['median_s']:.2f}x" if name in PAPER_PLAN_ROWS else "-"
+        ratio = f"{ref / row['median_s']:.2f}x" if name in (*PAPER_PLAN_ROWS, MID_EPISODE) else "-"
         work = (
             f"{row['gflop']:.0f} | {ref_gflop / row['gflop']:.2f}x" if "gflop" in row else "- | -"
         )
@@ -313,7 +320,26 @@ def markdown(payload: dict) -> str:
         "on a Python thread with one torch thread (`planner.rollout_threads`); its work is "
         "that row's (the counter cannot see into worker threads).",
     ]
-    rates, ours = payload.get("gemm_gflop_per_s"), payload["rows"]["ours, fp32"]
+    rows = payload["rows"]
+    lines += [
+        "",
+        "## Planning time per episode (50 env steps = 10 blocks of 5)",
+        "",
+        "| protocol, side | plans | seconds per episode |",
+        "|---|---|---:|",
+    ]
+    for label, plans in EPISODES:
+        if all(row in rows for row, _ in plans):
+            total = sum(rows[row]["median_s"] * n for row, n in plans)
+            counts = " + ".join(f"{n} x `{row}`" for row, n in plans)
+            lines.append(f"| {label} | {counts} | {total:.1f} |")
+    lines += [
+        "",
+        "The reference protocol (`scripts/plan/config/*.yaml`: horizon 5, receding horizon 5, "
+        "history 1) executes all 5 planned blocks, so an episode costs 2 solves, each from the "
+        "current frame alone; each episode figure is medians of plan rows times the plans.",
+    ]
+    rates, ours = payload.get("gemm_gflop_per_s"), rows["ours, fp32"]
     if rates and "gflop" in ours:
         best = max(rates.values())
         floor = ours["gflop"] / best
@@ -334,12 +360,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--quick", action="store_true", help="3 CEM iterations, 1 round, no files")
     parser.add_argument("--note", default="")
+    parser.add_argument(
+        "--no-bf16", action="store_true", help="skip the bf16 row (slow on CPUs without bf16 units)"
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    rows = build_rows(args.quick, args.threads)
+    rows = build_rows(args.quick, args.threads, bf16=not args.no_bf16)
     times = measure(rows, 1 if args.quick else args.rounds)
-    counted = [name for name in PAPER_PLAN_ROWS if name in rows and name != PAPER_PLAN_ROWS[2]]
+    counted = [
+        name
+        for name in (*PAPER_PLAN_ROWS, MID_EPISODE)
+        if name in rows and name != PAPER_PLAN_ROWS[2]
+    ]
     gflop = {name: count_gflop(rows[name]) for name in counted}  # modes do not reach workers
     rates = gemm_rates()
     payload = {
