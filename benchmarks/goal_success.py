@@ -107,9 +107,13 @@ def run_one(
     }
 
 
-# What "success" meant in a row: PushT's is stable-worldmodel's eval_state since the rows
-# that say "block only", which were measured with the lenient block-position criterion.
-SUCCESS_CRITERION = {"pusht": "agent + block (reference)"}
+# What "success" meant in a row: each env's is stable-worldmodel's since the rows that say
+# "old, lenient" (PushT: the block position alone; TwoRoom: radius 0.08; Reacher: fingertip).
+SUCCESS_CRITERION = {
+    "pusht": "agent + block (reference)",
+    "tworoom": "16 px of 224 (reference)",
+    "reacher": "joints 0.05 rad (reference)",
+}
 
 
 def _or_dash(value: object) -> str:

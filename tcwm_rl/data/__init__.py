@@ -1,4 +1,5 @@
-"""Replay buffers, offline datasets on disk and their collection."""
+"""Replay buffers, offline datasets on disk, their collection and their import from
+stable-worldmodel HDF5 files."""
 
 from tcwm_rl.data.collect import (
     POLICIES,
@@ -9,6 +10,9 @@ from tcwm_rl.data.collect import (
     get_policy,
 )
 from tcwm_rl.data.embeddings import cache_embeddings, load_cached_embeddings
+from tcwm_rl.data.hdf5_import import episode_plan, import_hdf5, model_step_rows
+from tcwm_rl.data.hdf5_source import HDF5Source
+from tcwm_rl.data.normalization import ActionNormalizer
 from tcwm_rl.data.offline import (
     CHECKED_FIELDS,
     FORMAT_VERSION,
@@ -28,8 +32,10 @@ from tcwm_rl.data.replay import (
     make_replay_buffer,
     read_buffer,
 )
+from tcwm_rl.data.writing import open_writer
 
 __all__ = [
+    "ActionNormalizer",
     "CHECKED_FIELDS",
     "DEFAULT_TRAJ_KEY",
     "FORMAT_VERSION",
@@ -38,6 +44,7 @@ __all__ = [
     "DatasetError",
     "DatasetMeta",
     "DatasetWriter",
+    "HDF5Source",
     "OfflineDataset",
     "ReplayBufferAdapter",
     "TrajectoryReplayBuffer",
@@ -45,12 +52,16 @@ __all__ = [
     "collect_dataset",
     "collect_episode",
     "default_dataset_dir",
+    "episode_plan",
     "get_policy",
+    "import_hdf5",
     "load_cached_embeddings",
     "load_buffer",
     "load_dataset",
     "make_replay_buffer",
     "make_window_buffer",
+    "model_step_rows",
     "read_buffer",
+    "open_writer",
     "read_meta",
 ]

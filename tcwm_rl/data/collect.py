@@ -15,15 +15,10 @@ import torch
 from tensordict import TensorDict
 from tqdm import tqdm
 
-from tcwm_rl.data.offline import (
-    META_FILE,
-    DatasetError,
-    DatasetMeta,
-    DatasetWriter,
-    read_meta,
-)
+from tcwm_rl.data.offline import DatasetError, DatasetMeta
+from tcwm_rl.data.writing import open_writer
 from tcwm_rl.envs.goal import goal_env_module, make_goal_gym_env
-from tcwm_rl.envs.tworoom import straight_action, tworoom_expert
+from tcwm_rl.envs.tworoom import LENIENT_SUCCESS_RADIUS, straight_action, tworoom_expert
 from tcwm_rl.utils import LazyRegistry
 
 # policy(env, rng) -> one env action; a fresh policy per episode (it may keep state).
@@ -96,7 +91,9 @@ class TwoRoomWanderingExpert:
         state = inner.get_state()
         if self.target is None:
             self._new_target(inner.goal_state, rng)
-        if np.linalg.norm(state - self.target) < inner.success_radius:
+        # arrived: the radius the datasets were collected with (the success criterion's
+        # before it became the reference's), so a seed still gives the same episodes
+        if np.linalg.norm(state - self.target) < LENIENT_SUCCESS_RADIUS:
             self._new_target(inner.geometry.sample_free(rng), rng)
         if self.straight_left > 0:
             self.straight_left -= 1
@@ -186,21 +183,6 @@ def collect_episode(
     )
 
 
-def _check_resume(meta: DatasetMeta, wanted: DatasetMeta, path: Path) -> None:
-    for key in ("env", "image_size", "frame_skip", "episode_steps", "policy", "seed"):
-        have, want = getattr(meta, key), getattr(wanted, key)
-        if have != want:
-            raise DatasetError(
-                f"{path} holds a dataset with {key}={have!r}; this collection asks for "
-                f"{key}={want!r}. Resume with the same settings or pick another folder."
-            )
-    if wanted.target_episodes != meta.target_episodes:
-        raise DatasetError(
-            f"{path} was started for episodes={meta.target_episodes}, this run asks for "
-            f"episodes={wanted.target_episodes}; resume with the same number or use a new folder."
-        )
-
-
 def collect_dataset(
     path: str | Path,
     env: str,
@@ -243,15 +225,13 @@ def collect_dataset(
         target_episodes=episodes,
         capacity=episodes * episode_steps,
     )
-    if (path / META_FILE).exists():
-        meta = read_meta(path)
-        _check_resume(meta, wanted, path)
-        writer = DatasetWriter.resume(path)
-    else:
-        first = collect_episode(
+    writer = open_writer(
+        path,
+        wanted,
+        lambda: collect_episode(
             gym_env, policy_fn, np.random.default_rng([seed, 0]), 1, frame_skip, 0
-        )
-        writer = DatasetWriter.create(path, wanted, first[0])
+        )[0],
+    )
     bar = tqdm(
         total=episodes,
         initial=writer.meta.num_episodes,

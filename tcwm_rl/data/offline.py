@@ -16,6 +16,7 @@ concatenated), ``episode`` int64 and ``step`` int64 (model step within its episo
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,7 +51,7 @@ class DatasetMeta:
     action_dim: int  # per env step; a stored action block has frame_skip * action_dim
     action_low: float
     action_high: float
-    episode_steps: int  # model steps per episode
+    episode_steps: int  # model steps per episode (the shortest one's where lengths differ)
     policy: str
     seed: int
     target_episodes: int
@@ -138,13 +139,21 @@ class OfflineDataset:
     steps: TensorDictBase
     meta: DatasetMeta
 
+    def __post_init__(self) -> None:
+        # Each episode's rows, from the ``episode`` column: episodes may differ in length
+        # (an imported dataset's do), and rows are written episode after episode.
+        self.episode_lengths = torch.unique_consecutive(
+            self.steps[EPISODE_KEY], return_counts=True
+        )[1]
+        self.episode_starts = self.episode_lengths.cumsum(0) - self.episode_lengths
+
     def episode_ids(self) -> torch.Tensor:
         return torch.arange(self.meta.num_episodes)
 
     def episode(self, index: int) -> TensorDictBase:
         """The rows of episode ``index`` in order."""
-        start = index * self.meta.episode_steps
-        return self.steps[start : start + self.meta.episode_steps]
+        start = int(self.episode_starts[index])
+        return self.steps[start : start + int(self.episode_lengths[index])]
 
     def split(self, holdout_fraction: float) -> tuple[torch.Tensor, torch.Tensor]:
         """(train, held-out) episode ids: the last ``holdout_fraction`` of the episodes are
@@ -158,9 +167,12 @@ class OfflineDataset:
         return ids[: len(ids) - num_held], ids[len(ids) - num_held :]
 
     def row_index(self, episodes: torch.Tensor) -> torch.Tensor:
-        """Row numbers of the given episode ids, in order (fixed-length episodes)."""
-        length = self.meta.episode_steps
-        return (episodes[:, None] * length + torch.arange(length)).reshape(-1)
+        """Row numbers of the given episode ids, in order."""
+        lengths = self.episode_lengths[episodes]
+        # Output position j of episode e's rows holds row start[e] + (j - where e's rows begin).
+        begins = lengths.cumsum(0) - lengths
+        shift = (self.episode_starts[episodes] - begins).repeat_interleave(lengths)
+        return shift + torch.arange(int(lengths.sum()))
 
     def rows_of(self, episodes: torch.Tensor) -> TensorDictBase:
         """The rows of the given episode ids."""
@@ -206,14 +218,21 @@ def load_dataset(
 
 
 def make_window_buffer(
-    rows: TensorDictBase, window: int, batch_size: int
+    rows: TensorDictBase,
+    window: int,
+    batch_size: int,
+    transform: Callable[[TensorDictBase], TensorDictBase] | None = None,
 ) -> TensorDictReplayBuffer:
     """A replay buffer over ``rows`` whose ``sample()`` gives ``[batch_size, window]``
     windows of consecutive model steps of one episode (TorchRL ``SliceSampler`` on
-    ``episode``)."""
+    ``episode``), passed through ``transform`` when given (e.g. an ``ActionNormalizer``,
+    which z-scores ``action``; the stored rows stay raw)."""
     sampler = SliceSampler(
         slice_len=window, traj_key=EPISODE_KEY, strict_length=True, output_layout="batch_time"
     )
     return TensorDictReplayBuffer(
-        storage=TensorStorage(rows), sampler=sampler, batch_size=batch_size * window
+        storage=TensorStorage(rows),
+        sampler=sampler,
+        batch_size=batch_size * window,
+        transform=transform,
     )

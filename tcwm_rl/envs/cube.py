@@ -8,7 +8,10 @@ already invisible in the visual envs (alpha 0, ``visualize_info=False``), so no 
 shows in any frame; the goal is only given as an image. Frames come from OGBench's pixel
 camera ``"front_pixels"`` (translucent arm, purple gripper, as in its datasets), rendered by
 a ``mujoco.Renderer`` from a second ``MjData`` set to the state to draw, so rendering never
-touches the live simulation.
+touches the live simulation. ``reference_frames=True`` renders as stable-worldmodel's (LeWM's)
+``swm/OGBCube-v0`` does: an opaque arm (OGBench's ``pixel_transparent_arm=False``; the
+reference builds its env with state observations, where OGBench's pixel-mode translucency
+never applies) and MuJoCo's full shadow map: equal frames for the same state.
 
 State ``[qpos (21), qvel (20)]``, float64 ``[41]``: MuJoCo's full physics state (there
 are no actuator activations; the controls are recomputed from the state at every step).
@@ -17,9 +20,10 @@ are no actuator activations; the controls are recomputed from the state at every
 cube's 6. The solver warm start is not part of it, so a trajectory replayed from a stored
 state matches the original to solver tolerance, not bit for bit.
 
-Success is OGBench's rule for cube tasks (``CubeEnv._compute_successes``): the cube's
-position within 0.04 m (inclusive, ``<=``) of the target cube's position, here the goal
-state's cube position. Orientation and the arm are ignored.
+Success is OGBench's rule for cube tasks (``CubeEnv._compute_successes``), which
+stable-worldmodel's cube env keeps: the cube's position within 0.04 m (inclusive, ``<=``) of
+the target cube's position, here the goal state's cube position (the reference's evaluation
+sets its target there). Orientation and the arm are ignored.
 """
 
 from __future__ import annotations
@@ -85,6 +89,9 @@ class CubeGoalEnv(PixelGoalEnv):
         image_size: rendered height = width (>= 8).
         success_threshold: cube distance to the goal's counted as success (m, inclusive).
         max_episode_steps: steps before ``truncated`` (OGBench's limit is 200).
+        reference_frames: render as stable-worldmodel's cube env does (opaque arm, full shadow
+            map; see the module doc); the default is OGBench's visual env (translucent arm)
+            with a small shadow map (:func:`~tcwm_rl.envs.rendering.use_small_shadow_map`).
         render_mode: ``"rgb_array"`` or None.
 
     Raises:
@@ -98,6 +105,7 @@ class CubeGoalEnv(PixelGoalEnv):
         image_size: int = 64,
         success_threshold: float = DEFAULT_SUCCESS_THRESHOLD,
         max_episode_steps: int = 200,
+        reference_frames: bool = False,
         render_mode: str | None = "rgb_array",
     ):
         proprio = spaces.Box(-np.inf, np.inf, (6,), np.float32)
@@ -108,8 +116,14 @@ class CubeGoalEnv(PixelGoalEnv):
         self.success_threshold = float(success_threshold)
 
         size = self.image_size
-        kwargs = gymnasium.spec(OGBENCH_ENV_ID).kwargs
-        self._sim = _CubeSim(**{**kwargs, "width": size, "height": size, "mode": "data_collection"})
+        kwargs = {
+            **gymnasium.spec(OGBENCH_ENV_ID).kwargs,
+            "width": size,
+            "height": size,
+            "mode": "data_collection",
+            "pixel_transparent_arm": not reference_frames,
+        }
+        self._sim = _CubeSim(**kwargs)
         self._sim.reset(seed=0)  # compiles the model
         model = self._sim.model
         self._nq = model.nq
@@ -121,7 +135,8 @@ class CubeGoalEnv(PixelGoalEnv):
         self.max_move = float(self._sim.action_high[0])  # m per step at full action
 
         self._canvas = mujoco.MjData(model)
-        use_small_shadow_map(model)
+        if not reference_frames:
+            use_small_shadow_map(model)
         self._renderer = mujoco.Renderer(model, size, size)
         close_at_exit(self)  # frees the GL context before EGL is torn down
         keep_egl_display_at_exit()

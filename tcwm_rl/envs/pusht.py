@@ -6,7 +6,15 @@ sampled state and success is judged against it as stable-worldmodel's (and DINO-
 ``eval_state`` judges it: the joint distance of ``[agent_x, agent_y, block_x, block_y]``
 within 20 px and the block angle within pi/9 (``success_block_only=True``, a lenient
 criterion, measures the block position alone). Frames are drawn from a state by a separate,
-never-stepped copy of gym-pusht's scene, without the green goal-zone overlay.
+never-stepped copy of gym-pusht's scene, without the green goal-zone overlay and
+box-filtered down from 512 px (pygame's ``smoothscale``, which also turns white into 253);
+``reference_frames=True`` draws them as stable-worldmodel's PushT (and gym-pusht) does: the
+fixed goal zone (a light-green T at (256, 256, pi/4), the same in every frame) under the
+agent and block, and OpenCV's bilinear resize.
+
+Physics and the success decision equal stable-worldmodel's PushT for the same state; its
+action moves the PD target by ``100 * action`` px unclipped, ours by ``max_delta * action``
+(25 px by default) clipped to the walls: ``max_delta=100`` gives its steps away from the walls.
 
 State ``[agent_x, agent_y, block_x, block_y, block_angle]`` (px, px, px, px, rad):
 the block position is its *body origin* (the middle of the outer edge of the T's bar),
@@ -102,22 +110,27 @@ def goal_errors(
 
 
 class _Canvas:
-    """A never-stepped gym-pusht scene (walls, agent, T) that draws any state."""
+    """A never-stepped gym-pusht scene (walls, agent, T) that draws any state: without the
+    goal zone, box-filtered (ours), or with ``reference`` as gym-pusht's own ``_draw`` and
+    ``_get_img`` draw it (goal zone, bilinear resize: stable-worldmodel's frames)."""
 
-    def __init__(self, image_size: int):
+    def __init__(self, image_size: int, reference: bool = False):
         self.image_size = image_size
+        self.reference = reference
         self._scene = PushTEnv(obs_type="state")
         self._scene._setup()  # builds the space, walls, agent and block (gym-pusht 0.1.8)
         self._screen = pygame.Surface((int(ARENA_SIZE), int(ARENA_SIZE)))
 
     def draw(self, state: np.ndarray) -> np.ndarray:
-        """uint8 ``[H, W, 3]`` frame of ``state``, box-filtered down from 512 x 512."""
+        """uint8 ``[H, W, 3]`` frame of ``state``, resized from 512 x 512."""
         scene = self._scene
         scene.agent.position = (float(state[0]), float(state[1]))
         scene.block.angle = float(state[4])  # angle first: the position then sets the origin
         scene.block.position = (float(state[2]), float(state[3]))
         for body in (scene.agent, scene.block):
             scene.space.reindex_shapes_for_body(body)  # refreshes the drawn vertices
+        if self.reference:
+            return scene._get_img(scene._draw(), self.image_size, self.image_size)
         self._screen.fill((255, 255, 255))
         scene.space.debug_draw(DrawOptions(self._screen))
         small = pygame.transform.smoothscale(self._screen, (self.image_size, self.image_size))
@@ -147,6 +160,8 @@ class PushTGoalEnv(PixelGoalEnv):
         success_block_only: a lenient criterion: measure ``success_distance`` on the block
             position alone, not on the stacked agent and block positions as
             stable-worldmodel's ``eval_state`` does (see :func:`goal_errors`).
+        reference_frames: draw frames as stable-worldmodel's PushT does (the fixed goal zone,
+            bilinear resize; see the module doc); the default is ours (no goal zone, box filter).
         max_episode_steps: steps before ``truncated``.
         render_mode: ``"rgb_array"`` or None.
 
@@ -163,6 +178,7 @@ class PushTGoalEnv(PixelGoalEnv):
         success_distance: float = DEFAULT_SUCCESS_DISTANCE,
         success_angle: float = DEFAULT_SUCCESS_ANGLE,
         success_block_only: bool = False,
+        reference_frames: bool = False,
         max_episode_steps: int = 100,
         render_mode: str | None = "rgb_array",
     ):
@@ -177,7 +193,7 @@ class PushTGoalEnv(PixelGoalEnv):
         self.success_block_only = bool(success_block_only)
 
         self._pusht: PushTEnv = gymnasium.make(PUSHT_ENV_ID, obs_type="state").unwrapped
-        self._canvas = _Canvas(self.image_size)
+        self._canvas = _Canvas(self.image_size, reference=bool(reference_frames))
         self._goal = np.zeros(5)
 
     # ------------------------------------------------------------------ state
@@ -211,8 +227,11 @@ class PushTGoalEnv(PixelGoalEnv):
         return self._canvas.draw(np.asarray(state, np.float64))
 
     def _check_state(self, name: str, value: Any) -> np.ndarray:
-        layout = "[agent_x, agent_y, block_x, block_y, block_angle] array (px, px, px, px, rad)"
-        return self._checked_state(name, value, 5, layout)
+        layout = (
+            "[agent_x, agent_y, block_x, block_y, block_angle] array (px, px, px, px, rad), "
+            "or stable-worldmodel's 7 values (those, then the agent's velocity in px/s)"
+        )
+        return self._checked_state(name, value, 7 if np.size(value) == 7 else 5, layout)
 
     def _sample_state(self) -> np.ndarray:
         rng = self.np_random
@@ -247,9 +266,11 @@ class PushTGoalEnv(PixelGoalEnv):
         """Sets (or draws, as gym-pusht does) the start state and the goal state.
 
         ``options`` may hold ``"state"`` and/or ``"goal_state"`` (5-vectors, float32
-        accepted); a missing one is drawn independently. The start goes through
-        gym-pusht's ``reset_to_state``, whose physics step pushes an overlapping block
-        out of the agent.
+        accepted, or stable-worldmodel's 7-vectors with the agent velocity appended, as its
+        datasets store them); a missing one is drawn independently. The start goes through
+        gym-pusht's ``reset_to_state``, whose physics step pushes an overlapping block out of
+        the agent; a 7-vector's agent then moves at its velocity for one physics step (0.01 s)
+        and keeps it, as stable-worldmodel's ``_set_state`` does. A goal's velocity is ignored.
 
         Raises:
             ValueError: for a state of the wrong shape or not finite (positions are not
@@ -260,9 +281,12 @@ class PushTGoalEnv(PixelGoalEnv):
         state, goal = options.get("state"), options.get("goal_state")
         state = self._sample_state() if state is None else self._check_state("state", state)
         goal = self._sample_state() if goal is None else self._check_state("goal_state", goal)
-        self._pusht.reset(options={"reset_to_state": reset_to_state_arg(state)})
+        self._pusht.reset(options={"reset_to_state": reset_to_state_arg(state[:5])})
+        if len(state) == 7:  # as stable-worldmodel's _set_state: one physics step at that velocity
+            self._pusht.agent.velocity = (float(state[5]), float(state[6]))
+            self._pusht.space.step(self._pusht.dt)
         self._started = True
-        self._goal = goal
+        self._goal = goal[:5]
         self._goal_pixels = self.render_state(goal)
         self._steps = 0
         return self._observation(), self._info(self.get_state())

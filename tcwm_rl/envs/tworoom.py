@@ -5,6 +5,13 @@ vertical wall with a door gap. Rendering is plain numpy (a precomputed backgroun
 plus a disc), so thousands of steps per second at 64 x 64. The goal is given as a
 position and as an image of the scene with the agent at the goal (no goal marker is
 drawn): the setting of planning to a goal image.
+
+Success is stable-worldmodel's (LeWM's) TwoRoom criterion, the agent strictly within 16 px
+of the goal in its 224 px frame (``envs/two_room/env.py: TwoRoomEnv.step``), here as the same
+fraction of the frame: a radius of 16 / 224 = 0.0714 of the unit square, which the frame
+spans. The reference's arena is otherwise another one (borders, a thicker wall, a door near
+the top, a Gaussian dot for the agent, 5 px steps), so only the criterion is shared. The rows
+measured before used ``success_radius=LENIENT_SUCCESS_RADIUS`` (0.08).
 """
 
 from __future__ import annotations
@@ -18,7 +25,11 @@ from gymnasium import spaces
 from tcwm_rl.envs.goal_base import PixelGoalEnv, check_positive
 
 DEFAULT_MAX_SPEED = 0.05
-DEFAULT_SUCCESS_RADIUS = 0.08
+# stable-worldmodel's 16 px of its 224 px frame, as a fraction of the frame (the unit square).
+REFERENCE_FRAME_PX = 224.0
+DEFAULT_SUCCESS_RADIUS = 16.0 / REFERENCE_FRAME_PX
+# The radius every TwoRoom result before the reference criterion was measured with (lenient).
+LENIENT_SUCCESS_RADIUS = 0.08
 
 BACKGROUND_RGB = (235, 235, 228)
 WALL_RGB = (45, 45, 55)
@@ -169,7 +180,8 @@ class TwoRoomEnv(PixelGoalEnv):
     Args:
         image_size: rendered height = width (>= 8).
         max_speed: displacement per step at full action.
-        success_radius: goal distance counted as success.
+        success_radius: goal distance counted as success (the reference's 16 / 224 by
+            default; ``LENIENT_SUCCESS_RADIUS``, 0.08, is the old, lenient one).
         max_episode_steps: steps before ``truncated``.
         cross_room_prob: probability that a reset draws start and goal in
             different rooms.
@@ -200,7 +212,7 @@ class TwoRoomEnv(PixelGoalEnv):
         position = spaces.Box(0.0, 1.0, (2,), np.float32)
         self._init_goal_env(image_size, max_episode_steps, render_mode, position, action_dim=2)
         check_positive("max_speed", max_speed, DEFAULT_MAX_SPEED)
-        check_positive("success_radius", success_radius, DEFAULT_SUCCESS_RADIUS)
+        check_positive("success_radius", success_radius, round(DEFAULT_SUCCESS_RADIUS, 4))
         check_positive("agent_radius", agent_radius, 0.05)
         if not 0 <= cross_room_prob <= 1:
             raise ValueError(

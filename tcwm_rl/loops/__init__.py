@@ -8,6 +8,7 @@ from tcwm_rl.loops.goal_eval import (
     RandomBlockPolicy,
     evaluate_goal_reaching,
     run_goal_evaluation,
+    sample_dataset_tasks,
     sample_goal_tasks,
 )
 from tcwm_rl.loops.logging import LOGGER_BACKENDS, make_logger, trim_csv_scalars
@@ -55,6 +56,7 @@ __all__ = [
     "plot_learning_curve",
     "recalibrate_batchnorm",
     "run_goal_evaluation",
+    "sample_dataset_tasks",
     "sample_goal_tasks",
     "write_video",
 ]

@@ -1,6 +1,7 @@
-"""LeWM's goal-reaching evaluation: start at a random state of a held-out dataset episode,
-the goal is the state ``goal_offset`` env steps later in the same episode, act for
-``budget`` env steps, success by the environment's own criterion."""
+"""LeWM's goal-reaching evaluation: start at a random state of a dataset episode (a held-out
+one, ``sample_goal_tasks``, or any row of the dataset as the reference draws them,
+``sample_dataset_tasks``), the goal is the state ``goal_offset`` env steps later in the same
+episode, act for ``budget`` env steps, success by the environment's own criterion."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from tcwm_rl.data.normalization import ActionNormalizer
 from tcwm_rl.data.offline import OfflineDataset
 from tcwm_rl.loops.evaluation import write_video
 from tcwm_rl.loops.plot import plot_goal_eval
@@ -38,14 +40,17 @@ class GoalEvalResult:
     """Per task: ``successes``, ``success_steps`` (env steps until the first success, None
     when it never came), ``final_states`` (the env's ``info["state"]`` where the task
     stopped) and ``held_at_start`` (the criterion already held at the start state: any
-    policy that keeps still succeeds there); ``plan_seconds`` per batched call (amortised
-    per env)."""
+    policy that keeps still succeeds there), ``solves`` (the policy's solves in the task's
+    episode) and ``episode_plan_seconds`` (the policy's time over the episode); and
+    ``plan_seconds`` per batched call that solved (all amortised per env)."""
 
     successes: list[bool]
     plan_seconds: list[float] = field(default_factory=list)
     success_steps: list[int | None] = field(default_factory=list)
     final_states: list[list[float]] = field(default_factory=list)
     held_at_start: list[bool] = field(default_factory=list)
+    solves: list[int] = field(default_factory=list)
+    episode_plan_seconds: list[float] = field(default_factory=list)
 
     @property
     def success_rate(self) -> float:
@@ -65,12 +70,15 @@ class GoalEvalResult:
 
     def summary(self) -> dict[str, float | int | None]:
         low, high = self.confidence_interval
+        per_episode = self.episode_plan_seconds
         return {
             "episodes": len(self.successes),
             "success_rate": self.success_rate,
             "ci_low": low,
             "ci_high": high,
             "median_plan_s": self.median_plan_seconds,
+            "solves_per_episode": float(np.mean(self.solves)) if self.solves else None,
+            "median_episode_plan_s": float(np.median(per_episode)) if per_episode else None,
             "held_at_start": int(sum(self.held_at_start)),
         }
 
@@ -87,16 +95,41 @@ class GoalEvalResult:
                 "goal_state": task.goal_state.tolist(),
                 "final_state": final,
                 "held_at_start": held,
+                "solves": solves,
+                "plan_s": seconds,
             }
-            for task, success, step, final, held in zip(
+            for task, success, step, final, held, solves, seconds in zip(
                 tasks,
                 self.successes,
                 self.success_steps,
                 self.final_states,
                 self.held_at_start,
+                self.solves,
+                self.episode_plan_seconds,
                 strict=True,
             )
         ]
+
+
+def _offset_steps(dataset: OfflineDataset, goal_offset: int) -> int:
+    """``goal_offset`` env steps in model steps (rows) of ``dataset``."""
+    frame_skip = dataset.meta.frame_skip
+    if goal_offset % frame_skip:
+        raise ValueError(
+            f"goal_offset ({goal_offset} env steps) must be a multiple of the dataset's "
+            f"frame_skip ({frame_skip})."
+        )
+    return goal_offset // frame_skip
+
+
+def _task(dataset: OfflineDataset, episode: int, step: int, offset: int) -> GoalTask:
+    rows = dataset.episode(episode)
+    return GoalTask(
+        episode,
+        step,
+        rows["state"][step].numpy().copy(),
+        rows["state"][step + offset].numpy().copy(),
+    )
 
 
 def sample_goal_tasks(
@@ -109,13 +142,8 @@ def sample_goal_tasks(
     """``num_tasks`` (start, goal) pairs from the given dataset episodes: a random start
     model step and the state exactly ``goal_offset`` env steps later in the same episode
     (``goal_offset`` must be a multiple of the dataset's frame skip)."""
-    frame_skip, length = dataset.meta.frame_skip, dataset.meta.episode_steps
-    if goal_offset % frame_skip:
-        raise ValueError(
-            f"goal_offset ({goal_offset} env steps) must be a multiple of the dataset's "
-            f"frame_skip ({frame_skip})."
-        )
-    offset = goal_offset // frame_skip
+    length = dataset.meta.episode_steps
+    offset = _offset_steps(dataset, goal_offset)
     if offset >= length:
         raise ValueError(
             f"goal_offset ({goal_offset} env steps = {offset} model steps) does not fit in "
@@ -127,17 +155,32 @@ def sample_goal_tasks(
     tasks = []
     for _ in range(num_tasks):
         episode = int(episodes[rng.integers(len(episodes))])
-        step = int(rng.integers(length - offset))
-        rows = dataset.episode(episode)
-        tasks.append(
-            GoalTask(
-                episode,
-                step,
-                rows["state"][step].numpy().copy(),
-                rows["state"][step + offset].numpy().copy(),
-            )
-        )
+        tasks.append(_task(dataset, episode, int(rng.integers(length - offset)), offset))
     return tasks
+
+
+def sample_dataset_tasks(
+    dataset: OfflineDataset, num_tasks: int, goal_offset: int, seed: int = 42
+) -> list[GoalTask]:
+    """``num_tasks`` start rows drawn as LeWM's reference draws them (stable-worldmodel 0.1.1,
+    ``scripts/plan/eval_wm.py``): from every row of the dataset (training episodes included:
+    its evaluation file is its training file) whose state ``goal_offset`` env steps later is in
+    the same episode, without replacement, by ``np.random.default_rng(seed).choice(n - 1)``
+    over the ``n`` such rows (its quirk: the last one is never drawn), in row order."""
+    offset = _offset_steps(dataset, goal_offset)
+    lengths = dataset.episode_lengths
+    usable = (lengths - offset).clamp_min(0)  # start rows per episode
+    episodes = torch.arange(len(lengths)).repeat_interleave(usable)
+    steps = torch.arange(int(usable.sum())) - (usable.cumsum(0) - usable).repeat_interleave(usable)
+    if num_tasks > len(steps) - 1:
+        raise ValueError(
+            f"sample_dataset_tasks: {num_tasks} tasks asked for, but the dataset has "
+            f"{len(steps)} start rows with the goal {goal_offset} env steps later in the same "
+            f"episode (at most {max(len(steps) - 1, 0)} can be drawn); ask for fewer tasks or "
+            "use a larger dataset."
+        )
+    picks = np.sort(np.random.default_rng(seed).choice(len(steps) - 1, num_tasks, replace=False))
+    return [_task(dataset, int(episodes[i]), int(steps[i]), offset) for i in picks]
 
 
 class RandomBlockPolicy(TensorDictModuleBase):
@@ -146,6 +189,7 @@ class RandomBlockPolicy(TensorDictModuleBase):
 
     in_keys = ["pixels"]
     out_keys = ["action"]
+    num_solves = 0  # it draws, it never solves
 
     def __init__(self, action_dim: int, low: float = -1.0, high: float = 1.0) -> None:
         super().__init__()
@@ -187,17 +231,23 @@ def evaluate_goal_reaching(
     video_dir: str | Path | None = None,
     num_videos: int = 3,
     device: str | torch.device = "cpu",
+    action_normalizer: ActionNormalizer | None = None,
 ) -> GoalEvalResult:
     """Run every task for ``budget`` env steps, ``num_envs`` at a time in lockstep.
 
     ``policy`` (e.g. ``LatentMPC`` with ``GoalLatentCost``) reads ``pixels``,
     ``goal_pixels`` (uint8 ``[B, 3, H, W]``), ``proprio``, ``goal_proprio`` and ``is_init``
-    (on ``device``) and writes an action block ``action [B, frame_skip * A]``; its ``frame_skip`` env
-    actions are executed in turn. A task succeeds when the env's criterion holds at any
-    step of the budget; the env then stops moving (its further actions are not applied).
-    ``plan_seconds`` holds the time of each batched call divided by the number of envs in
-    it (the amortised time of one plan). Videos (start | goal | what happened) of the first ``num_videos`` tasks go to
-    ``video_dir`` as GIFs.
+    (on ``device``) and writes an action block ``action [B, frame_skip * A]``, once per block;
+    its ``frame_skip`` env actions are executed in turn. With ``action_normalizer`` the
+    policy acts in its z-scored space and each block is de-normalised before ``env.step``.
+    A task succeeds when the env's criterion holds at any step of the budget; the env then
+    stops moving (its further actions are not applied). A policy's ``num_solves`` (LatentMPC:
+    solves since ``reset()``; with a receding horizon > 1 most calls execute a pending block)
+    counts its solves, else every call is one. ``plan_seconds`` holds the time of each batched
+    call that solved divided by the number of envs in it (the amortised time of one plan);
+    ``solves`` and ``episode_plan_seconds`` the solves and the amortised policy time of each
+    task's episode. Videos (start | goal | what happened) of the first ``num_videos`` tasks go
+    to ``video_dir`` as GIFs.
     """
     if budget % frame_skip:
         raise ValueError(f"budget ({budget}) must be a multiple of frame_skip ({frame_skip}).")
@@ -218,12 +268,20 @@ def evaluate_goal_reaching(
         success_steps: list[int | None] = [None] * len(chunk)
         states = [t.start_state for t in chunk]
         policy.reset()
+        episode_seconds = 0.0
         for block in range(budget // frame_skip):
             td = _stack_obs(obs, is_init=block == 0).to(device)
+            solved = _solve_count(policy, block)
             start = time.perf_counter()
             with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-                actions = policy(td).get("action").cpu().numpy()
-            result.plan_seconds.append((time.perf_counter() - start) / len(chunk))
+                actions = policy(td).get("action")
+                if action_normalizer is not None:
+                    actions = action_normalizer.denormalize(actions)
+                actions = actions.cpu().numpy()
+            seconds = (time.perf_counter() - start) / len(chunk)
+            episode_seconds += seconds
+            if _solve_count(policy, block + 1) > solved:
+                result.plan_seconds.append(seconds)
             for i, env in enumerate(active):
                 for k, a in enumerate(actions[i].reshape(frame_skip, -1)):
                     if done[i]:
@@ -235,6 +293,8 @@ def evaluate_goal_reaching(
                         success_steps[i] = block * frame_skip + k + 1
                 frames[i].append(obs[i]["pixels"])
         result.successes.extend(done.tolist())
+        result.solves.extend([_solve_count(policy, budget // frame_skip)] * len(chunk))
+        result.episode_plan_seconds.extend([episode_seconds] * len(chunk))
         result.success_steps.extend(success_steps)
         result.final_states.extend(np.asarray(s, dtype=float).tolist() for s in states)
         if video_dir is not None:
@@ -246,6 +306,12 @@ def evaluate_goal_reaching(
     for env in envs:
         env.close()
     return result
+
+
+def _solve_count(policy: TensorDictModuleBase, calls: int) -> int:
+    """The policy's solves this episode after ``calls`` calls: its ``num_solves`` where it
+    counts them, else one per call."""
+    return getattr(policy, "num_solves", calls)
 
 
 def _write_task_video(path: Path, frames: list[np.ndarray], goal: np.ndarray) -> None:
@@ -269,14 +335,22 @@ def run_goal_evaluation(
     train_history: list[dict[str, float]] | None = None,
     title: str = "goal reaching",
     device: str | torch.device = "cpu",
+    action_normalizer: ActionNormalizer | None = None,
 ) -> dict:
-    """The protocol for ``planner`` and for ``baseline`` on the same ``tasks``; writes
-    ``eval.json`` (both summaries), ``summary.png`` and the planner's videos to ``out_dir``
-    and returns the report."""
+    """The protocol for ``planner`` (acting in the z-scored space of ``action_normalizer``
+    when given) and for ``baseline`` (env actions) on the same ``tasks``; writes ``eval.json``
+    (both summaries), ``summary.png`` and the planner's videos to ``out_dir`` and returns the
+    report."""
     out_dir = Path(out_dir)
     common = dict(frame_skip=frame_skip, budget=budget, num_envs=num_envs, device=device)
     planned = evaluate_goal_reaching(
-        make_env, tasks, planner, video_dir=out_dir / "videos", num_videos=num_videos, **common
+        make_env,
+        tasks,
+        planner,
+        video_dir=out_dir / "videos",
+        num_videos=num_videos,
+        action_normalizer=action_normalizer,
+        **common,
     )
     reference = evaluate_goal_reaching(make_env, tasks, baseline, **common)
     report = {

@@ -1,57 +1,159 @@
-"""The offline loop: replay buffer over a dataset -> loss -> optimiser, with logging,
-atomic checkpoints and exact resume; BatchNorm statistics recomputed after training."""
+"""The offline loop: replay buffer over a dataset -> loss -> optimiser, with a torch lr
+scheduler, optional bf16 autocast, logging, atomic checkpoints and exact resume; BatchNorm
+statistics recomputed after training."""
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
+import warnings
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
 from torch.optim.swa_utils import update_bn
-from torchrl.data import TensorDictReplayBuffer
+from torchrl.data import SliceSampler, TensorDictReplayBuffer
 from torchrl.objectives import LossModule
 from torchrl.record.loggers import Logger
 from tqdm import tqdm
 
 from tcwm_rl.loops.checkpoint import RunCheckpoint
 from tcwm_rl.loops.logging import trim_csv_scalars
+from tcwm_rl.loops.lr_schedule import LR_SCHEDULES, make_lr_scheduler, warmup_length
+from tcwm_rl.loops.lr_schedule import lr_factor as schedule_factor
 from tcwm_rl.loops.updater import Updater
 
-LR_SCHEDULES = ("constant", "cosine")
+SCHEDULE_INTERVALS = ("step", "epoch")
+PRECISIONS = ("fp32", "bf16")
+
+
+def _check_count(name: str, value: int | None) -> None:
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+        raise ValueError(f"{name} must be an integer >= 1 or null, got {value!r}.")
 
 
 @dataclass
 class OfflineLoopConfig:
-    """``steps`` gradient updates; log every ``log_every``, checkpoint every
-    ``checkpoint_every`` (and at the end); gradient-norm clip ``grad_clip`` (0: off);
-    learning rate ``lr_schedule`` (``constant``, or ``cosine`` from each group's lr to 0 at
-    ``steps``) after a linear warm-up over ``warmup_steps``."""
+    """How long and how the offline loop trains (the ``train:`` section of a goal recipe).
 
-    steps: int = 2000
+    Length: ``steps`` gradient updates, or ``epochs`` x ``steps_per_epoch`` (an epoch is
+    ``floor(training windows / batch)`` updates, as LeWM's ``DataLoader`` with
+    ``drop_last``; ``OfflineLoop`` sets ``steps_per_epoch`` from its buffer, counting
+    ``window_offsets`` window starts per row: ``epoch_steps``). Exactly one of ``steps`` and
+    ``epochs`` is set: with both, neither wins (a ``ValueError``).
+
+    Learning rate: ``lr_schedule`` (``lr_schedule.lr_factor``: ``constant``, ``cosine`` or
+    LeWM's ``warmup_cosine``) over ``total_steps`` positions with a warm-up of
+    ``warmup_steps`` or, when that is 0, ``max(1, int(warmup_fraction * total_steps))``
+    positions (not both); the scheduler steps after every update (``schedule_interval:
+    step``) or after every epoch (``epoch``: the positions are still counted in updates, as
+    LeWM's config sizes them; see docs/lewm.md). ``precision``: ``fp32``, or ``bf16``
+    autocast on the device type around each update (fp32 weights and optimiser state, as
+    Lightning's ``bf16-mixed``). Also: log every ``log_every`` updates, checkpoint every
+    ``checkpoint_every`` (and at the end), gradient-norm clip ``grad_clip`` (0: off)."""
+
+    steps: int | None = 2000
     log_every: int = 100
     checkpoint_every: int = 1000
     grad_clip: float = 1.0
     progress: bool = True
     lr_schedule: str = "constant"
     warmup_steps: int = 0
+    epochs: int | None = None
+    warmup_fraction: float = 0.0
+    schedule_interval: str = "step"
+    precision: str = "fp32"
+    window_offsets: int = 1
+    steps_per_epoch: int | None = None
 
     def __post_init__(self) -> None:
+        if (self.steps is None) == (self.epochs is None):
+            raise ValueError(
+                f"set exactly one of train.steps (updates) and train.epochs (passes over the "
+                f"training windows), the other null; got steps={self.steps}, "
+                f"epochs={self.epochs} (e.g. train.epochs=null to count updates)."
+            )
+        _check_count("train.steps", self.steps)
+        _check_count("train.epochs", self.epochs)
+        _check_count("steps_per_epoch", self.steps_per_epoch)
+        _check_count("window_offsets", self.window_offsets)
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(
                 f"train.lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}."
             )
         if self.warmup_steps < 0:
             raise ValueError(f"train.warmup_steps must be >= 0, got {self.warmup_steps}.")
+        if not 0.0 <= self.warmup_fraction < 1.0:
+            raise ValueError(
+                f"train.warmup_fraction must be in [0, 1), got {self.warmup_fraction}."
+            )
+        if self.warmup_steps > 0 and self.warmup_fraction > 0:
+            raise ValueError(
+                f"set one of train.warmup_steps ({self.warmup_steps}) and "
+                f"train.warmup_fraction ({self.warmup_fraction}), the other 0."
+            )
+        if self.schedule_interval not in SCHEDULE_INTERVALS:
+            raise ValueError(
+                f"train.schedule_interval must be one of {SCHEDULE_INTERVALS}, "
+                f"got {self.schedule_interval!r}."
+            )
+        if self.precision not in PRECISIONS:
+            raise ValueError(
+                f"train.precision must be one of {PRECISIONS}, got {self.precision!r}."
+            )
 
-    def lr_factor(self, update: int) -> float:
-        """The multiplier of each group's base lr for update number ``update`` (0-based)."""
-        warmup = min(1.0, (update + 1) / self.warmup_steps) if self.warmup_steps else 1.0
-        if self.lr_schedule == "cosine":
-            return warmup * 0.5 * (1.0 + math.cos(math.pi * min(update / self.steps, 1.0)))
-        return warmup
+    @property
+    def needs_epoch_size(self) -> bool:
+        """Whether the length or the schedule is counted in epochs."""
+        return self.epochs is not None or self.schedule_interval == "epoch"
+
+    @property
+    def total_steps(self) -> int:
+        """The number of updates (``steps``, or ``epochs x steps_per_epoch``)."""
+        if self.steps is not None:
+            return self.steps
+        if self.steps_per_epoch is None:
+            raise ValueError("train.epochs needs steps_per_epoch (set by OfflineLoop).")
+        return self.epochs * self.steps_per_epoch
+
+    @property
+    def warmup(self) -> int:
+        """Warm-up length in scheduler positions."""
+        return warmup_length(self.total_steps, self.warmup_steps, self.warmup_fraction)
+
+    def lr_factor(self, position: int) -> float:
+        """The multiplier of each group's base lr at scheduler position ``position``."""
+        return schedule_factor(self.lr_schedule, position, self.total_steps, self.warmup)
+
+
+def epoch_steps(buffer: TensorDictReplayBuffer, window_offsets: int = 1) -> int:
+    """Updates per epoch of a window buffer (``SliceSampler`` with ``slice_len`` ``W``): its
+    training windows over the windows per batch, rounded down (``drop_last``). A trajectory of
+    ``n >= W`` rows holds ``(n - W) * window_offsets + 1`` windows: with ``window_offsets``
+    the frame skip ``k`` that is the count of LeWM's clips (``stable_worldmodel/data/dataset.py``:
+    one clip of ``W * k`` env steps starting at every env step of an episode of ``n * k``);
+    with 1, the distinct windows of model steps that the sampler draws. Raises ``ValueError``
+    when there is no whole batch."""
+    sampler = buffer.sampler
+    if not isinstance(sampler, SliceSampler) or sampler.slice_len is None:
+        raise ValueError(
+            "train.epochs and train.schedule_interval=epoch count passes over the windows of a "
+            f"window buffer (SliceSampler with slice_len), got {type(sampler).__name__}; "
+            "set train.steps instead."
+        )
+    window = sampler.slice_len
+    trajectories = buffer.storage[:].get(sampler.traj_key)
+    _, lengths = torch.unique_consecutive(trajectories, return_counts=True)
+    lengths = lengths[lengths >= window]
+    windows = int(((lengths - window) * window_offsets + 1).sum())
+    batch = buffer.batch_size // window
+    if windows < batch:
+        raise ValueError(
+            f"train.epochs: an epoch is floor(windows / batch) updates, but the training "
+            f"episodes hold {windows} windows of {window} steps for a batch of {batch}: "
+            "collect more episodes, lower batch_size, or set train.steps."
+        )
+    return windows // batch
 
 
 class OfflineLoop:
@@ -59,10 +161,14 @@ class OfflineLoop:
 
     Each update is one ``Updater`` step (the online loop's too): a batch (moved to
     ``device``), the ``loss_*`` terms summed (a NaN or inf term raises
-    ``NonFiniteLossError``; the last checkpoint stays), backward, clip, the lr schedule of
-    ``config``, ``optimizer.step()``. Scalars of the loss output go to ``logger`` under
-    ``train/``. The checkpoint (``output_dir/checkpoint-<n>/``, ``RunCheckpoint``) holds the
-    updater (loss modules, optimiser, update count), the logged history and the RNG state, so
+    ``NonFiniteLossError``; the last checkpoint stays), backward, clip, ``optimizer.step()``,
+    all under bf16 autocast with ``config.precision=bf16`` (as Lightning's ``bf16-mixed``
+    runs LeWM's manual-optimisation ``training_step``); then the lr scheduler
+    (``lr_schedule.make_lr_scheduler``) steps per ``config.schedule_interval``. Scalars of
+    the loss output, ``grad_norm``, ``lr`` (the first group's, of that update) and
+    ``lr_factor`` go to ``logger`` under ``train/``. The checkpoint
+    (``output_dir/checkpoint-<n>/``, ``RunCheckpoint``) holds the updater (loss modules,
+    optimiser, update count), the logged history, the scheduler and the RNG state, so
     ``run(resume=True)`` continues exactly; ``meta`` is stored with it and must match on resume.
     """
 
@@ -77,40 +183,57 @@ class OfflineLoop:
         meta: dict[str, Any] | None = None,
         device: str | torch.device = "cpu",
     ) -> None:
+        if config.needs_epoch_size:
+            config = replace(config, steps_per_epoch=epoch_steps(buffer, config.window_offsets))
         self.loss, self.buffer, self.optimizer = loss, buffer, optimizer
         self.config, self.logger, self.meta = config, logger, dict(meta or {})
         self.output_dir, self.device = Path(output_dir), torch.device(device)
-        self.updater = Updater(
-            loss, {"model": optimizer}, grad_clip=config.grad_clip, lr_factor=config.lr_factor
+        self.updater = Updater(loss, {"model": optimizer}, grad_clip=config.grad_clip)
+        self.scheduler = make_lr_scheduler(
+            optimizer, config.lr_schedule, config.total_steps, config.warmup
         )
         self.history: list[dict[str, float]] = []
         self.checkpoints = RunCheckpoint(
             self.output_dir, self.meta, updater=self.updater, loop=self
         )
         self._saved_at = -1
+        self._scheduler_state: dict[str, Any] | None = None
 
     @property
     def num_updates(self) -> int:
         return self.updater.num_updates
 
+    def _schedule_position(self, updates: int) -> int:
+        """The scheduler position after ``updates`` updates."""
+        if self.config.schedule_interval == "epoch":
+            return updates // self.config.steps_per_epoch
+        return updates
+
     def update(self) -> dict[str, float]:
-        """One gradient step; returns the loss output's scalars (and ``grad_norm``)."""
-        return self.updater.step(self.buffer.sample().to(self.device))
+        """One gradient step; returns the loss output's scalars, ``grad_norm``, ``lr`` and
+        ``lr_factor``."""
+        batch = self.buffer.sample().to(self.device)
+        lr = self.optimizer.param_groups[0]["lr"]
+        factor = self.config.lr_factor(self.scheduler.last_epoch)
+        bf16 = self.config.precision == "bf16"
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bf16):
+            metrics = self.updater.step(batch)
+        if self._schedule_position(self.num_updates) > self.scheduler.last_epoch:
+            self.scheduler.step()
+        return {**metrics, "lr": lr, "lr_factor": factor}
 
     def run(self, resume: bool = False) -> dict[str, float]:
-        """Train up to ``config.steps`` updates; returns the last update's scalars."""
+        """Train up to ``config.total_steps`` updates; returns the last update's scalars."""
         if resume:
             self.load()
             trim_csv_scalars(self.logger, self.num_updates)
         metrics: dict[str, float] = {}
+        total = self.config.total_steps
         bar = tqdm(
-            total=self.config.steps,
-            initial=self.num_updates,
-            desc="train",
-            disable=not self.config.progress,
+            total=total, initial=self.num_updates, desc="train", disable=not self.config.progress
         )
         with bar:
-            while self.num_updates < self.config.steps:
+            while self.num_updates < total:
                 metrics = self.update()
                 bar.update(1)
                 if self.num_updates % self.config.log_every == 0:
@@ -131,10 +254,11 @@ class OfflineLoop:
                 self.logger.log_scalar(f"train/{key}", value, step=self.num_updates)
 
     def state_dict(self) -> dict[str, Any]:
-        return {"history": self.history}
+        return {"history": self.history, "scheduler": self.scheduler.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.history = list(state["history"])
+        self._scheduler_state = state.get("scheduler")
 
     def save(self) -> Path:
         """Checkpoint now (also after ``run``: e.g. recomputed BatchNorm statistics)."""
@@ -143,7 +267,16 @@ class OfflineLoop:
         return path
 
     def load(self) -> None:
+        """Restore the newest checkpoint; one written before the scheduler was saved (its lr a
+        function of the update count) gets the scheduler stepped up to its update count."""
         self.checkpoints.load()
+        if self._scheduler_state is not None:
+            self.scheduler.load_state_dict(self._scheduler_state)
+        else:
+            with warnings.catch_warnings():  # no optimiser step yet in this process
+                warnings.filterwarnings("ignore", message="Detected call of `lr_scheduler.step")
+                for _ in range(self._schedule_position(self.num_updates)):
+                    self.scheduler.step()
         self._saved_at = self.num_updates
 
 

@@ -44,7 +44,7 @@ class JEPALoss(LossModule):
     def __init__(
         self,
         world_model: LatentWorldModel,
-        sigreg_weight: float = 0.1,
+        sigreg_weight: float = 0.09,  # LeWM's loss.sigreg.weight
         sigreg: SIGReg | None = None,
         rollout_weight: float = 0.0,
     ) -> None:

@@ -78,15 +78,20 @@ class SIGReg(nn.Module):
             )
         if x.dim() == 2:
             x = x.unsqueeze(1)
-        directions = torch.randn(x.shape[-1], self.num_projections, device=x.device, dtype=x.dtype)
+        # Directions, knots and phases in float32 at least (float64 stays float64): a bf16 or
+        # fp16 input (e.g. under autocast) is projected in its own dtype, as LeWM's
+        # ``proj @ A`` is under autocast, but the phases are not rounded again to it.
+        work = torch.promote_types(x.dtype, torch.float32)
+        directions = torch.randn(x.shape[-1], self.num_projections, device=x.device, dtype=work)
         directions = directions / directions.norm(dim=0)
         distributed = _world_size() > 1
         if distributed:
             dist.broadcast(directions, src=0)
-        knots, target, weights = (b.to(x.dtype) for b in (self.knots, self.target, self.weights))
-        phase = (x @ directions).unsqueeze(-1) * knots  # [N, T, M, K]
+        knots, target, weights = (b.to(work) for b in (self.knots, self.target, self.weights))
+        projected = (x @ directions.to(x.dtype)).to(work)  # [N, T, M]
+        phase = projected.unsqueeze(-1) * knots  # [N, T, M, K]
         sums = torch.stack((phase.cos().sum(0), phase.sin().sum(0)))  # [2, T, M, K]
-        count = torch.tensor(x.shape[0], device=x.device, dtype=x.dtype)
+        count = torch.tensor(x.shape[0], device=x.device, dtype=work)
         if distributed:
             sums = all_reduce(sums)
             dist.all_reduce(count)

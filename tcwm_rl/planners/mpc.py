@@ -38,8 +38,8 @@ class MPCConfig:
     num_policy_samples: int = 24
     warm_start: bool = True
     schedule: str = "mppi"
-    action_low: float = -1.0
-    action_high: float = 1.0
+    action_low: float | tuple[float, ...] = -1.0  # one bound, or one per action dimension
+    action_high: float | tuple[float, ...] = 1.0
     autocast_dtype: str | None = None
     eval_action: str = "best"
     rollout_threads: int = 1
@@ -50,8 +50,25 @@ class MPCConfig:
     unbiased_std: bool = False
     clamp_std: bool = True
     clamp_actions: bool = True
+    # stable-worldmodel's PlanConfig (LeWM's policy): the blocks of each plan executed before
+    # the next solve (CEM's mean, in order) and the observed frames a plan conditions on
+    # (None: the world model's history)
+    receding_horizon: int = 1
+    history: int | None = None
 
     def __post_init__(self) -> None:
+        if not 1 <= self.receding_horizon <= self.horizon:
+            raise ValueError(
+                f"LatentMPC: receding_horizon must be in [1, horizon={self.horizon}], "
+                f"got {self.receding_horizon}."
+            )
+        if self.receding_horizon > 1 and self.schedule != "cem":
+            raise ValueError(
+                "LatentMPC: receding_horizon > 1 executes the next blocks of CEM's mean; "
+                "use schedule='cem'."
+            )
+        if self.history is not None and self.history < 1:
+            raise ValueError(f"LatentMPC: history must be >= 1 or None, got {self.history}.")
         if self.rollout_threads < 1:
             raise ValueError(
                 f"LatentMPC: rollout_threads must be >= 1 (1: one batched rollout), "
@@ -141,6 +158,17 @@ class LatentMPC(TensorDictModuleBase):
             raise ValueError("LatentMPC: num_policy_samples > 0 needs a world model with a policy.")
         if config.num_policy_samples and world_model.history > 1:
             raise ValueError("LatentMPC: policy samples need a history-1 (Markov) world model.")
+        if config.history is not None and config.history > world_model.history:
+            raise ValueError(
+                f"LatentMPC: history {config.history} exceeds the world model's window "
+                f"({world_model.history} frames)."
+            )
+        for name in ("action_low", "action_high"):
+            bound = getattr(config, name)
+            if not isinstance(bound, float | int) and len(bound) != action_dim:
+                raise ValueError(
+                    f"LatentMPC: {name} has {len(bound)} bounds for actions of {action_dim}."
+                )
         goal_keys = dict(goal_keys or {})
         missing = [k for k in world_model.encoder.in_keys if k not in goal_keys]
         if goal_keys and missing:
@@ -164,36 +192,43 @@ class LatentMPC(TensorDictModuleBase):
         self._goal_latent: torch.Tensor | None = None
         self._past_latents: list[torch.Tensor] = []
         self._past_actions: list[torch.Tensor] = []
+        self._window = config.history or world_model.history  # observed frames per plan
+        self._pending: torch.Tensor | None = None  # [B, k, A]: the last plan's blocks to execute
+        self.num_solves = 0  # solves since the last reset()
 
     @property
     def warm_start_mean(self) -> torch.Tensor:
         """The last plan's mean action sequence ``[B, T, A]`` (the next plan starts from it
-        shifted by one step; empty before the first plan)."""
+        shifted by ``receding_horizon`` steps; empty before the first plan)."""
         return self._prev_mean
 
     def reset(self) -> None:
-        """Forget the warm start, goal and history of every env (call at the start of an
-        evaluation)."""
+        """Forget the warm start, goal, history and pending blocks of every env and zero
+        ``num_solves`` (call at the start of an evaluation)."""
         self._prev_mean = self._prev_mean.new_zeros(0, self.config.horizon, self.action_dim)
         self._goal_latent = None
         self._past_latents, self._past_actions = [], []
+        self._pending, self.num_solves = None, 0
 
     def _episode_context(
         self, td: TensorDictBase, batch: int, is_init: torch.Tensor | None
     ) -> TensorDict:
         """Goal latent (encoded once per episode) and the past window, as cost/rollout
-        context; restarts them when the envs reset or the batch changes."""
+        context; restarts them (and drops pending blocks) when the envs reset or the batch
+        changes."""
         restart = self._prev_mean.shape[0] != batch
-        if is_init is not None and self.world_model.history > 1:
+        if is_init is not None and (self._window > 1 or self.config.receding_horizon > 1):
             flags = is_init.reshape(batch)
             if flags.any() and not flags.all():
                 raise ValueError(
-                    "LatentMPC: with a history > 1 world model the envs of a batch must reset "
-                    "together (is_init all True or all False)."
+                    "LatentMPC: with a window of past frames (history > 1) or a receding "
+                    "horizon > 1 the envs of a batch must reset together (is_init all True or "
+                    "all False)."
                 )
             restart = restart or bool(flags.all())
         if restart:
             self._past_latents, self._past_actions = [], []
+            self._pending = None
         context = td.select(*self.context_keys)
         if self.goal_keys:
             if restart or self._goal_latent is None or is_init is not None and is_init.any():
@@ -208,10 +243,10 @@ class LatentMPC(TensorDictModuleBase):
         return context
 
     def _remember(self, latent: torch.Tensor, action: torch.Tensor) -> None:
-        """Append this step to the window context (window-aware models only)."""
-        if self.world_model.history == 1:
+        """Append this step to the window context (windows of more than one frame only)."""
+        if self._window == 1:
             return
-        keep = self.world_model.history - 1
+        keep = self._window - 1
         self._past_latents = [*self._past_latents, latent][-keep:]
         self._past_actions = [*self._past_actions, action][-keep:]
 
@@ -223,7 +258,9 @@ class LatentMPC(TensorDictModuleBase):
     def _initial_mean(self, batch: int, is_init: torch.Tensor | None, device) -> torch.Tensor:
         if not self.config.warm_start or self._prev_mean.shape[0] != batch:
             return torch.zeros(batch, self.config.horizon, self.action_dim, device=device)
-        mean = torch.cat([self._prev_mean[:, 1:], torch.zeros_like(self._prev_mean[:, :1])], 1)
+        shift = self.config.receding_horizon  # the blocks executed since that plan
+        prev = self._prev_mean
+        mean = torch.cat([prev[:, shift:], torch.zeros_like(prev[:, :shift])], 1)
         if is_init is not None:
             mean = mean.masked_fill(is_init.reshape(batch, 1, 1), 0.0)
         return mean
@@ -299,19 +336,40 @@ class LatentMPC(TensorDictModuleBase):
         dtype = AUTOCAST_DTYPES[self.config.autocast_dtype]
         return torch.autocast(device_type, dtype=dtype, enabled=dtype is not None)
 
+    def _clamp(self, actions: torch.Tensor) -> torch.Tensor:
+        """``actions`` within ``[action_low, action_high]`` (per dimension where given so)."""
+        low, high = (
+            torch.as_tensor(b, dtype=actions.dtype, device=actions.device)
+            for b in (self.config.action_low, self.config.action_high)
+        )
+        return torch.clamp(actions, low, high)
+
+    def _encode(self, td: TensorDictBase) -> torch.Tensor:
+        return self.world_model.encode(td.select(*self.world_model.encoder.in_keys)).get("latent")
+
+    def _next_pending(self, td: TensorDictBase) -> torch.Tensor:
+        """The last plan's next block, executed without a solve (``receding_horizon`` > 1);
+        the frame is encoded only when the window keeps it."""
+        action, self._pending = self._pending[:, 0], self._pending[:, 1:]
+        if self._window > 1:
+            self._remember(self._encode(td), action)
+        return action
+
     def _plan(self, td: TensorDictBase) -> torch.Tensor:
         c = self.config
-        latent = self.world_model.encode(td.select(*self.world_model.encoder.in_keys)).get("latent")
-        batch, device = latent.shape[0], latent.device
         is_init = td.get("is_init", None)
-        context = self._episode_context(td, batch, is_init)
+        context = self._episode_context(td, td.batch_size[0], is_init)
+        if self._pending is not None and self._pending.shape[1]:
+            return self._next_pending(td)
+        latent = self._encode(td)
+        batch, device = latent.shape[0], latent.device
         mean = self._initial_mean(batch, is_init, device)
         std = torch.full_like(mean, c.max_std)
         policy_actions = self._policy_rollouts(latent) if c.num_policy_samples else None
         for _ in range(c.iterations):
             actions = mean.unsqueeze(1) + std.unsqueeze(1) * self._noise(batch, device)
             if c.clamp_actions:
-                actions = actions.clamp(c.action_low, c.action_high)
+                actions = self._clamp(actions)
             if c.mean_candidate:
                 actions[:, 0] = mean
             if policy_actions is not None:  # first, as TD-MPC2 orders its candidates
@@ -345,8 +403,10 @@ class LatentMPC(TensorDictModuleBase):
                 action = action + std[:, 0] * torch.randn_like(action)
         else:
             action = elites[:, 0, 0]  # topk sorts: the lowest-cost elite
+        self._pending = mean[:, 1 : c.receding_horizon]  # CEM (checked): executed in order next
         if c.clamp_actions:
-            action = action.clamp(c.action_low, c.action_high)
+            action, self._pending = self._clamp(action), self._clamp(self._pending)
+        self.num_solves += 1
         self._remember(latent, action)
         return action
 

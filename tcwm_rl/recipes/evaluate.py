@@ -1,7 +1,9 @@
 """Evaluate a trained goal-reaching world model (a ``tcwm-lewm`` or ``tcwm-tcwm`` run) with
-LeWM's protocol: 50 episodes, each starting at a random state of a held-out dataset episode with
-the goal 25 env steps later in the same episode, 50 env steps of budget, success by the
-env's own criterion; a random policy on the same tasks alongside.
+LeWM's protocol: 50 episodes, each starting at a random state of the dataset (``eval.task_source``:
+a held-out episode's, or any row's as LeWM's reference draws them) with the goal 25 env steps
+later in the same episode, 50 env steps of budget, success by the env's own criterion; a random
+policy on the same tasks alongside. A run trained on z-scored actions plans with the statistics
+its checkpoint carries.
 
     tcwm-evaluate run=runs/lewm/tworoom-cpu-s1
     tcwm-evaluate run=runs/lewm/tworoom-cpu-s1 eval.episodes=100 planner.iterations=16
@@ -24,9 +26,10 @@ from hydra._internal.utils import get_args_parser
 from hydra.core.hydra_config import HydraConfig
 from hydra.errors import OverrideParseException
 from omegaconf import DictConfig, OmegaConf
+from torchrl.checkpoint import Checkpoint
 
-from tcwm_rl.data import OfflineDataset
-from tcwm_rl.loops import load_checkpoint
+from tcwm_rl.data import ActionNormalizer, OfflineDataset
+from tcwm_rl.loops import find_checkpoint, load_checkpoint
 from tcwm_rl.models import LatentWorldModel
 from tcwm_rl.recipes.config import (
     ConfigError,
@@ -35,7 +38,13 @@ from tcwm_rl.recipes.config import (
     resolve_device,
     run_hydra,
 )
-from tcwm_rl.recipes.goal import GOAL_RECIPES, build_world_model, evaluate_planner, prepare_dataset
+from tcwm_rl.recipes.goal import (
+    GOAL_RECIPES,
+    build_world_model,
+    evaluate_planner,
+    normalizer_from_meta,
+    prepare_dataset,
+)
 
 
 def parse_args(argv: list[str]) -> tuple[Path, Path | None, list[str]]:
@@ -72,6 +81,8 @@ def load_run_config(run_dir: Path, overrides: list[str]) -> DictConfig:
         )
     defaults = compose_config(saved.recipe, overrides=[f"model={saved.model.name}"])
     cfg = OmegaConf.merge(OmegaConf.to_container(defaults), saved)
+    if "normalize_actions" in cfg.dataset and "normalize_actions" not in saved.get("dataset", {}):
+        cfg.dataset.normalize_actions = False  # a run from before the option: raw actions
     for item in overrides:
         key = item.partition("=")[0]
         if OmegaConf.select(cfg, key, default="__missing__") == "__missing__":
@@ -91,6 +102,23 @@ def load_world_model(cfg: DictConfig, run_dir: Path, dataset: OfflineDataset) ->
     return world_model
 
 
+def load_action_normalizer(cfg: DictConfig, run_dir: Path) -> ActionNormalizer | None:
+    """The action statistics the run's newest checkpoint was trained with (None: raw
+    actions), checked against ``cfg.dataset.normalize_actions``."""
+    meta = Checkpoint.manifest(find_checkpoint(run_dir))["metadata"]["meta"]
+    normalizer = normalizer_from_meta(meta)
+    wanted = bool(cfg.dataset.get("normalize_actions", False))
+    if wanted != (normalizer is not None):
+        trained = "z-scored" if normalizer is not None else "raw"
+        raise ConfigError(
+            f"evaluate: {run_dir} was trained on {trained} actions (its checkpoint "
+            f"{'carries' if normalizer is not None else 'has no'} action statistics), but "
+            f"dataset.normalize_actions={wanted}; evaluate with "
+            f"dataset.normalize_actions={not wanted}."
+        )
+    return normalizer
+
+
 def evaluate(cfg: DictConfig, run_dir: Path, out: Path) -> dict:
     """LeWM's protocol for the model of ``run_dir`` under ``cfg`` (its config, with any
     overrides): writes eval.json, summary.png and videos to ``out``, prints one line."""
@@ -98,12 +126,14 @@ def evaluate(cfg: DictConfig, run_dir: Path, out: Path) -> dict:
     torch.set_num_threads(cfg.num_threads)
     dataset = prepare_dataset(cfg, collect=False)
     world_model = load_world_model(cfg, run_dir, dataset).to(resolve_device(cfg.device))
-    report = evaluate_planner(cfg, world_model, dataset, out)
+    normalizer = load_action_normalizer(cfg, run_dir)
+    report = evaluate_planner(cfg, world_model, dataset, out, action_normalizer=normalizer)
     planner, random = report["planner"], report["random"]
     print(
         f"[evaluate] {cfg.env}: success {100 * planner['success_rate']:.0f}% "
         f"(95% CI {100 * planner['ci_low']:.0f}-{100 * planner['ci_high']:.0f}%), random "
-        f"{100 * random['success_rate']:.0f}%, {1000 * planner['median_plan_s']:.0f} ms per plan."
+        f"{100 * random['success_rate']:.0f}%, {1000 * planner['median_plan_s']:.0f} ms per plan, "
+        f"{planner['solves_per_episode']:g} plans per episode."
     )
     return report
 

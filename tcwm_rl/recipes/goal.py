@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -15,6 +16,8 @@ from torchrl.data import TensorDictReplayBuffer
 from torchrl.objectives import LossModule
 
 from tcwm_rl.data import (
+    ActionNormalizer,
+    DatasetMeta,
     OfflineDataset,
     collect_dataset,
     default_dataset_dir,
@@ -23,10 +26,12 @@ from tcwm_rl.data import (
 )
 from tcwm_rl.envs import make_goal_gym_env
 from tcwm_rl.loops import (
+    GoalTask,
     OfflineLoop,
     OfflineLoopConfig,
     RandomBlockPolicy,
     run_goal_evaluation,
+    sample_dataset_tasks,
     sample_goal_tasks,
 )
 from tcwm_rl.models import (
@@ -38,10 +43,19 @@ from tcwm_rl.models import (
     make_tcwm_world_model,
 )
 from tcwm_rl.modules import FrozenEncoder
-from tcwm_rl.planners import LatentMPC
-from tcwm_rl.recipes.config import build_parts, check_run_folder, resolve_device, run_logger
+from tcwm_rl.planners import LatentMPC, MPCConfig
+from tcwm_rl.recipes.config import (
+    ConfigError,
+    build_parts,
+    check_run_folder,
+    resolve_device,
+    run_logger,
+)
 
 GOAL_RECIPES = ("lewm", "tcwm")
+EPOCH_UNITS = ("auto", "env_steps", "model_steps")  # what train.epochs counts windows in
+TASK_SOURCES = ("heldout", "dataset")  # eval.task_source: ours | LeWM's reference
+NORMALIZER_META = "action_normalizer"  # the checkpoint meta field holding the statistics
 
 
 def dataset_dir(cfg: DictConfig) -> Path:
@@ -93,6 +107,26 @@ def load_checked_dataset(cfg: DictConfig, path: Path) -> OfflineDataset:
 def block_dim(dataset: OfflineDataset) -> int:
     """Size of one model step's action: ``frame_skip`` env actions, concatenated."""
     return dataset.meta.action_dim * dataset.meta.frame_skip
+
+
+def action_normalizer(cfg: DictConfig, dataset: OfflineDataset) -> ActionNormalizer | None:
+    """With ``dataset.normalize_actions`` (LeWM's reference): the z-scoring statistics of
+    every action block of ``dataset`` (the whole file, as the reference fits them; for a
+    dataset imported from a reference file, that file's action column, kept at import);
+    else None (raw actions). A config without the key (TC-WM's) trains on raw actions."""
+    if not cfg.dataset.get("normalize_actions", False):
+        return None
+    frame_skip = dataset.meta.frame_skip
+    stats = dataset.meta.extra.get("import", {}).get("action_stats")
+    if stats is not None:
+        return ActionNormalizer(torch.tensor(stats["mean"]), torch.tensor(stats["std"]), frame_skip)
+    return ActionNormalizer.fit(dataset.steps["action"], frame_skip)
+
+
+def normalizer_from_meta(meta: dict) -> ActionNormalizer | None:
+    """The statistics a run's checkpoint meta carries (None: trained on raw actions)."""
+    values = meta.get(NORMALIZER_META)
+    return None if values is None else ActionNormalizer.from_dict(values)
 
 
 def build_frozen_encoder(cfg: DictConfig) -> FrozenEncoder:
@@ -159,21 +193,64 @@ def build_goal_cost(cfg: DictConfig, world_model: LatentWorldModel) -> nn.Module
 
 
 def build_goal_planner(
-    cfg: DictConfig, world_model: LatentWorldModel, action_dim: int
+    cfg: DictConfig,
+    world_model: LatentWorldModel,
+    action_dim: int,
+    action_normalizer: ActionNormalizer | None = None,
 ) -> LatentMPC:
     """``cfg.planner`` (CEM by default) with the cost of ``cfg.cost`` toward the goal's latent,
     encoded once per episode from the goal observation of every encoder key (``pixels`` ->
     ``goal_pixels``, ...); ``cfg.cost.every_step`` scores the whole predicted path,
-    ``cfg.cost.proprio_weight`` > 0 adds the predicted-proprio term (TC-WM)."""
+    ``cfg.cost.proprio_weight`` > 0 adds the predicted-proprio term (TC-WM).
+    ``cfg.eval.receding_horizon`` blocks of each plan are executed before the next solve, from
+    ``cfg.eval.history`` observed frames (null: the model's window). With
+    ``action_normalizer`` the planner searches z-scored actions; ``planner.clamp_actions``
+    then keeps them within the env's bounds mapped into that space."""
     weight = float(cfg.cost.get("proprio_weight", 0.0))
+    settings = dict(cfg.planner)
+    if action_normalizer is not None and settings.get("clamp_actions", True):
+        for name, default in (("action_low", -1.0), ("action_high", 1.0)):
+            bound = torch.as_tensor(settings.get(name, default), dtype=torch.float32)
+            settings[name] = tuple(action_normalizer.normalize(bound.expand(action_dim)).tolist())
     return LatentMPC(
         world_model,
         build_goal_cost(cfg, world_model),
         action_dim,
         goal_keys={k: f"goal_{k}" for k in world_model.encoder.in_keys},
         context_keys=("goal_proprio",) if weight > 0 else (),
-        **cfg.planner,
+        receding_horizon=cfg.eval.receding_horizon,
+        history=cfg.eval.history,
+        **settings,
     )
+
+
+def check_protocol(cfg: DictConfig) -> None:
+    """``cfg.eval``'s task source, cadence and history with ``cfg.planner`` (a bad value
+    raises here, not after training)."""
+    e = cfg.eval
+    if e.task_source not in TASK_SOURCES:
+        raise ConfigError(f"eval.task_source must be one of {TASK_SOURCES}, got {e.task_source!r}.")
+    if e.history is not None and e.history > cfg.model.history:
+        raise ConfigError(
+            f"eval.history={e.history} exceeds the model's window (model.history="
+            f"{cfg.model.history}); use at most that, or null for all of it."
+        )
+    try:
+        MPCConfig(**cfg.planner, receding_horizon=e.receding_horizon, history=e.history)
+    except ValueError as err:
+        raise ConfigError(f"eval / planner settings: {err}") from err
+
+
+def goal_tasks(cfg: DictConfig, dataset: OfflineDataset) -> list[GoalTask]:
+    """``cfg.eval.episodes`` tasks of ``cfg.eval.task_source``: ``heldout`` (ours: random
+    states of the held-out episodes) or ``dataset`` (LeWM's reference: random rows of the
+    whole dataset, ``sample_dataset_tasks``), seeded by ``cfg.eval.seed``."""
+    e = cfg.eval
+    check_protocol(cfg)
+    if e.task_source == "heldout":
+        _, held_out = dataset.split(cfg.dataset.holdout)
+        return sample_goal_tasks(dataset, held_out, e.episodes, e.goal_offset, seed=e.seed)
+    return sample_dataset_tasks(dataset, e.episodes, e.goal_offset, seed=e.seed)
 
 
 def evaluate_planner(
@@ -182,24 +259,23 @@ def evaluate_planner(
     dataset: OfflineDataset,
     out_dir: Path,
     train_history: list[dict[str, float]] | None = None,
+    action_normalizer: ActionNormalizer | None = None,
 ) -> dict:
-    """LeWM's protocol on the held-out episodes of the dataset (or of ``cfg.eval.tasks_dataset``
-    when set) for the planner and a random policy; writes eval.json, summary.png and videos
-    under ``out_dir``."""
+    """LeWM's protocol on tasks of the dataset (or of ``cfg.eval.tasks_dataset`` when set) by
+    ``cfg.eval.task_source`` for the planner (in the z-scored action space of
+    ``action_normalizer``, the run's own statistics, when given) and a random policy; writes
+    eval.json, summary.png and videos under ``out_dir``."""
     tasks_from = cfg.eval.tasks_dataset
     if tasks_from is not None:
         dataset = load_checked_dataset(cfg, Path(tasks_from))
-    _, held_out = dataset.split(cfg.dataset.holdout)
     meta = dataset.meta
-    tasks = sample_goal_tasks(
-        dataset, held_out, cfg.eval.episodes, cfg.eval.goal_offset, seed=cfg.eval.seed
-    )
+    tasks = goal_tasks(cfg, dataset)
     world_model.eval()
     with torch.no_grad():
         report = run_goal_evaluation(
             lambda: make_goal_gym_env(cfg.env, image_size=cfg.model.image_size),
             tasks,
-            build_goal_planner(cfg, world_model, block_dim(dataset)),
+            build_goal_planner(cfg, world_model, block_dim(dataset), action_normalizer),
             RandomBlockPolicy(block_dim(dataset), meta.action_low, meta.action_high),
             meta.frame_skip,
             out_dir,
@@ -209,29 +285,61 @@ def evaluate_planner(
             train_history=train_history,
             title=f"{cfg.env} ({cfg.model.name})",
             device=next(world_model.parameters()).device,
+            action_normalizer=action_normalizer,
         )
-    return {"env": cfg.env, "model": cfg.model.name, **report}
+    protocol = {
+        "task_source": cfg.eval.task_source,
+        "receding_horizon": cfg.eval.receding_horizon,
+        "history": cfg.eval.history,
+        "normalized_actions": action_normalizer is not None,
+    }
+    return {"env": cfg.env, "model": cfg.model.name, "protocol": protocol, **report}
 
 
 def start_run(cfg: DictConfig) -> tuple[torch.device, OfflineLoopConfig]:
-    """Seed torch, set its threads and pick the device; check ``cfg.train`` and, with
-    ``resume=true``, that the run folder holds a checkpoint, before anything is written."""
+    """Seed torch, set its threads and pick the device; check ``cfg.train``, the evaluation
+    protocol and, with ``resume=true``, that the run folder holds a checkpoint, before
+    anything is written."""
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.num_threads)
     check_run_folder(cfg)
+    check_protocol(cfg)
     return resolve_device(cfg.device), offline_loop_config(cfg)
 
 
-def offline_loop_config(cfg: DictConfig) -> OfflineLoopConfig:
-    """The loop settings of ``cfg.train`` (checked here, so a bad value fails at start)."""
+def epoch_window_offsets(cfg: DictConfig, meta: DatasetMeta | None = None) -> int:
+    """Window starts per dataset row that ``train.epochs`` counts (``epoch_steps``):
+    ``train.epoch_unit=env_steps`` one per env step, as LeWM's clips (``frame_skip``),
+    ``model_steps`` one per row; ``auto`` is ``model_steps`` for a dataset imported with
+    every block phase (its rows already start at every env step: ``import_hdf5``) and
+    ``env_steps`` otherwise (also while the dataset is not known yet)."""
+    unit = cfg.train.epoch_unit
+    if unit not in EPOCH_UNITS:
+        raise ValueError(f"train.epoch_unit must be one of {EPOCH_UNITS}, got {unit!r}.")
+    if unit == "auto":
+        imported = (meta.extra if meta is not None else {}).get("import", {})
+        unit = "model_steps" if imported.get("every_phase") else "env_steps"
+    return cfg.dataset.frame_skip if unit == "env_steps" else 1
+
+
+def offline_loop_config(cfg: DictConfig, meta: DatasetMeta | None = None) -> OfflineLoopConfig:
+    """The loop settings of ``cfg.train`` for a dataset of ``meta`` (checked here, so a bad
+    value fails at start; the epoch size of ``train.epochs`` comes from the training windows,
+    in ``OfflineLoop``, counted per ``epoch_window_offsets``)."""
+    t = cfg.train
     return OfflineLoopConfig(
-        steps=cfg.train.steps,
-        log_every=cfg.train.log_every,
-        checkpoint_every=cfg.train.checkpoint_every,
-        grad_clip=cfg.train.grad_clip,
+        steps=t.steps,
+        epochs=t.epochs,
+        log_every=t.log_every,
+        checkpoint_every=t.checkpoint_every,
+        grad_clip=t.grad_clip,
         progress=cfg.progress,
-        lr_schedule=cfg.train.lr_schedule,
-        warmup_steps=cfg.train.warmup_steps,
+        lr_schedule=t.lr_schedule,
+        warmup_steps=t.warmup_steps,
+        warmup_fraction=t.warmup_fraction,
+        schedule_interval=t.schedule_interval,
+        precision=t.precision,
+        window_offsets=epoch_window_offsets(cfg, meta),
     )
 
 
@@ -243,13 +351,19 @@ def make_offline_loop(
     buffer: TensorDictReplayBuffer,
     out: Path,
     device: torch.device,
+    action_normalizer: ActionNormalizer | None = None,
+    dataset_meta: DatasetMeta | None = None,
 ) -> OfflineLoop:
-    """The offline loop (``loop_config``, ``cfg.logger``), checkpointing to ``out`` with the
-    recipe, env and model size as the checkpoint's identity; writes config.yaml unless
-    resuming."""
+    """The offline loop (``loop_config``, with the epoch unit resolved for the dataset of
+    ``dataset_meta`` when given; ``cfg.logger``), checkpointing to ``out`` with the
+    recipe, env and model size as the checkpoint's identity, and the action statistics the
+    model trains with (``action_normalizer``: a resumed run must have the same, and
+    ``tcwm-evaluate`` plans with them); writes config.yaml unless resuming."""
     out.mkdir(parents=True, exist_ok=True)
     if not cfg.resume:
         (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    if dataset_meta is not None:
+        loop_config = replace(loop_config, window_offsets=epoch_window_offsets(cfg, dataset_meta))
     return OfflineLoop(
         loss,
         buffer,
@@ -257,7 +371,13 @@ def make_offline_loop(
         loop_config,
         out,
         run_logger(cfg, out, resume=cfg.resume),
-        meta={"recipe": cfg.recipe, "env": cfg.env, "model": cfg.model.name},
+        meta={
+            "recipe": cfg.recipe,
+            "env": cfg.env,
+            "model": cfg.model.name,
+            # None (raw actions) is stored too, so resuming either way round is refused
+            NORMALIZER_META: None if action_normalizer is None else action_normalizer.to_dict(),
+        },
         device=device,
     )
 
@@ -273,7 +393,9 @@ def evaluate_and_report(
 ) -> dict:
     """Run the protocol, write ``eval.json`` (with the training summary and ``seconds``, e.g.
     dataset and training times) and print one line next to the random policy's success."""
-    report = evaluate_planner(cfg, world_model, dataset, out, loop.history)
+    report = evaluate_planner(
+        cfg, world_model, dataset, out, loop.history, normalizer_from_meta(loop.meta)
+    )
     report["train_updates"], report["final_train"] = loop.num_updates, last
     report.update({f"{k}_s": round(v, 3) for k, v in seconds.items()})
     (out / "eval.json").write_text(json.dumps(report, indent=1))
@@ -283,6 +405,6 @@ def evaluate_and_report(
         f"{100 * planner['success_rate']:.0f}% (95% CI {100 * planner['ci_low']:.0f}-"
         f"{100 * planner['ci_high']:.0f}%) over {planner['episodes']} episodes; random policy "
         f"{100 * random['success_rate']:.0f}%; {1000 * planner['median_plan_s']:.0f} ms per "
-        f"plan. Outputs in {out}"
+        f"plan, {planner['solves_per_episode']:g} plans per episode. Outputs in {out}"
     )
     return report

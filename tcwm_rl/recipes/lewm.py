@@ -24,6 +24,7 @@ from tcwm_rl.loops import recalibrate_batchnorm
 from tcwm_rl.objectives import JEPALoss, SIGReg
 from tcwm_rl.recipes.config import check_run_folder, config_dir, hydra_app
 from tcwm_rl.recipes.goal import (
+    action_normalizer,
     build_world_model,
     evaluate_and_report,
     make_offline_loop,
@@ -49,8 +50,13 @@ def run(cfg: DictConfig) -> dict:
         rollout_weight=cfg.loss.rollout_weight,
     )
     optimizer = torch.optim.AdamW(loss.parameters(), **cfg.optim)
-    buffer = make_window_buffer(dataset.rows_of(train_eps), cfg.model.history + 1, cfg.batch_size)
-    loop = make_offline_loop(cfg, loop_config, loss, optimizer, buffer, out, device)
+    normalizer = action_normalizer(cfg, dataset)  # None: raw actions
+    buffer = make_window_buffer(
+        dataset.rows_of(train_eps), cfg.model.history + 1, cfg.batch_size, normalizer
+    )
+    loop = make_offline_loop(
+        cfg, loop_config, loss, optimizer, buffer, out, device, normalizer, dataset.meta
+    )
     start = time.perf_counter()
     last = loop.run(resume=cfg.resume)
     recalibrate_batchnorm(

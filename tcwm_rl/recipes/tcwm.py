@@ -80,7 +80,9 @@ def run(cfg: DictConfig) -> dict:
     buffer = make_window_buffer(
         training_rows(dataset, embeddings, train_eps), cfg.model.history + 1, cfg.batch_size
     )
-    loop = make_offline_loop(cfg, loop_config, loss, optimizer, buffer, out, device)
+    loop = make_offline_loop(
+        cfg, loop_config, loss, optimizer, buffer, out, device, dataset_meta=dataset.meta
+    )
     start = time.perf_counter()
     last = loop.run(resume=cfg.resume)
     train_s = time.perf_counter() - start

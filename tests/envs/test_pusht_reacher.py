@@ -72,6 +72,18 @@ def test_pusht_angle_wrapped_and_round_trips(pusht):
     np.testing.assert_allclose(pusht.get_state(), state, atol=1e-9)
 
 
+def test_pusht_reference_layout_state_sets_the_agent_velocity(pusht):
+    """stable-worldmodel's 7-value state: its agent moves one physics step (0.01 s) at the
+    appended velocity and keeps it; a goal's velocity is dropped."""
+    state = np.array([100.0, 100.0, 300.0, 300.0, 0.5, 40.0, -20.0])
+    pusht.reset(options={"state": state, "goal_state": state})
+    np.testing.assert_allclose(pusht.get_state(), state[:5] + [0.4, -0.2, 0, 0, 0], atol=1e-9)
+    np.testing.assert_allclose(pusht._pusht.agent.velocity, state[5:])
+    assert pusht.goal_state.shape == (5,)
+    with pytest.raises(ValueError, match="7 values"):
+        pusht.reset(options={"state": state[:6]})
+
+
 def test_pusht_render_is_gym_pusht_frame_without_goal_zone():
     env = PushTGoalEnv(image_size=512)
     _advance(env, 5)
@@ -188,23 +200,46 @@ def _rotated_by_fingertip_distance(env: ReacherGoalEnv, goal: np.ndarray, distan
     return goal + np.array([turn, 0.0, 0.0, 0.0])
 
 
+@pytest.mark.parametrize(("error", "success"), [(0.0499, True), (0.0501, False)])
+def test_reacher_success_boundary_is_per_joint(reacher, error, success):
+    """Stable-worldmodel's criterion: every joint strictly within 0.05 rad of the goal's."""
+    goal = np.array([0.3, 1.0, 0.0, 0.0])
+    for joint in (0, 1):
+        state = goal.copy()
+        state[joint] -= error
+        state[1 - joint] += 0.049
+        assert reacher.is_success(state, goal) is success
+        _, info = reacher.reset(options={"state": state, "goal_state": goal})
+        assert info["success"] is success
+
+
 @pytest.mark.parametrize(("distance", "success"), [(0.049, True), (0.051, False)])
-def test_reacher_success_boundary(reacher, distance, success):
+def test_reacher_fingertip_success_boundary(reacher, distance, success):
+    """``success_fingertip`` (lenient): the fingertip strictly within 5 cm of the goal's, however
+    far the joints are (a 5 cm shoulder turn is ~0.22 rad)."""
+    env = ReacherGoalEnv(image_size=SIZE, success_fingertip=True)
     goal = np.array([0.3, 1.0, 0.0, 0.0])
-    state = _rotated_by_fingertip_distance(reacher, goal, distance)
-    gap = np.linalg.norm(reacher.fingertip(state) - reacher.fingertip(goal))
+    state = _rotated_by_fingertip_distance(env, goal, distance)
+    gap = np.linalg.norm(env.fingertip(state) - env.fingertip(goal))
     assert gap == pytest.approx(distance)
-    assert reacher.is_success(state, goal) is success
-    _, info = reacher.reset(options={"state": state, "goal_state": goal})
+    assert env.is_success(state, goal) is success
+    _, info = env.reset(options={"state": state, "goal_state": goal})
     assert info["success"] is success
+    assert not reacher.is_success(state, goal)  # the default criterion: joints 0.2 rad off
+    env.close()
 
 
-def test_reacher_success_ignores_velocity_and_winding(reacher):
+def test_reacher_success_ignores_velocity_and_counts_winding(reacher):
+    """Raw joint angles, as the reference: a full shoulder turn is no success (the frame and
+    the proprio are the same); the fingertip criterion accepts it."""
     goal = np.array([0.3, 1.0, 0.0, 0.0])
-    assert reacher.is_success(goal + np.array([2 * math.pi, 0.0, 5.0, -5.0]), goal)
-    np.testing.assert_allclose(
-        reacher_proprio(goal + [2 * math.pi, 0, 0, 0]), reacher_proprio(goal), atol=1e-6
-    )
+    assert reacher.is_success(goal + np.array([0.0, 0.0, 5.0, -5.0]), goal)
+    wound = goal + np.array([2 * math.pi, 0.0, 0.0, 0.0])
+    assert not reacher.is_success(wound, goal)
+    fingertip = ReacherGoalEnv(image_size=SIZE, success_fingertip=True)
+    assert fingertip.is_success(wound, goal)
+    fingertip.close()
+    np.testing.assert_allclose(reacher_proprio(wound), reacher_proprio(goal), atol=1e-6)
 
 
 def test_reacher_fingertip_is_the_two_link_chain(reacher):
@@ -226,5 +261,9 @@ def test_reacher_proprio_layout(reacher):
 def test_reacher_bad_arguments_raise():
     with pytest.raises(ValueError, match="success_radius"):
         ReacherGoalEnv(success_radius=0.0)
+    with pytest.raises(ValueError, match="success_tolerance"):
+        ReacherGoalEnv(success_tolerance=-0.1)
+    with pytest.raises(ValueError, match="action_repeat"):
+        ReacherGoalEnv(action_repeat=0)
     with pytest.raises(ValueError, match="camera_id"):
         ReacherGoalEnv(camera_id=99)

@@ -13,6 +13,7 @@ from tcwm_rl.envs import (
     make_goal_gym_env,
     tworoom_expert,
 )
+from tcwm_rl.envs.tworoom import LENIENT_SUCCESS_RADIUS
 
 SIZE = 32
 
@@ -108,9 +109,10 @@ def test_success_at_radius_boundary():
     assert info["success"] is False  # strict: distance < radius
     assert not TwoRoomEnv.is_success([0.25, 0.5], [0.375, 0.5], radius=0.125)
     assert TwoRoomEnv.is_success([0.25, 0.5], [0.37, 0.5], radius=0.125)
-    # default radius 0.08
-    assert TwoRoomEnv.is_success([0.2, 0.2], [0.2, 0.279])
-    assert not TwoRoomEnv.is_success([0.2, 0.2], [0.2, 0.281])
+    # default radius: stable-worldmodel's 16 px of its 224 px frame (0.0714); 0.08 was lenient
+    assert TwoRoomEnv.is_success([0.2, 0.2], [0.2, 0.271])
+    assert not TwoRoomEnv.is_success([0.2, 0.2], [0.2, 0.273])
+    assert TwoRoomEnv.is_success([0.2, 0.2], [0.2, 0.273], radius=LENIENT_SUCCESS_RADIUS)
     _, info = env.reset(options={"state": [0.25, 0.5], "goal_state": [0.3, 0.5]})
     assert info["success"] is True
 

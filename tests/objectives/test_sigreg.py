@@ -114,6 +114,9 @@ def test_bad_shapes_raise(shape: tuple[int, ...]):
 
 
 def _ddp_worker(rank: int, world_size: int, folder: str) -> None:
+    # one thread: a forked child must not use the intra-op thread pool its parent may have
+    # started (OpenMP's pool does not survive fork: the first matmul would hang)
+    torch.set_num_threads(1)
     dist.init_process_group(
         "gloo", init_method=f"file://{folder}/store", rank=rank, world_size=world_size
     )

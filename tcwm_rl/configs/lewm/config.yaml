@@ -36,9 +36,12 @@ dataset:
   policy: null               # null: the env's default collection policy
   seed: 0
   holdout: 0.1               # fraction of episodes held out for evaluation
+  normalize_actions: false   # true (model=paper, LeWM's reference): train and plan on action blocks z-scored by
+                             # the dataset's per-dimension mean / std over all its rows (kept in the checkpoint);
+                             # false: raw actions in [-1, 1]
 
 loss:
-  sigreg_weight: 0.1         # lambda of SIGReg (LeWM: 0.09-0.1)
+  sigreg_weight: 0.1         # lambda of SIGReg (LeWM's training config: 0.09, model=paper)
   num_projections: 1024
   num_knots: 17
   rollout_weight: 0.0        # > 0: also train on the predictor's own rollout from the first frame
@@ -50,12 +53,21 @@ optim:
   weight_decay: 1.0e-3
 
 train:
-  steps: 1500                # gradient updates
+  steps: 1500                # gradient updates; or null and set epochs (one of the two, never both)
+  epochs: null               # passes over the training windows: epochs x floor(windows / batch_size) updates
+  epoch_unit: auto           # an epoch's windows: env_steps, one starting at every env step (LeWM's clips:
+                             # frame_skip x as many) | model_steps, the distinct windows the sampler draws |
+                             # auto: model_steps on a dataset imported with every block phase, else env_steps
   log_every: 100
   checkpoint_every: 500
-  grad_clip: 1.0
-  lr_schedule: constant       # constant | cosine (to 0 at train.steps)
-  warmup_steps: 0            # linear lr warm-up over the first updates
+  grad_clip: 1.0             # gradient-norm clip (0: off)
+  lr_schedule: constant       # constant | cosine (to 0 at the last update) | warmup_cosine (LeWM's: from lr 0
+                             # linearly over the warm-up, then cosine to 0; docs/lewm.md)
+  warmup_steps: 0            # lr warm-up over the first updates; or 0 and set warmup_fraction
+  warmup_fraction: 0.0       # warm-up of max(1, int(fraction x updates)) (LeWM: 0.01)
+  schedule_interval: step    # step: the schedule advances every update | epoch: once per epoch (LeWM's config
+                             # says epoch, its code steps every batch; docs/lewm.md)
+  precision: fp32            # fp32 | bf16 (autocast on the device, fp32 weights; slow on CPUs without bf16 units)
 
 eval:
   episodes: 50               # LeWM protocol: 50 episodes
@@ -63,9 +75,15 @@ eval:
   budget: 50                 # env steps per episode
   num_envs: 10               # envs planned for in one batch
   videos: 3
-  seed: 0
-  tasks_dataset: null        # null: tasks from the training dataset's held-out episodes; a dataset folder
-                             # (same env, image size, frame skip): from its held-out episodes instead
+  seed: 0                    # seeds the task draw (model=paper: the reference's 42)
+  task_source: heldout       # heldout: random states of held-out episodes (ours) | dataset: random rows of the
+                             # whole dataset, goal in the same episode (LeWM's reference, model=paper)
+  receding_horizon: 1        # blocks of each plan executed before the next solve (ours: 1, a solve per
+                             # block; the reference: 5 of 5, model=paper)
+  history: null              # observed frames a plan starts from; null: the model's window (3: ours; the
+                             # reference: 1, model=paper)
+  tasks_dataset: null        # null: tasks from the training dataset; a dataset folder (same env, image size,
+                             # frame skip): from it instead
 
 logger:
   backend: csv               # csv | wandb | tensorboard | mlflow (each but csv needs its extra)

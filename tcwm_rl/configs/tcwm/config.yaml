@@ -37,13 +37,18 @@ optim:
   weight_decay: 1.0e-3
   projection_lr: null        # the projection map's lr (null: lr); a patch grid wants less, e.g. 5e-5
 
-train:
-  steps: 1500
+train:                       # the offline loop's settings (as configs/lewm/config.yaml's train:)
+  steps: 1500                # gradient updates; or null and set epochs (one of the two, never both)
+  epochs: null               # passes over the training windows: epochs x floor(windows / batch_size) updates
+  epoch_unit: auto           # an epoch's windows: one per env step (LeWM's clips) | model_steps | auto (configs/lewm)
   log_every: 100
   checkpoint_every: 500
   grad_clip: 1.0
-  lr_schedule: constant       # constant | cosine (to 0 at train.steps)
-  warmup_steps: 0            # linear lr warm-up over the first updates
+  lr_schedule: constant       # constant | cosine (to 0 at the last update) | warmup_cosine (LeWM's)
+  warmup_steps: 0            # lr warm-up over the first updates; or 0 and set warmup_fraction
+  warmup_fraction: 0.0       # warm-up of max(1, int(fraction x updates))
+  schedule_interval: step    # step | epoch: how often the lr schedule advances
+  precision: fp32            # fp32 | bf16 (autocast on the device, fp32 weights)
 
 model:
   parts:                     # the world model's parts; each `_target_` is called with its other keys plus size (a
@@ -65,9 +70,13 @@ eval:
   budget: 50
   num_envs: 10
   videos: 3
-  seed: 0
-  tasks_dataset: null        # null: tasks from the training dataset's held-out episodes; a dataset folder
-                             # (same env, image size, frame skip): from its held-out episodes instead
+  seed: 0                    # seeds the task draw
+  task_source: heldout       # heldout: random states of held-out episodes | dataset: random rows of the whole
+                             # dataset (LeWM's reference protocol, model=paper)
+  receding_horizon: 1        # blocks of each plan executed before the next solve (the reference: 5)
+  history: null              # observed frames a plan starts from; null: the model's window (the reference: 1)
+  tasks_dataset: null        # null: tasks from the training dataset; a dataset folder (same env, image size,
+                             # frame skip): from it instead
 
 logger:
   backend: csv               # csv | wandb | tensorboard | mlflow (each but csv needs its extra)

@@ -27,6 +27,8 @@ planner:
   max_std: 1.0
   num_policy_samples: 0
   warm_start: true
+  clamp_actions: true        # ours: candidates within the env's bounds (mapped into the z-scored space with
+                             # dataset.normalize_actions); the reference plans unclamped (model=paper)
   autocast_dtype: null       # bfloat16: plan with bf16 matmuls (faster only on CPUs with bf16 units)
   rollout_threads: 1         # CPU: > 1 rolls the candidates out in that many chunks on parallel
                              # threads, 1 torch thread each (timings: benchmarks/results/lewm_planning.md)

@@ -30,11 +30,20 @@ model:
   action_mlp_scale: 4
   history: 3
 batch_size: 128
-optim:
+optim:                       # LeWM's scripts/train/config/lewm.yaml: AdamW lr 5e-5, weight decay 1e-3
   lr: 5.0e-5
   weight_decay: 1.0e-3
-train:
-  steps: 20000
+train:                       # LeWM's trainer: 100 epochs, bf16, clip 1.0; warm-up 1% then cosine to 0
+  steps: null
+  epochs: 100
+  lr_schedule: warmup_cosine
+  warmup_steps: 0
+  warmup_fraction: 0.01
+  schedule_interval: step    # what its code does (its config's `interval: epoch` is never read: docs/lewm.md)
+  precision: bf16
+  grad_clip: 1.0
+loss:
+  sigreg_weight: 0.09        # LeWM's loss.sigreg.weight (1024 projections, 17 knots: config.yaml)
 planner:
   schedule: cem
   horizon: 5
@@ -48,8 +57,16 @@ planner:
   mean_candidate: true       # as CEMSolver: candidate 0 is the current mean,
   unbiased_std: true         # the elites' unbiased std, unclamped
   clamp_std: false           # (tests/planners/test_cem_reference_parity.py)
+  clamp_actions: false       # z-scored actions, unclamped (the reference's CEMSolver)
   autocast_dtype: null       # bfloat16: plan with bf16 matmuls (faster only on CPUs with bf16 units)
   rollout_threads: 1         # CPU: > 1 rolls the candidates out in that many chunks on parallel
                              # threads, 1 torch thread each (benchmarks/results/lewm_planning.md)
 cost:
   every_step: false          # LeWM: squared distance of the last predicted latent to the goal's
+dataset:
+  normalize_actions: true    # stable-worldmodel's column_normalizer: actions z-scored with the dataset's statistics
+eval:                        # the reference's protocol (scripts/plan/config/*.yaml, eval_wm.py, policy.py)
+  task_source: dataset       # random rows of the dataset file
+  seed: 42
+  receding_horizon: 5        # plan_config: horizon 5, receding_horizon 5: 2 solves per 50-step episode
+  history: 1                 # PlanConfig.history_len (its default): plans from the current frame only

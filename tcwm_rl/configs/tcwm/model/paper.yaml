@@ -39,3 +39,8 @@ planner:
   autocast_dtype: null
   rollout_threads: 1         # CPU: > 1 rolls the candidates out in that many chunks on parallel
                              # threads, 1 torch thread each (benchmarks/results/lewm_planning.md)
+eval:                        # LeWM's reference protocol, as LeWM's model=paper (docs/lewm.md); TC-WM trains on raw
+  task_source: dataset       # actions (no dataset.normalize_actions)
+  seed: 42
+  receding_horizon: 5
+  history: 1
