@@ -276,3 +276,30 @@ def reference_lewm():
         loader.loader.exec_module(module)
         names.update({k: v for k, v in vars(module).items() if not k.startswith("_")})
     return SimpleNamespace(**names)
+
+
+@pytest.fixture
+def disk_events(monkeypatch):
+    """The fsyncs and renames of the test, in order: ``("fsync", path)`` and
+    ``("rename", source, destination)`` (``os.replace`` and ``os.rename``); Linux only (a
+    file descriptor's path comes from ``/proc/self/fd``)."""
+    if not os.path.isdir("/proc/self/fd"):
+        pytest.skip("needs /proc/self/fd (Linux) to name the file an fsync flushes")
+    events: list[tuple[str, ...]] = []
+    real = {name: getattr(os, name) for name in ("fsync", "replace", "rename")}
+
+    def fsync(fd):
+        events.append(("fsync", os.readlink(f"/proc/self/fd/{fd}")))
+        real["fsync"](fd)
+
+    def renamer(name):
+        def rename(source, destination, *args, **kwargs):
+            events.append(("rename", os.fspath(source), os.fspath(destination)))
+            real[name](source, destination, *args, **kwargs)
+
+        return rename
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    monkeypatch.setattr(os, "replace", renamer("replace"))
+    monkeypatch.setattr(os, "rename", renamer("rename"))
+    return events

@@ -1,6 +1,7 @@
 """Replay-buffer factory: TorchRL's TensorDictReplayBuffer with a SliceSampler, the layout
 check of what it is extended with, and its checkpoint adapter (TorchRL's own
-``dumps``/``loads``, plus loading into a buffer of another capacity)."""
+``dumps``/``loads`` of the filled rows only, plus loading into a buffer of another
+capacity)."""
 
 from __future__ import annotations
 
@@ -18,16 +19,32 @@ from torchrl.data.replay_buffers import SliceSampler
 DEFAULT_TRAJ_KEY: NestedKey = ("collector", "traj_ids")
 
 
+class FilledRows:
+    """A TorchRL storage save hook (``register_save_hook``): ``dumps`` writes the rows the
+    storage holds instead of its whole capacity (a 1M-step buffer 1k steps into a run writes
+    1k rows). TorchRL sets ``shift`` (the rows filled along the first dim) and ``is_full``
+    before each ``dumps``; a full storage is written whole, in its own order."""
+
+    shift: int | None = None
+    is_full: bool | None = None
+
+    def __call__(self, data: TensorDictBase, path: Path | None = None) -> TensorDictBase:
+        return data if self.is_full else data[: self.shift]
+
+
 class TrajectoryReplayBuffer(TensorDictReplayBuffer):
     """A ``TensorDictReplayBuffer`` that takes a TorchRL collector's batches as they come:
     ``[T]`` from one env, ``[E, T]`` from ``E`` envs (stored time-major in a 2-d storage, each
     env a column the SliceSampler follows, so slices run across batch boundaries). ``extend``
     checks that layout and the trajectory ids (``traj_key``: one env's own, never another's),
-    and raises a ``ValueError`` that says which ``num_envs`` to build the buffer with."""
+    and raises a ``ValueError`` that says which ``num_envs`` to build the buffer with.
+    ``dumps`` writes only the filled rows (:class:`FilledRows`; read back with
+    :func:`load_buffer`)."""
 
     def __init__(self, *, num_envs: int, traj_key: NestedKey, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.num_envs, self.traj_key = num_envs, traj_key
+        self.register_save_hook(FilledRows())
 
     def extend(self, data: TensorDictBase, **kwargs: Any) -> torch.Tensor:
         if self.num_envs == 1 and data.ndim == 2 and data.shape[0] == 1:
@@ -104,9 +121,10 @@ def make_replay_buffer(
 
 
 def read_buffer(path: str | Path) -> TensorDictBase | None:
-    """The steps a buffer saved with ``dumps`` to ``path`` holds, oldest first, in the
-    layout ``extend`` takes (``[N]``, or ``[E, N]`` for an ``E``-env buffer); memory-mapped
-    from its files, not copied. ``None`` when it was saved empty."""
+    """The steps a buffer saved with ``dumps`` to ``path`` holds (all its capacity or, with
+    :class:`FilledRows`, its filled rows), oldest first, in the layout ``extend`` takes
+    (``[N]``, or ``[E, N]`` for an ``E``-env buffer); memory-mapped from its files, not
+    copied. ``None`` when it was saved empty."""
     path = Path(path)
     storage = path / "storage"
     if not (storage / "storage_metadata.json").is_file():
@@ -126,9 +144,12 @@ def read_buffer(path: str | Path) -> TensorDictBase | None:
 
 def load_buffer(buffer: TensorDictReplayBuffer, path: str | Path) -> None:
     """Fill ``buffer`` with the buffer saved at ``path``: TorchRL's ``loads`` (storage, writer
-    cursor, sampler, counters) when the capacities match; otherwise the saved steps oldest
-    first (the newest ``capacity`` of them when there are more), so a resumed run may
-    change the capacity."""
+    cursor, sampler, counters) when the saved storage is as large as ``buffer``'s capacity;
+    otherwise the saved steps oldest first (the newest ``capacity`` of them when there are
+    more), so a resumed run may change the capacity. A buffer saved before it filled (its
+    :class:`FilledRows` dump) never wrapped, so extending an empty buffer of its capacity
+    with its rows puts each at its index again, the writer's cursor after the last: the
+    buffer as it was."""
     path = Path(path)
     saved = path / "storage" / "storage_metadata.json"
     if saved.is_file():

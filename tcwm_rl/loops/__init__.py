@@ -13,7 +13,7 @@ from tcwm_rl.loops.goal_eval import (
 )
 from tcwm_rl.loops.logging import LOGGER_BACKENDS, make_logger, trim_csv_scalars
 from tcwm_rl.loops.offline import OfflineLoop, OfflineLoopConfig, recalibrate_batchnorm
-from tcwm_rl.loops.online import OnlineLoop, OnlineLoopConfig
+from tcwm_rl.loops.online import OnlineLoop, OnlineLoopConfig, RunStopped
 from tcwm_rl.loops.plot import plot_goal_eval, plot_learning_curve
 from tcwm_rl.loops.updater import (
     NonFiniteLossError,
@@ -41,6 +41,7 @@ __all__ = [
     "OnlineLoopConfig",
     "RandomBlockPolicy",
     "RunCheckpoint",
+    "RunStopped",
     "TDMPCUpdater",
     "Updater",
     "check_checkpoint",

@@ -21,6 +21,7 @@ from tcwm_rl.utils.checkpoint import (
     CheckpointError,
     check_checkpoint,
 )
+from tcwm_rl.utils.files import publish_dir
 
 
 class RunCheckpoint:
@@ -35,9 +36,12 @@ class RunCheckpoint:
     ``ReplayBufferAdapter``). ``CheckpointRotation`` keeps the newest only. ``load`` restores
     the RNG last, so nothing drawn while the run's objects were built changes it.
 
-    Atomic: TorchRL writes the folder under a hidden stage name and publishes it with one
-    rename before deleting the older one, so a kill leaves the previous checkpoint or the new
-    one. Publishing over an existing folder would move that one aside first, leaving no
+    Atomic and durable: TorchRL writes the folder under a hidden name; it is then fsynced
+    (every file and folder), published with one rename and the run folder fsynced
+    (``tcwm_rl.utils.publish_dir``), before the older checkpoint is deleted. So a kill leaves
+    the previous checkpoint or the new one, and a power cut cannot leave a published
+    checkpoint whose files are still empty (TorchRL's own publish does not fsync).
+    Publishing over an existing folder would move that one aside first, leaving no
     checkpoint between its two renames; so ``n`` counts the saves and is new every time (not
     the step, as in ``RunCheckpointer``: LeWM saves twice at its last step, before and after
     recalibrating BatchNorm) and no folder is ever replaced.
@@ -51,12 +55,17 @@ class RunCheckpoint:
 
     def save(self, step: int) -> Path:
         """Write every component as the checkpoint of ``step``; returns its folder."""
-        for leftover in self.run_dir.glob(f".{CHECKPOINT_PREFIX}-*"):  # a killed save's stage
+        # a killed save's folders: .checkpoint-<n>.publish and TorchRL's stage inside its name
+        for leftover in self.run_dir.glob(f".*{CHECKPOINT_PREFIX}-*"):
             shutil.rmtree(leftover, ignore_errors=True)
         numbers = [p.name.rpartition("-")[2] for p in self.run_dir.glob(f"{CHECKPOINT_PREFIX}-*")]
         number = max((int(n) for n in numbers if n.isdigit()), default=-1) + 1
+        final = self.run_dir / f"{CHECKPOINT_PREFIX}-{number:012d}"  # CheckpointRotation's name
         metadata = {"format": CHECKPOINT_FORMAT, "step": step, "meta": self.meta}
-        return self.rotation.save(self.checkpoint, step=number, metadata=metadata)
+        written = self.checkpoint.save(self.run_dir / f".{final.name}.publish", metadata=metadata)
+        publish_dir(written, final)
+        self.rotation.prune()
+        return final
 
     def load(self, components: Collection[str] | None = None) -> int:
         """Restore ``components`` (default: all) from the newest checkpoint, once its format

@@ -17,6 +17,8 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.record.loggers import Logger, MLFlowLogger, TensorboardLogger, WandbLogger
 
+from tcwm_rl.loops.video import VIDEO_KEY
+
 # Logger class -> (the module its ``log_video`` encodes with, extra ``log_video`` kwargs).
 # wandb encodes through moviepy (a GIF needs no ffmpeg); TensorBoard's ``add_video`` imports
 # ``moviepy.editor``, which only moviepy < 2 has; mlflow writes MP4 with torchcodec. CSV is
@@ -112,9 +114,9 @@ def evaluate(
 ) -> EvalResult:
     """Run ``episodes`` episodes with deterministic exploration; ``policy=None`` acts at
     random. Reads ``("next", "reward")``, ``("next", "success")`` when present and
-    ``pixels`` for the first ``video_episodes`` videos: ``video_dir/<prefix>_ep<i>.gif``,
-    also logged to ``logger`` as ``<prefix>/video_ep<i>`` at ``step``
-    (:func:`log_episode_video`).
+    ``video_pixels`` (``tcwm_rl.loops.video``), else ``pixels``, for the first
+    ``video_episodes`` videos: ``video_dir/<prefix>_ep<i>.gif``, also logged to ``logger``
+    as ``<prefix>/video_ep<i>`` at ``step`` (:func:`log_episode_video`).
 
     An episode succeeds when its last step's ``success`` is True if the env says
     ``episode_success = "final"`` (Meta-World, as TD-MPC2's evaluation), else when any
@@ -133,10 +135,11 @@ def evaluate(
             if success is not None:
                 episode_success = success[-1] if final_success else success
                 result.successes.append(float(episode_success.any()))
-            if video_dir is not None and episode < video_episodes and "pixels" in rollout:
+            frame_key = next((k for k in (VIDEO_KEY, "pixels") if k in rollout), None)
+            if video_dir is not None and episode < video_episodes and frame_key is not None:
                 log_episode_video(
                     logger,
-                    frames_from_rollout(rollout),
+                    frames_from_rollout(rollout, frame_key),
                     Path(video_dir) / f"{video_prefix}_ep{episode}.gif",
                     f"{video_prefix}/video_ep{episode}",
                     step,

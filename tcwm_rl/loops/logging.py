@@ -3,6 +3,7 @@ hyperparameters and a wandb run that ``resume=true`` continues."""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -62,7 +63,9 @@ def make_logger(
 
     CSV writes ``out_dir/<exp_name>/scalars/<name>.csv``, TensorBoard event files under
     ``out_dir/<exp_name>``, wandb ``out_dir/wandb`` (offline by default: no network needed;
-    online with ``wandb_mode=online``), mlflow a file store at ``out_dir``. A new run
+    online with ``wandb_mode=online``), mlflow a file store at ``out_dir`` (mlflow >= 3.10
+    refuses file stores unless ``MLFLOW_ALLOW_FILE_STORE`` is true: set unless the
+    environment says otherwise; the store still works and needs no database). A new run
     (``resume=False``) logs ``config`` as hyperparameters (:func:`flat_hparams`) and
     writes the wandb run id to ``out_dir/wandb_id``; ``resume=True`` logs to the run of
     that id and leaves the hyperparameters logged at its start.
@@ -81,6 +84,8 @@ def make_logger(
     kwargs = {}
     if backend == "wandb":
         kwargs["wandb_kwargs"] = _wandb_kwargs(out_dir, wandb_mode, wandb_project, resume)
+    if backend == "mlflow":  # TorchRL's get_logger points mlflow at a file store
+        os.environ.setdefault("MLFLOW_ALLOW_FILE_STORE", "true")
     logger = get_logger(backend, str(out_dir), exp_name, **kwargs)
     if isinstance(logger, WandbLogger):
         write_text_atomic(out_dir / WANDB_ID_FILE, logger.experiment.id)

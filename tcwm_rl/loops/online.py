@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import resource
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -13,7 +15,7 @@ from typing import Any
 import numpy as np
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.checkpoint import Checkpoint
+from torchrl.checkpoint import Checkpoint, StopOnSignal
 from torchrl.collectors import Collector
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import EnvBase
@@ -56,7 +58,8 @@ class LoopState:
 
     agent_steps: int = 0
     updates_due: float = 0.0
-    pretrained: bool = False
+    pretrained: bool = False  # the pretraining burst is done
+    pretrain_done: int = 0  # its updates so far (a stop may cut the burst short)
     traj_offset: int = 0  # added to this collector's trajectory ids
     next_traj_id: int = 0  # one more than the largest id in the buffer
     random_return: float | None = None  # the random policy's mean evaluation return
@@ -71,6 +74,35 @@ class LoopState:
     wall_seconds: float = 0.0  # seconds of running summed over resumed pieces
     peak_rss_mb: float = 0.0  # the largest resident set of any piece so far
     step_unit: str = "agent"  # absent from checkpoints that counted env steps
+
+
+class RunStopped(SystemExit):
+    """A run stopped by SIGINT or SIGTERM (``OnlineLoop.run``) after saving its checkpoint:
+    ``resume=true`` continues it. A ``SystemExit`` with code 128 + the signal's number (130
+    for SIGINT, 143 for SIGTERM: a shell's code for a process a signal ended), so the
+    process exits without a traceback and a scheduler or a ``&&`` chain sees an unfinished
+    run, not a finished one."""
+
+    def __init__(self, signal_name: str, agent_steps: int, checkpoint: Path) -> None:
+        super().__init__(128 + signal.Signals[signal_name].value)
+        self.signal_name, self.agent_steps, self.checkpoint = signal_name, agent_steps, checkpoint
+
+    def __str__(self) -> str:
+        return (
+            f"{self.signal_name}: the run stopped at {self.agent_steps} agent steps with its "
+            f"checkpoint {self.checkpoint}; resume=true continues it."
+        )
+
+
+def _notice_stop(signal_name: str) -> None:
+    """``StopOnSignal``'s callback: say at once that the run will stop. ``os.write``, not
+    ``print``: a signal handler may run while a tqdm bar is half way through writing to
+    ``sys.stderr``, and a second buffered write there would raise."""
+    os.write(
+        2,
+        f"\n{signal_name}: the run saves a checkpoint and stops after this phase "
+        "(a second signal stops it at once, without one)\n".encode(),
+    )
 
 
 def peak_rss_mb() -> float:
@@ -123,6 +155,15 @@ class OnlineLoop:
     the minutes the run has spent so far summed over its resumed pieces, and ``peak_rss_mb``,
     the largest peak resident set of any piece. ``progress`` shows tqdm bars (rate, ETA) on
     stderr: agent steps, and for the pretraining updates, each evaluation and the videos.
+
+    SIGINT or SIGTERM during ``run`` (TorchRL's ``StopOnSignal``) stops it at the next safe
+    point: after the current collector batch and its updates, evaluation and checkpoint, or
+    between two pretraining updates, or after the random baseline or the final evaluation (an
+    evaluation runs to its end). There it saves a checkpoint and raises :class:`RunStopped`
+    (exit code 130 / 143); ``resume=true`` then continues with the same counters, update
+    count, evaluation and checkpoint steps as a run that was never stopped (a cut
+    pretraining burst does its remaining updates first), in a fresh episode as every resume.
+    A second signal raises ``KeyboardInterrupt`` at once (the last checkpoint stays).
     """
 
     def __init__(
@@ -148,6 +189,8 @@ class OnlineLoop:
             self.out_dir, meta, updater=updater, replay_buffer=buffer, loop=self
         )
         self._clock = (time.perf_counter(), 0.0)  # (start of this piece, wall before it)
+        self._stop: StopOnSignal | None = None  # run()'s, while it runs
+        self._saved: tuple[int, int, int] | None = None  # (steps, updates, evals) at the last save
 
     @property
     def env_steps(self) -> int:
@@ -179,10 +222,30 @@ class OnlineLoop:
 
     def save(self) -> Path:
         self._account()
-        return self.checkpoints.save(self.state.agent_steps)
+        path = self.checkpoints.save(self.state.agent_steps)
+        self._saved = self._progress_mark()
+        return path
+
+    def _progress_mark(self) -> tuple[int, int, int]:
+        """What a save would add to the last one: agent steps, updates, evaluations."""
+        return self.state.agent_steps, self.updater.num_updates, len(self.state.evals)
+
+    def _stopping(self) -> bool:
+        return self._stop is not None and self._stop.requested
+
+    def _stop_if_requested(self) -> None:
+        """At a safe point after a stop signal: save (unless nothing happened since the last
+        save), say where the run stopped on stderr and raise ``RunStopped``."""
+        if not self._stopping():
+            return
+        path = find_checkpoint(self.out_dir) if self._saved == self._progress_mark() else None
+        stopped = RunStopped(self._stop.signal_name, self.state.agent_steps, path or self.save())
+        sys.stderr.write(f"{stopped}\n")
+        raise stopped
 
     def load(self) -> None:
         self.checkpoints.load()
+        self._saved = self._progress_mark()
 
     def evaluate_checkpoint(self, episodes: int) -> dict[str, Any]:
         """Evaluate the checkpoint's models for ``episodes`` episodes on ``eval_env``, and a
@@ -224,11 +287,12 @@ class OnlineLoop:
             for name, value in metrics.items():
                 self.logger.log_scalar(f"{prefix}/{name}", value, step=self.state.agent_steps)
 
-    def _bar(self, total: int, desc: str | None, unit: str) -> tqdm:
+    def _bar(self, total: int, desc: str | None, unit: str, initial: int = 0) -> tqdm:
         """An inner phase's bar (cleared when done); none without ``desc`` or with
         ``progress=False``."""
         return tqdm(
             total=total,
+            initial=initial,
             desc=desc,
             unit=unit,
             leave=False,
@@ -236,13 +300,23 @@ class OnlineLoop:
             dynamic_ncols=True,
         )
 
-    def _update(self, count: int, desc: str | None = None) -> dict[str, float]:
-        """``count`` updates on buffer samples; with ``desc``, under a progress bar."""
+    def _update(self, count: int) -> dict[str, float]:
+        """``count`` updates on buffer samples; the last one's metrics."""
         metrics: dict[str, float] = {}
-        with self._bar(count, desc, "update") as bar:
-            for _ in range(count):
+        for _ in range(count):
+            metrics = self.updater.step(self.buffer.sample())
+        return metrics
+
+    def _pretrain(self) -> dict[str, float]:
+        """The pretraining burst's remaining updates under a bar, until all
+        ``pretrain_updates`` are done (``pretrained``) or a stop is requested."""
+        total, metrics = self.cfg.pretrain_updates, {}
+        with self._bar(total, "pretraining", "update", self.state.pretrain_done) as bar:
+            while self.state.pretrain_done < total and not self._stopping():
                 metrics = self.updater.step(self.buffer.sample())
+                self.state.pretrain_done += 1
                 bar.update()
+        self.state.pretrained = self.state.pretrain_done >= total
         return metrics
 
     def _episodes(self, env: EnvBase, policy, episodes: int, desc: str, **video) -> EvalResult:
@@ -282,8 +356,52 @@ class OnlineLoop:
             init_random_frames=-(-seed_left // fpb) * fpb or None,
         )
 
+    def _add(self, batch: TensorDictBase) -> int:
+        """Put a collector batch into the buffer (cut to end at ``total_steps``, trajectory ids
+        moved past the buffer's) and count it; returns its agent steps."""
+        # [E, T]: the time steps that reach the total
+        envs = batch.numel() // batch.shape[-1]
+        left = self.cfg.total_steps - self.state.agent_steps
+        batch = batch[..., : -(-left // envs)]
+        traj = batch.get(DEFAULT_TRAJ_KEY) + self.state.traj_offset
+        batch.set(DEFAULT_TRAJ_KEY, traj)
+        self.state.next_traj_id = max(self.state.next_traj_id, int(traj.max()) + 1)
+        self.buffer.extend(batch)
+        self.state.agent_steps += batch.numel()
+        self._episode_log(batch)
+        return batch.numel()
+
+    def _train_and_check(self, steps: int, bar: tqdm) -> None:
+        """After ``steps`` new agent steps: their updates (the pretraining burst once the seed
+        steps are in), then the train log, evaluation and checkpoint when due. A stop that
+        cuts the burst short leaves the rest for ``resume`` (``_collect`` calls this again)."""
+        metrics = {}
+        if self.state.agent_steps >= self.cfg.seed_steps:
+            if not self.state.pretrained:
+                metrics = self._pretrain()
+                if not self.state.pretrained:
+                    return
+            else:
+                self.state.updates_due += self.cfg.updates_per_step * steps
+                count = int(self.state.updates_due)
+                self.state.updates_due -= count
+                metrics = self._update(count)
+        if metrics and self.state.agent_steps - self.state.last_log >= self.cfg.log_every:
+            self._log(metrics, "train")
+            self.state.last_log = self.state.agent_steps
+        if self.state.agent_steps - self.state.last_eval >= self.cfg.eval_every:
+            self.state.last_eval = self.state.agent_steps
+            result = self._evaluate()
+            bar.set_postfix(eval_return=f"{result.mean_return:.1f}")
+        if self.state.agent_steps >= self.cfg.total_steps:
+            return  # run() writes the last checkpoint
+        if self.state.agent_steps - self.state.last_checkpoint >= self.cfg.checkpoint_every:
+            self.state.last_checkpoint = self.state.agent_steps
+            self.save()
+
     def _collect(self) -> None:
-        """Collect, train, evaluate and checkpoint up to ``total_steps``."""
+        """Collect, train, evaluate and checkpoint up to ``total_steps``, or until a stop is
+        requested (returning after the batch at hand)."""
         if self.state.agent_steps >= self.cfg.total_steps:
             return  # a finished run, resumed
         bar = tqdm(
@@ -293,50 +411,40 @@ class OnlineLoop:
             desc=f"agent steps (x{self.cfg.action_repeat} = physics steps)",
             dynamic_ncols=True,
         )
-        collector = self._collector()
         try:
-            for batch in collector:
-                # the last batch cut to end at the total ([E, T]: the time steps that reach it)
-                envs = batch.numel() // batch.shape[-1]
-                left = self.cfg.total_steps - self.state.agent_steps
-                batch = batch[..., : -(-left // envs)]
-                traj = batch.get(DEFAULT_TRAJ_KEY) + self.state.traj_offset
-                batch.set(DEFAULT_TRAJ_KEY, traj)
-                self.state.next_traj_id = max(self.state.next_traj_id, int(traj.max()) + 1)
-                self.buffer.extend(batch)
-                self.state.agent_steps += batch.numel()
-                bar.update(batch.numel())
-                metrics = {}
-                if self.state.agent_steps >= self.cfg.seed_steps:
-                    if not self.state.pretrained:
-                        metrics = self._update(self.cfg.pretrain_updates, "pretraining")
-                        self.state.pretrained = True
-                    else:
-                        self.state.updates_due += self.cfg.updates_per_step * batch.numel()
-                        count = int(self.state.updates_due)
-                        self.state.updates_due -= count
-                        metrics = self._update(count)
-                self._episode_log(batch)
-                if metrics and self.state.agent_steps - self.state.last_log >= self.cfg.log_every:
-                    self._log(metrics, "train")
-                    self.state.last_log = self.state.agent_steps
-                if self.state.agent_steps - self.state.last_eval >= self.cfg.eval_every:
-                    self.state.last_eval = self.state.agent_steps
-                    result = self._evaluate()
-                    bar.set_postfix(eval_return=f"{result.mean_return:.1f}")
-                if self.state.agent_steps >= self.cfg.total_steps:
-                    break  # run() writes the last checkpoint
-                if self.state.agent_steps - self.state.last_checkpoint >= self.cfg.checkpoint_every:
-                    self.state.last_checkpoint = self.state.agent_steps
-                    self.save()
+            if self.state.agent_steps >= self.cfg.seed_steps and not self.state.pretrained:
+                self._train_and_check(0, bar)  # a burst a stop cut short, resumed
+            if self._stopping() or self.state.agent_steps >= self.cfg.total_steps:
+                return
+            collector = self._collector()
+            try:
+                for batch in collector:
+                    steps = self._add(batch)
+                    bar.update(steps)
+                    self._train_and_check(steps, bar)
+                    if self.state.agent_steps >= self.cfg.total_steps or self._stopping():
+                        break
+            finally:
+                collector.shutdown()
         finally:
-            collector.shutdown()
             bar.close()
 
     # --- main -----------------------------------------------------------------------------
     def run(self, resume: bool = False) -> list[dict[str, Any]]:
         """Train to ``total_steps`` (``resume``: from the checkpoint); returns the
-        evaluation rows."""
+        evaluation rows.
+
+        Raises:
+            RunStopped: SIGINT or SIGTERM stopped the run (after saving its checkpoint).
+        """
+        with StopOnSignal(on_request=_notice_stop) as self._stop:
+            try:
+                self._run(resume)
+            finally:
+                self._stop = None
+        return self.state.evals
+
+    def _run(self, resume: bool) -> None:
         if resume:
             self.load()
             trim_csv_scalars(self.logger, self.state.agent_steps)
@@ -350,15 +458,17 @@ class OnlineLoop:
                 scalars["success"] = baseline.success_rate
             self._log(scalars, "random")
         start = self.state.agent_steps
+        self._stop_if_requested()
         self._collect()
+        self._stop_if_requested()
         last = self.state.evals[-1]["agent_steps"] if self.state.evals else None
         evaluated = last != self.state.agent_steps
         if evaluated:
             self._evaluate()
         if evaluated or self.state.agent_steps > start:  # a finished run, resumed, has nothing new
             self.save()
+        self._stop_if_requested()  # a resume draws the curve and the videos
         self._finish()
-        return self.state.evals
 
     def _episode_log(self, batch: TensorDictBase) -> None:
         """Reads ``("next", "done")`` and ``("next", "episode_reward")`` (TorchRL's

@@ -29,6 +29,7 @@ from tcwm_rl.convert import from_tdmpc2, load_tdmpc2_state_dict, tdmpc2_target_q
 from tcwm_rl.data import make_replay_buffer
 from tcwm_rl.envs import get_max_episode_steps, make_env
 from tcwm_rl.loops import OnlineLoop, OnlineLoopConfig, TDMPCUpdater
+from tcwm_rl.loops.video import make_video_env
 from tcwm_rl.models import LatentWorldModel, TDMPCModelSize, make_tdmpc_world_model
 from tcwm_rl.models.tdmpc import DEFAULT_PARTS, EPISODIC_PARTS
 from tcwm_rl.objectives import TDMPCLoss
@@ -197,12 +198,8 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
     eval_env = make_env(cfg.env, seed=cfg.seed + 10_000, **env_kwargs)
     video_env = None
     if cfg.train.video_episodes > 0:
-        video_env = make_env(
-            cfg.env,
-            seed=cfg.seed + 20_000,
-            record_pixels=cfg.obs == "state",
-            video_size=cfg.video_size,
-            **env_kwargs,
+        video_env = make_video_env(
+            cfg.env, seed=cfg.seed + 20_000, video_size=cfg.video_size, **env_kwargs
         )
     episode_length = get_max_episode_steps(env)
     obs_key = "observation" if cfg.obs == "state" else "pixels"

@@ -1,6 +1,7 @@
 import json
 import os
 import shutil
+from pathlib import Path
 
 import pytest
 import torch
@@ -62,21 +63,47 @@ def params(loop: OnlineLoop) -> list[torch.Tensor]:
     return [p.detach().clone() for p in loop.updater.loss.parameters()]
 
 
-def test_resume_gives_the_same_next_updates_as_an_uninterrupted_run(tmp_path, loop_of, fill):
-    first = loop_of(seed=0)
+def train(loop: OnlineLoop, updates: int) -> None:
+    """``updates`` updates on samples of the loop's buffer, as the loop makes them."""
+    for _ in range(updates):
+        loop.updater.step(loop.buffer.sample())
+
+
+def disk_bytes(folder) -> int:
+    """The bytes of the files under ``folder`` (their sizes, sparse or not)."""
+    return sum(f.stat().st_size for f in folder.rglob("*") if f.is_file())
+
+
+# 500: room for the 200 steps; 100_000: a buffer allocated for a long run, 0.2% filled
+@pytest.mark.parametrize("capacity", [500, 100_000])
+def test_resume_gives_the_same_next_updates_as_an_uninterrupted_run(
+    tmp_path, loop_of, fill, capacity
+):
+    first = loop_of(seed=0, capacity=capacity)
     fill(first.buffer)
-    first._update(3)
+    train(first, 3)
     first.state.agent_steps = 123
     first.save()
-    first._update(2)  # the uninterrupted run goes on
+    train(first, 2)  # the uninterrupted run goes on
     expected = params(first)
 
-    resumed = loop_of(seed=99)  # other weights, empty buffer, other RNG
+    resumed = loop_of(seed=99, capacity=capacity)  # other weights, empty buffer, other RNG
     resumed.load()
     assert resumed.state.agent_steps == 123 and len(resumed.buffer) == len(first.buffer)
-    resumed._update(2)
+    train(resumed, 2)
     for a, b in zip(expected, params(resumed), strict=False):
         assert torch.equal(a, b)
+
+
+def test_the_checkpoint_holds_the_buffers_filled_rows_not_its_capacity(tmp_path, loop_of, fill):
+    loop = loop_of(seed=0, capacity=100_000)
+    fill(loop.buffer)  # 200 of 100k rows
+    path = loop.save()
+    manifest = json.loads((path / "manifest.json").read_text())
+    buffer_dir = path / manifest["components"]["replay_buffer"]["path"]
+    row_bytes = sum(v.element_size() * v[0].numel() for v in loop.buffer[:1].values(True, True))
+    assert disk_bytes(buffer_dir) < 250 * row_bytes + 20_000  # 200 rows and metadata
+    assert read_buffer(buffer_dir).shape == (200,)
 
 
 def test_checkpoint_folder_holds_the_buffer_as_memmap_files(tmp_path, loop_of, fill):
@@ -134,6 +161,21 @@ def test_a_save_killed_half_way_leaves_the_previous_checkpoint(
     assert find_checkpoint(tmp_path) == first
     second = loop.save()
     assert sorted(p.name for p in tmp_path.iterdir()) == [second.name]
+
+
+def test_a_checkpoint_is_on_disk_before_its_name_is_published(tmp_path, loop_of, fill, disk_events):
+    """Every file and folder of the checkpoint fsynced before the rename that publishes it,
+    the run folder after: a power cut cannot leave checkpoint-<n>/ over empty files."""
+    loop = loop_of(seed=0)
+    fill(loop.buffer)
+    path = loop.save()
+    [(_, staged, _)] = [e for e in disk_events if e[0] == "rename" and e[2] == str(path)]
+    renamed = disk_events.index(("rename", staged, str(path)))
+    synced = {Path(e[1]) for e in disk_events[:renamed] if e[0] == "fsync"}
+    tree = [path, *path.rglob("*")]
+    assert any(p.suffix == ".memmap" for p in tree)  # the buffer's rows among them
+    assert {Path(os.path.realpath(staged)) / p.relative_to(path) for p in tree} <= synced
+    assert ("fsync", os.path.realpath(tmp_path)) in disk_events[renamed + 1 :]
 
 
 def test_saves_never_replace_a_folder_and_a_kill_before_pruning_keeps_the_new_one(

@@ -121,6 +121,24 @@ def test_wandb_offline_logs_the_config_and_resume_continues_the_run(tmp_path, wa
     assert run(resume=False) != first  # a new run gets a new id
 
 
+def test_mlflow_logs_scalars_and_the_config_to_a_local_file_store(tmp_path, monkeypatch):
+    mlflow = pytest.importorskip("mlflow")
+    # absent during the test (make_logger sets it) and after it (setenv records it absent)
+    monkeypatch.setenv("MLFLOW_ALLOW_FILE_STORE", "")
+    monkeypatch.delenv("MLFLOW_ALLOW_FILE_STORE")
+    logger = make_logger("mlflow", tmp_path, "logs", config=OmegaConf.create(CONFIG))
+    try:
+        logger.log_scalar("eval/return", 7.5, step=10)
+        logger.log_scalar("eval/return", 9.0, step=20)
+        run_id = logger.experiment.info.run_id
+    finally:
+        mlflow.end_run()
+    client = mlflow.MlflowClient(tracking_uri=tmp_path.as_uri())  # read back from the files
+    history = client.get_metric_history(run_id, "eval/return")
+    assert [(m.step, m.value) for m in history] == [(10, 7.5), (20, 9.0)]
+    assert client.get_run(run_id).data.params == {k: str(v) for k, v in FLAT.items()}
+
+
 @pytest.mark.parametrize(
     "backend, module", [("wandb", "wandb"), ("tensorboard", "tensorboard"), ("mlflow", "mlflow")]
 )

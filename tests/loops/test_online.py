@@ -1,8 +1,11 @@
 """The online loop (tcwm_rl.loops.online) on a tiny TD-MPC2 run: exact step counts in agent
 steps, the evaluation rows in both units, the training returns behind the learning curve,
-progress bars, a finished run resumed, and a checkpoint that counted env steps refused."""
+progress bars, a finished run resumed, a run stopped by a signal and resumed, and a
+checkpoint that counted env steps refused."""
 
+import os
 import re
+import signal
 
 import numpy as np
 import pytest
@@ -11,6 +14,7 @@ import torch
 from tcwm_rl.envs import make_env
 from tcwm_rl.loops import (
     CheckpointError,
+    RunStopped,
     evaluate,
     find_checkpoint,
     load_checkpoint,
@@ -124,33 +128,120 @@ def test_a_finished_run_resumed_collects_nothing_and_writes_no_checkpoint(
 
 def test_progress_bars_show_rates_on_stderr_and_none_without_progress(tmp_path, capsys, tiny_loop):
     # seed 100 agent steps, then 40 pretraining updates; one evaluation at the end
-    loop = tiny_loop(
-        tmp_path,
-        "progress=true",
-        "steps=104",
-        "train.pretrain_updates=40",
-        "train.eval_every=100000",
-        "train.eval_episodes=1",
-    )
-    loop.run()
+    short = ["steps=104", "train.eval_every=100000", "train.eval_episodes=1"]
+    tiny_loop(tmp_path / "bars", "progress=true", "train.pretrain_updates=40", *short).run()
     err = capsys.readouterr().err
     assert re.search(r"pretraining.*\d+(\.\d+)?(update/s|s/update)", err), err[-2000:]
     assert re.search(r"eval \(1 ep\).*\d+(\.\d+)?(step/s|s/step)", err)
     assert "random (1 ep)" in err and "agent steps (x2 = physics steps)" in err
-    loop.progress = False
-    loop._update(3, "pretraining")
-    loop._episodes(loop.eval_env, None, 1, "eval")
+    tiny_loop(tmp_path / "quiet", "progress=false", *short).run()
     assert capsys.readouterr().err == ""
 
 
-def test_the_random_baseline_under_its_bar_acts_as_the_envs_own_random_policy(tmp_path, tiny_loop):
+def test_evaluations_under_their_bars_act_as_plain_evaluate(tmp_path, tiny_loop):
+    """The planner's and the random policy's episodes of ``evaluate_models``, each under a
+    bar that ticks per step, are ``evaluate``'s (the random ones the env's own draws)."""
     loop = tiny_loop(tmp_path)
+    loop.eval_env = make_env("Pendulum-v1", seed=3)
+    torch.manual_seed(0)
+    report = loop.evaluate_models(2, {})
     env = make_env("Pendulum-v1", seed=3)
     torch.manual_seed(0)
-    expected = evaluate(env, None, 2, 100).returns
-    env.set_seed(3)
-    torch.manual_seed(0)
-    assert loop._episodes(env, None, 2, "random").returns == expected
+    assert report["planner"]["returns"] == evaluate(env, loop.policy, 2, 100).returns
+    assert report["random"]["returns"] == evaluate(env, None, 2, 100).returns
+
+
+# A run of seconds for the stop tests: 100 random steps, 8 pretraining updates, 12 planned
+# steps; checkpoints at 52 and 104 agent steps, evaluations at 104 and the end, train
+# metrics logged at every batch.
+STOP_RUN = [
+    "steps=112",
+    "train.pretrain_updates=8",
+    "train.eval_every=104",
+    "train.eval_episodes=1",
+    "train.checkpoint_every=52",
+    "train.log_every=1",
+]
+
+
+def interrupt_at(loop, method: str, when) -> None:
+    """SIGTERM this process from inside ``loop``'s ``method`` (``"updater.step"``,
+    ``"buffer.extend"``) once ``when(loop)`` holds, as a scheduler would."""
+    owner_name, name = method.split(".")
+    owner = getattr(loop, owner_name)
+    real = getattr(owner, name)
+
+    def call(*args, **kwargs):
+        out = real(*args, **kwargs)
+        if when(loop):
+            os.kill(os.getpid(), signal.SIGTERM)
+        return out
+
+    setattr(owner, name, call)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory, tiny_loop):
+    out = tmp_path_factory.mktemp("whole")
+    loop = tiny_loop(out, *STOP_RUN)
+    loop.run()
+    return out, loop
+
+
+def counters(loop) -> dict:
+    state = loop.state
+    return {
+        "evals": [(r["agent_steps"], r["env_steps"]) for r in state.evals],
+        "updates": loop.updater.num_updates,
+        "buffer": len(loop.buffer),
+        **{k: getattr(state, k) for k in ("agent_steps", "updates_due", "pretrain_done")},
+        **{k: getattr(state, k) for k in ("last_eval", "last_checkpoint", "last_log")},
+    }
+
+
+def train_rows_at(out, step: int) -> dict[str, list[str]]:
+    """The train scalars logged at ``step``, by name: their ``step,value`` rows."""
+    folder = out / "logs" / "scalars" / "train"
+    rows = {p.stem: p.read_text().split() for p in folder.glob("*.csv")}
+    return {name: [r for r in lines if r.startswith(f"{step},")] for name, lines in rows.items()}
+
+
+@pytest.mark.parametrize(
+    "method, when, stopped_at",
+    [  # after the 3rd pretraining update (a new save); after the batch that reaches 104 agent
+        # steps (its evaluation and checkpoint done: no second save)
+        ("updater.step", lambda loop: loop.updater.num_updates == 3, 100),
+        ("buffer.extend", lambda loop: len(loop.buffer) == 104, 104),
+    ],
+    ids=["mid-pretraining", "between-batches"],
+)
+def test_a_signal_stops_at_a_safe_point_and_resume_ends_as_an_uninterrupted_run(
+    tmp_path, tiny_loop, uninterrupted, method, when, stopped_at
+):
+    whole_out, whole = uninterrupted
+    loop = tiny_loop(tmp_path, *STOP_RUN)
+    interrupt_at(loop, method, when)
+    handler = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(RunStopped) as stop:
+        loop.run()
+    assert stop.value.code == 128 + signal.SIGTERM == 143
+    assert "SIGTERM" in str(stop.value) and "resume=true" in str(stop.value)
+    assert signal.getsignal(signal.SIGTERM) is handler  # the run's handler is undone
+    saved = load_checkpoint(tmp_path, loop.meta)
+    # the second save: after the one at 52, the stop's (at 104 the periodic one, not again)
+    assert stop.value.checkpoint == find_checkpoint(tmp_path)
+    assert stop.value.checkpoint.name == "checkpoint-000000000001"
+    assert saved["loop"]["agent_steps"] == stopped_at
+    if method == "updater.step":  # the burst stops after its 3rd update, its rest waits
+        assert (saved["loop"]["pretrain_done"], saved["loop"]["pretrained"]) == (3, False)
+        assert saved["updater"]["num_updates"] == 3
+    resumed = tiny_loop(tmp_path, *STOP_RUN, "resume=true")
+    resumed.run(resume=True)
+    assert counters(resumed) == counters(whole)
+    # the pretraining burst, cut or not, trained the same weights on the same samples: the
+    # metrics logged after it (at agent step 100, its batch) are the uninterrupted run's
+    at_100 = train_rows_at(tmp_path, 100)
+    assert at_100 == train_rows_at(whole_out, 100) and at_100["loss_consistency"]
 
 
 def test_learning_curve_draws_the_training_returns(tmp_path):

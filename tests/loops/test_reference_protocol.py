@@ -44,7 +44,7 @@ def window_world_model() -> LatentWorldModel:
     )
 
 
-def reference_planner(**settings) -> LatentMPC:
+def reference_planner(cost: nn.Module | None = None, **settings) -> LatentMPC:
     """CEM with the reference's cadence: horizon 5, receding horizon 5, history 1."""
     config = dict(
         schedule="cem",
@@ -59,7 +59,8 @@ def reference_planner(**settings) -> LatentMPC:
         history=1,
         goal_keys={"pixels": "goal_pixels"},
     )
-    return LatentMPC(window_world_model(), GoalLatentCost(), BLOCK, **{**config, **settings})
+    cost = cost if cost is not None else GoalLatentCost()
+    return LatentMPC(window_world_model(), cost, BLOCK, **{**config, **settings})
 
 
 class StepEnv(gymnasium.Env):
@@ -141,11 +142,34 @@ def test_receding_horizon_5_solves_twice_per_episode_and_executes_the_plans_bloc
         assert torch.allclose(executed, plan[i])
 
 
+class FirstCandidates(GoalLatentCost):
+    """The goal cost, keeping each solve's candidate 0 (``action [B, T, A]``): with
+    ``mean_candidate`` the mean that solve starts from."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen: list[torch.Tensor] = []
+
+    def forward(self, td):
+        self.seen.append(td.get("action")[:, 0].clone())
+        return super().forward(td)
+
+
 def test_receding_horizon_shifts_the_warm_start_by_the_executed_blocks():
-    planner = reference_planner(receding_horizon=2, iterations=1)
-    planner._prev_mean = torch.arange(5.0).reshape(1, 5, 1).expand(1, 5, BLOCK)
-    mean = planner._initial_mean(1, None, "cpu")
-    assert torch.equal(mean[0, :, 0], torch.tensor([2.0, 3.0, 4.0, 0.0, 0.0]))
+    torch.manual_seed(0)
+    cost = FirstCandidates()
+    planner = reference_planner(cost, receding_horizon=2, iterations=1, mean_candidate=True)
+    frame = torch.zeros(1, 3, 4, 4, dtype=torch.uint8)
+    td = TensorDict({"pixels": frame, "goal_pixels": frame + 1}, [1])
+    first = planner(td.clone())["action"]  # solves; executes block 0 of its plan
+    plan = planner.warm_start_mean.clone()
+    assert torch.equal(first, plan[:, 0]) and len(cost.seen) == 1
+    assert torch.equal(planner(td.clone())["action"], plan[:, 1])  # block 1: no new solve
+    assert len(cost.seen) == 1
+    planner(td.clone())  # two blocks executed: the next solve starts from the plan shifted by 2
+    assert len(cost.seen) == 2
+    expected = torch.cat([plan[:, 2:], torch.zeros_like(plan[:, :2])], dim=1)
+    assert torch.equal(cost.seen[-1], expected)
 
 
 def spy_rollouts(planner: LatentMPC) -> list:

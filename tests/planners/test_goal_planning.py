@@ -146,14 +146,24 @@ def test_window_rollout_matches_the_dynamics_on_the_full_sequence():
 
 def test_planner_keeps_the_window_and_resets_it_with_the_episode():
     planner = cem(point_world_model(3), iterations=1)
+    windows, rollout = [], planner.world_model.rollout
+
+    def spy(latent, actions, past_latents=None, past_actions=None):  # one rollout per plan
+        windows.append(None if past_latents is None else (past_latents, past_actions))
+        return rollout(latent, actions, past_latents, past_actions)
+
+    planner.world_model.rollout = spy
     state, goal = torch.zeros(2, LATENT), torch.ones(2, LATENT)
     for step in range(4):
         planner(obs(state, goal, is_init=step == 0))
-        past_z, past_a = planner._past()
-        assert past_z.shape == (2, min(step + 1, 2), LATENT)
-        assert past_a.shape == (2, min(step + 1, 2), ACTION)
+        if step == 0:
+            assert windows[-1] is None  # nothing observed before the first frame
+            continue
+        past_z, past_a = windows[-1]  # [envs, candidates (broadcast), frames, dim]
+        assert past_z.shape == (2, 1, min(step, 2), LATENT)
+        assert past_a.shape == (2, 1, min(step, 2), ACTION)
     planner(obs(state, goal, is_init=True))
-    assert planner._past()[0].shape[1] == 1
+    assert windows[-1] is None  # a new episode starts an empty window
     mixed = obs(state, goal, is_init=False)
     mixed["is_init"][0] = True
     with pytest.raises(ValueError, match="reset together"):
@@ -162,13 +172,17 @@ def test_planner_keeps_the_window_and_resets_it_with_the_episode():
 
 def test_goal_is_encoded_once_per_episode():
     planner = cem(point_world_model(1), iterations=2)
+    goals = []  # the goal latent the cost gets, at every iteration of every plan
+    planner.cost.register_forward_pre_hook(
+        lambda cost, args: goals.append(args[0].get("goal_latent")[:, 0].clone())
+    )
     state = torch.zeros(1, LATENT)
     planner(obs(state, torch.ones(1, LATENT), is_init=True))
-    assert torch.equal(planner._goal_latent, torch.ones(1, LATENT))
+    assert torch.equal(goals[-1], torch.ones(1, LATENT))
     planner(obs(state, torch.full((1, LATENT), -5.0), is_init=False))
-    assert torch.equal(planner._goal_latent, torch.ones(1, LATENT))  # cached for the episode
+    assert torch.equal(goals[-1], torch.ones(1, LATENT))  # cached for the episode
     planner(obs(state, torch.full((1, LATENT), -5.0), is_init=True))
-    assert torch.equal(planner._goal_latent, torch.full((1, LATENT), -5.0))
+    assert torch.equal(goals[-1], torch.full((1, LATENT), -5.0))
 
 
 def test_goal_keys_must_cover_the_encoder_keys():

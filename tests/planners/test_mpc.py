@@ -74,41 +74,72 @@ def test_planner_finds_the_optimum_of_a_quadratic_cost(schedule, eval_action):
         assert torch.equal(td["action"], planner.warm_start_mean[:, 0])
 
 
-def test_warm_start_shifts_the_previous_mean_and_resets_on_is_init():
-    planner = LatentMPC(
+class FirstCandidates(ActionQuadraticCost):
+    """The quadratic cost, keeping each call's candidate 0 (``action [B, T, A]``): with
+    ``mean_candidate`` the mean a CEM iteration starts from."""
+
+    def __init__(self, target: torch.Tensor) -> None:
+        super().__init__(target)
+        self.seen: list[torch.Tensor] = []
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        self.seen.append(td.get("action")[:, 0].clone())
+        return super().forward(td)
+
+
+def first_candidate_planner(**settings) -> LatentMPC:
+    """One CEM iteration per plan whose candidate 0 is the mean it starts from."""
+    return LatentMPC(
         integrator_model(),
-        ActionQuadraticCost(TARGET),
+        FirstCandidates(TARGET),
         action_dim=2,
         horizon=3,
         num_samples=16,
         num_elites=4,
         iterations=1,
         num_policy_samples=0,
+        schedule="cem",
+        mean_candidate=True,
+        **settings,
     )
-    planner._prev_mean = torch.arange(2 * 3 * 2, dtype=torch.float32).reshape(2, 3, 2)
-    mean = planner._initial_mean(2, None, "cpu")
-    assert torch.equal(mean[:, :2], planner._prev_mean[:, 1:])
-    assert torch.equal(mean[:, 2], torch.zeros(2, 2))
-    reset = planner._initial_mean(2, torch.tensor([[True], [False]]), "cpu")
-    assert torch.equal(reset[0], torch.zeros(3, 2)) and torch.equal(reset[1], mean[1])
+
+
+def plan(planner: LatentMPC, is_init: list[bool] | None = None) -> torch.Tensor:
+    """One plan for two envs; the mean it started from."""
+    td = TensorDict({"observation": torch.zeros(2, 2)}, batch_size=[2])
+    if is_init is not None:
+        td["is_init"] = torch.tensor(is_init).unsqueeze(-1)
+    planner(td)
+    return planner.cost.seen[-1]
+
+
+def shifted(mean: torch.Tensor) -> torch.Tensor:
+    """``mean [B, T, A]`` one step on: the warm start after executing its first action."""
+    return torch.cat([mean[:, 1:], torch.zeros_like(mean[:, :1])], 1)
+
+
+def test_warm_start_shifts_the_previous_mean_and_resets_on_is_init():
+    torch.manual_seed(0)
+    planner = first_candidate_planner()
+    assert planner.warm_start_mean.shape == (0, 3, 2)  # nothing planned yet
+    assert torch.equal(plan(planner), torch.zeros(2, 3, 2))
+    first = planner.warm_start_mean.clone()
+    assert first.abs().sum() > 0
+    assert torch.equal(plan(planner), shifted(first))
+    second = planner.warm_start_mean.clone()
+    start = plan(planner, is_init=[True, False])  # env 0 starts a new episode
+    assert torch.equal(start[0], torch.zeros(3, 2)) and torch.equal(start[1], shifted(second)[1])
     planner.reset()
-    assert torch.equal(planner._initial_mean(2, None, "cpu"), torch.zeros(2, 3, 2))
+    assert planner.warm_start_mean.shape == (0, 3, 2)
+    assert torch.equal(plan(planner), torch.zeros(2, 3, 2))
 
 
 def test_no_warm_start_starts_from_zero_every_call():
-    planner = LatentMPC(
-        integrator_model(),
-        ActionQuadraticCost(TARGET),
-        action_dim=2,
-        horizon=3,
-        num_samples=16,
-        num_elites=4,
-        iterations=1,
-        num_policy_samples=0,
-        warm_start=False,
-    )
-    planner._prev_mean = torch.ones(1, 3, 2)
-    assert torch.equal(planner._initial_mean(1, None, "cpu"), torch.zeros(1, 3, 2))
+    torch.manual_seed(0)
+    planner = first_candidate_planner(warm_start=False)
+    for _ in range(3):
+        assert torch.equal(plan(planner), torch.zeros(2, 3, 2))
+    assert planner.warm_start_mean.abs().sum() > 0  # the plans moved; the next starts at 0
 
 
 def test_cem_with_goal_latent_cost_reaches_goals_for_a_batch_of_envs():

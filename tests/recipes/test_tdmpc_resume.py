@@ -2,6 +2,10 @@
 
 import json
 import re
+import signal
+import subprocess
+import sys
+import time
 
 import pytest
 import torch
@@ -148,3 +152,46 @@ def test_eval_only_without_a_checkpoint_or_with_resume_says_so(tmp_path, capsys,
         assert exit_info.value.code == 2
         assert re.search(message, capsys.readouterr().err)
     assert not any(tmp_path.iterdir())  # nothing written, hydra's record neither
+
+
+@pytest.mark.slow  # a second Python process: its imports alone take 10-20 s here
+def test_sigterm_mid_run_saves_exits_143_and_resume_ends_as_an_uninterrupted_run(
+    tmp_path, tdmpc_tiny
+):
+    run = [*tdmpc_tiny, "steps=300", "train.checkpoint_every=40", "train.eval_every=100"]
+    whole = tdmpc.build(
+        compose_config(tdmpc.CONFIG_DIR, overrides=[*run, f"output_dir={tmp_path / 'whole'}"])
+    )
+    whole.run()
+
+    out = tmp_path / "stopped"
+    command = [sys.executable, "-m", "tcwm_rl.recipes.tdmpc", *run, f"output_dir={out}"]
+    process = subprocess.Popen(command, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while not list(out.glob("checkpoint-*")):  # the first checkpoint: inside the loop
+        assert process.poll() is None and time.monotonic() < deadline, process.stderr.read()
+        time.sleep(0.02)
+    process.send_signal(signal.SIGTERM)
+    _, err = process.communicate(timeout=300)
+    assert process.returncode == 143, err[-3000:]  # 128 + SIGTERM: stopped, not finished
+    assert "SIGTERM: the run saves a checkpoint and stops" in err
+    meta = {"recipe": "tdmpc", "env": "Pendulum-v1"}
+    stopped_at = load_checkpoint(out, meta)["loop"]["agent_steps"]
+    assert 40 <= stopped_at < 300  # mid-run, at a batch boundary
+    assert f"stopped at {stopped_at} agent steps" in err and "resume=true continues it" in err
+    assert not (out / "learning_curve.png").exists()  # the resumed run draws it
+
+    resumed = tdmpc.build(
+        compose_config(tdmpc.CONFIG_DIR, overrides=[*run, f"output_dir={out}", "resume=true"])
+    )
+    evals = resumed.run(resume=True)
+    assert [(e["agent_steps"], e["env_steps"]) for e in evals] == [
+        (e["agent_steps"], e["env_steps"]) for e in whole.state.evals
+    ]
+    assert resumed.updater.num_updates == whole.updater.num_updates
+    assert len(resumed.buffer) == len(whole.buffer) == 300
+    for name in ("last_eval", "last_checkpoint", "updates_due", "pretrained"):
+        assert getattr(resumed.state, name) == getattr(whole.state, name), name
+    logged = (out / "logs" / "scalars" / "eval" / "env_steps.csv").read_text().split()
+    assert [int(row.split(",")[0]) for row in logged] == [100, 200, 300]  # each once
+    assert (out / "learning_curve.png").is_file()

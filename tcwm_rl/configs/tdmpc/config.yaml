@@ -9,7 +9,8 @@ env: dmc/cartpole-swingup    # dmc/<domain>-<task> | mw/<task>-v3 | a gymnasium 
 obs: state                   # state | pixels
 action_repeat: 2
 image_size: 64
-video_size: 256              # evaluation videos (obs=state): height = width, own camera
+video_size: 256              # evaluation videos: height = width (obs=state: a camera that follows the body;
+                             # obs=pixels: the observation's camera, shrunk to image_size for the policy)
 frame_stack: 3
 seed: 1
 steps: 100000                # agent steps, collected exactly: TD-MPC2's unit (its steps, eval_freq, seed_steps);
