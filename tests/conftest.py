@@ -103,6 +103,24 @@ def lewm_tiny() -> list[str]:
 
 
 @pytest.fixture
+def lewm_cfg(tmp_path, lewm_tiny: list[str]):
+    """``lewm_cfg(*overrides)``: a tiny LeWM config writing its dataset and run under
+    ``tmp_path`` (``data/``, ``run/``), with the ``key=value`` overrides given."""
+    from tcwm_rl.recipes import lewm
+    from tcwm_rl.recipes.config import compose_config
+
+    def make(*extra: str):
+        overrides = [
+            *lewm_tiny,
+            f"dataset.path={tmp_path / 'data'}",
+            f"output_dir={tmp_path / 'run'}",
+        ]
+        return compose_config(lewm.CONFIG_DIR, overrides=[*overrides, *extra])
+
+    return make
+
+
+@pytest.fixture
 def tcwm_tiny() -> list[str]:
     """``key=value`` overrides of a TC-WM run at a tiny scale (seconds)."""
     return list(TCWM_TINY)
@@ -254,26 +272,41 @@ def reference_cem_solver():
     return cem.CEMSolver
 
 
-@pytest.fixture(scope="session")
-def reference_lewm():
-    """stable-worldmodel 0.1.1's LeWM model code (``wm/lewm/module.py``, ``wm/lewm/lewm.py``,
-    ``wm/loss.py``: they import only torch and einops), loaded from its files without the
-    package's ``__init__``, as a namespace of its modules' names; skips when the reference
-    or einops is not installed."""
+def load_reference_file(relative: str):
+    """A module of the installed stable-worldmodel 0.1.1 loaded from its file alone (its
+    package's ``__init__`` imports the reference's whole dependency set); skips when the
+    reference is not installed (``pip install --no-deps stable-worldmodel==0.1.1``)."""
     import importlib.util
-    from types import SimpleNamespace
 
     spec = importlib.util.find_spec("stable_worldmodel")
     if spec is None or not spec.submodule_search_locations:
         pytest.skip("stable-worldmodel 0.1.1 is not installed (pip install --no-deps ...)")
-    pytest.importorskip("einops")
     root = next(iter(spec.submodule_search_locations))
+    name = "_reference_" + relative.replace("/", "_").removesuffix(".py")
+    loader = importlib.util.spec_from_file_location(name, os.path.join(root, relative))
+    module = importlib.util.module_from_spec(loader)
+    loader.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="session")
+def reference_file():
+    """``reference_file("data/normalization.py")``: that module of the reference
+    (``load_reference_file``)."""
+    return load_reference_file
+
+
+@pytest.fixture(scope="session")
+def reference_lewm():
+    """stable-worldmodel 0.1.1's LeWM model code (``wm/lewm/module.py``, ``wm/lewm/lewm.py``,
+    ``wm/loss.py``: they import only torch and einops) as a namespace of its modules' names;
+    skips when the reference or einops is not installed."""
+    from types import SimpleNamespace
+
+    pytest.importorskip("einops")
     names = {}
     for relative in ("wm/lewm/module.py", "wm/lewm/lewm.py", "wm/loss.py"):
-        name = "_reference_" + relative.replace("/", "_")[:-3]
-        loader = importlib.util.spec_from_file_location(name, os.path.join(root, relative))
-        module = importlib.util.module_from_spec(loader)
-        loader.loader.exec_module(module)
+        module = load_reference_file(relative)
         names.update({k: v for k, v in vars(module).items() if not k.startswith("_")})
     return SimpleNamespace(**names)
 

@@ -2,9 +2,6 @@
 0.1.1's ``ZScoreScaler``, compared when installed), the round trip, and training windows
 z-scored by the window buffer while its rows stay raw."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
@@ -22,26 +19,14 @@ def blocks(rows: int = 64, seed: int = 0) -> torch.Tensor:
     return (env_actions + torch.tensor([0.5, -1.0])).reshape(rows, -1)
 
 
-def reference_zscore_scaler():
-    """stable-worldmodel 0.1.1's ``ZScoreScaler`` (what ``column_normalizer`` fits in its
-    ``scripts/train/lewm.py``), loaded from its file without the package's ``__init__``
-    (which imports its whole dependency set); skips when the reference is not installed."""
-    spec = importlib.util.find_spec("stable_worldmodel")
-    if spec is None or not spec.submodule_search_locations:
-        pytest.skip("stable-worldmodel 0.1.1 is not installed (pip install --no-deps ...)")
-    path = Path(next(iter(spec.submodule_search_locations))) / "data" / "normalization.py"
-    module_spec = importlib.util.spec_from_file_location("swm_normalization", path)
-    module = importlib.util.module_from_spec(module_spec)
-    module_spec.loader.exec_module(module)
-    return module.ZScoreScaler
-
-
-def test_statistics_are_the_references_over_every_env_action():
+def test_statistics_are_the_references_over_every_env_action(reference_file):
     data = blocks()
     data[3, :ACTION] = float("nan")  # an env action with a NaN is left out, as the reference does
     ours = ActionNormalizer.fit(data, FRAME_SKIP)
     # the reference fits its `action` column: one row per env step
-    theirs = reference_zscore_scaler()().fit(data.reshape(-1, ACTION).numpy())
+    theirs = (
+        reference_file("data/normalization.py").ZScoreScaler().fit(data.reshape(-1, ACTION).numpy())
+    )
     assert np.allclose(ours.mean.numpy(), theirs.mean[0], rtol=1e-6, atol=1e-7)
     assert np.allclose(ours.std.numpy(), theirs.std[0], rtol=1e-6, atol=1e-7)
     clean = blocks(seed=1)

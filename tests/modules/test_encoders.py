@@ -2,7 +2,6 @@
 the CPU deviations as named options, and the state encoder."""
 
 import math
-
 from dataclasses import replace
 
 import pytest

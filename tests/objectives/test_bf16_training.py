@@ -1,10 +1,6 @@
 """LeWM's objective under bf16 autocast (Lightning's ``precision: bf16``): SIGReg as the
 reference computes it there, and a JEPA update that keeps fp32 weights."""
 
-import importlib.util
-from pathlib import Path
-
-import pytest
 import torch
 from tensordict import TensorDict
 
@@ -16,24 +12,10 @@ from tcwm_rl.objectives import JEPALoss, SIGReg
 IMAGE, BLOCK = 32, 10
 
 
-def reference_sigreg_class():
-    """stable-worldmodel 0.1.1's ``wm/loss.py: SIGReg``, loaded from its file alone (the
-    package's ``__init__`` imports its whole dependency set); skips when not installed."""
-    spec = importlib.util.find_spec("stable_worldmodel")
-    if spec is None or not spec.submodule_search_locations:
-        pytest.skip("stable-worldmodel 0.1.1 is not installed (pip install --no-deps ...)")
-    pytest.importorskip("einops")
-    path = Path(next(iter(spec.submodule_search_locations))) / "wm" / "loss.py"
-    module_spec = importlib.util.spec_from_file_location("_reference_wm_loss", path)
-    module = importlib.util.module_from_spec(module_spec)
-    module_spec.loader.exec_module(module)
-    return module.SIGReg
-
-
-def test_sigreg_under_bf16_autocast_equals_the_references():
+def test_sigreg_under_bf16_autocast_equals_the_references(reference_lewm):
     # the reference projects bf16 embeddings with float32 directions (cast by autocast) and
     # multiplies by float32 knots, so its phases are float32; value and gradient must agree
-    reference = reference_sigreg_class()(knots=17, num_proj=256)
+    reference = reference_lewm.SIGReg(knots=17, num_proj=256)
     ours = SIGReg(num_projections=256, num_knots=17)
     torch.manual_seed(0)
     x = (torch.randn(64, 4, 48) * 1.5).requires_grad_()

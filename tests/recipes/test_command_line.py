@@ -73,7 +73,11 @@ def test_a_bad_override_exits_naming_it_before_writing(
         tdmpc.main(["-m", override, "seed=1,2", *NO_LOGGING])
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
-    assert named in err and "Valid keys: action_repeat" in err and "model: 19M, 1M, 317M, 48M, 5M, cpu" in err
+    assert (
+        named in err
+        and "Valid keys: action_repeat" in err
+        and "model: 19M, 1M, 317M, 48M, 5M, cpu" in err
+    )
     assert "Traceback" not in err
     assert list(tmp_path.iterdir()) == []  # nothing written
 

@@ -3,7 +3,6 @@ resume, evaluate, and the errors a user meets first."""
 
 import json
 import shutil
-from pathlib import Path
 
 import pytest
 from omegaconf import OmegaConf
@@ -20,23 +19,8 @@ from tcwm_rl.recipes.goal import (
 )
 
 
-@pytest.fixture
-def tiny_cfg(tmp_path: Path, lewm_tiny: list[str]):
-    """A tiny LeWM config writing under ``tmp_path``, plus the ``key=value`` overrides given."""
-
-    def make(*extra: str):
-        overrides = [
-            *lewm_tiny,
-            f"dataset.path={tmp_path / 'data'}",
-            f"output_dir={tmp_path / 'run'}",
-        ]
-        return compose_config(lewm.CONFIG_DIR, overrides=[*overrides, *extra])
-
-    return make
-
-
-def test_lewm_collects_trains_resumes_and_evaluates(tmp_path, tiny_cfg):
-    report = lewm.run(tiny_cfg("train.steps=10", "loss.rollout_weight=0.5"))
+def test_lewm_collects_trains_resumes_and_evaluates(tmp_path, lewm_cfg):
+    report = lewm.run(lewm_cfg("train.steps=10", "loss.rollout_weight=0.5"))
     run = tmp_path / "run"
     for name in ("config.yaml", "eval.json", "summary.png"):
         assert (run / name).is_file(), name
@@ -51,7 +35,7 @@ def test_lewm_collects_trains_resumes_and_evaluates(tmp_path, tiny_cfg):
     assert saved["planner"]["median_plan_s"] > 0
 
     first = load_checkpoint(run, {"recipe": "lewm"})
-    lewm.run(tiny_cfg("train.steps=20", "loss.rollout_weight=0.5", "resume=true"))
+    lewm.run(lewm_cfg("train.steps=20", "loss.rollout_weight=0.5", "resume=true"))
     resumed = load_checkpoint(run, {"recipe": "lewm"})
     assert first["updater"]["num_updates"] == 10 and resumed["updater"]["num_updates"] == 20
 
@@ -60,24 +44,24 @@ def test_lewm_collects_trains_resumes_and_evaluates(tmp_path, tiny_cfg):
     assert (tmp_path / "eval" / "eval.json").is_file()
 
 
-def test_resume_without_a_checkpoint_fails_before_writing(tmp_path, tiny_cfg):
+def test_resume_without_a_checkpoint_fails_before_writing(tmp_path, lewm_cfg):
     with pytest.raises(FileNotFoundError, match="resume=true"):
-        lewm.run(tiny_cfg("resume=true"))
+        lewm.run(lewm_cfg("resume=true"))
     assert not (tmp_path / "run").exists()
 
 
-def test_dataset_of_another_env_or_size_is_refused(tmp_path, tiny_cfg):
-    prepare_dataset(tiny_cfg())
+def test_dataset_of_another_env_or_size_is_refused(tmp_path, lewm_cfg):
+    prepare_dataset(lewm_cfg())
     with pytest.raises(DatasetError, match="image_size=32.*image_size=64"):
-        prepare_dataset(tiny_cfg("model.image_size=64"))
+        prepare_dataset(lewm_cfg("model.image_size=64"))
 
 
-def test_evaluate_errors_name_what_is_wrong(tmp_path, tiny_cfg):
+def test_evaluate_errors_name_what_is_wrong(tmp_path, lewm_cfg):
     with pytest.raises(ConfigError, match="run="):
         evaluate.run(["eval.episodes=2"])
     with pytest.raises(ConfigError, match="config.yaml"):
         evaluate.run([f"run={tmp_path}"])
-    lewm.run(tiny_cfg("train.steps=2", "eval.episodes=1"))
+    lewm.run(lewm_cfg("train.steps=2", "eval.episodes=1"))
     with pytest.raises(ConfigError, match="planner.nope"):
         evaluate.run([f"run={tmp_path / 'run'}", "planner.nope=3"])
     shutil.rmtree(find_checkpoint(tmp_path / "run"))
@@ -85,10 +69,10 @@ def test_evaluate_errors_name_what_is_wrong(tmp_path, tiny_cfg):
         evaluate.run([f"run={tmp_path / 'run'}"])
 
 
-def test_evaluate_draws_tasks_from_another_dataset_and_reads_older_run_folders(tmp_path, tiny_cfg):
-    lewm.run(tiny_cfg("train.steps=2", "eval.episodes=1"))
+def test_evaluate_draws_tasks_from_another_dataset_and_reads_older_run_folders(tmp_path, lewm_cfg):
+    lewm.run(lewm_cfg("train.steps=2", "eval.episodes=1"))
     other = tmp_path / "other"
-    prepare_dataset(tiny_cfg(f"dataset.path={other}", "dataset.seed=1"))
+    prepare_dataset(lewm_cfg(f"dataset.path={other}", "dataset.seed=1"))
     # a run folder written before eval.tasks_dataset existed still loads (key defaulted)
     config = tmp_path / "run" / "config.yaml"
     saved = OmegaConf.load(config)
@@ -104,22 +88,22 @@ def test_evaluate_draws_tasks_from_another_dataset_and_reads_older_run_folders(t
     own = {tuple(s) for s in load_dataset(tmp_path / "data").steps["state"].tolist()}
     assert all(tuple(s) in states and tuple(s) not in own for s in starts)
     bigger = tmp_path / "bigger"
-    prepare_dataset(tiny_cfg(f"dataset.path={bigger}", "model.image_size=64"))
+    prepare_dataset(lewm_cfg(f"dataset.path={bigger}", "model.image_size=64"))
     with pytest.raises(DatasetError, match="image_size"):
         evaluate.run([*args, f"eval.tasks_dataset={bigger}"])
 
 
 @pytest.mark.parametrize("every_step", [False, True])
-def test_cost_every_step_reaches_the_planner(tmp_path, every_step, tiny_cfg):
-    cfg = tiny_cfg(f"cost.every_step={every_step}")
+def test_cost_every_step_reaches_the_planner(tmp_path, every_step, lewm_cfg):
+    cfg = lewm_cfg(f"cost.every_step={every_step}")
     dataset = prepare_dataset(cfg)
     planner = build_goal_planner(cfg, build_world_model(cfg, dataset), block_dim(dataset))
     assert planner.cost.every_step is every_step
 
 
-def test_unknown_env_is_refused_at_start(tmp_path, tiny_cfg):
+def test_unknown_env_is_refused_at_start(tmp_path, lewm_cfg):
     with pytest.raises((ValueError, DatasetError), match="tworoom"):
-        lewm.run(tiny_cfg("env=nowhere"))
+        lewm.run(lewm_cfg("env=nowhere"))
 
 
 def test_tcwm_recipe_trains_on_cached_embeddings_and_evaluate_reloads_it(tmp_path, tcwm_tiny):

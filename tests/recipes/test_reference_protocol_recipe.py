@@ -2,7 +2,7 @@
 unclamped plans, receding horizon 5 from one frame, tasks from the dataset's rows), the action
 statistics travel in the checkpoint, and ``tcwm-evaluate`` plans with the same ones."""
 
-from pathlib import Path
+import functools
 
 import pytest
 import torch
@@ -41,20 +41,10 @@ def test_paper_scale_is_the_reference_protocol_and_cpu_keeps_ours():
 
 
 @pytest.fixture
-def tiny_cfg(tmp_path: Path, lewm_tiny: list[str]):
-    def make(*extra: str):
-        overrides = [
-            *lewm_tiny,
-            f"dataset.path={tmp_path / 'data'}",
-            f"output_dir={tmp_path / 'run'}",
-            "train.steps=2",
-            "eval.episodes=2",
-            "eval.num_envs=2",
-            "eval.videos=0",
-        ]
-        return compose_config(lewm.CONFIG_DIR, overrides=[*overrides, *extra])
-
-    return make
+def tiny_cfg(lewm_cfg):
+    """``lewm_cfg`` with 2 updates and 2 evaluation episodes in 2 envs, no videos."""
+    quick = ("train.steps=2", "eval.episodes=2", "eval.num_envs=2", "eval.videos=0")
+    return functools.partial(lewm_cfg, *quick)
 
 
 def test_clamped_z_scored_plans_stay_within_the_envs_bounds(tiny_cfg):

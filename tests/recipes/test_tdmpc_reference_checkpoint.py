@@ -36,7 +36,9 @@ def test_eval_only_evaluates_an_official_checkpoint(tmp_path, tdmpc_tiny):
     loop = tdmpc.build(cfg)
     tdmpc.load_reference_checkpoint(loop.updater.loss, cfg.checkpoint)
     for (name, ours), theirs in zip(
-        loop.updater.loss.world_model.state_dict().items(), source.state_dict().values(), strict=True
+        loop.updater.loss.world_model.state_dict().items(),
+        source.state_dict().values(),
+        strict=True,
     ):
         torch.testing.assert_close(ours, theirs, msg=name)
     report = tdmpc.train_or_evaluate(cfg)
@@ -53,9 +55,15 @@ def test_a_checkpoint_of_another_size_or_dim_names_the_key(tmp_path, tdmpc_tiny)
     official_checkpoint(tmp_path / "wide.pt", cfg, mlp_dim=48)
     official_checkpoint(tmp_path / "walker.pt", cfg, obs_dim=24, action_dim=6)
     loop = tdmpc.build(cfg)
-    with pytest.raises(CheckpointMismatchError, match=r"_dynamics\.0\.weight: expected shape \(32, 17\), found \(48, 17\)"):
+    with pytest.raises(
+        CheckpointMismatchError,
+        match=r"_dynamics\.0\.weight: expected shape \(32, 17\), found \(48, 17\)",
+    ):
         tdmpc.load_reference_checkpoint(loop.updater.loss, tmp_path / "wide.pt")
-    with pytest.raises(CheckpointMismatchError, match=r"_encoder\.state\.0\.weight: expected shape \(32, 3\), found \(32, 24\)"):
+    with pytest.raises(
+        CheckpointMismatchError,
+        match=r"_encoder\.state\.0\.weight: expected shape \(32, 3\), found \(32, 24\)",
+    ):
         tdmpc.load_reference_checkpoint(loop.updater.loss, tmp_path / "walker.pt")
 
 
