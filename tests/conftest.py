@@ -1,3 +1,4 @@
+import functools
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -308,7 +309,62 @@ def reference_lewm():
     for relative in ("wm/lewm/module.py", "wm/lewm/lewm.py", "wm/loss.py"):
         module = load_reference_file(relative)
         names.update({k: v for k, v in vars(module).items() if not k.startswith("_")})
-    return SimpleNamespace(**names)
+    reference = SimpleNamespace(**names)
+    reference.build = functools.partial(build_reference_lewm, reference)
+    reference.build_config = REFERENCE_LEWM_CONFIG
+    return reference
+
+
+def build_reference_lewm(
+    ref, transformers, *, image: int, patch: int, width: int, embed: int, block: int, seed: int = 0
+):
+    """A small LeWM of the reference's classes ``ref`` (``reference_lewm``) as its training
+    config builds one (vit_hf: HuggingFace ``ViTModel`` with 2 layers and 3 heads, no pooler,
+    no mask token; ``Predictor`` of 2 blocks, 4 heads of 8, history 3; ``Embedder``; BatchNorm
+    ``MLP`` projectors 64 wide), in eval mode, with every weight and BatchNorm statistic
+    randomised (AdaLN-zero's zero gates would hide the blocks). The heads and dropout a state
+    dict does not hold are ``REFERENCE_LEWM_CONFIG``."""
+    torch.manual_seed(seed)
+    config = transformers.ViTConfig(
+        hidden_size=width,
+        num_hidden_layers=2,
+        num_attention_heads=3,
+        intermediate_size=4 * width,
+        image_size=image,
+        patch_size=patch,
+    )
+    vit = transformers.ViTModel(config, add_pooling_layer=False, use_mask_token=False)
+    model = ref.LeWM(
+        encoder=vit,
+        predictor=ref.Predictor(
+            num_frames=3,
+            depth=2,
+            heads=4,
+            mlp_dim=64,
+            input_dim=embed,
+            hidden_dim=embed,
+            output_dim=embed,
+            dim_head=8,
+            dropout=0.0,
+        ),
+        action_encoder=ref.Embedder(input_dim=block, emb_dim=embed),
+        projector=ref.MLP(width, 64, embed, norm_fn=torch.nn.BatchNorm1d),
+        pred_proj=ref.MLP(embed, 64, embed, norm_fn=torch.nn.BatchNorm1d),
+    )
+    with torch.no_grad():
+        for name, tensor in model.state_dict().items():
+            if name.endswith("running_var"):
+                tensor.uniform_(0.5, 2.0)
+            elif tensor.is_floating_point():
+                tensor.copy_(tensor + 0.2 * torch.randn_like(tensor))
+    return model.eval()
+
+
+# what a state dict of ``build_reference_lewm``'s models does not hold (its config.json's part)
+REFERENCE_LEWM_CONFIG = {
+    "encoder": {"num_attention_heads": 3},
+    "predictor": {"heads": 4, "dim_head": 8, "dropout": 0.0},
+}
 
 
 @pytest.fixture

@@ -24,11 +24,6 @@ from tcwm_rl.objectives.sigreg import SIGReg
 from tcwm_rl.planners import GoalLatentCost, LatentMPC
 
 IMAGE, PATCH, WIDTH, EMBED, BLOCK, HISTORY = 28, 14, 48, 32, 10, 3
-# what a state dict does not hold: the heads of the encoder and predictor, and dropout
-CONFIG = {
-    "encoder": {"num_attention_heads": 3},
-    "predictor": {"heads": 4, "dim_head": 8, "dropout": 0.0},
-}
 MEAN, STD = torch.tensor([0.485, 0.456, 0.406]), torch.tensor([0.229, 0.224, 0.225])
 TOL = dict(atol=1e-5, rtol=1e-5)
 
@@ -39,42 +34,10 @@ def transformers():
 
 
 def build_reference(ref, transformers, seed: int = 0) -> nn.Module:
-    """A small LeWM as the reference's training config builds it (vit_hf, Predictor,
-    Embedder, BatchNorm MLPs), with every tensor randomised."""
-    torch.manual_seed(seed)
-    config = transformers.ViTConfig(
-        hidden_size=WIDTH,
-        num_hidden_layers=2,
-        num_attention_heads=3,
-        intermediate_size=4 * WIDTH,
-        image_size=IMAGE,
-        patch_size=PATCH,
+    """The small reference LeWM of this file's sizes, every tensor randomised."""
+    return ref.build(
+        transformers, image=IMAGE, patch=PATCH, width=WIDTH, embed=EMBED, block=BLOCK, seed=seed
     )
-    vit = transformers.ViTModel(config, add_pooling_layer=False, use_mask_token=False)
-    model = ref.LeWM(
-        encoder=vit,
-        predictor=ref.Predictor(
-            num_frames=HISTORY,
-            depth=2,
-            heads=4,
-            mlp_dim=64,
-            input_dim=EMBED,
-            hidden_dim=EMBED,
-            output_dim=EMBED,
-            dim_head=8,
-            dropout=0.0,
-        ),
-        action_encoder=ref.Embedder(input_dim=BLOCK, emb_dim=EMBED),
-        projector=ref.MLP(WIDTH, 64, EMBED, norm_fn=nn.BatchNorm1d),
-        pred_proj=ref.MLP(EMBED, 64, EMBED, norm_fn=nn.BatchNorm1d),
-    )
-    with torch.no_grad():
-        for name, tensor in model.state_dict().items():
-            if name.endswith("running_var"):
-                tensor.uniform_(0.5, 2.0)
-            elif tensor.is_floating_point():
-                tensor.copy_(tensor + 0.2 * torch.randn_like(tensor))
-    return model.eval()
 
 
 def reference_pixels(pixels: torch.Tensor) -> torch.Tensor:
@@ -91,13 +54,13 @@ def frames(*lead: int, seed: int = 1) -> torch.Tensor:
 @pytest.fixture(scope="module")
 def pair(reference_lewm, transformers):
     reference = build_reference(reference_lewm, transformers)
-    ours = from_lewm(reference.state_dict(), config=CONFIG).eval()
+    ours = from_lewm(reference.state_dict(), config=reference_lewm.build_config).eval()
     return reference, ours
 
 
 def test_the_size_comes_from_the_state_dict(reference_lewm, transformers):
     sd = build_reference(reference_lewm, transformers).state_dict()
-    size, action_dim = lewm_model_size(sd, CONFIG)
+    size, action_dim = lewm_model_size(sd, reference_lewm.build_config)
     assert action_dim == BLOCK and size.history == HISTORY and size.latent_dim == EMBED
     assert (size.backbone_dim, size.vit_depth, size.vit_patch, size.image_size) == (48, 2, 14, 28)
     assert (size.predictor_depth, size.predictor_heads, size.predictor_mlp_dim) == (2, 4, 64)
@@ -116,7 +79,7 @@ TRANSFORMERS_4 = {  # transformers 5 ViT names -> transformers 4's (the released
 }
 
 
-def test_transformers_4_key_names_load_alike(pair):
+def test_transformers_4_key_names_load_alike(pair, reference_lewm):
     reference, ours = pair
     older = {}
     for key, value in reference.state_dict().items():
@@ -124,7 +87,7 @@ def test_transformers_4_key_names_load_alike(pair):
             key = key.replace(new, old)
         older[key] = value
     assert any(k.startswith("encoder.encoder.layer.0.attention.attention.query") for k in older)
-    loaded = from_lewm(older, config=CONFIG).state_dict()
+    loaded = from_lewm(older, config=reference_lewm.build_config).state_dict()
     for key, value in ours.state_dict().items():
         torch.testing.assert_close(loaded[key], value, atol=0, rtol=0)
 
@@ -226,7 +189,7 @@ def test_one_training_step_equals_the_reference(reference_lewm, transformers):
     loss terms and the same gradient for every weight (the optimiser is torch's AdamW on
     both sides)."""
     reference = build_reference(reference_lewm, transformers).train()
-    ours = from_lewm(reference.state_dict(), config=CONFIG).train()
+    ours = from_lewm(reference.state_dict(), config=reference_lewm.build_config).train()
     pixels = frames(6, HISTORY + 1, seed=10)
     actions = torch.randn(6, HISTORY + 1, BLOCK, generator=torch.Generator().manual_seed(11))
     sigreg_weight = 0.09
@@ -249,7 +212,7 @@ def test_one_training_step_equals_the_reference(reference_lewm, transformers):
     # the reference's gradients, mapped to our parameters by the converter itself
     named = dict(reference.named_parameters())
     grads = {k: named[k].grad if k in named else v for k, v in reference.state_dict().items()}
-    expected = from_lewm(grads, config=CONFIG).state_dict()
+    expected = from_lewm(grads, config=reference_lewm.build_config).state_dict()
     for key, param in ours.named_parameters():
         # atol: a few parameters' true gradient is 0 (key biases under softmax, shifts
         # before a train-mode BatchNorm); both sides give float noise of ~1e-9 there

@@ -150,8 +150,8 @@ def check_run_folder(cfg: DictConfig) -> None:
                 f"checkpoint={cfg.checkpoint}: a reference checkpoint is evaluated, not trained "
                 "on; add eval_only=true."
             )
-        if not Path(cfg.checkpoint).is_file():
-            raise FileNotFoundError(f"checkpoint={cfg.checkpoint}: no such file.")
+        if not Path(cfg.checkpoint).exists():
+            raise FileNotFoundError(f"checkpoint={cfg.checkpoint}: no such file (or folder).")
         return
     advice = {
         "resume": "run without resume or set output_dir to the folder of the run to continue.",

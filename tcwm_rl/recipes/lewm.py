@@ -19,14 +19,17 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig
 
-from tcwm_rl.data import make_window_buffer
+from tcwm_rl.convert import from_lewm, lewm_model_size, load_lewm_checkpoint
+from tcwm_rl.data import OfflineDataset, make_window_buffer
 from tcwm_rl.loops import recalibrate_batchnorm
 from tcwm_rl.objectives import JEPALoss, SIGReg
-from tcwm_rl.recipes.config import check_run_folder, config_dir, hydra_app
+from tcwm_rl.recipes.config import ConfigError, check_run_folder, config_dir, hydra_app
 from tcwm_rl.recipes.goal import (
     action_normalizer,
+    block_dim,
     build_world_model,
     evaluate_and_report,
+    evaluate_planner,
     make_offline_loop,
     prepare_dataset,
     start_run,
@@ -35,12 +38,27 @@ from tcwm_rl.recipes.goal import (
 CONFIG_DIR = config_dir("lewm")
 
 
+def check(cfg: DictConfig) -> None:
+    """What must hold before anything is written: ``eval_only=true`` goes with a reference
+    ``checkpoint=`` (a run of ours is re-evaluated by tcwm-evaluate), then
+    ``check_run_folder``."""
+    if cfg.get("eval_only") and cfg.get("checkpoint") is None:
+        raise ConfigError(
+            "eval_only=true evaluates a checkpoint the reference saved: give checkpoint=PATH "
+            "(a run of ours is re-evaluated with tcwm-evaluate run=DIR)."
+        )
+    check_run_folder(cfg)
+
+
 def run(cfg: DictConfig) -> dict:
+    check(cfg)
     out = Path(cfg.output_dir)
     device, loop_config = start_run(cfg)
     start = time.perf_counter()
     dataset = prepare_dataset(cfg)
     dataset_s = time.perf_counter() - start
+    if cfg.get("eval_only"):  # check_run_folder: with a reference checkpoint
+        return evaluate_reference_checkpoint(cfg, dataset, out, device)
     train_eps, _ = dataset.split(cfg.dataset.holdout)
     world_model = build_world_model(cfg, dataset).to(device)
     loss = JEPALoss(
@@ -69,7 +87,44 @@ def run(cfg: DictConfig) -> dict:
     return evaluate_and_report(cfg, world_model, dataset, loop, last, out, seconds)
 
 
-main = hydra_app("lewm", run, check=check_run_folder)
+def evaluate_reference_checkpoint(
+    cfg: DictConfig, dataset: OfflineDataset, out: Path, device: torch.device
+) -> dict:
+    """``checkpoint=PATH``: a LeWM saved by the reference (stable-worldmodel's
+    ``save_pretrained``: a weights ``.pt``, or its folder with the ``config.json``), converted
+    by ``tcwm_rl.convert.from_lewm`` and evaluated with the config's planner and protocol on
+    tasks of ``dataset`` (which also gives the action statistics it plans with, under
+    ``dataset.normalize_actions``); nothing is trained. Writes eval.json, summary.png and
+    videos to ``out``."""
+    state_dict, config = load_lewm_checkpoint(cfg.checkpoint)
+    size, block = lewm_model_size(state_dict, config)
+    if block != block_dim(dataset):
+        raise ConfigError(
+            f"checkpoint {cfg.checkpoint}: its action blocks have {block} values; the dataset's "
+            f"have {block_dim(dataset)} (action_dim {dataset.meta.action_dim} x frame_skip "
+            f"{dataset.meta.frame_skip}): use the env and dataset.frame_skip it was trained on."
+        )
+    if size.image_size != cfg.model.image_size:
+        raise ConfigError(
+            f"checkpoint {cfg.checkpoint}: its encoder takes {size.image_size} px frames; "
+            f"model.image_size is {cfg.model.image_size}: set model.image_size={size.image_size} "
+            "(and a dataset of that size)."
+        )
+    world_model = from_lewm(state_dict, config=config).to(device)
+    out.mkdir(parents=True, exist_ok=True)
+    report = evaluate_planner(
+        cfg, world_model, dataset, out, action_normalizer=action_normalizer(cfg, dataset)
+    )
+    planned, random = report["planner"], report["random"]
+    print(
+        f"[lewm] {cfg.env}: reference checkpoint {cfg.checkpoint}: success "
+        f"{planned['success_rate']:.0%} over {planned['episodes']} episodes "
+        f"(random policy {random['success_rate']:.0%})"
+    )
+    return report
+
+
+main = hydra_app("lewm", run, check=check)
 
 
 if __name__ == "__main__":
