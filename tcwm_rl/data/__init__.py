@@ -15,6 +15,7 @@ from tcwm_rl.data.hdf5_source import HDF5Source
 from tcwm_rl.data.normalization import ActionNormalizer
 from tcwm_rl.data.offline import (
     CHECKED_FIELDS,
+    ENV_OPTIONS,
     FORMAT_VERSION,
     DatasetError,
     DatasetMeta,
@@ -49,6 +50,7 @@ __all__ = [
     "ReplayBufferAdapter",
     "TrajectoryReplayBuffer",
     "cache_embeddings",
+    "ENV_OPTIONS",
     "collect_dataset",
     "collect_episode",
     "default_dataset_dir",

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 import gymnasium
 import numpy as np
@@ -15,7 +16,7 @@ import torch
 from tensordict import TensorDict
 from tqdm import tqdm
 
-from tcwm_rl.data.offline import DatasetError, DatasetMeta
+from tcwm_rl.data.offline import ENV_OPTIONS, DatasetError, DatasetMeta
 from tcwm_rl.data.writing import open_writer
 from tcwm_rl.envs.goal import goal_env_module, make_goal_gym_env
 from tcwm_rl.envs.tworoom import LENIENT_SUCCESS_RADIUS, straight_action, tworoom_expert
@@ -193,11 +194,14 @@ def collect_dataset(
     seed: int = 0,
     policy: str | None = None,
     progress: bool = True,
+    env_options: Mapping[str, Any] | None = None,
 ) -> DatasetMeta:
     """Collect (or resume collecting) ``episodes`` episodes of ``env`` into ``path``.
 
-    ``episode_steps`` model steps per episode, each a block of ``frame_skip`` env actions.
-    Returns the final metadata.
+    ``episode_steps`` model steps per episode, each a block of ``frame_skip`` env actions;
+    ``env_options``: keyword arguments of the env's constructor (e.g. PushT's
+    ``reference_frames``), kept in ``meta.extra["env_options"]`` when given (a resume with
+    other options is refused). Returns the final metadata.
     """
     for name, value in (
         ("episodes", episodes),
@@ -208,8 +212,13 @@ def collect_dataset(
             raise DatasetError(f"{name} must be a positive integer, got {value!r}.")
     path = Path(path)
     policy_name, policy_fn = get_policy(env, policy)
+    options = dict(env_options or {})
     gym_env = make_goal_gym_env(
-        env, image_size=image_size, seed=seed, max_episode_steps=episode_steps * frame_skip
+        env,
+        image_size=image_size,
+        seed=seed,
+        max_episode_steps=episode_steps * frame_skip,
+        **options,
     )
     space = gym_env.action_space
     wanted = DatasetMeta(
@@ -224,6 +233,7 @@ def collect_dataset(
         seed=seed,
         target_episodes=episodes,
         capacity=episodes * episode_steps,
+        extra={ENV_OPTIONS: options} if options else {},
     )
     writer = open_writer(
         path,
@@ -231,6 +241,7 @@ def collect_dataset(
         lambda: collect_episode(
             gym_env, policy_fn, np.random.default_rng([seed, 0]), 1, frame_skip, 0
         )[0],
+        (ENV_OPTIONS,),
     )
     bar = tqdm(
         total=episodes,

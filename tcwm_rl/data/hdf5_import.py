@@ -37,13 +37,13 @@ from tensordict import TensorDict
 from tqdm import tqdm
 
 from tcwm_rl.data.hdf5_source import HDF5Source
-from tcwm_rl.data.offline import DatasetError, DatasetMeta, DatasetWriter
+from tcwm_rl.data.offline import ENV_OPTIONS, DatasetError, DatasetMeta, DatasetWriter
 from tcwm_rl.data.writing import open_writer
 from tcwm_rl.envs.goal import make_goal_gym_env
 
 POLICY = "hdf5"  # DatasetMeta.policy of an imported dataset
 # meta.extra entries a resumed import must share with the first run.
-RESUME_EXTRA = ("source", "import")
+RESUME_EXTRA = ("source", "import", ENV_OPTIONS)
 # The steps/ memory map is reopened after this many bytes are written, so the pages already
 # written leave this process's resident set (they stay in the page cache, not in its RSS).
 REOPEN_BYTES = 256 * 2**20
@@ -126,10 +126,11 @@ def _positive_int(name: str, value: int) -> int:
 
 
 def _env_action_bounds(
-    env: str, image_size: int, action_dim: int, src: Path
+    env: str, image_size: int, action_dim: int, src: Path, env_options: dict
 ) -> tuple[float, float]:
-    """The action bounds of goal env ``env``, whose action size must be the file's."""
-    gym_env = make_goal_gym_env(env, image_size=image_size)
+    """The action bounds of goal env ``env`` (built with ``env_options``), whose action size
+    must be the file's."""
+    gym_env = make_goal_gym_env(env, image_size=image_size, **env_options)
     space = gym_env.action_space
     gym_env.close()
     if int(np.prod(space.shape)) != action_dim:
@@ -147,9 +148,10 @@ def _import_meta(
     image_size: int,
     plan: list[PlannedEpisode],
     settings: dict,
+    env_options: dict,
 ) -> DatasetMeta:
     """The metadata of the import of ``source`` by ``plan`` (nothing written yet)."""
-    low, high = _env_action_bounds(env, image_size, source.action_dim, source.path)
+    low, high = _env_action_bounds(env, image_size, source.action_dim, source.path, env_options)
     return DatasetMeta(
         env=env,
         image_size=image_size,
@@ -167,6 +169,7 @@ def _import_meta(
             "source": source.fingerprint(),
             "import": settings,
             "filled_nan_actions": 0,
+            **({ENV_OPTIONS: env_options} if env_options else {}),
         },
     )
 
@@ -183,6 +186,7 @@ def import_hdf5(
     min_episode_steps: int = 1,
     extra_columns: Sequence[str] | None = None,
     progress: bool = True,
+    env_options: dict | None = None,
 ) -> DatasetMeta:
     """Import (or resume importing) the stable-worldmodel HDF5 file ``src`` into the dataset
     folder ``out`` for goal env ``env``; returns the final metadata.
@@ -202,6 +206,8 @@ def import_hdf5(
         resize: resize frames to ``image_size`` (bilinear, antialiased, ``torch``).
         every_phase: one episode per block phase (the reference's clips); else phase 0 only.
         min_episode_steps: drop (phase) episodes with fewer model steps.
+        env_options: keyword arguments of the env's constructor the recipes will evaluate
+            with (e.g. the reference's rendering), kept in ``meta.extra["env_options"]``.
         extra_columns: observation columns besides ``pixels`` and ``action``; ``None``:
             ``proprio`` and ``state`` where the file has them.
     """
@@ -209,6 +215,7 @@ def import_hdf5(
     frame_skip = _positive_int("frame_skip", frame_skip)
     image_size = _positive_int("image_size", image_size)
     min_episode_steps = _positive_int("min_episode_steps", min_episode_steps)
+    options = dict(env_options or {})
     with HDF5Source(src, extra_columns) as source:
         height, width = source.pixel_size
         if (height, width) != (image_size, image_size) and not resize:
@@ -232,7 +239,7 @@ def import_hdf5(
             "resize": bool(resize),
             "columns": list(source.columns),
         }
-        wanted = _import_meta(source, env, frame_skip, image_size, plan, settings)
+        wanted = _import_meta(source, env, frame_skip, image_size, plan, settings, options)
         resize_to = image_size if resize else None
 
         def rows_of(index: int, columns: dict[str, np.ndarray]) -> tuple[TensorDict, int]:

@@ -34,6 +34,7 @@ STEPS_DIR = "steps"
 EPISODE_KEY = "episode"
 # Metadata fields a consumer may pin (``load_dataset(expect=...)``).
 CHECKED_FIELDS = ("env", "image_size", "frame_skip", "format_version")
+ENV_OPTIONS = "env_options"  # the meta.extra field of the env constructor's options, when any
 
 
 class DatasetError(ValueError):

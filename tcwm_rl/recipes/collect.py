@@ -48,6 +48,7 @@ def make_dataset(cfg: DictConfig, out: Path) -> DatasetMeta:
             min_episode_steps=h.min_episode_steps,
             extra_columns=None if h.columns is None else list(h.columns),
             progress=cfg.progress,
+            env_options=dict(cfg.env_options),
         )
     return collect_dataset(
         out,
@@ -59,6 +60,7 @@ def make_dataset(cfg: DictConfig, out: Path) -> DatasetMeta:
         seed=cfg.seed,
         policy=cfg.policy,
         progress=cfg.progress,
+        env_options=dict(cfg.env_options),
     )
 
 

@@ -16,7 +16,9 @@ from torchrl.data import TensorDictReplayBuffer
 from torchrl.objectives import LossModule
 
 from tcwm_rl.data import (
+    ENV_OPTIONS,
     ActionNormalizer,
+    DatasetError,
     DatasetMeta,
     OfflineDataset,
     collect_dataset,
@@ -68,6 +70,13 @@ def dataset_dir(cfg: DictConfig) -> Path:
     )
 
 
+def env_options(cfg: DictConfig) -> dict:
+    """``cfg.env_options``: keyword arguments of the goal env's constructor, for collecting
+    and evaluating alike (``model=paper``: the reference envs' rendering and action scale,
+    ``configs/lewm/env_model/<env>_paper.yaml``); none in configs without the key."""
+    return dict(cfg.get("env_options") or {})
+
+
 def prepare_dataset(cfg: DictConfig, collect: bool = True) -> OfflineDataset:
     """Load the config's dataset (collecting it first when the folder does not hold a
     complete one and ``collect``), checked against the env, image size, frame skip and the
@@ -85,6 +94,7 @@ def prepare_dataset(cfg: DictConfig, collect: bool = True) -> OfflineDataset:
             seed=d.seed,
             policy=d.policy,
             progress=cfg.progress,
+            env_options=env_options(cfg),
         )
     return load_checked_dataset(cfg, path)
 
@@ -93,7 +103,7 @@ def load_checked_dataset(cfg: DictConfig, path: Path) -> OfflineDataset:
     """The dataset at ``path``, checked against the config's env, image size and frame skip
     and long enough for the training window and the goal offset."""
     offset_steps = cfg.eval.goal_offset // cfg.dataset.frame_skip
-    return load_dataset(
+    dataset = load_dataset(
         path,
         expect={
             "env": cfg.env,
@@ -102,6 +112,13 @@ def load_checked_dataset(cfg: DictConfig, path: Path) -> OfflineDataset:
         },
         min_episode_steps=max(cfg.model.history + 1, offset_steps + 1),
     )
+    recorded, wanted = dataset.meta.extra.get(ENV_OPTIONS, {}), env_options(cfg)
+    if recorded != wanted:
+        raise DatasetError(
+            f"dataset {path} was recorded with env_options={recorded}; this config evaluates "
+            f"with env_options={wanted}: set env_options to the dataset's or use another dataset."
+        )
+    return dataset
 
 
 def block_dim(dataset: OfflineDataset) -> int:
@@ -273,7 +290,7 @@ def evaluate_planner(
     world_model.eval()
     with torch.no_grad():
         report = run_goal_evaluation(
-            lambda: make_goal_gym_env(cfg.env, image_size=cfg.model.image_size),
+            lambda: make_goal_gym_env(cfg.env, image_size=cfg.model.image_size, **env_options(cfg)),
             tasks,
             build_goal_planner(cfg, world_model, block_dim(dataset), action_normalizer),
             RandomBlockPolicy(block_dim(dataset), meta.action_low, meta.action_high),

@@ -56,6 +56,29 @@ def test_dataset_of_another_env_or_size_is_refused(tmp_path, lewm_cfg):
         prepare_dataset(lewm_cfg("model.image_size=64"))
 
 
+def test_env_options_are_recorded_with_the_dataset_and_must_match(tmp_path, lewm_cfg):
+    dataset = prepare_dataset(lewm_cfg("+env_options.success_radius=0.08"))
+    assert dataset.meta.extra["env_options"] == {"success_radius": 0.08}
+    with pytest.raises(DatasetError, match=r"recorded with env_options=\{'success_radius': 0.08\}"):
+        prepare_dataset(lewm_cfg())  # the env's defaults: not what the dataset was recorded in
+
+
+@pytest.mark.parametrize(
+    ("env", "options"),
+    [
+        ("pusht", {"max_delta": 100.0, "reference_frames": True}),
+        ("reacher", {"action_repeat": 2, "reference_frames": True}),
+        ("cube", {"reference_frames": True}),
+        ("tworoom", {}),  # the reference's arena is another one (docs/lewm.md, "Env parity")
+    ],
+)
+def test_paper_scale_uses_the_reference_envs_options(env, options):
+    assert (
+        dict(compose_config("lewm", overrides=[f"env={env}", "model=paper"]).env_options) == options
+    )
+    assert dict(compose_config("lewm", overrides=[f"env={env}"]).env_options) == {}
+
+
 def test_evaluate_errors_name_what_is_wrong(tmp_path, lewm_cfg):
     with pytest.raises(ConfigError, match="run="):
         evaluate.run(["eval.episodes=2"])

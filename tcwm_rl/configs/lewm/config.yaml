@@ -16,6 +16,9 @@ device: auto                 # auto | cpu | cuda
 num_threads: 2               # torch CPU threads
 output_dir: runs/lewm/${env}-${model.name}-s${seed}   # the run folder
 resume: false
+env_options: {}              # keyword arguments of the goal env's constructor (tcwm_rl/envs/<env>.py) for collecting
+                             # and evaluating (+env_options.<name>=<value> adds one); a dataset recorded with other
+                             # options is refused; model=paper: the reference env's (env_model/<env>_paper.yaml)
 checkpoint: null             # with eval_only=true: a LeWM checkpoint the reference saved (its weights .pt, or
 eval_only: false             # the folder with its config.json), evaluated on this env's dataset and protocol;
                              # nothing trained (a run of ours: tcwm-evaluate run=DIR)

@@ -13,6 +13,8 @@ device: auto                 # auto | cpu | cuda
 num_threads: 2
 output_dir: runs/tcwm/${env}-${model.name}-${model.projection}-s${seed}   # the run folder
 resume: false
+env_options: {}              # keyword arguments of the goal env's constructor (tcwm_rl/envs/<env>.py) for collecting
+                             # and evaluating; a dataset recorded with other options is refused
 progress: true
 
 dataset:                     # the same datasets as LeWM (a dataset made once serves both)
