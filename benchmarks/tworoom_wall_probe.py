@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from benchmarks.results_file import merge_row, write_table
+from tcwm_rl.data import ActionNormalizer
 from tcwm_rl.envs.tworoom import TwoRoomEnv, TwoRoomGeometry
 from tcwm_rl.models import LatentWorldModel
 from tcwm_rl.recipes import evaluate
@@ -81,14 +82,19 @@ def predicted_ends(
     frame_skip: int,
     grid: np.ndarray,
     bank: torch.Tensor,
+    normalizer: ActionNormalizer | None = None,
 ) -> np.ndarray:
-    """Nearest grid position to the predicted latent after one push block, per probe."""
+    """Nearest grid position to the predicted latent after one push block, per probe (the
+    blocks z-scored with the run's ``normalizer`` when it trained on z-scored actions)."""
     starts = np.stack([s for s, _ in probes])
     latent = encode_states(env, world_model, starts)
     block = torch.tensor(np.stack([np.tile(u, frame_skip) for _, u in probes]), dtype=torch.float32)
     past = world_model.history - 1
     past_z = latent.unsqueeze(1).expand(-1, past, -1) if past else None
-    past_a = torch.zeros(len(probes), past, block.shape[-1]) if past else None
+    past_a = torch.zeros(len(probes), past, block.shape[-1]) if past else None  # standing still
+    if normalizer is not None:  # the model's action space
+        block = normalizer.normalize(block)
+        past_a = normalizer.normalize(past_a) if past else None
     with torch.no_grad():
         end = world_model.rollout(latent, block.unsqueeze(1), past_z, past_a)[:, -1]
     return grid[torch.cdist(end, bank).argmin(-1).numpy()]
@@ -100,6 +106,7 @@ def probe_run(run_dir: Path) -> dict:
         raise SystemExit(f"tworoom_wall_probe: {run_dir} is a {cfg.env!r} run; give a tworoom run.")
     dataset = prepare_dataset(cfg, collect=False)
     world_model = evaluate.load_world_model(cfg, run_dir, dataset).eval()
+    normalizer = evaluate.load_action_normalizer(cfg, run_dir)
     env = TwoRoomEnv(image_size=cfg.model.image_size)
     geometry, frame_skip = env.geometry, cfg.dataset.frame_skip
     axis = np.arange(0.0, 1.0 + 1e-9, GRID_STEP)
@@ -113,7 +120,7 @@ def probe_run(run_dir: Path) -> dict:
         "policy": cfg.dataset.policy or "expert",
     }
     for name, probes in probe_sets(geometry).items():
-        predicted = predicted_ends(env, world_model, probes, frame_skip, grid, bank)
+        predicted = predicted_ends(env, world_model, probes, frame_skip, grid, bank, normalizer)
         true = np.stack([true_end(env, s, u, frame_skip) for s, u in probes])
         start_side = np.array([geometry.side(s) for s, _ in probes])
         crossed = np.array([geometry.side(p) for p in predicted]) * start_side < 0

@@ -102,7 +102,8 @@ def test_tcwm_perturbation_maps_a_grid_run(tmp_path, tcwm_tiny):
 
 
 @pytest.mark.slow
-def test_tworoom_wall_probe_reads_a_run(tmp_path, lewm_tiny):
+@pytest.mark.parametrize("normalize_actions", [False, True])
+def test_tworoom_wall_probe_reads_a_run(tmp_path, lewm_tiny, normalize_actions, monkeypatch):
     from benchmarks import tworoom_wall_probe
     from tcwm_rl.recipes import lewm
     from tcwm_rl.recipes.config import compose_config
@@ -113,10 +114,20 @@ def test_tworoom_wall_probe_reads_a_run(tmp_path, lewm_tiny):
         f"dataset.path={tmp_path / 'data'}",
         f"output_dir={run}",
         "eval.episodes=1",
+        f"dataset.normalize_actions={normalize_actions}",
     ]
     overrides.append("train.steps=50")
     lewm.run(compose_config(lewm.CONFIG_DIR, overrides=overrides))
+    seen = []  # the blocks the probe feeds the model: z-scored for a z-scored run
+    predicted_ends = tworoom_wall_probe.predicted_ends
+
+    def spy(env, world_model, probes, frame_skip, grid, bank, normalizer=None):
+        seen.append(normalizer)
+        return predicted_ends(env, world_model, probes, frame_skip, grid, bank, normalizer)
+
+    monkeypatch.setattr(tworoom_wall_probe, "predicted_ends", spy)
     tworoom_wall_probe.main(["--runs", str(run), "--label", "tiny", "--results", str(results)])
+    assert seen and all((n is not None) == normalize_actions for n in seen)
     (row,) = json.loads(results.read_text())["runs"]
     # the env's own outcome: a wall push stops at the face, a door push crosses
     assert row["wall"]["true_crossing"] == 0.0 and row["door"]["true_crossing"] == 1.0
