@@ -1,6 +1,15 @@
-"""One latent MPC planner and the cost modules it scores trajectories with."""
+"""One latent MPC planner, the cost modules it scores trajectories with and the proposals it
+draws candidates from."""
 
 from tcwm_rl.planners.costs import GoalLatentCost, RewardValueCost
 from tcwm_rl.planners.mpc import SCHEDULES, LatentMPC, MPCConfig
+from tcwm_rl.planners.proposals import GaussianProposal
 
-__all__ = ["SCHEDULES", "GoalLatentCost", "LatentMPC", "MPCConfig", "RewardValueCost"]
+__all__ = [
+    "SCHEDULES",
+    "GaussianProposal",
+    "GoalLatentCost",
+    "LatentMPC",
+    "MPCConfig",
+    "RewardValueCost",
+]

@@ -10,9 +10,11 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torch import nn
 from torchrl.envs.utils import ExplorationType, exploration_type
 
 from tcwm_rl.models.world_model import LatentWorldModel
+from tcwm_rl.planners.proposals import GaussianProposal
 
 SCHEDULES = ("mppi", "cem")
 EVAL_ACTIONS = ("best", "sample", "mean")
@@ -135,6 +137,8 @@ class LatentMPC(TensorDictModuleBase):
         context_keys: input keys broadcast over candidates to the cost.
         goal_keys: encoder in key -> goal observation key (``{"pixels": "goal_pixels"}``):
             the goal is encoded once per episode and given to the cost as ``goal_latent``.
+        proposal: draws each iteration's candidates around the mean and std
+            (``tcwm_rl.planners.proposals``); None: ``GaussianProposal``.
 
     Example:
         >>> planner = LatentMPC(world_model, cost, action_dim=2, num_samples=64, num_elites=8)
@@ -150,9 +154,11 @@ class LatentMPC(TensorDictModuleBase):
         *,
         context_keys: tuple[str, ...] = (),
         goal_keys: dict[str, str] | None = None,
+        proposal: nn.Module | None = None,
         **settings: Any,
     ) -> None:
         super().__init__()
+        self.proposal = proposal if proposal is not None else GaussianProposal()
         config = replace(config or MPCConfig(), **settings)
         if config.num_policy_samples and world_model.policy is None:
             raise ValueError("LatentMPC: num_policy_samples > 0 needs a world model with a policy.")
@@ -265,17 +271,6 @@ class LatentMPC(TensorDictModuleBase):
             mean = mean.masked_fill(is_init.reshape(batch, 1, 1), 0.0)
         return mean
 
-    def _noise(self, batch: int, device) -> torch.Tensor:
-        """Standard normal ``[B, S, T, A]`` for the Gaussian candidates, drawn in the layout of
-        the planner each schedule follows, so one seed gives its candidates: MPPI time-major
-        as TD-MPC2's ``_plan``, CEM as stable-worldmodel's ``CEMSolver``."""
-        c = self.config
-        num = c.num_samples - c.num_policy_samples
-        if c.schedule == "mppi":
-            noise = torch.randn(c.horizon, batch, num, self.action_dim, device=device)
-            return noise.permute(1, 2, 0, 3)
-        return torch.randn(batch, num, c.horizon, self.action_dim, device=device)
-
     def _policy_rollouts(self, latent: torch.Tensor) -> torch.Tensor:
         """``latent [B, Z]`` -> policy-prior action sequences ``[B, P, T, A]``."""
         z = latent.unsqueeze(1).expand(-1, self.config.num_policy_samples, -1)
@@ -367,7 +362,8 @@ class LatentMPC(TensorDictModuleBase):
         std = torch.full_like(mean, c.max_std)
         policy_actions = self._policy_rollouts(latent) if c.num_policy_samples else None
         for _ in range(c.iterations):
-            actions = mean.unsqueeze(1) + std.unsqueeze(1) * self._noise(batch, device)
+            num = c.num_samples - c.num_policy_samples
+            actions = self.proposal(mean, std, num, c.schedule)
             if c.clamp_actions:
                 actions = self._clamp(actions)
             if c.mean_candidate:

@@ -20,6 +20,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import ConfigCompositionException, MissingConfigException, OverrideParseException
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
+from torch import nn
 from torchrl.record.loggers import Logger
 
 from tcwm_rl.loops import make_logger
@@ -265,6 +266,13 @@ def build_parts(
             )
         parts[name] = instantiate(node, _partial_=True)(**args[name])
     return parts
+
+
+def build_proposal(cfg: DictConfig) -> nn.Module | None:
+    """The planner's candidate proposal of ``cfg.proposal`` (``{_target_: ..., key: value}``,
+    called with its keys); None for a config without one (the planner's default, Gaussian)."""
+    node = cfg.get("proposal")
+    return None if node is None else instantiate(node)
 
 
 def run_logger(cfg: DictConfig, out: Path, resume: bool) -> Logger:

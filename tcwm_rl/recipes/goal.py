@@ -49,6 +49,7 @@ from tcwm_rl.planners import LatentMPC, MPCConfig
 from tcwm_rl.recipes.config import (
     ConfigError,
     build_parts,
+    build_proposal,
     check_run_folder,
     resolve_device,
     run_logger,
@@ -237,6 +238,7 @@ def build_goal_planner(
         context_keys=("goal_proprio",) if weight > 0 else (),
         receding_horizon=cfg.eval.receding_horizon,
         history=cfg.eval.history,
+        proposal=build_proposal(cfg),
         **settings,
     )
 

@@ -36,6 +36,7 @@ from tcwm_rl.objectives import TDMPCLoss
 from tcwm_rl.planners import LatentMPC
 from tcwm_rl.recipes.config import (
     build_parts,
+    build_proposal,
     check_run_folder,
     config_dir,
     hydra_app,
@@ -212,6 +213,7 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
         world_model,
         build_cost(cfg, world_model, discount),
         action_dim,
+        proposal=build_proposal(cfg),
         **{**cfg.planner, "iterations": planner_iterations(cfg, action_dim)},
     )
 

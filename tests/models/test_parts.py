@@ -4,13 +4,14 @@ module is the one that trains."""
 
 import pytest
 import torch
+from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
 
 from tcwm_rl.models import TDMPCModelSize, make_tdmpc_world_model
 from tcwm_rl.modules import SimNorm, StateEncoder
-from tcwm_rl.planners import GoalLatentCost
-from tcwm_rl.recipes.config import ConfigError, compose_config
+from tcwm_rl.planners import GaussianProposal, GoalLatentCost
+from tcwm_rl.recipes.config import ConfigError, build_proposal, compose_config
 from tcwm_rl.recipes.goal import block_dim, build_goal_planner, build_world_model, prepare_dataset
 from tcwm_rl.recipes.tdmpc import build_updater
 
@@ -94,6 +95,44 @@ class MeanPredictor(nn.Module):
 
     def forward(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return latent + self.action(action)
+
+
+class ZeroProposal(GaussianProposal):
+    """A user's candidate proposal: the package's Gaussian, with the first ``zeros`` candidates
+    all-zero sequences (counted per call)."""
+
+    def __init__(self, zeros: int = 1) -> None:
+        super().__init__()
+        self.zeros, self.calls = zeros, 0
+
+    def forward(self, mean, std, num, schedule):
+        self.calls += 1
+        candidates = super().forward(mean, std, num, schedule)
+        candidates[:, : self.zeros] = 0.0
+        return candidates
+
+
+def test_the_planners_proposal_comes_from_the_config(tmp_path, lewm_tiny, tdmpc_tiny):
+    cfg = compose_config(
+        "lewm",
+        overrides=[
+            *lewm_tiny,
+            f"dataset.path={tmp_path / 'data'}",
+            f"proposal._target_={__name__}.ZeroProposal",
+            "+proposal.zeros=2",
+            "planner.iterations=3",
+        ],
+    )
+    dataset = prepare_dataset(cfg)
+    planner = build_goal_planner(cfg, build_world_model(cfg, dataset), block_dim(dataset))
+    assert isinstance(planner.proposal, ZeroProposal) and planner.proposal.zeros == 2
+    rows = dataset.steps[:2]
+    planner(TensorDict({"pixels": rows["pixels"], "goal_pixels": rows["pixels"]}, [2]))
+    assert planner.proposal.calls == 3  # one draw per search iteration
+    online = compose_config(
+        "tdmpc", overrides=[*tdmpc_tiny, f"proposal._target_={__name__}.ZeroProposal"]
+    )
+    assert isinstance(build_proposal(online), ZeroProposal)
 
 
 def test_lewm_parts_and_the_goal_cost_come_from_the_config(tmp_path, lewm_tiny):

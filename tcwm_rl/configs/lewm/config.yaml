@@ -34,6 +34,9 @@ model:
 cost:                        # the planner's goal cost: called with its keys (every_step comes with model=)
   _target_: tcwm_rl.planners.GoalLatentCost
 
+proposal:                    # the planner's candidate proposal (tcwm_rl/planners/proposals.py): called with its keys
+  _target_: tcwm_rl.planners.GaussianProposal
+
 dataset:
   path: null                 # null: runs/datasets/<env>-<image_size>px-fs<frame_skip>-n<episodes>-s<seed>[-<policy>]
   episodes: 400              # collected when the folder does not hold a complete dataset

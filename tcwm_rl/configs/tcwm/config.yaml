@@ -66,6 +66,9 @@ cost:                        # the planner's goal cost: called with its keys, pl
   proprio_weight: 0.0        # > 0 adds ||proprio_head(z_T) - goal_proprio||^2 to the goal cost
   every_step: false          # true: mean goal distance over the horizon instead of the last step's
 
+proposal:                    # the planner's candidate proposal (tcwm_rl/planners/proposals.py): called with its keys
+  _target_: tcwm_rl.planners.GaussianProposal
+
 eval:
   episodes: 50
   goal_offset: 25

@@ -40,6 +40,9 @@ model:
 cost:                        # the planner's cost: called with world_model and discount
   _target_: tcwm_rl.planners.RewardValueCost
 
+proposal:                    # the planner's candidate proposal (tcwm_rl/planners/proposals.py): called with its keys
+  _target_: tcwm_rl.planners.GaussianProposal
+
 loss:
   discount: auto             # auto: TD-MPC2's episode-length rule, clipped to [0.95, 0.995]
   rho: 0.5
