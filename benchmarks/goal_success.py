@@ -153,9 +153,12 @@ def write_markdown(path: Path, recipe: str, payload: dict) -> None:
     path.write_text(
         f"# {RECIPE_NAMES[recipe]} goal-reaching benchmark (CPU scale)\n\n"
         f"Machine: {payload['machine']}\n\n"
-        "LeWM's protocol: 50 episodes from held-out dataset states, goal 25 env steps later, "
-        f"budget 50 env steps.\n\n{table(payload['runs'])}\n"
-        + (f"\nNotes:{notes}\n" if notes else "")
+        "50 episodes, goal 25 env steps later in the same episode, budget 50 env steps. "
+        "Our protocol (no eval.* override): starts at random states of held-out episodes, a "
+        "solve every block from 3 frames. The reference's (`eval.task_source=dataset "
+        "eval.receding_horizon=5 eval.history=1 eval.seed=42`): starts at random rows of the "
+        "whole dataset, 2 solves per episode, each from 1 frame. The random policy acts on "
+        f"the same tasks.\n\n{table(payload['runs'])}\n" + (f"\nNotes:{notes}\n" if notes else "")
     )
 
 
