@@ -11,14 +11,30 @@ StateDict = Mapping[str, torch.Tensor]
 
 
 class CheckpointMismatchError(ValueError):
-    """A reference state dict that does not fit the model: names each missing, extra or
-    mis-shaped key with the expected and the found shape."""
+    """A reference state dict that does not fit the model.
+
+    Its message names each missing, extra or mis-shaped key with the expected and the found
+    shape.
+    """
 
 
 def load_tensor_file(path: str | Path, what: str) -> Mapping:
-    """The mapping saved in the checkpoint file ``path`` (``what`` says which file would do,
-    for the errors), loaded with ``weights_only=True``: tensors and plain containers only,
-    so a checkpoint file runs no code."""
+    """Load the mapping saved in a checkpoint file, running no code.
+
+    Loaded with ``weights_only=True``: tensors and plain containers only, so a checkpoint file
+    runs no code.
+
+    Args:
+        path: the checkpoint file.
+        what: which file would do, for the errors.
+
+    Returns:
+        The mapping saved in ``path``.
+
+    Raises:
+        FileNotFoundError: if there is no file at ``path``.
+        CheckpointMismatchError: if the file does not load as tensors or holds no mapping.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint: no file at {path} (give {what}).")

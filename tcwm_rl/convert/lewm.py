@@ -38,8 +38,20 @@ Source = tuple[list[str], Callable[..., torch.Tensor]]
 
 
 def load_lewm_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], dict | None]:
-    """``(state_dict, config)`` of a reference LeWM checkpoint: a ``.pt`` file, or a folder
-    holding exactly one, with the ``config.json`` beside it when there is one (None if not).
+    """Load a reference LeWM checkpoint and its config.
+
+    The checkpoint is a ``.pt`` file, or a folder holding exactly one, with the ``config.json``
+    beside it when there is one.
+
+    Args:
+        path: the ``.pt`` file or the folder holding it.
+
+    Returns:
+        ``(state_dict, config)``: the checkpoint's tensors and its ``config.json`` (None if not).
+
+    Raises:
+        FileNotFoundError: if there is no file, or a folder holds not exactly one ``.pt`` file.
+        CheckpointMismatchError: if the file does not load or ``config.json`` is not valid JSON.
     """
     path = Path(path)
     if path.is_dir():
@@ -65,10 +77,22 @@ def load_lewm_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], dic
 def lewm_model_size(
     state_dict: StateDict, config: Mapping[str, Any] | None = None
 ) -> tuple[LeWMModelSize, int]:
-    """``(size, action block dim)`` of a reference LeWM state dict. What a state dict does
-    not hold comes from the checkpoint's ``config`` (its ``config.json``) when given: the
+    """The model size and action block dim of a reference LeWM state dict.
+
+    What a state dict does not hold comes from the checkpoint's ``config`` when given: the
     encoder's and predictor's heads, the predictor's dropout; else the reference's values
-    (vit_hf's heads for the width, 64-wide predictor heads, dropout 0.1)."""
+    (vit_hf's heads for the width, 64-wide predictor heads, dropout 0.1).
+
+    Args:
+        state_dict: the reference LeWM state dict.
+        config: the checkpoint's config (its ``config.json``), or None.
+
+    Returns:
+        ``(size, action block dim)``.
+
+    Raises:
+        CheckpointMismatchError: if the state dict is not a LeWM one or not of a supported layout.
+    """
     sd = dict(state_dict)
     need = (
         "encoder.embeddings.cls_token",
@@ -143,10 +167,23 @@ def from_lewm(
     *,
     config: Mapping[str, Any] | None = None,
 ) -> LatentWorldModel:
-    """Load a reference ``LeWM.state_dict()`` into ``world_model`` (built by
-    ``make_lewm_world_model`` from the state dict's own sizes and ``config`` when None) and
-    return it. Raises ``CheckpointMismatchError`` naming every missing, extra or
-    mis-shaped key (expected vs found shape)."""
+    """Load a reference ``LeWM.state_dict()`` into a world model and return it.
+
+    Without a ``world_model`` one is built by ``make_lewm_world_model`` from the state dict's
+    own sizes and ``config``.
+
+    Args:
+        state_dict: the reference ``LeWM.state_dict()``.
+        world_model: the model to load into; None: build one (see above).
+        config: the checkpoint's config (its ``config.json``), or None.
+
+    Returns:
+        The loaded world model.
+
+    Raises:
+        CheckpointMismatchError: naming every missing, extra or mis-shaped key (expected vs
+            found shape).
+    """
     sd = {k: v for k, v in state_dict.items() if torch.is_tensor(v)}
     if world_model is None:
         size, action_dim = lewm_model_size(sd, config)

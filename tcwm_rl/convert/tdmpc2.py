@@ -26,15 +26,30 @@ _BOOKKEEPING = re.compile(r"(__batch_size|__device)$|^_(detach_|target_)?Qs\.mod
 
 
 def load_tdmpc2_state_dict(path: str | Path) -> dict[str, torch.Tensor]:
-    """The model state dict of an official TD-MPC2 checkpoint file (``{"model": ...}`` or a
-    bare state dict), in the current key layout."""
+    """The model state dict of an official TD-MPC2 checkpoint file.
+
+    Args:
+        path: the checkpoint file (``{"model": ...}`` or a bare state dict).
+
+    Returns:
+        The model state dict, in the current key layout.
+    """
     loaded = load_tensor_file(path, "an official TD-MPC2 .pt (TDMPC2.save)")
     return tdmpc2_current_layout(loaded.get("model", loaded))
 
 
 def tdmpc2_current_layout(state_dict: StateDict) -> dict[str, torch.Tensor]:
-    """Tensors only, with the older ``_Qs.params.<n>`` / ``_target_Qs.params.<n>`` keys
-    renamed as the reference's ``common/layers.py: api_model_conversion`` does."""
+    """A state dict in the current key layout, tensors only.
+
+    The older ``_Qs.params.<n>`` / ``_target_Qs.params.<n>`` keys are renamed as the
+    reference's ``common/layers.py: api_model_conversion`` does.
+
+    Args:
+        state_dict: a reference state dict, in the current or the older layout.
+
+    Returns:
+        Its tensors, in the current key layout.
+    """
     out: dict[str, torch.Tensor] = {}
     for key, value in state_dict.items():
         if not torch.is_tensor(value) or _BOOKKEEPING.search(key):
@@ -51,9 +66,21 @@ def tdmpc2_current_layout(state_dict: StateDict) -> dict[str, torch.Tensor]:
 def tdmpc2_model_size(
     state_dict: StateDict, simnorm_group: int = 8, q_dropout: float = 0.01
 ) -> tuple[TDMPCModelSize, list[int], int, bool]:
-    """``(size, obs_shape, action_dim, episodic)`` of a single-task reference state dict
-    (current layout). ``simnorm_group`` and ``q_dropout`` are not in a state dict: give the
-    run's (the reference's defaults are 8 and 0.01)."""
+    """The sizes of a single-task reference state dict (current layout).
+
+    ``simnorm_group`` and ``q_dropout`` are not in a state dict: give the run's.
+
+    Args:
+        state_dict: a single-task reference state dict.
+        simnorm_group: the run's SimNorm group size (the reference's default: 8).
+        q_dropout: the run's Q-net dropout (the reference's default: 0.01).
+
+    Returns:
+        ``(size, obs_shape, action_dim, episodic)``.
+
+    Raises:
+        CheckpointMismatchError: if the state dict is multi-task or not a TD-MPC2 world model's.
+    """
     sd = tdmpc2_current_layout(state_dict)
     _check_single_task(sd)
     need = ("_dynamics.0.weight", "_dynamics.2.weight", "_reward.2.weight", "_Qs.params.0.weight")
@@ -100,10 +127,21 @@ def from_tdmpc2(
     simnorm_group: int = 8,
     q_dropout: float = 0.01,
 ) -> LatentWorldModel:
-    """Load an official TD-MPC2 ``WorldModel`` state dict into ``world_model`` (built from
-    the state dict's own sizes when None; ``simnorm_group`` and ``q_dropout`` then as given)
-    and return it. Raises ``CheckpointMismatchError`` naming every missing, extra or
-    mis-shaped key (expected vs found shape, in the reference's layout)."""
+    """Load an official TD-MPC2 ``WorldModel`` state dict into a world model and return it.
+
+    Args:
+        state_dict: the official ``WorldModel`` state dict.
+        world_model: the model to load into; None: built from the state dict's own sizes.
+        simnorm_group: the SimNorm group size when ``world_model`` is None.
+        q_dropout: the Q-net dropout when ``world_model`` is None.
+
+    Returns:
+        The loaded world model.
+
+    Raises:
+        CheckpointMismatchError: naming every missing, extra or mis-shaped key (expected vs
+            found shape, in the reference's layout).
+    """
     sd = tdmpc2_current_layout(state_dict)
     if world_model is None:
         size, obs_shape, action_dim, episodic = tdmpc2_model_size(sd, simnorm_group, q_dropout)
@@ -119,9 +157,21 @@ def from_tdmpc2(
 
 
 def tdmpc2_target_q(state_dict: StateDict, qnet: QEnsemble) -> dict[str, torch.Tensor]:
-    """The reference's target Q-nets (``_target_Qs_params.*``) as a state dict of ``qnet``
-    (our ``QEnsemble`` layout), to load into a loss's target parameters; the online Q-nets'
-    values when the state dict has no target (a model saved without one)."""
+    """The reference's target Q-nets (``_target_Qs_params.*``) as a state dict of ``qnet``.
+
+    To load into a loss's target parameters; the online Q-nets' values when the state dict has
+    no target (a model saved without one).
+
+    Args:
+        state_dict: a reference state dict.
+        qnet: the Q ensemble whose layout (our ``QEnsemble`` layout) the result takes.
+
+    Returns:
+        The target Q-nets' tensors, keyed by ``qnet``'s parameter names.
+
+    Raises:
+        CheckpointMismatchError: if a key is missing (nor the online Q-net) or mis-shaped.
+    """
     sd = tdmpc2_current_layout(state_dict)
     out = {}
     for key, (tensor, to_ours) in _qnet_targets(qnet, "_target_Qs_params").items():
@@ -134,9 +184,17 @@ def tdmpc2_target_q(state_dict: StateDict, qnet: QEnsemble) -> dict[str, torch.T
 
 
 def to_tdmpc2(world_model: LatentWorldModel) -> dict[str, torch.Tensor]:
-    """``world_model``'s weights as an official ``WorldModel.state_dict()`` (the inverse of
-    ``from_tdmpc2``; the detached and target Q-nets are copies of the online ones, and
-    ``log_std_min`` / ``log_std_dif`` the policy's bounds)."""
+    """``world_model``'s weights as an official ``WorldModel.state_dict()``.
+
+    The inverse of ``from_tdmpc2``; the detached and target Q-nets are copies of the online ones,
+    and ``log_std_min`` / ``log_std_dif`` the policy's bounds.
+
+    Args:
+        world_model: the model to export.
+
+    Returns:
+        The state dict, in the reference's layout.
+    """
     out = {}
     for key, (tensor, to_ours) in _tdmpc2_targets(world_model):
         out[key] = _to_reference(tensor.detach(), to_ours).clone()

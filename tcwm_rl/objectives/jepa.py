@@ -32,6 +32,15 @@ class JEPALoss(LossModule):
     embeddings, so this term trains the predictor (and the encoder through the first
     latent) to stay on track without pulling the targets; ``rollout_mse`` is its detached
     value. Needs windows of ``W >= 3``.
+
+    Args:
+        world_model: a window-aware world model (history >= 2).
+        sigreg_weight: the weight of ``loss_sigreg`` (>= 0).
+        sigreg: the SIGReg statistic; None: ``SIGReg()``.
+        rollout_weight: the weight of ``loss_rollout`` (>= 0; 0 turns the rollout term off).
+
+    Raises:
+        ValueError: if the world model's history is below 2 or a weight is negative.
     """
 
     @dataclass

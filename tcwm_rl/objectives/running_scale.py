@@ -7,8 +7,13 @@ from torch import nn
 
 
 class RunningScale(nn.Module):
-    """Exponential moving average (rate ``tau``) of the 5-95 percentile range of a batch,
-    floored at 1. ``update(x)`` folds a batch in; ``forward(x)`` returns ``x / scale``."""
+    """Exponential moving average (rate ``tau``) of the 5-95 percentile range of a batch.
+
+    Floored at 1. ``update(x)`` folds a batch in; ``forward(x)`` returns ``x / scale``.
+
+    Args:
+        tau: the rate of the moving average.
+    """
 
     def __init__(self, tau: float = 0.01) -> None:
         super().__init__()

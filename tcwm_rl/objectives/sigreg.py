@@ -51,6 +51,14 @@ class SIGReg(nn.Module):
     (autograd-aware), so the statistic is that of the global batch; its all-reduce backward
     sums the ranks' gradients, which DDP's gradient averaging turns back into the gradient of
     the global statistic.
+
+    Args:
+        num_projections: the number :math:`M` of unit directions (an integer >= 1).
+        num_knots: the number :math:`K` of knots (an integer >= 2).
+        t_max: the last knot :math:`t_{max}` (a finite number > 0).
+
+    Raises:
+        ValueError: if an argument is out of range.
     """
 
     def __init__(self, num_projections: int = 1024, num_knots: int = 17, t_max: float = 3.0):
@@ -70,7 +78,17 @@ class SIGReg(nn.Module):
         self.register_buffer("weights", trapezoid * target, persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """``[N, D]`` or ``[N, T, D]`` embeddings -> scalar statistic."""
+        """The statistic of a batch of embeddings.
+
+        Args:
+            x: embeddings ``[N, D]`` or ``[N, T, D]``.
+
+        Returns:
+            The scalar statistic.
+
+        Raises:
+            ValueError: if ``x`` is neither ``[N, D]`` nor ``[N, T, D]`` with ``N >= 2``.
+        """
         if x.dim() not in (2, 3) or x.shape[0] < 2:
             raise ValueError(
                 "SIGReg expects embeddings of shape [N, D] or [N, T, D] with a batch N >= 2 "

@@ -6,9 +6,20 @@ import torch
 
 
 def effective_rank(embeddings: torch.Tensor) -> torch.Tensor:
-    """Effective rank (Roy & Vetterli 2007) of ``embeddings [N, D]``: ``exp`` of the entropy
-    of the normalised singular values of the centred matrix; 1 for a collapsed (rank-1 or
-    constant) batch, up to ``min(N, D)`` for an isotropic one."""
+    """Effective rank (Roy & Vetterli 2007) of a batch of embeddings.
+
+    ``exp`` of the entropy of the normalised singular values of the centred matrix.
+
+    Args:
+        embeddings: ``[N, D]``.
+
+    Returns:
+        The effective rank: 1 for a collapsed (rank-1 or constant) batch, up to ``min(N, D)``
+        for an isotropic one.
+
+    Raises:
+        ValueError: if ``embeddings`` is not ``[N >= 2, D]``.
+    """
     if embeddings.dim() != 2 or embeddings.shape[0] < 2:
         raise ValueError(f"effective_rank: expected [N >= 2, D], got {list(embeddings.shape)}.")
     x = embeddings.detach().float()

@@ -16,9 +16,23 @@ from tcwm_rl.modules.projection import TaskCentricProjection, TCWMEncoder
 
 
 def info_nce(a: torch.Tensor, b: torch.Tensor, temperature: float = 0.01) -> torch.Tensor:
-    """Symmetric InfoNCE of paired rows ``a [N, D]``, ``b [N, D]``: the mean of the
-    cross-entropies ``a -> b`` and ``b -> a`` over cosine similarities / ``temperature``,
-    row ``i`` of the other side the positive and the other ``N - 1`` rows the negatives."""
+    """Symmetric InfoNCE of paired rows ``a`` and ``b``.
+
+    The mean of the cross-entropies ``a -> b`` and ``b -> a`` over cosine similarities /
+    ``temperature``, row ``i`` of the other side the positive and the other ``N - 1`` rows the
+    negatives.
+
+    Args:
+        a: ``[N, D]``.
+        b: ``[N, D]``, row ``i`` paired with row ``i`` of ``a``.
+        temperature: divides the cosine similarities (> 0).
+
+    Returns:
+        The scalar loss.
+
+    Raises:
+        ValueError: if ``a`` and ``b`` are not both ``[N, D]`` or ``temperature`` <= 0.
+    """
     if a.dim() != 2 or a.shape != b.shape:
         raise ValueError(
             f"info_nce: a and b must both be [N, D], got {tuple(a.shape)} and {tuple(b.shape)}."
@@ -49,6 +63,20 @@ class TCWMLoss(LossModule):
     ``aligned_std`` (std of ``z^s`` over rows, mean over dims). A coefficient of 0 (other than
     ``dyn_z_coef``) skips its term: nothing is computed and neither the loss nor its
     diagnostic is returned (``align_coef=0``: no alignment; ``rec_coef=0``: no reconstruction).
+
+    Args:
+        world_model: a window-aware world model (history >= 2) with a ``TCWMEncoder``.
+        dyn_z_coef: the weight of ``loss_dyn_z`` (>= 0).
+        dyn_s_coef: the weight of ``loss_dyn_s`` (>= 0; > 0 needs the model's ``proprio_head``).
+        align_coef: the weight of ``loss_align`` (>= 0).
+        rec_coef: the weight of ``loss_rec`` (>= 0; > 0 needs the model's ``decoder``).
+        temperature: the InfoNCE temperature of ``loss_align`` (> 0).
+        stop_grad_target: whether ``loss_dyn_z`` detaches its target ``z[:, 1:]``.
+        target_hidden_dim: the hidden width of ``g``.
+
+    Raises:
+        ValueError: if the world model lacks history >= 2, a ``TCWMEncoder`` or a head that a
+            term needs, a coefficient is negative or ``temperature`` <= 0.
     """
 
     @dataclass

@@ -16,7 +16,9 @@ from tcwm_rl.objectives.running_scale import RunningScale
 
 
 class TDMPCLoss(LossModule):
-    """Latent consistency + two-hot reward + two-hot TD value (+ termination) + max-entropy
+    """TD-MPC2's world-model and policy losses.
+
+    Latent consistency + two-hot reward + two-hot TD value (+ termination) + max-entropy
     policy prior, as the reference's ``TDMPC2._update`` and ``update_pi`` compute them.
 
     Reads a batch of slices ``[B, T]`` (``T`` = horizon, consecutive steps of one trajectory):
@@ -37,6 +39,22 @@ class TDMPCLoss(LossModule):
     log-probability before the tanh times the action dim, + Q / running Q scale). Inside,
     tensors are time-major ``[T, B]`` as in the reference, so the same seed draws the same
     numbers (tests/objectives/test_tdmpc2_parity.py).
+
+    Args:
+        world_model: has ``reward``, ``value`` (a TensorDictModule), ``policy`` and ``two_hot``.
+        discount: the discount of the TD target.
+        rho: the per-step weight ``rho ** t`` of the reward, value and consistency terms.
+        consistency_coef: the weight of ``loss_consistency``.
+        reward_coef: the weight of ``loss_reward``.
+        value_coef: the weight of ``loss_value``.
+        termination_coef: the weight of ``loss_termination``.
+        policy_coef: the weight of ``loss_policy``.
+        entropy_coef: the weight of the scaled entropy in the policy term.
+        scale_tau: the rate of the running Q scale (``RunningScale``).
+
+    Raises:
+        ValueError: if the world model lacks one of those modules or its ``value`` is not a
+            TensorDictModule.
     """
 
     @dataclass
@@ -127,9 +145,21 @@ class TDMPCLoss(LossModule):
         return self.rho ** torch.arange(steps, device=like.device, dtype=like.dtype)
 
     def model_terms(self, td: TensorDictBase) -> tuple[TensorDict, torch.Tensor]:
-        """The world-model terms (``loss_consistency``, ``loss_reward``, ``loss_value``,
-        ``loss_termination`` with a termination head) and diagnostics, and the latent rollout
-        ``[T + 1, B, Z]`` (detached) the policy terms read."""
+        """The world-model terms and diagnostics, and the latent rollout the policy terms read.
+
+        The terms are ``loss_consistency``, ``loss_reward``, ``loss_value`` and, with a termination
+        head, ``loss_termination``.
+
+        Args:
+            td: a batch of slices with batch size ``[B, T]`` (the keys of the class docstring).
+
+        Returns:
+            ``(terms, latents)``: the terms and diagnostics, and the latent rollout
+            ``[T + 1, B, Z]`` (detached).
+
+        Raises:
+            ValueError: if ``td``'s batch size is not ``[B, T]``.
+        """
         if td.batch_dims != 2:
             raise ValueError(
                 f"TDMPCLoss expects a batch of slices with batch_size [B, T], got {list(td.batch_size)};"
@@ -180,9 +210,16 @@ class TDMPCLoss(LossModule):
         return TensorDict(out, batch_size=[]), zs.detach()
 
     def policy_terms(self, latents: torch.Tensor) -> TensorDict:
-        """``loss_policy`` and its diagnostics on ``latents [T + 1, B, Z]`` (detached): the
-        reference's ``update_pi``. In training mode it folds the Q values of the first step
-        into the running Q scale first."""
+        """``loss_policy`` and its diagnostics: the reference's ``update_pi``.
+
+        In training mode it folds the Q values of the first step into the running Q scale first.
+
+        Args:
+            latents: ``[T + 1, B, Z]`` (detached).
+
+        Returns:
+            A TensorDict with ``loss_policy`` and its diagnostics.
+        """
         action, _, _, log_prob, gaussian_log_prob = self.world_model.policy.module(latents)
         logits = self._q(self.qnet_params.detach(), latents, action, pair=True)
         q = reduce_q(self.world_model.two_hot.decode(logits), "avg")  # [T + 1, B, 1]

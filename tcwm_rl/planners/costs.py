@@ -13,13 +13,20 @@ from tcwm_rl.models.world_model import LatentWorldModel
 class RewardValueCost(TensorDictModuleBase):
     """TD-MPC's cost: minus (discounted predicted rewards + discounted terminal Q).
 
-    Reads ``latent`` ``[..., S, T + 1, Z]`` and ``action`` ``[..., S, T, A]``; writes
-    ``cost`` ``[..., S]``. The reward head runs once per step, over ``[..., S]`` rows: one
-    call over all T steps made a whole plan 9% / 7% slower at TD-MPC2's 1M / our cpu size on
-    a 2-core Xeon (its activations outgrow the L2 cache). The terminal value is Q(z_T, pi(z_T)), the average
-    of two drawn ensemble members. With a ``termination`` head (episodic tasks) a trajectory
-    counts neither reward nor value after the first latent predicted terminal (probability
-    > 0.5), as the reference's ``TDMPC2._estimate_value``.
+    Reads ``latent`` ``[..., S, T + 1, Z]`` and ``action`` ``[..., S, T, A]``; writes ``cost``
+    ``[..., S]``. The reward head runs once per step, over ``[..., S]`` rows: one call over all T
+    steps made a whole plan 9% / 7% slower at TD-MPC2's 1M / our cpu size on a 2-core Xeon (its
+    activations outgrow the L2 cache). The terminal value is Q(z_T, pi(z_T)), the average of two
+    drawn ensemble members. With a ``termination`` head (episodic tasks) a trajectory counts
+    neither reward nor value after the first latent predicted terminal (probability > 0.5), as
+    the reference's ``TDMPC2._estimate_value``.
+
+    Args:
+        world_model: the world model whose reward, termination, Q and policy heads score.
+        discount: the per-step discount of rewards and the terminal value, in (0, 1].
+
+    Raises:
+        ValueError: if ``discount`` is not in (0, 1].
     """
 
     in_keys = ["latent", "action"]
@@ -54,9 +61,19 @@ class GoalLatentCost(TensorDictModuleBase):
 
     Reads ``latent`` ``[..., S, T + 1, Z]`` and ``goal_key`` ``[..., S, Z]``; writes ``cost``
     ``[..., S]``: ``||z_T - g||^2`` (``every_step=False``) or the mean over ``t = 1..T``.
-    With a ``proprio_head`` (latent -> proprio) and ``proprio_weight`` > 0 it adds
+    With a ``proprio_head`` and ``proprio_weight`` > 0 it adds
     ``proprio_weight * ||proprio_head(z_T) - goal_proprio||^2``, reading ``goal_proprio_key``
     (TC-WM's optional proprio term; the planner must pass that key as context).
+
+    Args:
+        goal_key: the key of the goal latent ``[..., S, Z]``.
+        every_step: take the mean distance over ``t = 1..T`` instead of the distance at ``z_T``.
+        proprio_head: maps a latent to proprio (latent -> proprio); None: no proprio term.
+        proprio_weight: the weight of the proprio term (>= 0; > 0 only with a ``proprio_head``).
+        goal_proprio_key: the key of the goal proprio that the proprio term reads.
+
+    Raises:
+        ValueError: if ``proprio_weight`` < 0, or > 0 without a ``proprio_head``.
     """
 
     out_keys = ["cost"]

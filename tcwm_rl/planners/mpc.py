@@ -23,7 +23,12 @@ AUTOCAST_DTYPES = {None: None, "bfloat16": torch.bfloat16, "float16": torch.floa
 
 @dataclass(frozen=True)
 class MPCConfig:
-    """The search settings of :class:`LatentMPC` (what each does: ``docs/planner.md``).
+    """The search settings of :class:`LatentMPC`.
+
+    What each setting does: ``docs/planner.md``.
+
+    Raises:
+        ValueError: if a setting is out of range or settings conflict (checked on creation).
 
     Example:
         >>> MPCConfig(schedule="cem", num_samples=300, num_elites=30, iterations=30).horizon
@@ -117,28 +122,33 @@ class MPCConfig:
 
 
 class LatentMPC(TensorDictModuleBase):
-    """Sampling-based model-predictive control over a ``LatentWorldModel``, scored by a
-    pluggable ``cost`` module (lower is better): MPPI (TD-MPC / TD-MPC2) or CEM (LeWM, TC-WM).
+    """Sampling-based model-predictive control over a ``LatentWorldModel``.
 
-    Reads the encoder's observation key(s), ``context_keys``, the goal observation keys of
-    ``goal_keys`` and, if present, ``is_init``; writes ``action``. Plans for a batch of envs in
-    one call, each time step one batched dynamics call over envs x candidates. Written instead
-    of torchrl's ``MPPIPlanner``/``CEMPlanner``: those copy the whole input TensorDict per
-    candidate, skip the max-subtraction (NaN with large rewards) and never warm-start.
+    Scored by a pluggable ``cost`` module (lower is better): MPPI (TD-MPC / TD-MPC2) or CEM
+    (LeWM, TC-WM). Reads the encoder's observation key(s), ``context_keys``, the goal observation
+    keys of ``goal_keys`` and, if present, ``is_init``; writes ``action``. Plans for a batch of
+    envs in one call, each time step one batched dynamics call over envs x candidates. Written
+    instead of torchrl's ``MPPIPlanner``/``CEMPlanner``: those copy the whole input TensorDict
+    per candidate, skip the max-subtraction (NaN with large rewards) and never warm-start.
     ``docs/planner.md`` describes each step and setting.
+
+    The ``cost`` module reads ``latent [B, S, T+1, Z]``, ``action [B, S, T, A]`` (+ context)
+    and writes ``cost [B, S]``. With ``goal_keys`` the goal is encoded once per episode and
+    given to the cost as ``goal_latent``. The ``proposal`` draws each iteration's candidates
+    around the mean and std (``tcwm_rl.planners.proposals``).
 
     Args:
         world_model: encodes observations and rolls candidates out.
-        cost: reads ``latent [B, S, T+1, Z]``, ``action [B, S, T, A]`` (+ context), writes
-            ``cost [B, S]``.
+        cost: scores the candidates (keys and shapes above; lower is better).
         action_dim: size of one action.
-        config: the search settings; keyword arguments (``num_samples=256``, ...) replace
-            single fields of it (or of the defaults).
+        config: the search settings (None: the defaults, which ``settings`` then replace).
         context_keys: input keys broadcast over candidates to the cost.
-        goal_keys: encoder in key -> goal observation key (``{"pixels": "goal_pixels"}``):
-            the goal is encoded once per episode and given to the cost as ``goal_latent``.
-        proposal: draws each iteration's candidates around the mean and std
-            (``tcwm_rl.planners.proposals``); None: ``GaussianProposal``.
+        goal_keys: encoder in key -> goal observation key (``{"pixels": "goal_pixels"}``).
+        proposal: draws each iteration's candidates; None: ``GaussianProposal``.
+        **settings: keyword arguments (``num_samples=256``, ...) replacing fields of ``config``.
+
+    Raises:
+        ValueError: if the settings do not fit the world model, ``action_dim`` or ``goal_keys``.
 
     Example:
         >>> planner = LatentMPC(world_model, cost, action_dim=2, num_samples=64, num_elites=8)
@@ -204,13 +214,20 @@ class LatentMPC(TensorDictModuleBase):
 
     @property
     def warm_start_mean(self) -> torch.Tensor:
-        """The last plan's mean action sequence ``[B, T, A]`` (the next plan starts from it
-        shifted by ``receding_horizon`` steps; empty before the first plan)."""
+        """The last plan's mean action sequence ``[B, T, A]``.
+
+        The next plan starts from it shifted by ``receding_horizon`` steps.
+
+        Returns:
+            The mean ``[B, T, A]``; empty before the first plan.
+        """
         return self._prev_mean
 
     def reset(self) -> None:
-        """Forget the warm start, goal, history and pending blocks of every env and zero
-        ``num_solves`` (call at the start of an evaluation)."""
+        """Forget the warm start, goal, history and pending blocks of every env.
+
+        Also zeroes ``num_solves``; call at the start of an evaluation.
+        """
         self._prev_mean = self._prev_mean.new_zeros(0, self.config.horizon, self.action_dim)
         self._goal_latent = None
         self._past_latents, self._past_actions = [], []
@@ -313,7 +330,16 @@ class LatentMPC(TensorDictModuleBase):
 
     @torch.no_grad()
     def plan(self, td: TensorDictBase) -> torch.Tensor:
-        """``td`` with batch ``[B]`` -> first actions ``[B, A]`` (updates the warm start)."""
+        """Plan a batch of envs and return their first actions.
+
+        Updates the warm start.
+
+        Args:
+            td: the input, with batch ``[B]``.
+
+        Returns:
+            The first actions ``[B, A]``.
+        """
         mode, threads = self.world_model.training, torch.get_num_threads()
         self.world_model.eval()
         device_type = next(self.world_model.parameters(), torch.empty(0)).device.type
@@ -414,9 +440,17 @@ class LatentMPC(TensorDictModuleBase):
 
 
 def gumbel_sample(weights: torch.Tensor) -> torch.Tensor:
-    """One index per row of ``weights [B, K]`` (each row sums to 1), drawn with probability
-    ``weights``: the arg-max of ``log w - log e`` with ``e ~ Exp(1)`` (the Gumbel-max trick,
-    the reference's ``math.gumbel_softmax_sample``, which draws the same ``e``)."""
+    """Draw one index per row of ``weights``, with probability ``weights``.
+
+    The arg-max of ``log w - log e`` with ``e ~ Exp(1)`` (the Gumbel-max trick, the reference's
+    ``math.gumbel_softmax_sample``, which draws the same ``e``).
+
+    Args:
+        weights: ``[B, K]``, each row summing to 1.
+
+    Returns:
+        One drawn index per row of ``weights``.
+    """
     exponential = torch.empty_like(weights).exponential_()
     return (weights.log() - exponential.log()).argmax(-1)
 

@@ -10,10 +10,12 @@ from torch import nn
 
 
 class GaussianProposal(nn.Module):
-    """``mean + std * noise``, the noise standard normal drawn in the layout of the planner
-    each schedule follows, so one seed gives that planner's candidates: ``"mppi"``
-    time-major as TD-MPC2's ``_plan``, ``"cem"`` batch-major as stable-worldmodel's
-    ``CEMSolver`` (both tested against them)."""
+    """Candidates ``mean + std * noise``, the noise standard normal.
+
+    The noise is drawn in the layout of the planner each schedule follows, so one seed gives
+    that planner's candidates: ``"mppi"`` time-major as TD-MPC2's ``_plan``, ``"cem"``
+    batch-major as stable-worldmodel's ``CEMSolver`` (both tested against them).
+    """
 
     def forward(
         self, mean: torch.Tensor, std: torch.Tensor, num: int, schedule: str
