@@ -27,17 +27,33 @@ CollectionPolicy = Callable[[gymnasium.Env, np.random.Generator], np.ndarray]
 
 
 def random_policy(env: gymnasium.Env, rng: np.random.Generator) -> np.ndarray:
-    """Uniform actions in the env's action box."""
+    """Uniform actions in the env's action box.
+
+    Args:
+        env: the env whose action box to draw in.
+        rng: the episode's random generator.
+
+    Returns:
+        One env action.
+    """
     space = env.action_space
     return rng.uniform(space.low, space.high).astype(np.float32)
 
 
 class CorrelatedRandomPolicy:
-    """Random actions that persist: ``a_t = clip(rho * a_{t-1} + sqrt(1 - rho^2) * s * eps)``
-    with ``eps ~ N(0, 1)`` and ``s`` the action box's half-width, so a joint keeps pushing the
-    same way for ~``1 / (1 - rho)`` steps and the arm sweeps wide instead of jittering in place
-    (with uniform actions most Reacher starts are still within reach of the goal 25 steps
-    later)."""
+    """Random actions that persist.
+
+    ``a_t = clip(rho * a_{t-1} + sqrt(1 - rho^2) * s * eps)`` with ``eps ~ N(0, 1)`` and ``s``
+    the action box's half-width, so a joint keeps pushing the same way for ~``1 / (1 - rho)``
+    steps and the arm sweeps wide instead of jittering in place (with uniform actions most
+    Reacher starts are still within reach of the goal 25 steps later).
+
+    Args:
+        rho: the correlation of consecutive actions, in [0, 1).
+
+    Raises:
+        ValueError: if ``rho`` is not in [0, 1).
+    """
 
     def __init__(self, rho: float = 0.95) -> None:
         if not 0.0 <= rho < 1.0:
@@ -56,16 +72,27 @@ class CorrelatedRandomPolicy:
 
 
 class TwoRoomWanderingExpert:
-    """TwoRoom's noisy scripted expert: heads for a target (through the door when it lies in
-    the other room) and draws a new free target each time it gets within the success
-    radius, so the agent keeps moving for the whole episode (starts and goals 25 steps
-    apart in such data are rarely trivially close).
+    """TwoRoom's noisy scripted expert, wandering from target to target.
+
+    It heads for a target (through the door when it lies in the other room) and draws a new
+    free target each time it gets within the success radius, so the agent keeps moving for
+    the whole episode (starts and goals 25 steps apart in such data are rarely trivially
+    close).
 
     With ``straight_prob`` > 0 each target is first approached, with that probability, by a
     straight leg of up to ``straight_steps`` env steps that ignores the wall: a cross-room
     leg presses into the wall and slides along its face (into the door when it gets there).
     Without such legs the data holds almost no wall contact and a model learns to walk
-    through the wall, which CEM then exploits."""
+    through the wall, which CEM then exploits.
+
+    Args:
+        noise: the noise of the expert's actions.
+        straight_prob: the probability of a straight leg towards each target, in [0, 1].
+        straight_steps: the most env steps of a straight leg (>= 1).
+
+    Raises:
+        ValueError: if ``straight_prob`` is not in [0, 1] or ``straight_steps`` < 1.
+    """
 
     def __init__(
         self, noise: float = 0.3, straight_prob: float = 0.0, straight_steps: int = 20
@@ -126,7 +153,18 @@ POLICIES: Mapping[str, dict[str, Callable[[], CollectionPolicy]]] = LazyRegistry
 
 
 def get_policy(env: str, policy: str | None) -> tuple[str, Callable[[], CollectionPolicy]]:
-    """(name, policy factory) for ``env``; ``policy=None`` picks the env's default."""
+    """Look up a collection policy of an env.
+
+    Args:
+        env: the env name.
+        policy: the policy name; None picks the env's default.
+
+    Returns:
+        (name, policy factory) for ``env``.
+
+    Raises:
+        DatasetError: if the policy is not available for ``env``.
+    """
     options = POLICIES.get(env, {"random": lambda: random_policy})
     name = policy or next(iter(options))
     if name not in options:
@@ -139,9 +177,19 @@ def get_policy(env: str, policy: str | None) -> tuple[str, Callable[[], Collecti
 def default_dataset_dir(
     env: str, image_size: int, frame_skip: int, episodes: int, seed: int, policy: str | None = None
 ) -> Path:
-    """``runs/datasets/<env>-<image_size>px-fs<frame_skip>-n<episodes>-s<seed>[-<policy>]``:
-    where the recipes collect and look for a dataset when no folder is given (the suffix only
-    for a policy named explicitly)."""
+    """The folder where the recipes collect and look for a dataset when no folder is given.
+
+    Args:
+        env: the env name.
+        image_size: the image size in pixels.
+        frame_skip: the env actions per model step.
+        episodes: the number of episodes.
+        seed: the collection seed.
+        policy: the policy name; the suffix is added only for a policy named explicitly.
+
+    Returns:
+        ``runs/datasets/<env>-<image_size>px-fs<frame_skip>-n<episodes>-s<seed>[-<policy>]``.
+    """
     suffix = f"-{policy}" if policy else ""
     name = f"{env}-{image_size}px-fs{frame_skip}-n{episodes}-s{seed}{suffix}"
     return Path("runs") / "datasets" / name
@@ -155,8 +203,20 @@ def collect_episode(
     frame_skip: int,
     episode: int,
 ) -> TensorDict:
-    """One episode of ``episode_steps`` model steps (``frame_skip`` env actions each) as
-    dataset rows (see ``tcwm_rl.data.offline``)."""
+    """Collect one episode as dataset rows (see ``tcwm_rl.data.offline``).
+
+    Args:
+        env: the env to run.
+        make_policy: makes the episode's fresh policy.
+        rng: the episode's random generator (it also draws the reset seed).
+        episode_steps: the model steps of the episode.
+        frame_skip: the env actions of each model step.
+        episode: the episode index, written as ``episode``.
+
+    Returns:
+        The episode's ``episode_steps`` rows: ``pixels``, ``proprio``, ``state``, ``action``,
+        ``episode`` and ``step``.
+    """
     obs, _ = env.reset(seed=int(rng.integers(2**31)))
     policy = make_policy()
     pixels, proprio, state, actions = [], [], [], []
@@ -198,10 +258,28 @@ def collect_dataset(
 ) -> DatasetMeta:
     """Collect (or resume collecting) ``episodes`` episodes of ``env`` into ``path``.
 
-    ``episode_steps`` model steps per episode, each a block of ``frame_skip`` env actions;
-    ``env_options``: keyword arguments of the env's constructor (e.g. PushT's
-    ``reference_frames``), kept in ``meta.extra["env_options"]`` when given (a resume with
-    other options is refused). Returns the final metadata.
+    Each episode draws its RNG from ``(seed, episode index)``.
+
+    Args:
+        path: the dataset folder.
+        env: the env name.
+        episodes: the number of episodes.
+        episode_steps: the model steps per episode.
+        frame_skip: the env actions in each model step's block.
+        image_size: the image size in pixels.
+        seed: the collection seed.
+        policy: the collection policy; None: the env's default.
+        progress: show a progress bar.
+        env_options: keyword arguments of the env's constructor (e.g. PushT's
+            ``reference_frames``), kept in ``meta.extra["env_options"]`` when given (a resume
+            with other options is refused).
+
+    Returns:
+        The final metadata.
+
+    Raises:
+        DatasetError: if a count is not a positive integer, the policy is not available, or
+            the dataset at ``path`` cannot be resumed with these settings.
     """
     for name, value in (
         ("episodes", episodes),

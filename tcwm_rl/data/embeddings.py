@@ -39,9 +39,11 @@ EMBEDDING_KEY = "embedding"
 
 
 class FrameEncoder(Protocol):
-    """What the cache needs of an encoder (``tcwm_rl.modules.FrozenEncoder`` is one): the
-    fields that identify it (a cache is keyed on them), its parameters (for their device)
-    and a call on uint8 frames ``[N, 3, H, W]`` -> ``[N, *out_shape]``."""
+    """What the cache needs of an encoder (``tcwm_rl.modules.FrozenEncoder`` is one).
+
+    The fields that identify it (a cache is keyed on them), its parameters (for their
+    device) and a call on uint8 frames ``[N, 3, H, W]`` -> ``[N, *out_shape]``.
+    """
 
     @property
     def backend(self) -> str: ...
@@ -132,9 +134,17 @@ def _load(folder: Path, expected: dict[str, Any]) -> torch.Tensor | str:
 
 
 def load_cached_embeddings(dataset_path: str | Path, encoder: FrameEncoder) -> torch.Tensor | None:
-    """The cached embeddings ``[num_steps, *encoder.out_shape]`` (memory-mapped float32) of
-    the dataset at ``dataset_path`` under ``encoder``, or None when no valid cache matches
-    the dataset's current meta.json and the encoder (backend, output, size, weights)."""
+    """Load the cached embeddings of a dataset under an encoder, if a valid cache matches.
+
+    Args:
+        dataset_path: the dataset folder.
+        encoder: the encoder the embeddings were made with.
+
+    Returns:
+        The cached embeddings ``[num_steps, *encoder.out_shape]`` (memory-mapped float32), or
+        None when no valid cache matches the dataset's current meta.json and the encoder
+        (backend, output, size, weights).
+    """
     dataset_path = Path(dataset_path)
     expected = _expected_meta(encoder, asdict(read_meta(dataset_path)))
     folder = _cache_dir(dataset_path, expected)
@@ -173,13 +183,26 @@ def cache_embeddings(
     batch_size: int = 64,
     progress: bool = True,
 ) -> torch.Tensor:
-    """Embeddings of every row's ``pixels`` under ``encoder``: ``[num_steps, *out_shape]``
-    float32, memory-mapped from ``<dataset_path>/embeddings/<name>/``.
+    """Embeddings of every row's ``pixels`` under ``encoder``, cached on disk.
 
     Loads the cache without running the encoder when one matches (dataset meta, backend,
     output, input size, weights); otherwise encodes the frames in batches of ``batch_size``
     and writes the cache atomically (a mismatching cache is rebuilt, with a warning).
-    ``dataset`` must be the dataset loaded from ``dataset_path``.
+
+    Args:
+        dataset: the dataset loaded from ``dataset_path`` (it must be that one).
+        encoder: the frame encoder.
+        dataset_path: the dataset folder; the cache is ``<dataset_path>/embeddings/<name>/``.
+        batch_size: the frames encoded per batch.
+        progress: show a progress bar.
+
+    Returns:
+        The embeddings ``[num_steps, *out_shape]`` float32, memory-mapped from
+        ``<dataset_path>/embeddings/<name>/``.
+
+    Raises:
+        DatasetError: if ``dataset`` is not the one in ``dataset_path`` now (its meta.json
+            differs).
     """
     dataset_path = Path(dataset_path)
     dataset_meta = asdict(dataset.meta)

@@ -50,8 +50,10 @@ REOPEN_BYTES = 256 * 2**20
 
 
 class PlannedEpisode(NamedTuple):
-    """One episode of the imported folder: phase ``phase`` of source episode ``source``,
-    ``steps`` model steps long."""
+    """One episode of the imported folder.
+
+    Phase ``phase`` of source episode ``source``, ``steps`` model steps long.
+    """
 
     source: int
     phase: int
@@ -61,9 +63,19 @@ class PlannedEpisode(NamedTuple):
 def episode_plan(
     lengths: np.ndarray, frame_skip: int, every_phase: bool = True, min_episode_steps: int = 1
 ) -> list[PlannedEpisode]:
-    """The episodes an import writes, in order, from the source's episode lengths (env
-    steps): for each source episode its phases ``0 ... frame_skip - 1`` (only 0 without
-    ``every_phase``) that have at least ``min_episode_steps`` complete blocks."""
+    """The episodes an import writes, in order, from the source's episode lengths.
+
+    Args:
+        lengths: the source's episode lengths (env steps).
+        frame_skip: env steps per model step.
+        every_phase: keep the phases ``0 ... frame_skip - 1`` of each source episode; else
+            only phase 0.
+        min_episode_steps: the fewest complete blocks a kept phase has.
+
+    Returns:
+        For each source episode its phases ``0 ... frame_skip - 1`` (only 0 without
+        ``every_phase``) that have at least ``min_episode_steps`` complete blocks.
+    """
     phases = range(frame_skip if every_phase else 1)
     plan = []
     for source, length in enumerate(lengths.tolist()):
@@ -75,7 +87,15 @@ def episode_plan(
 
 
 def resize_frames(frames: torch.Tensor, size: int) -> torch.Tensor:
-    """uint8 ``[n, 3, H, W]`` -> uint8 ``[n, 3, size, size]`` (bilinear, antialiased)."""
+    """uint8 ``[n, 3, H, W]`` -> uint8 ``[n, 3, size, size]`` (bilinear, antialiased).
+
+    Args:
+        frames: uint8 frames ``[n, 3, H, W]``.
+        size: the new height and width.
+
+    Returns:
+        The resized uint8 frames ``[n, 3, size, size]``.
+    """
     out = F.interpolate(frames.float(), size=(size, size), mode="bilinear", antialias=True)
     return out.round_().clamp_(0, 255).to(torch.uint8)
 
@@ -88,13 +108,23 @@ def model_step_rows(
     resize_to: int | None = None,
     nan_fill: np.ndarray | float = 0.0,
 ) -> tuple[TensorDict, int]:
-    """The rows of ``planned`` from its source episode's ``columns`` (``[L, ...]`` each, as
-    ``HDF5Source.episode`` gives), and how many NaN action entries were written as
-    ``nan_fill`` (a value per action dimension ``[A]``, or one for all).
+    """The rows of a planned episode from its source episode's columns.
 
-    Rows (batch ``[planned.steps]``): ``pixels`` uint8 ``[3, H, W]`` (resized to
-    ``resize_to`` when given), ``action`` float32 ``[frame_skip * A]``, every other column
-    as float32 ``[D]``, ``episode`` (= ``episode``) and ``step`` int64.
+    Args:
+        columns: the source episode's columns (``[L, ...]`` each, as ``HDF5Source.episode``
+            gives).
+        planned: the planned episode.
+        frame_skip: env steps per model step.
+        episode: the episode index written as ``episode``.
+        resize_to: the size to resize ``pixels`` to; None: not resized.
+        nan_fill: what NaN action entries are written as (a value per action dimension
+            ``[A]``, or one for all).
+
+    Returns:
+        The rows (batch ``[planned.steps]``): ``pixels`` uint8 ``[3, H, W]`` (resized to
+        ``resize_to`` when given), ``action`` float32 ``[frame_skip * A]``, every other
+        column as float32 ``[D]``, ``episode`` (= ``episode``) and ``step`` int64; and how
+        many NaN action entries were written as ``nan_fill``.
     """
     n, start = planned.steps, planned.phase
     frames = slice(start, start + n * frame_skip, frame_skip)  # the block starts
@@ -188,8 +218,7 @@ def import_hdf5(
     progress: bool = True,
     env_options: dict | None = None,
 ) -> DatasetMeta:
-    """Import (or resume importing) the stable-worldmodel HDF5 file ``src`` into the dataset
-    folder ``out`` for goal env ``env``; returns the final metadata.
+    """Import (or resume importing) a stable-worldmodel HDF5 file into a dataset folder.
 
     Streams one source episode at a time (memory: one episode's columns and rows, never a
     whole column) through the collector's writer: rows first, then ``meta.json``
@@ -200,16 +229,28 @@ def import_hdf5(
     ``filled_nan_actions``.
 
     Args:
+        src: the stable-worldmodel HDF5 file.
+        out: the dataset folder.
         env: the goal env the data was recorded in (its action size must be the file's).
         frame_skip: env steps per model step.
         image_size: the frames' size; a file of another size raises unless ``resize``.
         resize: resize frames to ``image_size`` (bilinear, antialiased, ``torch``).
         every_phase: one episode per block phase (the reference's clips); else phase 0 only.
         min_episode_steps: drop (phase) episodes with fewer model steps.
-        env_options: keyword arguments of the env's constructor the recipes will evaluate
-            with (e.g. the reference's rendering), kept in ``meta.extra["env_options"]``.
         extra_columns: observation columns besides ``pixels`` and ``action``; ``None``:
             ``proprio`` and ``state`` where the file has them.
+        progress: show a progress bar.
+        env_options: keyword arguments of the env's constructor the recipes will evaluate
+            with (e.g. the reference's rendering), kept in ``meta.extra["env_options"]``.
+
+    Returns:
+        The final metadata.
+
+    Raises:
+        DatasetError: if a count is not a positive integer, the frames are not
+            ``image_size`` without ``resize``, no episode has ``min_episode_steps`` complete
+            blocks, the env's action size is not the file's, or the dataset at ``out``
+            cannot be resumed with these settings.
     """
     src, out = Path(src), Path(out)
     frame_skip = _positive_int("frame_skip", frame_skip)

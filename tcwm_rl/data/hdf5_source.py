@@ -31,7 +31,14 @@ RESERVED_KEYS = ("episode", "step")  # written by the import itself
 
 
 def import_h5py() -> ModuleType:
-    """``h5py`` (the ``hdf5`` extra), plus hdf5plugin's compression filters when installed."""
+    """Import ``h5py``, plus hdf5plugin's compression filters when installed.
+
+    Returns:
+        The ``h5py`` module (the ``hdf5`` extra).
+
+    Raises:
+        ImportError: if ``h5py`` is not installed, naming the ``hdf5`` extra.
+    """
     h5py = require("h5py", "hdf5", "importing a stable-worldmodel HDF5 dataset")
     with contextlib.suppress(ImportError):  # registers Blosc, LZ4, ... filters with HDF5
         import hdf5plugin  # noqa: F401
@@ -41,12 +48,18 @@ def import_h5py() -> ModuleType:
 class HDF5Source:
     """An open, checked stable-worldmodel HDF5 file.
 
-    ``columns`` are the columns read: ``pixels``, ``action`` and ``extra_columns`` (each must
-    exist; ``None``: those of ``DEFAULT_EXTRA_COLUMNS`` the file has). Bad input raises
-    ``DatasetError`` naming the file, the dataset and what was expected: a file that is not
-    HDF5 or is truncated, a missing ``ep_len`` / ``ep_offset`` or column, columns of unequal
-    length, an episode past their end, pixels that are not uint8 ``[N, H, W, 3]``, data
-    compressed with a filter this HDF5 lacks.
+    ``columns`` are the columns read: ``pixels``, ``action`` and ``extra_columns``.
+
+    Args:
+        path: the HDF5 file.
+        extra_columns: the observation columns to read besides ``pixels`` and ``action``
+            (each must exist); ``None``: those of ``DEFAULT_EXTRA_COLUMNS`` the file has.
+
+    Raises:
+        DatasetError: on bad input, naming the file, the dataset and what was expected: a
+            file that is not HDF5 or is truncated, a missing ``ep_len`` / ``ep_offset`` or
+            column, columns of unequal length, an episode past their end, pixels that are not
+            uint8 ``[N, H, W, 3]``, data compressed with a filter this HDF5 lacks.
     """
 
     def __init__(self, path: str | Path, extra_columns: Sequence[str] | None = None) -> None:
@@ -93,8 +106,20 @@ class HDF5Source:
         return int(self.file["action"].shape[1])
 
     def episode(self, index: int) -> dict[str, np.ndarray]:
-        """Every column's rows of episode ``index`` (``[ep_len, ...]`` each; 1-D columns as
-        ``[ep_len, 1]``): one contiguous read per column, never a whole column."""
+        """Every column's rows of one episode.
+
+        One contiguous read per column, never a whole column.
+
+        Args:
+            index: the episode index.
+
+        Returns:
+            Every column's rows of episode ``index`` (``[ep_len, ...]`` each; 1-D columns as
+            ``[ep_len, 1]``).
+
+        Raises:
+            DatasetError: if a read fails (the file is damaged or truncated).
+        """
         start = int(self.offsets[index])
         end = start + int(self.lengths[index])
         out = {}
@@ -110,10 +135,21 @@ class HDF5Source:
         return out
 
     def action_statistics(self, chunk_rows: int = 1 << 16) -> tuple[np.ndarray, np.ndarray]:
-        """Per-dimension mean and population std (float64, ``[A]``) of the whole ``action``
-        column, rows holding a NaN left out: what LeWM's reference fits its action
-        ``ZScoreScaler`` on. Reads ``chunk_rows`` rows at a time and merges the chunks'
-        moments (Chan et al.), so memory stays bounded."""
+        """Per-dimension mean and population std of the whole ``action`` column.
+
+        Rows holding a NaN are left out: what LeWM's reference fits its action
+        ``ZScoreScaler`` on. The chunks' moments are merged (Chan et al.), so memory stays
+        bounded.
+
+        Args:
+            chunk_rows: the rows read at a time.
+
+        Returns:
+            The mean and the population std (float64, ``[A]`` each).
+
+        Raises:
+            DatasetError: if the column has no row without a NaN.
+        """
         column = self.file["action"]
         count, mean, m2 = 0, np.zeros(self.action_dim), np.zeros(self.action_dim)
         for start in range(0, len(column), chunk_rows):
@@ -132,8 +168,12 @@ class HDF5Source:
         return mean, np.sqrt(m2 / count)
 
     def fingerprint(self) -> dict[str, Any]:
-        """What identifies this file for a resumed import: its size, modification time
-        (ns) and a SHA-1 of its episode layout (``ep_len``, ``ep_offset``)."""
+        """What identifies this file for a resumed import.
+
+        Returns:
+            Its size, modification time (ns) and a SHA-1 of its episode layout (``ep_len``,
+            ``ep_offset``).
+        """
         stat = self.path.stat()
         layout = hashlib.sha1(self.lengths.tobytes() + self.offsets.tobytes()).hexdigest()
         return {"size": stat.st_size, "mtime_ns": stat.st_mtime_ns, "layout_sha1": layout}

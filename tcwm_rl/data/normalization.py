@@ -19,12 +19,21 @@ from torch import nn
 
 
 class ActionNormalizer(nn.Module):
-    """Z-scores the ``action`` blocks ``[..., frame_skip * A]`` with per env-action-dimension
-    statistics ``mean`` / ``std`` ``[A]`` (the same for each of the block's env actions).
+    """Z-scores the ``action`` blocks ``[..., frame_skip * A]`` per env-action dimension.
 
-    Called on a TensorDict (a replay buffer's ``transform``) it writes the z-scored
+    The statistics ``mean`` / ``std`` ``[A]`` are the same for each of the block's env
+    actions. Called on a TensorDict (a replay buffer's ``transform``) it writes the z-scored
     ``action``; ``denormalize`` maps a planned block back for ``env.step``. ``to_dict`` /
     ``from_dict`` carry the statistics in a checkpoint's metadata.
+
+    Args:
+        mean: the per env-action-dimension mean ``[A]``.
+        std: the per env-action-dimension std ``[A]``.
+        frame_skip: the number of env actions in a block (>= 1).
+
+    Raises:
+        ValueError: if ``mean`` and ``std`` are not ``[A]`` vectors of one size, or
+            ``frame_skip`` < 1.
     """
 
     EPS = 1e-8  # the reference ZScoreScaler's floor on the std when normalising
@@ -45,9 +54,22 @@ class ActionNormalizer(nn.Module):
 
     @classmethod
     def fit(cls, blocks: torch.Tensor, frame_skip: int) -> ActionNormalizer:
-        """The statistics of action ``blocks [N, frame_skip * A]`` (every row of a dataset):
-        per env-action dimension over all ``N * frame_skip`` env actions, in float64, env
-        actions holding a NaN left out (as the reference)."""
+        """Fit the statistics of action blocks.
+
+        Per env-action dimension over all ``N * frame_skip`` env actions, in float64, env
+        actions holding a NaN left out (as the reference).
+
+        Args:
+            blocks: the action blocks ``[N, frame_skip * A]`` (every row of a dataset).
+            frame_skip: the number of env actions in a block.
+
+        Returns:
+            A normalizer with the blocks' mean and population std (ddof 0).
+
+        Raises:
+            ValueError: if ``blocks`` is not ``[N, frame_skip * A]`` or every env action
+                holds a NaN.
+        """
         if blocks.ndim != 2 or blocks.shape[1] % frame_skip:
             raise ValueError(
                 f"ActionNormalizer.fit: expected action blocks [N, frame_skip * A] with "
@@ -71,21 +93,54 @@ class ActionNormalizer(nn.Module):
         return stat.repeat(self.frame_skip).to(like)
 
     def normalize(self, action: torch.Tensor) -> torch.Tensor:
-        """Env-space blocks -> z-scores."""
+        """Env-space blocks -> z-scores.
+
+        Args:
+            action: env-space blocks ``[..., frame_skip * A]``.
+
+        Returns:
+            The z-scores, ``(action - mean) / max(std, EPS)``.
+
+        Raises:
+            ValueError: if the blocks do not hold ``frame_skip`` x ``A`` values.
+        """
         std = self._block(self.std, action).clamp_min(self.EPS)
         return (action - self._block(self.mean, action)) / std
 
     def denormalize(self, action: torch.Tensor) -> torch.Tensor:
-        """Z-scores -> env-space blocks (the reference's ``inverse_transform``: no floor, no
-        clipping)."""
+        """Z-scores -> env-space blocks.
+
+        The reference's ``inverse_transform``: no floor, no clipping.
+
+        Args:
+            action: z-scored blocks ``[..., frame_skip * A]``.
+
+        Returns:
+            The env-space blocks, ``action * std + mean``.
+
+        Raises:
+            ValueError: if the blocks do not hold ``frame_skip`` x ``A`` values.
+        """
         return action * self._block(self.std, action) + self._block(self.mean, action)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """A sampled batch with its ``action`` z-scored (the replay buffer's transform)."""
+        """Z-score a sampled batch's ``action`` (the replay buffer's transform).
+
+        Args:
+            tensordict: the sampled batch; its ``action`` is overwritten.
+
+        Returns:
+            The batch with its ``action`` z-scored.
+        """
         return tensordict.set("action", self.normalize(tensordict.get("action")))
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON values (lists, so they compare equal after a round trip)."""
+        """The statistics as JSON values.
+
+        Returns:
+            ``mean``, ``std`` (lists, so they compare equal after a round trip) and
+            ``frame_skip``.
+        """
         return {
             "mean": self.mean.tolist(),
             "std": self.std.tolist(),

@@ -43,8 +43,11 @@ class DatasetError(ValueError):
 
 @dataclass
 class DatasetMeta:
-    """What ``meta.json`` holds. ``num_episodes``/``num_steps`` count what is on disk;
-    ``target_episodes`` is what the collection was asked for (complete when equal)."""
+    """What ``meta.json`` holds.
+
+    ``num_episodes``/``num_steps`` count what is on disk; ``target_episodes`` is what the
+    collection was asked for (complete when equal).
+    """
 
     env: str
     image_size: int
@@ -68,7 +71,18 @@ class DatasetMeta:
 
 
 def read_meta(path: str | Path) -> DatasetMeta:
-    """The metadata of the dataset folder ``path`` (DatasetError if it is not one)."""
+    """Read the metadata of a dataset folder.
+
+    Args:
+        path: the dataset folder.
+
+    Returns:
+        The metadata of the dataset folder ``path``.
+
+    Raises:
+        DatasetError: if it is not one (no ``meta.json``) or its format version is not the
+            one this code reads.
+    """
     meta_path = Path(path) / META_FILE
     if not meta_path.is_file():
         raise DatasetError(
@@ -92,6 +106,11 @@ class DatasetWriter:
     shaped like ``example_row`` (a TensorDict with batch ``[]``); ``DatasetWriter.resume(path)``
     reopens one. ``append(episode)`` writes the rows first and then ``meta.json``
     (atomically), so the metadata never counts a row that is not on disk.
+
+    Args:
+        path: the dataset folder.
+        meta: the dataset's metadata.
+        steps: the memory-mapped rows, batch ``[capacity]``.
     """
 
     def __init__(self, path: Path, meta: DatasetMeta, steps: TensorDictBase) -> None:
@@ -117,7 +136,15 @@ class DatasetWriter:
         return cls(path, meta, TensorDict.load_memmap(path / STEPS_DIR))
 
     def append(self, episode: TensorDictBase) -> None:
-        """Write one episode (batch ``[L]``); its ``episode`` ids must be ``num_episodes``."""
+        """Write one episode, then ``meta.json``.
+
+        Args:
+            episode: the episode's rows (batch ``[L]``); its ``episode`` ids must be
+                ``num_episodes``.
+
+        Raises:
+            DatasetError: if the episode does not fit in the capacity left.
+        """
         n, start = episode.shape[0], self.meta.num_steps
         if start + n > self.meta.capacity:
             raise DatasetError(
@@ -152,13 +179,33 @@ class OfflineDataset:
         return torch.arange(self.meta.num_episodes)
 
     def episode(self, index: int) -> TensorDictBase:
-        """The rows of episode ``index`` in order."""
+        """The rows of one episode.
+
+        Args:
+            index: the episode id.
+
+        Returns:
+            The rows of episode ``index`` in order.
+        """
         start = int(self.episode_starts[index])
         return self.steps[start : start + int(self.episode_lengths[index])]
 
     def split(self, holdout_fraction: float) -> tuple[torch.Tensor, torch.Tensor]:
-        """(train, held-out) episode ids: the last ``holdout_fraction`` of the episodes are
-        held out (collection order is random, so this is a random split)."""
+        """Split the episode ids into training and held-out ones.
+
+        The last ``holdout_fraction`` of the episodes are held out (collection order is
+        random, so this is a random split).
+
+        Args:
+            holdout_fraction: the fraction of episodes held out, in [0, 1).
+
+        Returns:
+            (train, held-out) episode ids.
+
+        Raises:
+            DatasetError: if ``holdout_fraction`` is not in [0, 1) or leaves no training
+                episode.
+        """
         if not 0.0 <= holdout_fraction < 1.0:
             raise DatasetError(f"holdout_fraction must be in [0, 1), got {holdout_fraction}.")
         ids = self.episode_ids()
@@ -168,7 +215,14 @@ class OfflineDataset:
         return ids[: len(ids) - num_held], ids[len(ids) - num_held :]
 
     def row_index(self, episodes: torch.Tensor) -> torch.Tensor:
-        """Row numbers of the given episode ids, in order."""
+        """Row numbers of the given episode ids, in order.
+
+        Args:
+            episodes: the episode ids.
+
+        Returns:
+            The row numbers.
+        """
         lengths = self.episode_lengths[episodes]
         # Output position j of episode e's rows holds row start[e] + (j - where e's rows begin).
         begins = lengths.cumsum(0) - lengths
@@ -176,7 +230,14 @@ class OfflineDataset:
         return shift + torch.arange(int(lengths.sum()))
 
     def rows_of(self, episodes: torch.Tensor) -> TensorDictBase:
-        """The rows of the given episode ids."""
+        """The rows of the given episode ids.
+
+        Args:
+            episodes: the episode ids.
+
+        Returns:
+            The rows, in order.
+        """
         return self.steps[self.row_index(episodes)]
 
 
@@ -185,11 +246,20 @@ def load_dataset(
 ) -> OfflineDataset:
     """Open the dataset folder ``path``.
 
-    ``expect`` pins metadata fields (any of ``CHECKED_FIELDS``, e.g. ``{"env": "tworoom",
-    "image_size": 64, "frame_skip": 5}``): a mismatch raises ``DatasetError`` naming the
-    field and both values. An incomplete (collection killed), empty, or too-short dataset
-    (episodes of fewer than ``min_episode_steps`` model steps, e.g. shorter than the
-    training window or the goal offset) raises too.
+    Args:
+        path: the dataset folder.
+        expect: metadata fields to pin (any of ``CHECKED_FIELDS``, e.g. ``{"env": "tworoom",
+            "image_size": 64, "frame_skip": 5}``).
+        min_episode_steps: the fewest model steps an episode must have (e.g. the training
+            window or the goal offset).
+
+    Returns:
+        The loaded dataset: its valid rows, memory-mapped, and its metadata.
+
+    Raises:
+        DatasetError: if a pinned field mismatches (naming the field and both values), or
+            the dataset is incomplete (collection killed), empty, or too short (episodes of
+            fewer than ``min_episode_steps`` model steps).
     """
     meta = read_meta(path)
     for key, wanted in (expect or {}).items():
@@ -224,10 +294,19 @@ def make_window_buffer(
     batch_size: int,
     transform: Callable[[TensorDictBase], TensorDictBase] | None = None,
 ) -> TensorDictReplayBuffer:
-    """A replay buffer over ``rows`` whose ``sample()`` gives ``[batch_size, window]``
-    windows of consecutive model steps of one episode (TorchRL ``SliceSampler`` on
-    ``episode``), passed through ``transform`` when given (e.g. an ``ActionNormalizer``,
-    which z-scores ``action``; the stored rows stay raw)."""
+    """A replay buffer over ``rows`` that samples windows of consecutive model steps.
+
+    Args:
+        rows: the dataset rows.
+        window: the model steps per window.
+        batch_size: the windows per sample.
+        transform: applied to each sample when given (e.g. an ``ActionNormalizer``, which
+            z-scores ``action``; the stored rows stay raw).
+
+    Returns:
+        A buffer whose ``sample()`` gives ``[batch_size, window]`` windows of consecutive
+        model steps of one episode (TorchRL ``SliceSampler`` on ``episode``).
+    """
     sampler = SliceSampler(
         slice_len=window, traj_key=EPISODE_KEY, strict_length=True, output_layout="batch_time"
     )

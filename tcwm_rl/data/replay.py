@@ -20,10 +20,13 @@ DEFAULT_TRAJ_KEY: NestedKey = ("collector", "traj_ids")
 
 
 class FilledRows:
-    """A TorchRL storage save hook (``register_save_hook``): ``dumps`` writes the rows the
-    storage holds instead of its whole capacity (a 1M-step buffer 1k steps into a run writes
-    1k rows). TorchRL sets ``shift`` (the rows filled along the first dim) and ``is_full``
-    before each ``dumps``; a full storage is written whole, in its own order."""
+    """A TorchRL storage save hook (``register_save_hook``) that writes the filled rows only.
+
+    ``dumps`` writes the rows the storage holds instead of its whole capacity (a 1M-step
+    buffer 1k steps into a run writes 1k rows). TorchRL sets ``shift`` (the rows filled along
+    the first dim) and ``is_full`` before each ``dumps``; a full storage is written whole, in
+    its own order.
+    """
 
     shift: int | None = None
     is_full: bool | None = None
@@ -33,13 +36,20 @@ class FilledRows:
 
 
 class TrajectoryReplayBuffer(TensorDictReplayBuffer):
-    """A ``TensorDictReplayBuffer`` that takes a TorchRL collector's batches as they come:
+    """A ``TensorDictReplayBuffer`` that takes a TorchRL collector's batches as they come.
+
     ``[T]`` from one env, ``[E, T]`` from ``E`` envs (stored time-major in a 2-d storage, each
     env a column the SliceSampler follows, so slices run across batch boundaries). ``extend``
     checks that layout and the trajectory ids (``traj_key``: one env's own, never another's),
     and raises a ``ValueError`` that says which ``num_envs`` to build the buffer with.
     ``dumps`` writes only the filled rows (:class:`FilledRows`; read back with
-    :func:`load_buffer`)."""
+    :func:`load_buffer`).
+
+    Args:
+        num_envs: the envs whose batches ``extend`` takes.
+        traj_key: the key of the trajectory ids.
+        **kwargs: passed to ``TensorDictReplayBuffer``.
+    """
 
     def __init__(self, *, num_envs: int, traj_key: NestedKey, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -79,14 +89,29 @@ def make_replay_buffer(
     scratch_dir: str | None = None,
     num_envs: int = 1,
 ) -> TrajectoryReplayBuffer:
-    """A buffer whose ``sample()`` returns ``batch_size`` slices of ``slice_len`` consecutive
-    steps with batch_size ``[batch_size, slice_len]``; slices never cross trajectories
-    (split by ``traj_key``, which TorchRL's collectors write).
+    """A replay buffer that samples slices of consecutive steps of one trajectory.
 
     ``extend`` takes ``[T]`` batches (``num_envs=1``) or a collector's ``[num_envs, T]``
-    batches as they come (``TrajectoryReplayBuffer``); ``capacity`` counts steps of all envs.
-    Storage is a ``LazyTensorStorage`` on ``storage_device``, or a ``LazyMemmapStorage`` in
-    ``scratch_dir`` when given (for pixel datasets larger than memory).
+    batches as they come (``TrajectoryReplayBuffer``).
+
+    Args:
+        capacity: the buffer's size, counted in steps of all envs.
+        slice_len: the consecutive steps per slice.
+        batch_size: the slices per sample.
+        storage_device: the device of the ``LazyTensorStorage`` (or of the memmap storage).
+        traj_key: the key that splits trajectories (which TorchRL's collectors write).
+        scratch_dir: the folder of a ``LazyMemmapStorage`` (for pixel datasets larger than
+            memory); None: a ``LazyTensorStorage`` on ``storage_device``.
+        num_envs: the envs whose batches ``extend`` takes.
+
+    Returns:
+        A buffer whose ``sample()`` returns ``batch_size`` slices of ``slice_len``
+        consecutive steps with batch_size ``[batch_size, slice_len]``; slices never cross
+        trajectories (split by ``traj_key``).
+
+    Raises:
+        ValueError: if ``capacity`` < ``slice_len`` x ``num_envs``, or ``slice_len``,
+            ``batch_size`` or ``num_envs`` < 1.
     """
     if capacity < slice_len * num_envs:
         raise ValueError(
@@ -121,10 +146,16 @@ def make_replay_buffer(
 
 
 def read_buffer(path: str | Path) -> TensorDictBase | None:
-    """The steps a buffer saved with ``dumps`` to ``path`` holds (all its capacity or, with
-    :class:`FilledRows`, its filled rows), oldest first, in the layout ``extend`` takes
-    (``[N]``, or ``[E, N]`` for an ``E``-env buffer); memory-mapped from its files, not
-    copied. ``None`` when it was saved empty."""
+    """Read the steps a buffer saved with ``dumps`` holds.
+
+    Args:
+        path: the folder the buffer was saved to.
+
+    Returns:
+        The steps (all its capacity or, with :class:`FilledRows`, its filled rows), oldest
+        first, in the layout ``extend`` takes (``[N]``, or ``[E, N]`` for an ``E``-env
+        buffer); memory-mapped from its files, not copied. ``None`` when it was saved empty.
+    """
     path = Path(path)
     storage = path / "storage"
     if not (storage / "storage_metadata.json").is_file():
@@ -143,13 +174,19 @@ def read_buffer(path: str | Path) -> TensorDictBase | None:
 
 
 def load_buffer(buffer: TensorDictReplayBuffer, path: str | Path) -> None:
-    """Fill ``buffer`` with the buffer saved at ``path``: TorchRL's ``loads`` (storage, writer
-    cursor, sampler, counters) when the saved storage is as large as ``buffer``'s capacity;
-    otherwise the saved steps oldest first (the newest ``capacity`` of them when there are
-    more), so a resumed run may change the capacity. A buffer saved before it filled (its
-    :class:`FilledRows` dump) never wrapped, so extending an empty buffer of its capacity
-    with its rows puts each at its index again, the writer's cursor after the last: the
-    buffer as it was."""
+    """Fill ``buffer`` with the buffer saved at ``path``.
+
+    TorchRL's ``loads`` (storage, writer cursor, sampler, counters) when the saved storage is
+    as large as ``buffer``'s capacity; otherwise the saved steps oldest first (the newest
+    ``capacity`` of them when there are more), so a resumed run may change the capacity. A
+    buffer saved before it filled (its :class:`FilledRows` dump) never wrapped, so extending
+    an empty buffer of its capacity with its rows puts each at its index again, the writer's
+    cursor after the last: the buffer as it was.
+
+    Args:
+        buffer: the buffer to fill.
+        path: the folder the buffer was saved to.
+    """
     path = Path(path)
     saved = path / "storage" / "storage_metadata.json"
     if saved.is_file():
@@ -165,8 +202,11 @@ def load_buffer(buffer: TensorDictReplayBuffer, path: str | Path) -> None:
 
 
 class ReplayBufferAdapter(CheckpointAdapter):
-    """``torchrl.checkpoint`` adapter of a replay buffer: its own ``dumps`` (memory-mapped
-    storage, writer, sampler) into the checkpoint's folder, ``load_buffer`` back."""
+    """``torchrl.checkpoint`` adapter of a replay buffer.
+
+    Its own ``dumps`` (memory-mapped storage, writer, sampler) into the checkpoint's folder,
+    ``load_buffer`` back.
+    """
 
     adapter_id = "tcwm_rl.replay_buffer"
 

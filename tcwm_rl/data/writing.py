@@ -18,9 +18,19 @@ RESUME_FIELDS = ("env", "image_size", "frame_skip", "episode_steps", "policy", "
 def check_resume(
     meta: DatasetMeta, wanted: DatasetMeta, path: Path, extra_keys: Sequence[str] = ()
 ) -> None:
-    """Raise ``DatasetError`` naming the first setting (a ``RESUME_FIELDS`` field,
-    ``target_episodes`` or ``extra[key]`` for ``key`` in ``extra_keys``) in which the dataset
-    at ``path`` differs from the one this run would write."""
+    """Check that a dataset can be resumed by a run that would write ``wanted``.
+
+    Args:
+        meta: the metadata of the dataset at ``path``.
+        wanted: the metadata of the dataset this run would write.
+        path: the dataset folder, for the message.
+        extra_keys: the ``extra`` keys that must match too.
+
+    Raises:
+        DatasetError: naming the first setting (a ``RESUME_FIELDS`` field,
+            ``target_episodes`` or ``extra[key]`` for ``key`` in ``extra_keys``) in which the
+            dataset at ``path`` differs from the one this run would write.
+    """
     for key in RESUME_FIELDS:
         have, want = getattr(meta, key), getattr(wanted, key)
         if have != want:
@@ -48,9 +58,23 @@ def open_writer(
     example_row: Callable[[], TensorDictBase],
     extra_keys: Sequence[str] = (),
 ) -> DatasetWriter:
-    """A writer on ``path``: the dataset there resumed (after :func:`check_resume` against
-    ``wanted``), or a new one of ``wanted.capacity`` rows shaped like ``example_row()`` (a
-    TensorDict with batch ``[]``; called only when the folder is new)."""
+    """Open a writer on ``path``: resume the dataset there, or create a new one.
+
+    Args:
+        path: the dataset folder.
+        wanted: the metadata of the dataset to write; an existing one is checked against it
+            (:func:`check_resume`).
+        example_row: makes a row (a TensorDict with batch ``[]``) that a new dataset's rows
+            are shaped like; called only when the folder is new.
+        extra_keys: the ``extra`` keys a resumed dataset must share.
+
+    Returns:
+        A writer on the dataset there resumed, or on a new one of ``wanted.capacity`` rows
+        shaped like ``example_row()``.
+
+    Raises:
+        DatasetError: as :func:`check_resume`.
+    """
     if (path / META_FILE).exists():
         check_resume(read_meta(path), wanted, path, extra_keys)
         return DatasetWriter.resume(path)

@@ -10,8 +10,18 @@ import torch
 
 @dataclass(frozen=True)
 class StateField:
-    """Columns of a state vector that make one named quantity: a position (Euclidean
-    distance over ``columns``) or, with ``angle``, one angle (wrapped absolute difference)."""
+    """Columns of a state vector that make one named quantity.
+
+    A position (Euclidean distance over ``columns``) or, with ``angle``, one angle (wrapped
+    absolute difference).
+
+    Args:
+        columns: the state columns of the quantity.
+        angle: the quantity is one angle (one column).
+
+    Raises:
+        ValueError: if ``columns`` is empty, or has more than one column with ``angle``.
+    """
 
     columns: tuple[int, ...]
     angle: bool = False
@@ -24,7 +34,15 @@ class StateField:
             )
 
     def error(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        """Per-row error between states ``a, b [N, S]``."""
+        """Per-row error between two batches of states.
+
+        Args:
+            a: states ``[N, S]``.
+            b: states ``[N, S]``.
+
+        Returns:
+            The per-row error ``[N]``.
+        """
         cols = list(self.columns)
         if self.angle:
             diff = a[:, cols[0]] - b[:, cols[0]]
@@ -40,13 +58,26 @@ def neighbour_state_errors(
     fields: dict[str, StateField],
     seed: int = 0,
 ) -> dict[str, dict[str, float]]:
-    """For each query (e.g. a held-out frame) its nearest reference latent (e.g. among the
-    training frames) by Euclidean distance, the metric a goal-latent cost plans with.
+    """State errors of each query's nearest reference latent, against chance.
 
-    Returns per field ``{"neighbour": median error of that neighbour's state to the
-    query's, "chance": median error of a random reference's}``: a field the latent encodes
-    has a neighbour error far below chance; one it ignores sits at chance. Reads latents
-    ``[N, Z]`` / ``[M, Z]`` and states ``[N, S]`` / ``[M, S]``.
+    For each query (e.g. a held-out frame) its nearest reference latent (e.g. among the
+    training frames) by Euclidean distance, the metric a goal-latent cost plans with. A field
+    the latent encodes has a neighbour error far below chance; one it ignores sits at chance.
+
+    Args:
+        query_latents: the query latents ``[N, Z]``.
+        reference_latents: the reference latents ``[M, Z]``.
+        query_states: the query states ``[N, S]``.
+        reference_states: the reference states ``[M, S]``.
+        fields: the named state quantities to score.
+        seed: the seed of the random references (the chance level).
+
+    Returns:
+        Per field ``{"neighbour": median error of that neighbour's state to the query's,
+        "chance": median error of a random reference's}``.
+
+    Raises:
+        ValueError: if a latents tensor and its states tensor differ in their number of rows.
     """
     if query_latents.shape[0] != query_states.shape[0] or (
         reference_latents.shape[0] != reference_states.shape[0]

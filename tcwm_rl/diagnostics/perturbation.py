@@ -18,7 +18,16 @@ from tcwm_rl.models.world_model import LatentWorldModel
 
 
 def swap_slice(latents: torch.Tensor, donors: torch.Tensor, part: slice) -> torch.Tensor:
-    """``latents [B, D]`` with ``part`` replaced by that of ``latents[donors]``."""
+    """The latents with one slice replaced by the donors'.
+
+    Args:
+        latents: the latents ``[B, D]``.
+        donors: the donor row of each latent (indexes ``latents``).
+        part: the slice of the latent to replace.
+
+    Returns:
+        ``latents [B, D]`` with ``part`` replaced by that of ``latents[donors]``.
+    """
     swapped = latents.clone()
     swapped[:, part] = latents[donors, part]
     return swapped
@@ -28,9 +37,23 @@ def swap_slice(latents: torch.Tensor, donors: torch.Tensor, part: slice) -> torc
 def decoded_change(
     world_model: LatentWorldModel, latents: torch.Tensor, perturbed: torch.Tensor, grid: int
 ) -> torch.Tensor:
-    """Per-patch L2 norm of ``decoder(perturbed) - decoder(latents)``: ``[B, grid]``. Needs a
-    world model whose ``decoder`` maps the latent back to a patch-grid embedding of ``grid``
-    patches (TC-WM with ``frozen.output=grid``)."""
+    """Per-patch L2 norm of ``decoder(perturbed) - decoder(latents)``.
+
+    Needs a world model whose ``decoder`` maps the latent back to a patch-grid embedding of
+    ``grid`` patches (TC-WM with ``frozen.output=grid``).
+
+    Args:
+        world_model: the world model whose decoder decodes.
+        latents: the latents ``[B, D]``.
+        perturbed: the perturbed latents ``[B, D]``.
+        grid: the number of patches of the decoded embedding.
+
+    Returns:
+        The per-patch change ``[B, grid]``.
+
+    Raises:
+        ValueError: if the world model has no decoder.
+    """
     if world_model.decoder is None:
         raise ValueError("decoded_change needs a world model with a decoder (TC-WM).")
     decoder = world_model.decoder.module
@@ -47,10 +70,22 @@ def reconstruction_sensitivity(
     grid: int,
     donors: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Change of the decoded frozen embedding per patch when ``latent_slice`` of each
-    frame's latent is replaced by that of a donor frame: ``[B, grid]``. ``donors[i]`` is
-    frame ``i``'s donor (default: the batch rolled by one), so the perturbation stays on the
-    data's own latent values. Reads ``pixels [B, 3, H, W]`` and ``proprio [B, P]``."""
+    """Change of the decoded frozen embedding per patch under a latent-slice swap.
+
+    ``latent_slice`` of each frame's latent is replaced by that of a donor frame, so the
+    perturbation stays on the data's own latent values.
+
+    Args:
+        world_model: the world model that encodes and decodes (see ``decoded_change``).
+        pixels: the frames ``[B, 3, H, W]``.
+        proprio: the proprio ``[B, P]``.
+        latent_slice: the slice of the latent to swap.
+        grid: the number of patches of the decoded embedding.
+        donors: ``donors[i]`` is frame ``i``'s donor; None: the batch rolled by one.
+
+    Returns:
+        The per-patch change ``[B, grid]``.
+    """
     latents = world_model.encode_obs(pixels, proprio)
     donors = torch.roll(torch.arange(len(latents)), 1) if donors is None else donors
     return decoded_change(world_model, latents, swap_slice(latents, donors, latent_slice), grid)
@@ -58,8 +93,15 @@ def reconstruction_sensitivity(
 
 @dataclass
 class ContextSplit:
-    """Least-squares map from the aligned slice (plus a bias) to the context slice, fitted on
-    ``fit_latents [N, D]``: ``context = predicted(aligned) + residual``."""
+    """Least-squares map from the aligned slice (plus a bias) to the context slice.
+
+    Fitted on ``fit_latents [N, D]`` (``fit``): ``context = predicted(aligned) + residual``.
+
+    Args:
+        aligned: the aligned slice of the latent.
+        context: the context slice of the latent.
+        weight: the map ``[aligned + 1, context]``.
+    """
 
     aligned: slice
     context: slice
@@ -76,20 +118,43 @@ class ContextSplit:
         return _with_bias(latents[:, self.aligned]) @ self.weight
 
     def explained(self, latents: torch.Tensor) -> float:
-        """Share of the context's variance over ``latents`` that the aligned slice predicts."""
+        """Share of the context's variance over ``latents`` that the aligned slice predicts.
+
+        Args:
+            latents: the latents ``[N, D]``.
+
+        Returns:
+            The explained share of the context's variance.
+        """
         context = latents[:, self.context]
         residual = context - self.predicted(latents)
         return float(1 - residual.var(0).sum() / context.var(0).sum().clamp_min(1e-12))
 
     def swap_aligned(self, latents: torch.Tensor, donors: torch.Tensor) -> torch.Tensor:
-        """The aligned slice swapped, the context moved by what the aligned slice predicts."""
+        """The aligned slice swapped, the context moved by what the aligned slice predicts.
+
+        Args:
+            latents: the latents ``[B, D]``.
+            donors: the donor row of each latent (indexes ``latents``).
+
+        Returns:
+            The perturbed latents ``[B, D]``.
+        """
         swapped = swap_slice(latents, donors, self.aligned)
         prediction = self.predicted(latents)
         swapped[:, self.context] += prediction[donors] - prediction
         return swapped
 
     def swap_residual(self, latents: torch.Tensor, donors: torch.Tensor) -> torch.Tensor:
-        """Only the context's residual (what the aligned slice does not predict) swapped."""
+        """Only the context's residual (what the aligned slice does not predict) swapped.
+
+        Args:
+            latents: the latents ``[B, D]``.
+            donors: the donor row of each latent (indexes ``latents``).
+
+        Returns:
+            The perturbed latents ``[B, D]``.
+        """
         residual = latents[:, self.context] - self.predicted(latents)
         swapped = latents.clone()
         swapped[:, self.context] += residual[donors] - residual

@@ -160,32 +160,66 @@ class CubeGoalEnv(PixelGoalEnv):
         return self._canvas
 
     def cube_position(self, state: np.ndarray) -> np.ndarray:
-        """World ``[x, y, z]`` of the cube's centre in ``state`` (m)."""
+        """World ``[x, y, z]`` of the cube's centre in ``state`` (m).
+
+        Args:
+            state: a :meth:`get_state` vector.
+
+        Returns:
+            The cube centre's world ``[x, y, z]`` (m).
+        """
         return np.asarray(state, np.float64)[self._cube].copy()
 
     def effector_pose(self, state: np.ndarray) -> tuple[np.ndarray, float, float]:
-        """(pinch-site ``[x, y, z]`` in m, its yaw in rad, gripper opening in [0, 1]) at ``state``."""
+        """The effector's pose at ``state``.
+
+        Args:
+            state: a :meth:`get_state` vector.
+
+        Returns:
+            (pinch-site ``[x, y, z]`` in m, its yaw in rad, gripper opening in [0, 1]).
+        """
         canvas = self._set_canvas(state)
         rotation = lie.SO3.from_matrix(canvas.site_xmat[self._pinch].reshape(3, 3))
         opening = float(np.clip(canvas.qpos[self._gripper] / _GRIPPER_CLOSED, 0.0, 1.0))
         return canvas.site_xpos[self._pinch].copy(), float(rotation.compute_yaw_radians()), opening
 
     def proprio(self, state: np.ndarray) -> np.ndarray:
-        """float32 ``[6]``: effector position as OGBench normalises it (``(xyz - [0.425, 0, 0])
-        * 10``), cos and sin of the effector yaw, gripper opening in [0, 1] (1: closed)."""
+        """The proprio vector of ``state``.
+
+        Args:
+            state: a :meth:`get_state` vector.
+
+        Returns:
+            float32 ``[6]``: effector position as OGBench normalises it
+            (``(xyz - [0.425, 0, 0]) * 10``), cos and sin of the effector yaw, gripper opening
+            in [0, 1] (1: closed).
+        """
         position, yaw, opening = self.effector_pose(state)
         scaled = (position - XYZ_CENTER) * XYZ_SCALE
         return np.array([*scaled, np.cos(yaw), np.sin(yaw), opening], np.float32)
 
     def is_success(self, state: np.ndarray, goal_state: np.ndarray) -> bool:
-        """True if ``state``'s cube is within ``success_threshold`` (inclusive) of the goal's."""
+        """True if ``state``'s cube is within ``success_threshold`` (inclusive) of the goal's.
+
+        Args:
+            state: a :meth:`get_state` vector.
+            goal_state: the goal's :meth:`get_state` vector.
+        """
         distance = np.linalg.norm(self.cube_position(state) - self.cube_position(goal_state))
         return bool(distance <= self.success_threshold)
 
     def render_state(self, state: np.ndarray) -> np.ndarray:
-        """The scene at ``state`` from OGBench's pixel camera: uint8 ``[H, W, 3]``.
+        """The scene at ``state`` from OGBench's pixel camera.
 
-        Drawn from a separate ``MjData``, so the live simulation is untouched."""
+        Drawn from a separate ``MjData``, so the live simulation is untouched.
+
+        Args:
+            state: a :meth:`get_state` vector.
+
+        Returns:
+            uint8 ``[H, W, 3]``.
+        """
         self._renderer.update_scene(self._set_canvas(state), camera=CAMERA)
         return self._renderer.render()
 
@@ -231,6 +265,13 @@ class CubeGoalEnv(PixelGoalEnv):
         float32 accepted: MuJoCo normalises the rounded cube quaternion); a missing one is
         drawn independently, from this env's RNG.
 
+        Args:
+            seed: seeds this env's RNG (gymnasium's ``reset(seed=...)``).
+            options: may hold ``"state"`` and/or ``"goal_state"`` (see above).
+
+        Returns:
+            The observation and the info dict.
+
         Raises:
             ValueError: for a state of the wrong shape or not finite.
         """
@@ -252,7 +293,14 @@ class CubeGoalEnv(PixelGoalEnv):
     def step(
         self, action: np.ndarray
     ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
-        """One OGBench step (0.05 s) of the relative action ``clip(action, -1, 1)``."""
+        """One OGBench step (0.05 s) of the relative action ``clip(action, -1, 1)``.
+
+        Args:
+            action: the action (see the class doc).
+
+        Returns:
+            The observation, the reward, ``terminated``, ``truncated`` and the info dict.
+        """
         self._require_reset()
         self._sim.step(np.clip(np.asarray(action, np.float64).reshape(5), -1.0, 1.0))
         self._steps += 1
@@ -278,6 +326,10 @@ class CubeScriptedPusher:
     plus Gaussian noise of std ``noise``, clipped to ``[-1, 1]``.
 
     Reads ``env.unwrapped.get_state()``, ``cube_position``, ``effector_pose`` and ``max_move``.
+
+    Args:
+        noise: the std of the Gaussian action noise.
+        push_steps: the most steps of one push.
     """
 
     target_low, target_high = np.array([0.3, -0.3]), np.array([0.55, 0.3])

@@ -76,6 +76,12 @@ def parse_dmc_name(domain_task: str) -> tuple[str, str]:
     Domain and task names may contain underscores (``ball_in_cup-catch``,
     ``cartpole-swingup_sparse``) but no ``-``.
 
+    Args:
+        domain_task: the name ``"<domain>-<task>"``.
+
+    Returns:
+        ``(domain, task)``.
+
     Raises:
         ValueError: naming the bad domain or task and listing the valid ones.
     """
@@ -143,6 +149,13 @@ class ActionRepeat(_DmEnvWrapper):
 
     Not gymnasium's ``RepeatAction``: this is a ``dm_env`` (time steps with discounts), below
     dm_control's pixel wrapper so that only the last sub-step is rendered.
+
+    Args:
+        env: the ``dm_env`` environment to wrap.
+        repeat: physics steps per agent step.
+
+    Raises:
+        ValueError: if ``repeat`` < 1.
     """
 
     def __init__(self, env: dm_env.Environment, repeat: int):
@@ -171,6 +184,10 @@ class FlattenObservation(_DmEnvWrapper):
 
     The order is the (fixed) order of the env's ``observation_spec()`` dict;
     scalars become one entry each.
+
+    Args:
+        env: the ``dm_env`` environment to wrap.
+        key: the observation key of the flat vector.
     """
 
     def __init__(self, env: dm_env.Environment, key: str = "observation"):
@@ -209,6 +226,9 @@ class RebindGLContext(_DmEnvWrapper):
     silently invalidates that cache and dm_control then renders with the wrong
     context (blank / wrong textures). Placed just below
     ``pixels.Wrapper``, this re-binds right before each render.
+
+    Args:
+        env: the ``dm_env`` environment to wrap (exposing ``physics``).
     """
 
     def _rebind(self) -> None:
@@ -268,8 +288,20 @@ def make_dmc_base(
     ``"truncated"`` bool ``[1]`` (the time limit gives ``truncated=True``). Reads
     ``"action"`` (float64 ``[action_dim]``, native bounds).
 
+    Args:
+        domain_task: the name ``"<domain>-<task>"``.
+        obs_type: ``"state"`` or ``"pixels"``.
+        action_repeat: physics steps per agent step.
+        seed: the task's random seed (``task_kwargs={"random": seed}``).
+        image_size: height = width of the ``"pixels"`` frame.
+        record_pixels: with ``obs_type="state"``, also write ``"pixels"``.
+        device: device of the output tensors.
+
     Returns:
         The env and the episode length in agent steps.
+
+    Raises:
+        ValueError: for an unknown domain or task.
     """
     from dm_control import suite
 

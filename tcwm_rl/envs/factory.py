@@ -27,6 +27,12 @@ def parse_env_name(name: str) -> tuple[str, str]:
     ``"mw/reach-v3"`` -> ``("mw", "reach-v3")``, ``"Pendulum-v1"`` and
     ``"gym/Pendulum-v1"`` -> ``("gym", "Pendulum-v1")``.
 
+    Args:
+        name: the env name, with or without a ``<family>/`` prefix.
+
+    Returns:
+        ``(family, rest)``.
+
     Raises:
         ValueError: for an unknown ``<family>/`` prefix that is not a registered
             gymnasium id either (gymnasium ids may have namespaces, e.g. ``ALE/...``).
@@ -87,6 +93,9 @@ def make_env(
     The returned env has plain attributes ``max_episode_steps`` (episode length in
     agent steps), ``action_repeat``, ``env_name``, ``family`` and ``obs_type``
     (also through :func:`get_max_episode_steps` / :func:`get_action_repeat`).
+
+    Returns:
+        The TorchRL env.
 
     Raises:
         ValueError: unknown family / domain / task / gymnasium id / obs_type, or
@@ -158,10 +167,23 @@ def get_max_episode_steps(env: EnvBase) -> int:
 
     Works on an env from :func:`make_env`, and on a ``ParallelEnv``/``SerialEnv``
     of them (by building one worker env).
+
+    Args:
+        env: an env from :func:`make_env`, or a ``ParallelEnv``/``SerialEnv`` of them.
+
+    Returns:
+        The episode length in agent steps.
     """
     return int(_find_attr(env, "max_episode_steps"))
 
 
 def get_action_repeat(env: EnvBase) -> int:
-    """Number of env/physics steps per agent step."""
+    """Number of env/physics steps per agent step.
+
+    Args:
+        env: an env from :func:`make_env`, or a ``ParallelEnv``/``SerialEnv`` of them.
+
+    Returns:
+        The action repeat.
+    """
     return int(_find_attr(env, "action_repeat"))

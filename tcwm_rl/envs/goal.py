@@ -30,8 +30,17 @@ _GOAL_ENV_SOURCES: dict[str, tuple[str, str, tuple[str, str] | None]] = {
 
 
 def goal_env_module(name: str) -> ModuleType:
-    """The module of goal env ``name`` (one of :data:`GOAL_ENVS`), imported now; an
-    ``ImportError`` naming the extra to install when its suite is missing."""
+    """The module of goal env ``name``, imported now.
+
+    Args:
+        name: one of :data:`GOAL_ENVS`.
+
+    Returns:
+        The imported module.
+
+    Raises:
+        ImportError: naming the extra to install when its suite is missing.
+    """
     module, _, suite = _GOAL_ENV_SOURCES[name]
     if suite is not None:
         require(*suite, f"goal env {name!r}")
@@ -54,6 +63,15 @@ def make_goal_gym_env(
     """Builds the raw gymnasium env ``name`` (keyword arguments go to its constructor).
 
     With a ``seed``, the env is reset once with it (seeding its RNG).
+
+    Args:
+        name: one of :data:`GOAL_ENVS`.
+        image_size: rendered height = width.
+        seed: if given, the env is reset once with it; None: no reset.
+        **kwargs: further keyword arguments for the env's constructor.
+
+    Returns:
+        The gymnasium env.
 
     Raises:
         ValueError: for a name not in :data:`GOAL_ENVS`, or a bad argument.
@@ -81,6 +99,16 @@ def make_goal_env(
 
     The returned env has plain attributes ``max_episode_steps``, ``action_repeat``
     (1) and ``env_name``, as :func:`tcwm_rl.envs.make_env` sets them.
+
+    Args:
+        name: one of :data:`GOAL_ENVS`.
+        image_size: rendered height = width.
+        seed: seeds the env (``env.set_seed(seed)``).
+        device: device of the output tensors.
+        **kwargs: further keyword arguments for the env's constructor.
+
+    Returns:
+        The TorchRL env.
 
     Raises:
         ValueError: for a name not in :data:`GOAL_ENVS`, or a bad argument.

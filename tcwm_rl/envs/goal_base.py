@@ -10,13 +10,24 @@ from gymnasium import spaces
 
 
 def check_positive(name: str, value: float, default: float) -> None:
-    """ValueError naming ``name`` and its default unless ``value > 0``."""
+    """Checks that ``value > 0``.
+
+    Args:
+        name: the argument's name, for the message.
+        value: the value to check.
+        default: the argument's default, for the message.
+
+    Raises:
+        ValueError: naming ``name`` and its default unless ``value > 0``.
+    """
     if not value > 0:
         raise ValueError(f"{name} must be > 0 (e.g. the default {default}), got {value!r}")
 
 
 class PixelGoalEnv(gymnasium.Env):
-    """Base of the goal envs: the common constructor checks, the observation space
+    """Base of the goal envs.
+
+    Holds the common constructor checks, the observation space
     (``"pixels"`` / ``"goal_pixels"`` uint8 ``[H, W, 3]``, ``"proprio"`` / ``"goal_proprio"``
     float32 from one ``proprio`` box), an action box in ``[-1, 1]``, the reset guard,
     ``goal_state`` and ``render()``.

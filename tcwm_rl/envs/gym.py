@@ -33,6 +33,13 @@ def resize_frame(frame: np.ndarray, size: int) -> np.ndarray:
     """Resizes an ``[H, W, 3]`` uint8 frame to ``[size, size, 3]`` (bilinear, antialiased).
 
     Uses ``torch.nn.functional.interpolate`` (torchvision is not available here).
+
+    Args:
+        frame: the uint8 frame ``[H, W, 3]``.
+        size: the output height = width.
+
+    Returns:
+        The uint8 frame ``[size, size, 3]`` (``frame`` itself if already that size).
     """
     if frame.shape[0] == size and frame.shape[1] == size:
         return frame
@@ -49,6 +56,10 @@ class SuccessOverRepeats(gymnasium.Wrapper):
     sub-step of the same agent step succeeded. An agent step is ``num_repeats`` sub-steps
     (fewer when the episode ends: the reset after it starts afresh). An info without
     ``"success"`` passes unchanged.
+
+    Args:
+        env: the gymnasium env to wrap.
+        num_repeats: sub-steps per agent step (``RepeatAction``'s ``num_repeats``).
     """
 
     def __init__(self, env: gymnasium.Env, num_repeats: int):
@@ -74,10 +85,20 @@ class SuccessOverRepeats(gymnasium.Wrapper):
 def repeat_action(
     env: gymnasium.Env, repeat: int, success_over_repeats: bool = True
 ) -> gymnasium.Env:
-    """Each action ``repeat`` times (gymnasium's ``RepeatAction``): rewards summed, stops at
-    termination or truncation, last sub-step's observation and info, except
-    ``info["success"]``: any sub-step's (:class:`SuccessOverRepeats`), or with
-    ``success_over_repeats=False`` the last sub-step's too."""
+    """Each action ``repeat`` times (gymnasium's ``RepeatAction``).
+
+    Rewards summed, stops at termination or truncation, last sub-step's observation and info,
+    except ``info["success"]``: any sub-step's (:class:`SuccessOverRepeats`), or with
+    ``success_over_repeats=False`` the last sub-step's too.
+
+    Args:
+        env: the gymnasium env to wrap.
+        repeat: sub-steps per agent step.
+        success_over_repeats: make ``info["success"]`` any sub-step's, not the last one's.
+
+    Returns:
+        The wrapped env.
+    """
     if success_over_repeats:
         env = SuccessOverRepeats(env, repeat)
     return gymnasium.wrappers.RepeatAction(env, int(repeat))
@@ -108,6 +129,15 @@ class PixelObservation(gymnasium.ObservationWrapper):
     ``{"pixels": uint8 [size, size, 3]}``, plus ``{"observation": state}`` when
     ``keep_state``. ``flip_vertical`` undoes cameras that render upside down
     (Meta-World's corner cameras).
+
+    Args:
+        env: the gymnasium env to wrap (``render_mode="rgb_array"``).
+        size: height = width of the ``"pixels"`` frame.
+        keep_state: also keep the state under ``"observation"``.
+        flip_vertical: flip the rendered frame upside down.
+
+    Raises:
+        ValueError: if the env's ``render_mode`` is not ``"rgb_array"``.
     """
 
     def __init__(
@@ -154,7 +184,14 @@ class PixelObservation(gymnasium.ObservationWrapper):
 
 
 def check_gym_id(env_id: str) -> None:
-    """Raises ``ValueError`` if ``env_id`` is not a registered gymnasium id (with close matches)."""
+    """Checks that ``env_id`` is a registered gymnasium id.
+
+    Args:
+        env_id: the gymnasium id.
+
+    Raises:
+        ValueError: if ``env_id`` is not a registered gymnasium id (with close matches).
+    """
     registry = gymnasium.envs.registration.registry
     if env_id not in registry:
         close = difflib.get_close_matches(env_id, list(registry.keys()), n=5, cutoff=0.5)
@@ -183,6 +220,22 @@ def wrap_gym(
     ``"reward"`` summed over the sub-steps, ``"done"``/``"terminated"``/``"truncated"``.
     Reads ``"action"`` in the native bounds. ``info["success"]`` is any sub-step's, or the
     last one's with ``success_over_repeats=False`` (:func:`repeat_action`).
+
+    Args:
+        env: the gymnasium env (continuous ``Box`` actions; observations flattened if needed).
+        obs_type: ``"state"`` or ``"pixels"``.
+        action_repeat: sub-steps per agent step.
+        image_size: height = width of the ``"pixels"`` frame.
+        record_pixels: with ``obs_type="state"``, also write ``"pixels"``.
+        device: device of the output tensors.
+        flip_vertical: flip the rendered frames upside down.
+        success_over_repeats: make ``info["success"]`` any sub-step's, not the last one's.
+
+    Returns:
+        The ``GymWrapper``.
+
+    Raises:
+        ValueError: if the action space is not a continuous ``Box``.
     """
     if not isinstance(env.action_space, spaces.Box):  # make_env raises ValueError only
         raise ValueError(  # noqa: TRY004
@@ -214,8 +267,19 @@ def make_gym_base(
     (``width``/``height`` are passed when the env accepts them, else the frame is
     resized). Ids registered without a time limit get ``DEFAULT_MAX_EPISODE_STEPS``.
 
+    Args:
+        env_id: a registered gymnasium id.
+        obs_type: ``"state"`` or ``"pixels"``.
+        action_repeat: sub-steps per agent step.
+        image_size: height = width of the ``"pixels"`` frame.
+        record_pixels: with ``obs_type="state"``, also write ``"pixels"``.
+        device: device of the output tensors.
+
     Returns:
         The env and the episode length in agent steps.
+
+    Raises:
+        ValueError: if ``env_id`` is not a registered gymnasium id.
     """
     check_gym_id(env_id)
     make_kwargs: dict[str, Any] = {"disable_env_checker": True}

@@ -39,7 +39,14 @@ def metaworld_tasks() -> list[str]:
 
 
 def check_metaworld_task(task: str) -> None:
-    """Raises ``ValueError`` naming ``task`` and listing the v3 tasks if it is unknown."""
+    """Checks that ``task`` is a registered Meta-World v3 task.
+
+    Args:
+        task: the task name (``"reach-v3"``, ...).
+
+    Raises:
+        ValueError: naming ``task`` and listing the v3 tasks if it is unknown.
+    """
     tasks = metaworld_tasks()
     if task not in tasks:
         raise ValueError(
@@ -55,6 +62,11 @@ class ReseedOnReset(gymnasium.Wrapper):
     set (50 variations) from ``s`` if ``s`` differs from the one in use (about 1 s),
     and reseeds the RNG that picks one of them at each reset
     (``unwrapped.seed(s)``).
+
+    Args:
+        env: the Meta-World gymnasium env to wrap.
+        task: its task name, for ``metaworld.MT1``.
+        seed: the seed its goal set was drawn from (None: unknown).
     """
 
     def __init__(self, env: gymnasium.Env, task: str, seed: int | None):
@@ -102,6 +114,13 @@ def make_metaworld_base(
     ``episode_success`` tells evaluation how to read an episode's success.
 
     Args:
+        task: a Meta-World v3 task name (``"reach-v3"``, ...).
+        obs_type: ``"state"`` or ``"pixels"``.
+        action_repeat: env steps per agent step.
+        seed: seeds the task (its MT1 goal set and RNG).
+        image_size: height = width of the ``"pixels"`` frame.
+        record_pixels: with ``obs_type="state"``, also write ``"pixels"``.
+        device: device of the output tensors.
         episode_env_steps: env steps per episode; TD-MPC2's 200 (100 agent steps at action
             repeat 2). ``None``: Meta-World's ``max_path_length``, 500 (250 agent steps).
         camera: the camera of pixel observations and videos; TD-MPC2's ``"corner4"``
@@ -112,6 +131,9 @@ def make_metaworld_base(
 
     Returns:
         The env and the episode length in agent steps.
+
+    Raises:
+        ValueError: for an unknown task or ``episode_success``.
     """
     check_metaworld_task(task)
     if episode_success not in EPISODE_SUCCESS:

@@ -69,7 +69,14 @@ BLOCK_COG = _tee_center_of_gravity()
 
 
 def wrap_angle(angle: float) -> float:
-    """``angle`` wrapped to ``[-pi, pi)``."""
+    """Wraps an angle to ``[-pi, pi)``.
+
+    Args:
+        angle: the angle (rad).
+
+    Returns:
+        ``angle`` wrapped to ``[-pi, pi)``.
+    """
     return (float(angle) + math.pi) % (2 * math.pi) - math.pi
 
 
@@ -79,7 +86,14 @@ def _rotate(vector: np.ndarray, angle: float) -> np.ndarray:
 
 
 def block_center(state: np.ndarray) -> np.ndarray:
-    """World position ``[x, y]`` of the block's centre of gravity in ``state``."""
+    """World position ``[x, y]`` of the block's centre of gravity in ``state``.
+
+    Args:
+        state: ``[agent_x, agent_y, block_x, block_y, block_angle]``.
+
+    Returns:
+        The centre of gravity's world ``[x, y]``.
+    """
     state = np.asarray(state, np.float64)
     return state[2:4] + _rotate(BLOCK_COG, float(state[4]))
 
@@ -89,6 +103,12 @@ def reset_to_state_arg(state: np.ndarray) -> np.ndarray:
 
     gym-pusht sets the block position at angle 0 (centre of gravity at ``p + cog``) and
     then rotates about the centre of gravity, so ``p = centre - cog``.
+
+    Args:
+        state: ``[agent_x, agent_y, block_x, block_y, block_angle]``.
+
+    Returns:
+        The ``reset_to_state`` vector.
     """
     state = np.asarray(state, np.float64)
     return np.concatenate([state[:2], block_center(state) - BLOCK_COG, state[4:5]])
@@ -97,11 +117,19 @@ def reset_to_state_arg(state: np.ndarray) -> np.ndarray:
 def goal_errors(
     state: np.ndarray, goal_state: np.ndarray, block_only: bool = False
 ) -> tuple[float, float]:
-    """(position distance in px, absolute wrapped angle difference in rad).
+    """The position and angle errors of ``state`` to ``goal_state``.
 
     The distance is that of the stacked agent and block positions ``[agent_x, agent_y,
     block_x, block_y]`` (stable-worldmodel's ``envs/pusht/env.py: eval_state``), or with
     ``block_only`` the block's alone (lenient).
+
+    Args:
+        state: ``[agent_x, agent_y, block_x, block_y, block_angle]``.
+        goal_state: the goal's, same layout.
+        block_only: measure the distance on the block position alone.
+
+    Returns:
+        (position distance in px, absolute wrapped angle difference in rad).
     """
     state, goal_state = np.asarray(state, np.float64), np.asarray(goal_state, np.float64)
     start = 2 if block_only else 0
@@ -213,17 +241,35 @@ class PushTGoalEnv(PixelGoalEnv):
         angle: float = DEFAULT_SUCCESS_ANGLE,
         block_only: bool = False,
     ) -> bool:
-        """True if the stacked agent and block positions are strictly within ``distance`` px
-        and the block angle within ``angle`` rad of the goal's (stable-worldmodel's
-        ``eval_state``; ``block_only``: the block position alone, see :func:`goal_errors`).
+        """Whether ``state`` reaches ``goal_state`` (stable-worldmodel's ``eval_state``).
+
+        True if the stacked agent and block positions are strictly within ``distance`` px
+        and the block angle within ``angle`` rad of the goal's.
         Pass ``env.success_distance``, ``env.success_angle``, ``env.success_block_only``
         for an env built with other settings.
+
+        Args:
+            state: a :meth:`get_state` vector.
+            goal_state: the goal's :meth:`get_state` vector.
+            distance: the position error counted as success (px).
+            angle: the block angle error counted as success (rad).
+            block_only: the block position alone, see :func:`goal_errors`.
+
+        Returns:
+            True on success.
         """
         position_error, angle_error = goal_errors(state, goal_state, block_only)
         return position_error < distance and angle_error < angle
 
     def render_state(self, state: np.ndarray) -> np.ndarray:
-        """The scene at ``state`` (no goal overlay): uint8 ``[H, W, 3]``."""
+        """The scene at ``state`` (no goal overlay).
+
+        Args:
+            state: a :meth:`get_state` vector.
+
+        Returns:
+            uint8 ``[H, W, 3]``.
+        """
         return self._canvas.draw(np.asarray(state, np.float64))
 
     def _check_state(self, name: str, value: Any) -> np.ndarray:
@@ -272,6 +318,13 @@ class PushTGoalEnv(PixelGoalEnv):
         the agent; a 7-vector's agent then moves at its velocity for one physics step (0.01 s)
         and keeps it, as stable-worldmodel's ``_set_state`` does. A goal's velocity is ignored.
 
+        Args:
+            seed: seeds this env's RNG (gymnasium's ``reset(seed=...)``).
+            options: may hold ``"state"`` and/or ``"goal_state"`` (see above).
+
+        Returns:
+            The observation and the info dict.
+
         Raises:
             ValueError: for a state of the wrong shape or not finite (positions are not
                 range-checked: a block pushed hard can end up slightly inside a wall).
@@ -294,7 +347,14 @@ class PushTGoalEnv(PixelGoalEnv):
     def step(
         self, action: np.ndarray
     ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
-        """Moves gym-pusht's PD target to ``agent + clip(action, -1, 1) * max_delta``."""
+        """Moves gym-pusht's PD target to ``agent + clip(action, -1, 1) * max_delta``.
+
+        Args:
+            action: the action (see the class doc).
+
+        Returns:
+            The observation, the reward, ``terminated``, ``truncated`` and the info dict.
+        """
         self._require_reset()
         move = np.clip(np.asarray(action, np.float64).reshape(2), -1.0, 1.0) * self.max_delta
         target = np.clip(np.asarray(self._pusht.agent.position) + move, TARGET_LOW, TARGET_HIGH)
@@ -323,6 +383,10 @@ class PushTScriptedPolicy:
     heading (norm capped at 1) plus Gaussian noise of std ``noise``, clipped to ``[-1, 1]``.
 
     Reads ``env.unwrapped.get_state()`` and ``env.unwrapped.max_delta``.
+
+    Args:
+        noise: the std of the Gaussian action noise.
+        push_steps: the most steps of one push.
     """
 
     standoff = 100.0  # > the T's reach from its centre of gravity (~77 px) + the agent radius

@@ -52,7 +52,14 @@ def _make_current(physics: Physics) -> None:
 
 
 def reacher_proprio(state: np.ndarray) -> np.ndarray:
-    """float32 ``[cos q0, sin q0, cos q1, sin q1, dq0, dq1]`` of a state (winding-free)."""
+    """The proprio vector of a reacher state (winding-free).
+
+    Args:
+        state: ``[q_shoulder, q_wrist, dq_shoulder, dq_wrist]``.
+
+    Returns:
+        float32 ``[cos q0, sin q0, cos q1, sin q1, dq0, dq1]``.
+    """
     state = np.asarray(state, np.float64)
     q, dq = state[:2], state[2:4]
     return np.concatenate([np.stack([np.cos(q), np.sin(q)], -1).reshape(4), dq]).astype(np.float32)
@@ -146,14 +153,31 @@ class ReacherGoalEnv(PixelGoalEnv):
         self._canvas.forward()
 
     def fingertip(self, state: np.ndarray) -> np.ndarray:
-        """World ``[x, y]`` of the fingertip at ``state``'s joint angles."""
+        """World ``[x, y]`` of the fingertip at ``state``'s joint angles.
+
+        Args:
+            state: a :meth:`get_state` vector.
+
+        Returns:
+            The fingertip's world ``[x, y]``.
+        """
         self._set_canvas(state)
         return self._canvas.named.data.geom_xpos["finger", :2].copy()
 
     def is_success(self, state: np.ndarray, goal_state: np.ndarray) -> bool:
-        """True if both joint angles of ``state`` are strictly within ``success_tolerance`` of
+        """Whether ``state`` reaches ``goal_state``.
+
+        True if both joint angles of ``state`` are strictly within ``success_tolerance`` of
         ``goal_state``'s (raw angles, as the reference); with ``success_fingertip``, if its
-        fingertip is strictly within ``success_radius`` of the goal's."""
+        fingertip is strictly within ``success_radius`` of the goal's.
+
+        Args:
+            state: a :meth:`get_state` vector.
+            goal_state: the goal's :meth:`get_state` vector.
+
+        Returns:
+            True on success.
+        """
         if self.success_fingertip:
             distance = np.linalg.norm(self.fingertip(state) - self.fingertip(goal_state))
             return bool(distance < self.success_radius)
@@ -161,7 +185,14 @@ class ReacherGoalEnv(PixelGoalEnv):
         return bool(np.all(error < self.success_tolerance))
 
     def render_state(self, state: np.ndarray) -> np.ndarray:
-        """The arm at ``state`` (target hidden): uint8 ``[H, W, 3]``."""
+        """The arm at ``state`` (target hidden).
+
+        Args:
+            state: a :meth:`get_state` vector.
+
+        Returns:
+            uint8 ``[H, W, 3]``.
+        """
         self._set_canvas(state)
         _make_current(self._canvas)
         size = self.image_size
@@ -207,6 +238,13 @@ class ReacherGoalEnv(PixelGoalEnv):
         accepted); a missing one is drawn independently. Only the goal's joint angles
         matter for the goal image and success; its velocities go into ``goal_proprio``.
 
+        Args:
+            seed: seeds this env's RNG (gymnasium's ``reset(seed=...)``).
+            options: may hold ``"state"`` and/or ``"goal_state"`` (see above).
+
+        Returns:
+            The observation and the info dict.
+
         Raises:
             ValueError: for a state of the wrong shape or not finite.
         """
@@ -228,8 +266,17 @@ class ReacherGoalEnv(PixelGoalEnv):
     def step(
         self, action: np.ndarray
     ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
-        """Applies ``clip(action, -1, 1)`` as joint torques for ``action_repeat`` physics steps
-        (0.02 s each), stopping after the first one that reaches the goal."""
+        """Applies ``clip(action, -1, 1)`` as joint torques for ``action_repeat`` physics steps.
+
+        Each physics step takes 0.02 s; the loop stops after the first one that reaches the
+        goal.
+
+        Args:
+            action: the action (see the class doc).
+
+        Returns:
+            The observation, the reward, ``terminated``, ``truncated`` and the info dict.
+        """
         self._require_reset()
         self._physics.set_control(np.clip(np.asarray(action, np.float64).reshape(2), -1.0, 1.0))
         for _ in range(self.action_repeat):

@@ -22,7 +22,11 @@ SHADOW_MAP_SIZE = 512
 
 
 def make_gym_context_current(env: gymnasium.Env) -> None:
-    """Re-binds the GL context of a gymnasium MuJoCo env's offscreen viewer, if any."""
+    """Re-binds the GL context of a gymnasium MuJoCo env's offscreen viewer, if any.
+
+    Args:
+        env: the gymnasium MuJoCo env whose offscreen viewer's context is made current.
+    """
     renderer = getattr(env.unwrapped, "mujoco_renderer", None)
     viewer = getattr(renderer, "viewer", None)
     if viewer is not None and hasattr(viewer, "make_context_current"):
@@ -41,6 +45,9 @@ def close_at_exit(env: gymnasium.Env) -> None:
 
     Call after the env's first render: exit hooks run last-registered-first, so
     this runs before the hooks the renderer registered when it was created.
+
+    Args:
+        env: the env to close at exit.
     """
     atexit.register(_close, weakref.ref(env))
 
@@ -58,9 +65,14 @@ def keep_egl_display_at_exit() -> None:
 
 
 def use_small_shadow_map(model) -> None:
-    """Shrinks a MuJoCo model's shadow map (``vis.quality.shadowsize``, 4096 texels by default)
-    to ``SHADOW_MAP_SIZE`` before its first render: with software OpenGL (no GPU) a 64x64 dm_control
-    frame then renders ~2.3x faster, and its pixels move by 0.3 / 255 on average (cartpole).
-    ``model`` is an ``mujoco.MjModel`` or dm_control's wrapper of one."""
+    """Shrinks a MuJoCo model's shadow map to ``SHADOW_MAP_SIZE`` before its first render.
+
+    The shadow map is ``vis.quality.shadowsize``, 4096 texels by default. With software OpenGL
+    (no GPU) a 64x64 dm_control frame then renders ~2.3x faster, and its pixels move by
+    0.3 / 255 on average (cartpole).
+
+    Args:
+        model: an ``mujoco.MjModel`` or dm_control's wrapper of one.
+    """
     quality = model.vis.quality
     quality.shadowsize = min(SHADOW_MAP_SIZE, int(quality.shadowsize))

@@ -18,6 +18,12 @@ from torchrl.envs.transforms import ActionScaling
 def needs_action_scaling(env: EnvBase) -> bool:
     """True if the env's ``"action"`` spec is not already bounded to exactly [-1, 1].
 
+    Args:
+        env: the env whose ``"action"`` spec is checked.
+
+    Returns:
+        True if the spec's bounds are not exactly [-1, 1].
+
     Raises:
         ValueError: if the action spec is not a bounded continuous spec.
     """
@@ -46,6 +52,18 @@ def contract_transforms(
       ``[3 * frame_stack, H, W]``, oldest frame first; at reset the first frame is
       repeated.
     * ``InitTracker``: writes ``"is_init"`` bool ``[1]``, True only on the reset step.
+
+    Args:
+        base_env: the family's base env (its action spec decides ``ActionScaling``).
+        obs_type: ``"state"`` or ``"pixels"``; ``"pixels"`` adds ``CatFrames``.
+        frame_stack: frames stacked by ``CatFrames`` (only added when > 1).
+        pixels: whether the env writes ``"pixels"`` (adds ``PermuteTransform``).
+
+    Returns:
+        The ``Compose`` of these transforms.
+
+    Raises:
+        ValueError: if the action spec is not a bounded continuous spec.
     """
     transforms: list[Transform] = [DoubleToFloat()]
     if needs_action_scaling(base_env):

@@ -46,6 +46,12 @@ class TwoRoomGeometry:
     The wall is the open band ``wall_lo < x < wall_hi`` except the closed door
     ``door_lo <= y <= door_hi``; the wall faces themselves are free space.
 
+    Args:
+        wall_x: x of the wall band's centre.
+        wall_thickness: width of the wall band, in (0, 1).
+        door_y: y of the door's centre.
+        door_height: height of the door, in (0, 1].
+
     Raises:
         ValueError: if the wall band or the door does not fit in ``[0, 1]``.
     """
@@ -93,13 +99,27 @@ class TwoRoomGeometry:
         return self.door_y + self.door_height / 2
 
     def in_wall(self, pos: np.ndarray) -> bool:
-        """True if the position ``[x, y]`` is inside the wall (not the door)."""
+        """True if the position ``[x, y]`` is inside the wall (not the door).
+
+        Args:
+            pos: the position ``[x, y]``.
+        """
         x, y = float(pos[0]), float(pos[1])
         return self.wall_lo < x < self.wall_hi and not self.door_lo <= y <= self.door_hi
 
     def snap_free(self, pos: np.ndarray, tol: float = 1e-5) -> np.ndarray:
-        """``pos`` moved onto the nearest wall face or door edge when it lies inside the wall
-        by less than ``tol`` (a face position stored as float32 rounds into the wall)."""
+        """Snaps a position just inside the wall onto the nearest wall face or door edge.
+
+        A face position stored as float32 rounds into the wall.
+
+        Args:
+            pos: the position ``[x, y]``.
+            tol: how far inside the wall ``pos`` may lie to be moved.
+
+        Returns:
+            ``pos`` moved onto the nearest wall face or door edge when it lies inside the wall
+            by less than ``tol``, else ``pos``.
+        """
         if not self.in_wall(pos):
             return pos
         x, y = float(pos[0]), float(pos[1])
@@ -112,18 +132,37 @@ class TwoRoomGeometry:
         return pos
 
     def room(self, pos: np.ndarray) -> int:
-        """-1 for the left room, +1 for the right one (split at ``wall_x``)."""
+        """The room of a position (split at ``wall_x``).
+
+        Args:
+            pos: the position ``[x, y]``.
+
+        Returns:
+            -1 for the left room, +1 for the right one.
+        """
         return -1 if float(pos[0]) < self.wall_x else 1
 
     def side(self, pos: np.ndarray) -> int:
-        """-1 left of the wall band, +1 right of it, 0 inside it (in the door)."""
+        """The side of the wall band a position is on.
+
+        Args:
+            pos: the position ``[x, y]``.
+
+        Returns:
+            -1 left of the wall band, +1 right of it, 0 inside it (in the door).
+        """
         x = float(pos[0])
         if x <= self.wall_lo:
             return -1
         return 1 if x >= self.wall_hi else 0
 
     def crosses_wall(self, start: np.ndarray, end: np.ndarray) -> bool:
-        """True if the segment ``start -> end`` passes through the wall."""
+        """True if the segment ``start -> end`` passes through the wall.
+
+        Args:
+            start: the segment's start ``[x, y]``.
+            end: the segment's end ``[x, y]``.
+        """
         (x0, y0), (x1, y1) = start, end
         dx = x1 - x0
         if dx == 0:
@@ -143,6 +182,13 @@ class TwoRoomGeometry:
 
         A move through the wall keeps its y and stops its x at the wall face on
         the start's side; from inside the door, y is clipped to the door instead.
+
+        Args:
+            start: the position ``[x, y]`` the move starts from.
+            end: the position ``[x, y]`` the move heads for.
+
+        Returns:
+            The position ``[x, y]`` where the move stops.
         """
         if not self.crosses_wall(start, end):
             return end
@@ -152,12 +198,27 @@ class TwoRoomGeometry:
         return np.array([self.wall_lo if side < 0 else self.wall_hi, end[1]])
 
     def sample_in_room(self, room: int, rng: np.random.Generator) -> np.ndarray:
-        """A uniform position in room ``room`` (-1 left, +1 right), outside the wall band."""
+        """A uniform position in room ``room``, outside the wall band.
+
+        Args:
+            room: -1 left, +1 right.
+            rng: the random generator.
+
+        Returns:
+            The position ``[x, y]``.
+        """
         low, high = (0.0, self.wall_lo) if room < 0 else (self.wall_hi, 1.0)
         return np.array([rng.uniform(low, high), rng.uniform(0.0, 1.0)])
 
     def sample_free(self, rng: np.random.Generator) -> np.ndarray:
-        """A uniform position in free space outside the wall band (rooms by area)."""
+        """A uniform position in free space outside the wall band (rooms by area).
+
+        Args:
+            rng: the random generator.
+
+        Returns:
+            The position ``[x, y]``.
+        """
         left_share = self.wall_lo / (1 - self.wall_thickness)
         return self.sample_in_room(-1 if rng.uniform() < left_share else 1, rng)
 
@@ -186,7 +247,10 @@ class TwoRoomEnv(PixelGoalEnv):
         cross_room_prob: probability that a reset draws start and goal in
             different rooms.
         agent_radius: radius of the drawn disc (rendering only; the agent is a point).
-        wall_x, wall_thickness, door_y, door_height: see :class:`TwoRoomGeometry`.
+        wall_x: see :class:`TwoRoomGeometry`.
+        wall_thickness: see :class:`TwoRoomGeometry`.
+        door_y: see :class:`TwoRoomGeometry`.
+        door_height: see :class:`TwoRoomGeometry`.
         render_mode: ``"rgb_array"`` or None.
 
     Raises:
@@ -247,7 +311,14 @@ class TwoRoomEnv(PixelGoalEnv):
         return image
 
     def render_state(self, state: np.ndarray) -> np.ndarray:
-        """The scene with the agent at ``state`` (``[x, y]``): uint8 ``[H, W, 3]``."""
+        """The scene with the agent at ``state``.
+
+        Args:
+            state: the agent position ``[x, y]``.
+
+        Returns:
+            uint8 ``[H, W, 3]``.
+        """
         x, y = float(state[0]), float(state[1])
         size, r = self.image_size, self.agent_radius
         image = self._background.copy()
@@ -273,6 +344,14 @@ class TwoRoomEnv(PixelGoalEnv):
         """True if ``state`` is strictly within ``radius`` of ``goal_state``.
 
         Pass ``radius=env.success_radius`` for an env built with a non-default one.
+
+        Args:
+            state: the agent position ``[x, y]``.
+            goal_state: the goal position ``[x, y]``.
+            radius: the success radius.
+
+        Returns:
+            True on success.
         """
         diff = np.asarray(state, np.float64)[:2] - np.asarray(goal_state, np.float64)[:2]
         return bool(np.hypot(diff[0], diff[1]) < radius)
@@ -326,6 +405,13 @@ class TwoRoomEnv(PixelGoalEnv):
         ``options`` may hold ``"state"`` and/or ``"goal_state"`` (``[x, y]``); a
         missing one is drawn (in the other room w.p. ``cross_room_prob``).
 
+        Args:
+            seed: seeds this env's RNG (gymnasium's ``reset(seed=...)``).
+            options: may hold ``"state"`` and/or ``"goal_state"`` (see above).
+
+        Returns:
+            The observation and the info dict.
+
         Raises:
             ValueError: for a given position outside ``[0, 1]^2`` or inside the wall.
         """
@@ -349,7 +435,14 @@ class TwoRoomEnv(PixelGoalEnv):
     def step(
         self, action: np.ndarray
     ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
-        """Moves the agent by ``clip(action, -1, 1) * max_speed`` (arena- and wall-limited)."""
+        """Moves the agent by ``clip(action, -1, 1) * max_speed`` (arena- and wall-limited).
+
+        Args:
+            action: the action (see the class doc).
+
+        Returns:
+            The observation, the reward, ``terminated``, ``truncated`` and the info dict.
+        """
         self._require_reset()
         pos = self._pos
         velocity = np.clip(np.asarray(action, np.float64).reshape(2), -1.0, 1.0)
@@ -395,6 +488,17 @@ def tworoom_expert(
     just before the door (on its own side), then for one just past it. The action
     reaches the waypoint in one step if it can (norm saturating at 1), plus
     Gaussian noise of std ``noise``, clipped to ``[-1, 1]``.
+
+    Args:
+        state: the agent position ``[x, y]``.
+        goal: the goal position ``[x, y]``.
+        rng: the random generator of the noise.
+        noise: the std of the Gaussian noise.
+        max_speed: the env's displacement per step at full action.
+        geometry: the arena's wall and door.
+
+    Returns:
+        The action, float32 ``[2]`` in ``[-1, 1]``.
     """
     state = np.asarray(state, np.float64)
     waypoint = _expert_waypoint(state, np.asarray(goal, np.float64), geometry)
@@ -408,9 +512,21 @@ def straight_action(
     noise: float = 0.3,
     max_speed: float = DEFAULT_MAX_SPEED,
 ) -> np.ndarray:
-    """Noisy action (float32 ``[2]`` in ``[-1, 1]``) straight at ``target``, wall or not: it
-    reaches the target in one step if it can (norm saturating at 1), plus Gaussian noise of
-    std ``noise``, clipped to ``[-1, 1]``."""
+    """Noisy action (float32 ``[2]`` in ``[-1, 1]``) straight at ``target``, wall or not.
+
+    It reaches the target in one step if it can (norm saturating at 1), plus Gaussian noise of
+    std ``noise``, clipped to ``[-1, 1]``.
+
+    Args:
+        state: the agent position ``[x, y]``.
+        target: the position ``[x, y]`` to head for.
+        rng: the random generator of the noise.
+        noise: the std of the Gaussian noise.
+        max_speed: the env's displacement per step at full action.
+
+    Returns:
+        The action, float32 ``[2]`` in ``[-1, 1]``.
+    """
     action = (np.asarray(target, np.float64) - np.asarray(state, np.float64)) / max_speed
     norm = float(np.linalg.norm(action))
     if norm > 1:

@@ -25,9 +25,9 @@ from tcwm_rl.utils.files import publish_dir
 
 
 class RunCheckpoint:
-    """The checkpoints of the run folder ``run_dir``, identified by ``meta`` (env, model size,
-    ...: checked on load, ``CheckpointError`` naming the field).
+    """The checkpoints of the run folder ``run_dir``, identified by ``meta``.
 
+    ``meta`` (env, model size, ...) is checked on load, a ``CheckpointError`` naming the field.
     ``save(step)`` writes ``<run_dir>/checkpoint-<n>/``, a TorchRL ``Checkpoint`` folder:
     ``manifest.json`` (its metadata: ``meta``, ``step``, the format) and one folder per
     component of ``components`` plus ``rng`` (``GlobalRNGState``). Objects with
@@ -45,6 +45,12 @@ class RunCheckpoint:
     checkpoint between its two renames; so ``n`` counts the saves and is new every time (not
     the step, as in ``RunCheckpointer``: LeWM saves twice at its last step, before and after
     recalibrating BatchNorm) and no folder is ever replaced.
+
+    Args:
+        run_dir: the run folder the checkpoints are written to.
+        meta: the run's identity (env, model size, ...), checked on load.
+        components: the objects to checkpoint, by name (``state_dict``/``load_state_dict``
+            objects or replay buffers).
     """
 
     def __init__(self, run_dir: str | Path, meta: dict[str, Any], **components: Any) -> None:
@@ -54,7 +60,14 @@ class RunCheckpoint:
         self.rotation = CheckpointRotation(self.run_dir, keep_last=1, prefix=CHECKPOINT_PREFIX)
 
     def save(self, step: int) -> Path:
-        """Write every component as the checkpoint of ``step``; returns its folder."""
+        """Write every component as the checkpoint of ``step``.
+
+        Args:
+            step: the step the checkpoint is saved at (stored in its metadata).
+
+        Returns:
+            The checkpoint's folder.
+        """
         # a killed save's folders: .checkpoint-<n>.publish and TorchRL's stage inside its name
         for leftover in self.run_dir.glob(f".*{CHECKPOINT_PREFIX}-*"):
             shutil.rmtree(leftover, ignore_errors=True)
@@ -68,8 +81,19 @@ class RunCheckpoint:
         return final
 
     def load(self, components: Collection[str] | None = None) -> int:
-        """Restore ``components`` (default: all) from the newest checkpoint, once its format
-        and ``meta`` check out; returns the step it was saved at."""
+        """Restore ``components`` from the newest checkpoint.
+
+        The components are restored once the checkpoint's format and ``meta`` check out.
+
+        Args:
+            components: the names of the components to restore; None: all.
+
+        Returns:
+            The step the checkpoint was saved at.
+
+        Raises:
+            CheckpointError: if its format or ``meta`` does not check out, or it does not load.
+        """
         path = check_checkpoint(self.run_dir, self.meta)
         names = set(self.checkpoint.components if components is None else components)
         try:
@@ -82,11 +106,18 @@ class RunCheckpoint:
 
 
 def load_optimizer_state(optimizer: torch.optim.Optimizer, state: dict[str, Any]) -> None:
-    """``optimizer.load_state_dict(state)``, then each per-parameter state tensor laid out
+    """Load an optimizer state with each state tensor laid out in memory as its parameter.
+
+    ``optimizer.load_state_dict(state)``, then each per-parameter state tensor laid out
     in memory as its parameter (e.g. channels_last conv weights): torch 2.13's fused Adam
     steps over raw storage, so a state saved in another layout (a checkpoint written before
     a module switched to channels_last, or read back contiguous from memmap files) would
-    scramble every update."""
+    scramble every update.
+
+    Args:
+        optimizer: the optimizer to load the state into.
+        state: the optimizer state dict to load.
+    """
     optimizer.load_state_dict(state)
     for group in optimizer.param_groups:
         for param in group["params"]:

@@ -32,7 +32,12 @@ VIDEO_LOGGERS: dict[type[Logger], tuple[str, dict[str, Any]]] = {
 
 @dataclass
 class EvalResult:
-    """Per-episode returns (and successes when the env reports ``success``)."""
+    """Per-episode returns (and successes when the env reports ``success``).
+
+    Args:
+        returns: the return of each episode.
+        successes: each episode's success (1.0 or 0.0); empty when the env reports none.
+    """
 
     returns: list[float]
     successes: list[float] = field(default_factory=list)
@@ -47,12 +52,29 @@ class EvalResult:
 
 
 def frames_from_rollout(rollout: TensorDictBase, key: str = "pixels") -> torch.Tensor:
-    """``rollout[key]`` uint8 ``[T, C, H, W]`` (C = 3 x frames) -> ``[T, 3, H, W]`` (newest frame)."""
+    """The newest frame of each step of a rollout's stacked pixel frames.
+
+    Args:
+        rollout: the rollout, holding ``key`` uint8 ``[T, C, H, W]`` (C = 3 x frames).
+        key: the key of the frames.
+
+    Returns:
+        The newest frames, uint8 ``[T, 3, H, W]``, on the cpu.
+    """
     return rollout.get(key)[..., -3:, :, :].cpu()
 
 
 def write_video(path: str | Path, frames: np.ndarray, fps: int = 25) -> Path:
-    """Write ``frames [T, H, W, 3]`` as a GIF (``.gif``) or MP4 through imageio."""
+    """Write ``frames [T, H, W, 3]`` as a GIF (``.gif``) or MP4 through imageio.
+
+    Args:
+        path: the video file; its suffix ``.gif`` picks a GIF, anything else an MP4.
+        frames: the frames, ``[T, H, W, 3]``.
+        fps: frames per second.
+
+    Returns:
+        ``path`` as a ``Path``.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix == ".gif":
@@ -78,12 +100,25 @@ def log_episode_video(
     step: int | None = None,
     fps: int = 25,
 ) -> Path:
-    """Write ``frames`` (uint8 ``[T, 3, H, W]``) as the GIF ``path`` and pass them to
-    ``logger.log_video(name, frames[None], step=step)`` for the backends of
-    :data:`VIDEO_LOGGERS` (wandb, TensorBoard, mlflow).
+    """Write ``frames`` as a GIF and pass them to the run's logger when it takes videos.
 
-    A CSV logger (or none) keeps the GIF only. When the package a backend encodes videos
-    with is missing, a warning names it and the GIF is still written."""
+    Writes ``frames`` as the GIF ``path`` and passes them to
+    ``logger.log_video(name, frames[None], step=step)`` for the backends of
+    :data:`VIDEO_LOGGERS` (wandb, TensorBoard, mlflow). A CSV logger (or none) keeps the GIF
+    only. When the package a backend encodes videos with is missing, a warning names it and
+    the GIF is still written.
+
+    Args:
+        logger: the run's logger; None: the GIF only.
+        frames: the frames, uint8 ``[T, 3, H, W]``.
+        path: the GIF file.
+        name: the video's name in the logger.
+        step: the step the video is logged at.
+        fps: frames per second.
+
+    Returns:
+        ``path`` as a ``Path``.
+    """
     frames = frames.cpu()
     path = write_video(path, frames.permute(0, 2, 3, 1).numpy().astype(np.uint8), fps=fps)
     backend = next((v for cls, v in VIDEO_LOGGERS.items() if isinstance(logger, cls)), None)
@@ -112,15 +147,30 @@ def evaluate(
     logger: Logger | None = None,
     step: int | None = None,
 ) -> EvalResult:
-    """Run ``episodes`` episodes with deterministic exploration; ``policy=None`` acts at
-    random. Reads ``("next", "reward")``, ``("next", "success")`` when present and
+    """Run ``episodes`` episodes with deterministic exploration.
+
+    Reads ``("next", "reward")``, ``("next", "success")`` when present and
     ``video_pixels`` (``tcwm_rl.loops.video``), else ``pixels``, for the first
     ``video_episodes`` videos: ``video_dir/<prefix>_ep<i>.gif``, also logged to ``logger``
     as ``<prefix>/video_ep<i>`` at ``step`` (:func:`log_episode_video`).
-
     An episode succeeds when its last step's ``success`` is True if the env says
     ``episode_success = "final"`` (Meta-World, as TD-MPC2's evaluation), else when any
-    step's is."""
+    step's is.
+
+    Args:
+        env: the env to evaluate on.
+        policy: the policy; None acts at random.
+        episodes: the number of episodes.
+        max_steps: the most steps of an episode.
+        video_dir: the folder of the videos; None: no videos.
+        video_episodes: the number of first episodes recorded as videos.
+        video_prefix: the prefix ``<prefix>`` of the videos' file and logger names.
+        logger: the run's logger the videos also go to; None: files only.
+        step: the step the videos are logged at.
+
+    Returns:
+        The episodes' returns and successes.
+    """
     result = EvalResult(returns=[])
     final_success = getattr(env, "episode_success", "any") == "final"
     if hasattr(policy, "reset"):

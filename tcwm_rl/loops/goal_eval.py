@@ -27,7 +27,14 @@ from tcwm_rl.utils import write_json_atomic
 
 @dataclass(frozen=True)
 class GoalTask:
-    """One evaluation episode: dataset ``episode``, start model ``step`` and the states."""
+    """One evaluation episode: dataset ``episode``, start model ``step`` and the states.
+
+    Args:
+        episode: the dataset episode.
+        step: the start model step in the episode.
+        start_state: the state at ``step``.
+        goal_state: the goal state, ``goal_offset`` env steps later in the same episode.
+    """
 
     episode: int
     step: int
@@ -37,12 +44,21 @@ class GoalTask:
 
 @dataclass
 class GoalEvalResult:
-    """Per task: ``successes``, ``success_steps`` (env steps until the first success, None
-    when it never came), ``final_states`` (the env's ``info["state"]`` where the task
-    stopped) and ``held_at_start`` (the criterion already held at the start state: any
-    policy that keeps still succeeds there), ``solves`` (the policy's solves in the task's
-    episode) and ``episode_plan_seconds`` (the policy's time over the episode); and
-    ``plan_seconds`` per batched call that solved (all amortised per env)."""
+    """The per-task outcomes of a goal-reaching evaluation, and its plan times.
+
+    Times are all amortised per env.
+
+    Args:
+        successes: per task, whether it succeeded.
+        plan_seconds: per batched call that solved, its time.
+        success_steps: per task, the env steps until the first success, None when it never
+            came.
+        final_states: per task, the env's ``info["state"]`` where the task stopped.
+        held_at_start: per task, whether the criterion already held at the start state (any
+            policy that keeps still succeeds there).
+        solves: per task, the policy's solves in the task's episode.
+        episode_plan_seconds: per task, the policy's time over the episode.
+    """
 
     successes: list[bool]
     plan_seconds: list[float] = field(default_factory=list)
@@ -83,8 +99,15 @@ class GoalEvalResult:
         }
 
     def task_records(self, tasks: list[GoalTask]) -> list[dict]:
-        """One row per task (dataset episode and step, start, goal and final state, success
-        and the step it came at), for failure analysis from ``eval.json``."""
+        """One row per task, for failure analysis from ``eval.json``.
+
+        Args:
+            tasks: the tasks, in the order of the results.
+
+        Returns:
+            One dict per task: dataset episode and step, start, goal and final state,
+            success and the step it came at (also ``held_at_start``, ``solves``, ``plan_s``).
+        """
         return [
             {
                 "episode": task.episode,
@@ -139,9 +162,25 @@ def sample_goal_tasks(
     goal_offset: int,
     seed: int = 0,
 ) -> list[GoalTask]:
-    """``num_tasks`` (start, goal) pairs from the given dataset episodes: a random start
-    model step and the state exactly ``goal_offset`` env steps later in the same episode
-    (``goal_offset`` must be a multiple of the dataset's frame skip)."""
+    """``num_tasks`` (start, goal) pairs from the given dataset episodes.
+
+    A random start model step and the state exactly ``goal_offset`` env steps later in the
+    same episode.
+
+    Args:
+        dataset: the offline dataset.
+        episodes: the dataset episodes to draw from (e.g. the held-out split).
+        num_tasks: the number of tasks.
+        goal_offset: env steps from start to goal; a multiple of the dataset's frame skip.
+        seed: the seed of the draws.
+
+    Returns:
+        The tasks.
+
+    Raises:
+        ValueError: if ``goal_offset`` is not a multiple of the frame skip or does not fit in
+            an episode, or there are no episodes to draw from.
+    """
     length = dataset.meta.episode_steps
     offset = _offset_steps(dataset, goal_offset)
     if offset >= length:
@@ -162,11 +201,27 @@ def sample_goal_tasks(
 def sample_dataset_tasks(
     dataset: OfflineDataset, num_tasks: int, goal_offset: int, seed: int = 42
 ) -> list[GoalTask]:
-    """``num_tasks`` start rows drawn as LeWM's reference draws them (stable-worldmodel 0.1.1,
-    ``scripts/plan/eval_wm.py``): from every row of the dataset (training episodes included:
-    its evaluation file is its training file) whose state ``goal_offset`` env steps later is in
-    the same episode, without replacement, by ``np.random.default_rng(seed).choice(n - 1)``
-    over the ``n`` such rows (its quirk: the last one is never drawn), in row order."""
+    """``num_tasks`` start rows drawn as LeWM's reference draws them.
+
+    As stable-worldmodel 0.1.1, ``scripts/plan/eval_wm.py``: from every row of the dataset
+    (training episodes included: its evaluation file is its training file) whose state
+    ``goal_offset`` env steps later is in the same episode, without replacement, by
+    ``np.random.default_rng(seed).choice(n - 1)`` over the ``n`` such rows (its quirk: the
+    last one is never drawn), in row order.
+
+    Args:
+        dataset: the offline dataset.
+        num_tasks: the number of tasks.
+        goal_offset: env steps from start to goal; a multiple of the dataset's frame skip.
+        seed: the seed of the draw.
+
+    Returns:
+        The tasks.
+
+    Raises:
+        ValueError: if ``goal_offset`` is not a multiple of the frame skip, or the dataset
+            has too few start rows for ``num_tasks``.
+    """
     offset = _offset_steps(dataset, goal_offset)
     lengths = dataset.episode_lengths
     usable = (lengths - offset).clamp_min(0)  # start rows per episode
@@ -185,7 +240,14 @@ def sample_dataset_tasks(
 
 class RandomBlockPolicy(TensorDictModuleBase):
     """Uniform random action blocks in ``[low, high]``: the baseline of the protocol.
-    Writes ``action`` ``[B, action_dim]``; ``reset()`` is a no-op."""
+
+    Writes ``action`` ``[B, action_dim]``; ``reset()`` is a no-op.
+
+    Args:
+        action_dim: the size of an action block.
+        low: the lowest action.
+        high: the highest action.
+    """
 
     in_keys = ["pixels"]
     out_keys = ["action"]
@@ -248,6 +310,25 @@ def evaluate_goal_reaching(
     ``solves`` and ``episode_plan_seconds`` the solves and the amortised policy time of each
     task's episode. Videos (start | goal | what happened) of the first ``num_videos`` tasks go
     to ``video_dir`` as GIFs.
+
+    Args:
+        make_env: builds one env.
+        tasks: the tasks to run.
+        policy: the policy that writes action blocks.
+        frame_skip: env actions per action block.
+        budget: env steps per task; a multiple of ``frame_skip``.
+        num_envs: the envs run in lockstep.
+        video_dir: the folder of the videos; None: no videos.
+        num_videos: the number of first tasks recorded as videos.
+        device: the device the policy's inputs are on.
+        action_normalizer: de-normalises the policy's z-scored action blocks; None: env
+            actions.
+
+    Returns:
+        The per-task outcomes and plan times.
+
+    Raises:
+        ValueError: if ``budget`` is not a multiple of ``frame_skip``.
     """
     if budget % frame_skip:
         raise ValueError(f"budget ({budget}) must be a multiple of frame_skip ({frame_skip}).")
@@ -337,10 +418,30 @@ def run_goal_evaluation(
     device: str | torch.device = "cpu",
     action_normalizer: ActionNormalizer | None = None,
 ) -> dict:
-    """The protocol for ``planner`` (acting in the z-scored space of ``action_normalizer``
-    when given) and for ``baseline`` (env actions) on the same ``tasks``; writes ``eval.json``
-    (both summaries), ``summary.png`` and the planner's videos to ``out_dir`` and returns the
-    report."""
+    """The protocol for ``planner`` and for ``baseline`` on the same ``tasks``.
+
+    Writes ``eval.json`` (both summaries), ``summary.png`` and the planner's videos to
+    ``out_dir``.
+
+    Args:
+        make_env: builds one env.
+        tasks: the tasks to run.
+        planner: the planner, acting in the z-scored space of ``action_normalizer`` when
+            given.
+        baseline: the baseline policy (env actions).
+        frame_skip: env actions per action block.
+        out_dir: the folder of ``eval.json``, ``summary.png`` and ``videos/``.
+        budget: env steps per task.
+        num_envs: the envs run in lockstep.
+        num_videos: the number of first tasks recorded as the planner's videos.
+        train_history: the training metrics plotted in ``summary.png``; None: none.
+        title: the figure's title.
+        device: the device the policies' inputs are on.
+        action_normalizer: de-normalises the planner's action blocks; None: env actions.
+
+    Returns:
+        The report: both summaries, ``budget`` and the per-task records.
+    """
     out_dir = Path(out_dir)
     common = dict(frame_skip=frame_skip, budget=budget, num_envs=num_envs, device=device)
     planned = evaluate_goal_reaching(

@@ -23,9 +23,17 @@ WANDB_ID_FILE = "wandb_id"
 
 
 def flat_hparams(config: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
-    """``config`` (interpolations resolved) as one level of dotted keys, e.g.
-    ``{"train.eval_every": 10000}``: the form every backend's ``log_hparams`` takes
-    (TensorBoard's takes only int, float, str and bool values: a list becomes its text)."""
+    """``config`` (interpolations resolved) as one level of dotted keys.
+
+    E.g. ``{"train.eval_every": 10000}``: the form every backend's ``log_hparams`` takes
+    (TensorBoard's takes only int, float, str and bool values: a list becomes its text).
+
+    Args:
+        config: the run's config, nested.
+
+    Returns:
+        The flat mapping of dotted keys to values (None, int, float, str, bool or text).
+    """
     if isinstance(config, DictConfig):
         config = OmegaConf.to_container(config, resolve=True)
     flat: dict[str, Any] = {}
@@ -58,8 +66,7 @@ def make_logger(
     config: DictConfig | Mapping[str, Any] | None = None,
     resume: bool = False,
 ) -> Logger:
-    """The run's TorchRL logger (``torchrl.record.loggers.get_logger``) writing under
-    ``out_dir``; ``backend`` is one of ``LOGGER_BACKENDS``.
+    """The run's TorchRL logger (``torchrl.record.loggers.get_logger``) writing under ``out_dir``.
 
     CSV writes ``out_dir/<exp_name>/scalars/<name>.csv``, TensorBoard event files under
     ``out_dir/<exp_name>``, wandb ``out_dir/wandb`` (offline by default: no network needed;
@@ -69,6 +76,18 @@ def make_logger(
     (``resume=False``) logs ``config`` as hyperparameters (:func:`flat_hparams`) and
     writes the wandb run id to ``out_dir/wandb_id``; ``resume=True`` logs to the run of
     that id and leaves the hyperparameters logged at its start.
+
+    Args:
+        backend: one of ``LOGGER_BACKENDS``.
+        out_dir: the folder the logger writes under.
+        exp_name: the experiment's name.
+        wandb_mode: ``online`` logs to wandb online; anything else offline.
+        wandb_project: the wandb project.
+        config: the run's config, logged as hyperparameters by a new run; None: none.
+        resume: continue the run of the saved wandb id instead of starting a new one.
+
+    Returns:
+        The logger.
 
     Raises:
         ValueError: an unknown backend (the message lists the valid ones).
@@ -95,12 +114,16 @@ def make_logger(
 
 
 def trim_csv_scalars(logger: Logger | None, last_step: int) -> None:
-    """Drop the rows after ``last_step`` from a CSV logger's scalar files, so that a run
-    resumed from a checkpoint at ``last_step`` logs the steps it replays once, not twice.
-    A last line cut short by a kill (no newline) goes too.
+    """Drop the rows after ``last_step`` from a CSV logger's scalar files.
 
-    Each file is rewritten atomically (a killed trim leaves the old file); other backends
-    are left alone (wandb and TensorBoard keep their own step history).
+    So a run resumed from a checkpoint at ``last_step`` logs the steps it replays once, not
+    twice. A last line cut short by a kill (no newline) goes too. Each file is rewritten
+    atomically (a killed trim leaves the old file); other backends are left alone (wandb and
+    TensorBoard keep their own step history).
+
+    Args:
+        logger: the run's logger; anything but a CSV logger is left alone.
+        last_step: the last step whose rows are kept.
     """
     if not isinstance(logger, CSVLogger):
         return

@@ -13,8 +13,19 @@ LR_SCHEDULES = ("constant", "cosine", "warmup_cosine")
 
 
 def warmup_length(total: int, warmup_steps: int, warmup_fraction: float) -> int:
-    """Warm-up positions: ``warmup_steps`` when > 0, else ``max(1, int(warmup_fraction *
-    total))`` when ``warmup_fraction`` > 0 (LeWM's ``max(1, int(0.01 * total_steps))``), else 0."""
+    """The number of warm-up positions of a schedule.
+
+    ``warmup_steps`` when > 0, else ``max(1, int(warmup_fraction * total))`` when
+    ``warmup_fraction`` > 0 (LeWM's ``max(1, int(0.01 * total_steps))``), else 0.
+
+    Args:
+        total: the number of scheduler positions.
+        warmup_steps: the warm-up positions; > 0 takes precedence over ``warmup_fraction``.
+        warmup_fraction: the warm-up as a fraction of ``total``, used when ``warmup_steps`` is 0.
+
+    Returns:
+        The number of warm-up positions.
+    """
     if warmup_steps > 0:
         return warmup_steps
     return max(1, int(warmup_fraction * total)) if warmup_fraction > 0 else 0
@@ -30,6 +41,18 @@ def lr_factor(schedule: str, position: int, total: int, warmup: int) -> float:
       ``position < warmup`` (0 at the first update), then
       ``(1 + cos(pi * (position - warmup) / (total - warmup))) / 2``, and 0 (``eta_min``)
       from ``total`` on (the position a scheduler reaches after the last update).
+
+    Args:
+        schedule: one of ``LR_SCHEDULES``.
+        position: the scheduler position (0-based).
+        total: the number of scheduler positions.
+        warmup: the number of warm-up positions.
+
+    Returns:
+        The multiplier of the base lr.
+
+    Raises:
+        ValueError: if ``schedule`` is not one of ``LR_SCHEDULES``.
     """
     if schedule == "warmup_cosine":
         if position >= total:
@@ -48,10 +71,20 @@ def lr_factor(schedule: str, position: int, total: int, warmup: int) -> float:
 def make_lr_scheduler(
     optimizer: torch.optim.Optimizer, schedule: str, total: int, warmup: int
 ) -> LambdaLR:
-    """A ``LambdaLR`` over every group of ``optimizer`` with ``lr_factor``; stepping it once
-    per position sets each group's lr to its base lr x the factor of the next position.
+    """A ``LambdaLR`` over every group of ``optimizer`` with ``lr_factor``.
 
-    ``LambdaLR`` rather than ``SequentialLR(LinearLR, CosineAnnealingLR)``: ``LinearLR``
-    cannot start at factor 0 (LeWM's first update) and ``CosineAnnealingLR`` updates
-    recursively, so it drifts from the closed form by rounding."""
+    Stepping it once per position sets each group's lr to its base lr x the factor of the
+    next position. ``LambdaLR`` rather than ``SequentialLR(LinearLR, CosineAnnealingLR)``:
+    ``LinearLR`` cannot start at factor 0 (LeWM's first update) and ``CosineAnnealingLR``
+    updates recursively, so it drifts from the closed form by rounding.
+
+    Args:
+        optimizer: the optimizer whose groups' lrs it sets.
+        schedule: one of ``LR_SCHEDULES`` (see :func:`lr_factor`).
+        total: the number of scheduler positions.
+        warmup: the number of warm-up positions.
+
+    Returns:
+        The scheduler.
+    """
     return LambdaLR(optimizer, lambda position: lr_factor(schedule, position, total, warmup))

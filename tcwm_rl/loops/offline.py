@@ -49,8 +49,28 @@ class OfflineLoopConfig:
     step``) or after every epoch (``epoch``: the positions are still counted in updates, as
     LeWM's config sizes them; see docs/lewm.md). ``precision``: ``fp32``, or ``bf16``
     autocast on the device type around each update (fp32 weights and optimiser state, as
-    Lightning's ``bf16-mixed``). Also: log every ``log_every`` updates, checkpoint every
-    ``checkpoint_every`` (and at the end), gradient-norm clip ``grad_clip`` (0: off)."""
+    Lightning's ``bf16-mixed``).
+
+    Args:
+        steps: the number of gradient updates; None: counted in ``epochs``.
+        log_every: log every ``log_every`` updates.
+        checkpoint_every: checkpoint every ``checkpoint_every`` updates (and at the end).
+        grad_clip: the gradient-norm clip; 0: off.
+        progress: show a progress bar.
+        lr_schedule: ``constant``, ``cosine`` or ``warmup_cosine`` (``lr_schedule.LR_SCHEDULES``).
+        warmup_steps: the warm-up in scheduler positions (>= 0; 0: from ``warmup_fraction``).
+        epochs: the number of epochs; None: counted in ``steps``.
+        warmup_fraction: the warm-up as a fraction of ``total_steps``, in [0, 1).
+        schedule_interval: ``step`` or ``epoch``, when the scheduler steps.
+        precision: ``fp32`` or ``bf16``.
+        window_offsets: the window starts counted per row of an epoch (>= 1).
+        steps_per_epoch: updates per epoch (>= 1); None: set by ``OfflineLoop``.
+
+    Raises:
+        ValueError: if not exactly one of ``steps`` and ``epochs`` is set, a count is not an
+            integer >= 1 (or null), both warm-ups are set, or a setting is out of its range
+            or not one of its choices.
+    """
 
     steps: int | None = 2000
     log_every: int = 100
@@ -109,7 +129,11 @@ class OfflineLoopConfig:
 
     @property
     def total_steps(self) -> int:
-        """The number of updates (``steps``, or ``epochs x steps_per_epoch``)."""
+        """The number of updates (``steps``, or ``epochs x steps_per_epoch``).
+
+        Raises:
+            ValueError: if counted in epochs without ``steps_per_epoch``.
+        """
         if self.steps is not None:
             return self.steps
         if self.steps_per_epoch is None:
@@ -122,18 +146,38 @@ class OfflineLoopConfig:
         return warmup_length(self.total_steps, self.warmup_steps, self.warmup_fraction)
 
     def lr_factor(self, position: int) -> float:
-        """The multiplier of each group's base lr at scheduler position ``position``."""
+        """The multiplier of each group's base lr at scheduler position ``position``.
+
+        Args:
+            position: the scheduler position (0-based).
+
+        Returns:
+            The multiplier (``lr_schedule.lr_factor``).
+        """
         return schedule_factor(self.lr_schedule, position, self.total_steps, self.warmup)
 
 
 def epoch_steps(buffer: TensorDictReplayBuffer, window_offsets: int = 1) -> int:
-    """Updates per epoch of a window buffer (``SliceSampler`` with ``slice_len`` ``W``): its
-    training windows over the windows per batch, rounded down (``drop_last``). A trajectory of
-    ``n >= W`` rows holds ``(n - W) * window_offsets + 1`` windows: with ``window_offsets``
-    the frame skip ``k`` that is the count of LeWM's clips (``stable_worldmodel/data/dataset.py``:
-    one clip of ``W * k`` env steps starting at every env step of an episode of ``n * k``);
-    with 1, the distinct windows of model steps that the sampler draws. Raises ``ValueError``
-    when there is no whole batch."""
+    """Updates per epoch of a window buffer (``SliceSampler`` with ``slice_len`` ``W``).
+
+    Its training windows over the windows per batch, rounded down (``drop_last``). A
+    trajectory of ``n >= W`` rows holds ``(n - W) * window_offsets + 1`` windows: with
+    ``window_offsets`` the frame skip ``k`` that is the count of LeWM's clips
+    (``stable_worldmodel/data/dataset.py``: one clip of ``W * k`` env steps starting at every
+    env step of an episode of ``n * k``); with 1, the distinct windows of model steps that
+    the sampler draws.
+
+    Args:
+        buffer: the window buffer.
+        window_offsets: the window starts counted per row.
+
+    Returns:
+        The number of updates per epoch.
+
+    Raises:
+        ValueError: if the buffer's sampler is not a ``SliceSampler`` with ``slice_len``, or
+            there is no whole batch.
+    """
     sampler = buffer.sampler
     if not isinstance(sampler, SliceSampler) or sampler.slice_len is None:
         raise ValueError(
@@ -170,6 +214,16 @@ class OfflineLoop:
     (``output_dir/checkpoint-<n>/``, ``RunCheckpoint``) holds the updater (loss modules,
     optimiser, update count), the logged history, the scheduler and the RNG state, so
     ``run(resume=True)`` continues exactly; ``meta`` is stored with it and must match on resume.
+
+    Args:
+        loss: the LossModule to train, returning ``loss_*`` terms.
+        buffer: the replay buffer over the dataset that batches are sampled from.
+        optimizer: the optimiser of the loss's parameters.
+        config: how long and how to train.
+        output_dir: the run folder the checkpoints go to.
+        logger: the run's logger; None: no logging.
+        meta: the run's identity stored with the checkpoint; None: empty.
+        device: the device batches are moved to.
     """
 
     def __init__(
@@ -210,8 +264,11 @@ class OfflineLoop:
         return updates
 
     def update(self) -> dict[str, float]:
-        """One gradient step; returns the loss output's scalars, ``grad_norm``, ``lr`` and
-        ``lr_factor``."""
+        """One gradient step.
+
+        Returns:
+            The loss output's scalars, ``grad_norm``, ``lr`` and ``lr_factor``.
+        """
         batch = self.buffer.sample().to(self.device)
         lr = self.optimizer.param_groups[0]["lr"]
         factor = self.config.lr_factor(self.scheduler.last_epoch)
@@ -223,7 +280,14 @@ class OfflineLoop:
         return {**metrics, "lr": lr, "lr_factor": factor}
 
     def run(self, resume: bool = False) -> dict[str, float]:
-        """Train up to ``config.total_steps`` updates; returns the last update's scalars."""
+        """Train up to ``config.total_steps`` updates.
+
+        Args:
+            resume: continue from the newest checkpoint.
+
+        Returns:
+            The last update's scalars.
+        """
         if resume:
             self.load()
             trim_csv_scalars(self.logger, self.num_updates)
@@ -261,14 +325,21 @@ class OfflineLoop:
         self._scheduler_state = state.get("scheduler")
 
     def save(self) -> Path:
-        """Checkpoint now (also after ``run``: e.g. recomputed BatchNorm statistics)."""
+        """Checkpoint now (also after ``run``: e.g. recomputed BatchNorm statistics).
+
+        Returns:
+            The checkpoint's folder.
+        """
         path = self.checkpoints.save(self.num_updates)
         self._saved_at = self.num_updates
         return path
 
     def load(self) -> None:
-        """Restore the newest checkpoint; one written before the scheduler was saved (its lr a
-        function of the update count) gets the scheduler stepped up to its update count."""
+        """Restore the newest checkpoint.
+
+        One written before the scheduler was saved (its lr a function of the update count)
+        gets the scheduler stepped up to its update count.
+        """
         self.checkpoints.load()
         if self._scheduler_state is not None:
             self.scheduler.load_state_dict(self._scheduler_state)
@@ -281,13 +352,21 @@ class OfflineLoop:
 
 
 def recalibrate_batchnorm(module: nn.Module, frames: torch.Tensor, batch_size: int = 256) -> int:
-    """Recompute every BatchNorm's running statistics of ``module`` as the exact average
-    over ``frames`` (``torch.optim.swa_utils.update_bn`` over ``batch_size`` chunks: train
-    mode, no gradients), then leave it in eval mode; returns the number of BatchNorm layers.
+    """Recompute every BatchNorm's running statistics of ``module`` over ``frames``.
 
+    The exact average over ``frames`` (``torch.optim.swa_utils.update_bn`` over
+    ``batch_size`` chunks: train mode, no gradients), then it is left in eval mode.
     Running averages with momentum lag behind an encoder that is still changing fast, and
     eval-mode embeddings then drift away from the training-mode ones the predictor learnt
     on (seen on TwoRoom: latent norm 65 in eval vs 8 in training); an exact pass fixes it.
+
+    Args:
+        module: the module whose BatchNorm layers are recalibrated.
+        frames: the frames to average over.
+        batch_size: the size of the chunks ``frames`` is split into.
+
+    Returns:
+        The number of BatchNorm layers.
     """
     update_bn(frames.split(batch_size), module)
     module.eval()

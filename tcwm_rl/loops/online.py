@@ -34,8 +34,25 @@ from tcwm_rl.utils.checkpoint import CheckpointError, find_checkpoint
 
 @dataclass
 class OnlineLoopConfig:
-    """Counts are in agent steps, TD-MPC2's unit (its ``steps``, ``eval_freq``, ``seed_steps``);
-    each agent step is ``action_repeat`` env (physics) steps."""
+    """How long and how the online loop collects, trains, evaluates and checkpoints.
+
+    Counts are in agent steps, TD-MPC2's unit (its ``steps``, ``eval_freq``, ``seed_steps``);
+    each agent step is ``action_repeat`` env (physics) steps.
+
+    Args:
+        total_steps: the agent steps of the run.
+        action_repeat: env (physics) steps per agent step.
+        max_episode_steps: the most agent steps of an evaluation episode.
+        seed_steps: the agent steps of random actions (the Collector's ``init_random_frames``).
+        pretrain_updates: the updates done at once after the seed phase.
+        updates_per_step: updates per agent step after the seed phase.
+        frames_per_batch: the Collector's frames per batch.
+        eval_every: evaluate every ``eval_every`` agent steps.
+        eval_episodes: the episodes of each evaluation.
+        checkpoint_every: checkpoint every ``checkpoint_every`` agent steps (and at the end).
+        video_episodes: the episodes recorded as videos at the end.
+        log_every: log the training metrics every ``log_every`` agent steps.
+    """
 
     total_steps: int
     action_repeat: int
@@ -53,8 +70,10 @@ class OnlineLoopConfig:
 
 @dataclass
 class LoopState:
-    """What a checkpoint keeps of the loop (``OnlineLoop.state_dict``); its step counts are
-    agent steps."""
+    """What a checkpoint keeps of the loop (``OnlineLoop.state_dict``).
+
+    Its step counts are agent steps.
+    """
 
     agent_steps: int = 0
     updates_due: float = 0.0
@@ -77,11 +96,18 @@ class LoopState:
 
 
 class RunStopped(SystemExit):
-    """A run stopped by SIGINT or SIGTERM (``OnlineLoop.run``) after saving its checkpoint:
+    """A run stopped by SIGINT or SIGTERM (``OnlineLoop.run``) after saving its checkpoint.
+
     ``resume=true`` continues it. A ``SystemExit`` with code 128 + the signal's number (130
     for SIGINT, 143 for SIGTERM: a shell's code for a process a signal ended), so the
     process exits without a traceback and a scheduler or a ``&&`` chain sees an unfinished
-    run, not a finished one."""
+    run, not a finished one.
+
+    Args:
+        signal_name: the signal's name (``SIGINT`` or ``SIGTERM``).
+        agent_steps: the agent steps the run stopped at.
+        checkpoint: the folder of the checkpoint it saved.
+    """
 
     def __init__(self, signal_name: str, agent_steps: int, checkpoint: Path) -> None:
         super().__init__(128 + signal.Signals[signal_name].value)
@@ -106,7 +132,11 @@ def _notice_stop(signal_name: str) -> None:
 
 
 def peak_rss_mb() -> float:
-    """This process's peak resident set size in MB (``ru_maxrss``: KB on Linux, bytes on macOS)."""
+    """This process's peak resident set size in MB.
+
+    Returns:
+        The peak from ``ru_maxrss`` (KB on Linux, bytes on macOS), in MB.
+    """
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return peak / (2**20 if sys.platform == "darwin" else 2**10)
 
@@ -164,6 +194,19 @@ class OnlineLoop:
     count, evaluation and checkpoint steps as a run that was never stopped (a cut
     pretraining burst does its remaining updates first), in a fresh episode as every resume.
     A second signal raises ``KeyboardInterrupt`` at once (the last checkpoint stays).
+
+    Args:
+        env: the env the training data is collected in.
+        eval_env: the env of the evaluations.
+        policy: the policy (planner) that collects and is evaluated.
+        buffer: the replay buffer the batches go to.
+        updater: the updater trained on buffer samples.
+        logger: the run's logger; None: no logging.
+        out_dir: the run folder (checkpoints, ``learning_curve.png``, videos).
+        config: the counts of the run, in agent steps.
+        meta: the run's identity stored with the checkpoint (``env`` titles the curve).
+        video_env: the env of the final videos; None: no videos.
+        progress: show tqdm bars on stderr.
     """
 
     def __init__(
@@ -248,10 +291,21 @@ class OnlineLoop:
         self._saved = self._progress_mark()
 
     def evaluate_checkpoint(self, episodes: int) -> dict[str, Any]:
-        """Evaluate the checkpoint's models for ``episodes`` episodes on ``eval_env``, and a
-        random policy for as many; write ``eval_checkpoint.json`` (its agent and env steps,
-        per-episode returns and successes, their means and standard deviations). Trains
-        nothing and writes no checkpoint."""
+        """Evaluate the checkpoint's models, and a random policy, on ``eval_env``.
+
+        Both for ``episodes`` episodes; writes ``eval_checkpoint.json`` (its agent and env
+        steps, per-episode returns and successes, their means and standard deviations).
+        Trains nothing and writes no checkpoint.
+
+        Args:
+            episodes: the episodes of each policy (>= 1).
+
+        Returns:
+            The report written to ``eval_checkpoint.json``.
+
+        Raises:
+            ValueError: if ``episodes`` < 1.
+        """
         if episodes < 1:
             raise ValueError(f"evaluate_checkpoint: episodes must be >= 1, got {episodes}.")
         self.checkpoints.load({"updater"})
@@ -260,9 +314,21 @@ class OnlineLoop:
         return self.evaluate_models(episodes, {"agent_steps": loop["agent_steps"]})
 
     def evaluate_models(self, episodes: int, source: dict[str, Any]) -> dict[str, Any]:
-        """Evaluate the models as they are (e.g. weights loaded from a reference checkpoint)
-        like ``evaluate_checkpoint``; ``source`` (``agent_steps`` if known, the checkpoint's
-        path, ...) heads the report in ``eval_checkpoint.json``."""
+        """Evaluate the models as they are, like ``evaluate_checkpoint``.
+
+        E.g. weights loaded from a reference checkpoint.
+
+        Args:
+            episodes: the episodes of each policy (>= 1).
+            source: heads the report in ``eval_checkpoint.json`` (``agent_steps`` if known,
+                the checkpoint's path, ...).
+
+        Returns:
+            The report written to ``eval_checkpoint.json``.
+
+        Raises:
+            ValueError: if ``episodes`` < 1.
+        """
         if episodes < 1:
             raise ValueError(f"evaluate_models: episodes must be >= 1, got {episodes}.")
         report: dict[str, Any] = dict(source)
@@ -431,8 +497,13 @@ class OnlineLoop:
 
     # --- main -----------------------------------------------------------------------------
     def run(self, resume: bool = False) -> list[dict[str, Any]]:
-        """Train to ``total_steps`` (``resume``: from the checkpoint); returns the
-        evaluation rows.
+        """Train to ``total_steps``.
+
+        Args:
+            resume: continue from the checkpoint.
+
+        Returns:
+            The evaluation rows.
 
         Raises:
             RunStopped: SIGINT or SIGTERM stopped the run (after saving its checkpoint).

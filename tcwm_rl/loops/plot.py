@@ -25,10 +25,25 @@ def plot_learning_curve(
     train_returns: Sequence[tuple[int, float]] = (),
     action_repeat: int = 1,
 ) -> Path:
-    """Evaluation return against agent steps (with a +-1 std band when ``stds`` is given), the
-    returns of the training episodes (``(agent steps, return)`` pairs) as light dots, and the
-    random policy's return as a line; the top axis counts env (physics) steps, agent steps x
-    ``action_repeat``."""
+    """Plot the online learning curve and save it to ``path``.
+
+    Evaluation return against agent steps (with a +-1 std band when ``stds`` is given), the
+    returns of the training episodes as light dots, and the random policy's return as a line;
+    the top axis counts env (physics) steps, agent steps x ``action_repeat``.
+
+    Args:
+        steps: the agent steps of the evaluations.
+        returns: the evaluation returns, one per step.
+        path: the file the figure is saved to.
+        title: the figure's title.
+        random_return: the random policy's return; None: no line.
+        stds: the evaluation returns' standard deviations; None: no band.
+        train_returns: the training episodes' ``(agent steps, return)`` pairs.
+        action_repeat: env (physics) steps per agent step.
+
+    Returns:
+        ``path`` as a ``Path``.
+    """
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(5, 3.4), dpi=120)
@@ -65,8 +80,21 @@ def plot_goal_eval(
     path: str | Path,
     title: str,
 ) -> Path:
-    """Training losses against updates, next to success rates (with 95% intervals) of the
-    planner and of the random policy on the same goal-reaching tasks."""
+    """Plot the goal-reaching evaluation summary and save it to ``path``.
+
+    Training losses against updates, next to success rates (with 95% intervals) of the
+    planner and of the random policy on the same goal-reaching tasks.
+
+    Args:
+        history: the training metrics, one dict per logged update (with ``update``).
+        planned: the planner's evaluation result.
+        baseline: the random policy's evaluation result on the same tasks.
+        path: the file the figure is saved to.
+        title: the figure's title.
+
+    Returns:
+        ``path`` as a ``Path``.
+    """
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(8, 3.2), dpi=120)

@@ -25,8 +25,18 @@ class StaleOptimizerError(RuntimeError):
 
 
 def loss_terms(out: TensorDictBase, update: int) -> dict[str, torch.Tensor]:
-    """The ``loss_*`` entries of a loss output; raises ``NonFiniteLossError`` naming the
-    first NaN/inf term and the update it happened at."""
+    """The ``loss_*`` entries of a loss output, checked finite.
+
+    Args:
+        out: the loss output.
+        update: the update number, named in the error.
+
+    Returns:
+        The ``loss_*`` entries, by key.
+
+    Raises:
+        NonFiniteLossError: naming the first NaN/inf term and the update it happened at.
+    """
     terms = {k: v for k, v in out.items() if k.startswith("loss_")}
     for name, value in terms.items():
         if not torch.isfinite(value):
@@ -56,6 +66,10 @@ class Updater:
 
     Returns of ``step``: the loss output's scalars as floats, plus ``grad_norm`` (of the
     first optimiser's parameters) and, with a schedule, ``lr_factor``.
+
+    Raises:
+        StaleOptimizerError: if the optimisers do not step every trainable parameter of
+            ``loss``.
     """
 
     def __init__(
@@ -81,8 +95,12 @@ class Updater:
         self.check_parameters()
 
     def check_parameters(self) -> None:
-        """Raise ``StaleOptimizerError`` naming the trainable parameters of the loss that no
-        optimiser holds."""
+        """Check that the optimisers hold every trainable parameter of the loss.
+
+        Raises:
+            StaleOptimizerError: naming the trainable parameters of the loss that no
+                optimiser holds.
+        """
         missing = [
             name
             for name, p in self.loss.named_parameters()
@@ -155,11 +173,21 @@ class Updater:
 
 
 class TDMPCUpdater(Updater):
-    """TD-MPC2's update (``tdmpc2.py: TDMPC2._update``): Adam on the world model (encoder at
-    ``lr * enc_lr_scale``) steps on the model terms first; then the policy terms are computed
-    on the detached latent rollout against the *updated* Q-nets and a separate Adam on the
-    policy prior (eps 1e-5) steps; each clipped to ``grad_clip``; then ``SoftUpdate`` of the
-    target Q-nets at ``tau``. ``step`` also returns ``policy_grad_norm``."""
+    """TD-MPC2's update (``tdmpc2.py: TDMPC2._update``).
+
+    Adam on the world model (encoder at ``lr * enc_lr_scale``) steps on the model terms
+    first; then the policy terms are computed on the detached latent rollout against the
+    *updated* Q-nets and a separate Adam on the policy prior (eps 1e-5) steps; each clipped
+    to ``grad_clip``; then ``SoftUpdate`` of the target Q-nets at ``tau``. ``step`` also
+    returns ``policy_grad_norm``.
+
+    Args:
+        loss: the TD-MPC2 loss, with ``world_model``, ``model_terms`` and ``policy_terms``.
+        lr: the learning rate of both Adams.
+        enc_lr_scale: the encoder's lr as a multiple of ``lr``.
+        grad_clip: max gradient norm per optimiser.
+        tau: the ``SoftUpdate`` rate of the target Q-nets.
+    """
 
     def __init__(
         self,

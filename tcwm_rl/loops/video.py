@@ -18,12 +18,17 @@ VIDEO_KEY = "video_pixels"
 
 
 class VideoFrame(Transform):
-    """For a pixel env rendered at the video size: keeps the newest frame of ``pixels``
+    """Keeps a video-size frame and shrinks ``pixels`` to the policy's size.
+
+    For a pixel env rendered at the video size: keeps the newest frame of ``pixels``
     (uint8 ``[3 * frames, H, W]``) as ``video_pixels`` (uint8 ``[3, H, W]``) and gives the
     policy ``pixels`` shrunk to ``size`` x ``size`` (the mean of each block of pixels, to
     the nearest uint8; H and W multiples of ``size`` average whole blocks).
+    Reads and writes ``pixels`` after reset and step; writes ``video_pixels``.
 
-    Reads and writes ``pixels`` after reset and step; writes ``video_pixels``."""
+    Args:
+        size: the side of the policy's ``pixels``, in pixels.
+    """
 
     def __init__(self, size: int) -> None:
         super().__init__(in_keys=["pixels"], out_keys=["pixels"])
@@ -79,7 +84,15 @@ def make_video_env(
     episodes only.
 
     Args:
+        name: the env's name, as ``make_env`` takes it.
+        obs_type: ``state`` or ``pixels``, the policy's observation.
+        image_size: the side of the policy's pixel observation.
+        video_size: the side of the video frames.
+        seed: the env's seed.
         env_kwargs: further ``make_env`` arguments (``action_repeat``, ``frame_stack``, ...).
+
+    Returns:
+        The env.
     """
     if obs_type == "state":
         return make_env(

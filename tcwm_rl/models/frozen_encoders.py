@@ -41,12 +41,23 @@ def make_frozen_encoder(
     weights_path: str | Path | None = None,
     feature_stride: int | None = None,
 ) -> FrozenEncoder:
-    """The frozen encoder ``backend`` (one of ``FROZEN_BACKENDS``) giving ``output``
-    (``"pooled"`` or ``"grid"``) at ``input_size`` px (None: the backend's default).
-    ``weights_path``: the weights file (dinov2: ``dinov2_vits14_pretrain.pth``; lewm: a LeWM
-    run's folder; efficientnet: None uses the file shipped in its package).
-    ``feature_stride``: which feature map, one of ``FEATURE_STRIDES[backend]`` (None: the
-    backend's last one)."""
+    """The frozen encoder of a backend, by name.
+
+    Args:
+        backend: one of ``FROZEN_BACKENDS``.
+        output: ``"pooled"`` or ``"grid"``.
+        input_size: the input size in px; None: the backend's default.
+        weights_path: the weights file (dinov2: ``dinov2_vits14_pretrain.pth``; lewm: a LeWM
+            run's folder; efficientnet: None uses the file shipped in its package).
+        feature_stride: which feature map, one of ``FEATURE_STRIDES[backend]`` (None: the
+            backend's last one).
+
+    Returns:
+        The frozen encoder.
+
+    Raises:
+        ValueError: if the backend, output, input size or feature stride is not available.
+    """
     if backend not in FROZEN_BACKENDS:
         raise ValueError(
             f"unknown frozen encoder backend {backend!r}; choose one of {FROZEN_BACKENDS}."

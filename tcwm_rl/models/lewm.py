@@ -23,11 +23,13 @@ ENCODERS = ("conv", "vit")
 
 @dataclass(frozen=True)
 class PredictorLayout:
-    """How the window predictor is wired, shared by ``LeWMModelSize`` and ``TCWMModelSize``
-    (``ActionConditionedPredictor``'s options). The defaults are this package's layout;
-    LeWM's released predictor (``model=paper``) is ``predictor_input_proj=False,
-    predictor_pos_std=1.0, predictor_block_norms=True, predictor_dropout=0.1,
-    action_embedder="lewm"``."""
+    """How the window predictor is wired.
+
+    Shared by ``LeWMModelSize`` and ``TCWMModelSize`` (``ActionConditionedPredictor``'s
+    options). The defaults are this package's layout; LeWM's released predictor
+    (``model=paper``) is ``predictor_input_proj=False, predictor_pos_std=1.0,
+    predictor_block_norms=True, predictor_dropout=0.1, action_embedder="lewm"``.
+    """
 
     predictor_input_proj: bool = True  # a Linear from the latent to the width; False: none (LeWM)
     predictor_pos_std: float = 0.02  # std of the positional embedding's init (LeWM: 1)
@@ -39,8 +41,10 @@ class PredictorLayout:
 
 
 class WindowPredictorSize(Protocol):
-    """The predictor fields that ``LeWMModelSize`` and ``TCWMModelSize`` share (with
-    ``PredictorLayout``'s)."""
+    """The predictor fields that ``LeWMModelSize`` and ``TCWMModelSize`` share.
+
+    They include ``PredictorLayout``'s.
+    """
 
     latent_dim: int
     predictor_depth: int
@@ -60,8 +64,17 @@ class WindowPredictorSize(Protocol):
 
 
 def make_window_predictor(action_dim: int, size: WindowPredictorSize) -> ActionConditionedPredictor:
-    """LeWM's AdaLN-zero causal transformer over windows of ``size.history`` latents (TC-WM
-    uses the same one)."""
+    """LeWM's AdaLN-zero causal transformer over windows of ``size.history`` latents.
+
+    TC-WM uses the same one.
+
+    Args:
+        action_dim: the action size.
+        size: the predictor's widths and layout.
+
+    Returns:
+        The predictor.
+    """
     return ActionConditionedPredictor(
         size.latent_dim,
         action_dim,
@@ -114,8 +127,20 @@ class LeWMModelSize(PredictorLayout):
 
 
 def lewm_encoder(size: LeWMModelSize) -> nn.Module:
-    """LeWM's image encoder: the backbone of ``size.encoder`` (a small conv net or a ViT) and
-    a BatchNorm projector to ``size.latent_dim``; uint8 pixels in."""
+    """LeWM's image encoder; uint8 pixels in.
+
+    The backbone of ``size.encoder`` (a small conv net or a ViT) and a BatchNorm projector to
+    ``size.latent_dim``.
+
+    Args:
+        size: the model's widths.
+
+    Returns:
+        The image encoder.
+
+    Raises:
+        ValueError: if ``size.encoder`` is not one of ``ENCODERS``.
+    """
     if size.encoder == "conv":
         backbone = SmallConvNet(size.image_size, size.conv_channels, size.backbone_dim)
     elif size.encoder == "vit":
@@ -135,7 +160,15 @@ def lewm_encoder(size: LeWMModelSize) -> nn.Module:
 
 
 def window_predictor(action_dim: int, size: WindowPredictorSize) -> nn.Module:
-    """The predictor part of LeWM and TC-WM (``make_window_predictor``)."""
+    """The predictor part of LeWM and TC-WM (``make_window_predictor``).
+
+    Args:
+        action_dim: the action size.
+        size: the predictor's widths and layout.
+
+    Returns:
+        The predictor.
+    """
     return make_window_predictor(action_dim, size)
 
 
@@ -156,8 +189,16 @@ def make_lewm_world_model(
     ``[..., h, action_dim]`` -> predictions ``[..., h, Z]``.
 
     Args:
+        action_dim: the action size.
+        size: the model's widths.
         parts: replacements for ``encoder`` or ``predictor`` (an ``nn.Module`` taking and
             returning that part's tensors, or a TensorDictModule with its keys).
+
+    Returns:
+        The world model.
+
+    Raises:
+        TypeError: if a part's name is unknown or a part is not a module.
     """
     check_part_names(parts, LEWM_PARTS, "make_lewm_world_model")
     defaults = {

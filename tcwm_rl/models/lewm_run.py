@@ -24,11 +24,25 @@ LEWM_ACTION_KEY = "dynamics.module.action_embed.0.weight"
 def make_lewm_encoder(
     output: str = "pooled", input_size: int | None = None, weights_path: Path | None = None
 ) -> FrozenEncoder:
-    """The ``ImageEncoder`` of the LeWM run in the folder ``weights_path`` (or of its
-    checkpoint folder ``weights_path``), frozen; pooled only (one vector per frame, the
-    projector's output), at the run's image size (``input_size`` None or that size). Its
-    ``weights_path`` is the checkpoint's ``manifest.json``, new at every save: what the
-    embedding cache keys on."""
+    """The ``ImageEncoder`` of a LeWM run, frozen.
+
+    Pooled only (one vector per frame, the projector's output), at the run's image size.
+
+    Args:
+        output: must be ``"pooled"``.
+        input_size: None or the run's image size.
+        weights_path: the LeWM run's folder (or its checkpoint folder).
+
+    Returns:
+        The frozen encoder; its ``weights_path`` is the checkpoint's ``manifest.json``, new at
+        every save: what the embedding cache keys on.
+
+    Raises:
+        ValueError: if ``output`` is not ``"pooled"``, ``input_size`` is not the run's image
+            size, or the checkpoint holds no LeWM world model.
+        FileNotFoundError: if ``weights_path`` is None or holds no checkpoint, or its
+            ``config.yaml`` is missing.
+    """
     if output != "pooled":
         raise ValueError(
             "lewm backend: the LeWM encoder gives one vector per frame (its projector output), "

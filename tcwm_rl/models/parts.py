@@ -10,7 +10,16 @@ from torch import nn
 
 
 def check_part_names(parts: Mapping[str, object], known: Iterable[str], where: str) -> None:
-    """Raise ``TypeError`` naming the entries of ``parts`` that are not among ``known``."""
+    """Check that every entry of ``parts`` names a known part.
+
+    Args:
+        parts: the parts by name.
+        known: the known part names.
+        where: the caller's name, for the error message.
+
+    Raises:
+        TypeError: naming the entries of ``parts`` that are not among ``known``.
+    """
     known = list(known)
     unknown = sorted(set(parts) - set(known))
     if unknown:
@@ -20,8 +29,23 @@ def check_part_names(parts: Mapping[str, object], known: Iterable[str], where: s
 def as_part(
     name: str, module: nn.Module, in_keys: Sequence, out_keys: Sequence
 ) -> TensorDictModuleBase:
-    """``module`` as the part ``name``: a TensorDictModule as it is, a plain ``nn.Module``
-    wrapped to read ``in_keys`` and write ``out_keys``."""
+    """``module`` as the part ``name``.
+
+    A TensorDictModule as it is, a plain ``nn.Module`` wrapped to read ``in_keys`` and write
+    ``out_keys``.
+
+    Args:
+        name: the part's name, for the error message.
+        module: the part's module.
+        in_keys: the keys a plain module's wrapper reads.
+        out_keys: the keys a plain module's wrapper writes.
+
+    Returns:
+        The part as a TensorDictModule.
+
+    Raises:
+        TypeError: if ``module`` is neither an ``nn.Module`` nor a TensorDictModule.
+    """
     if isinstance(module, TensorDictModuleBase):
         return module
     if not isinstance(module, nn.Module):

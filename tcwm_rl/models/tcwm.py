@@ -17,9 +17,11 @@ from tcwm_rl.modules.projection import LinearDecoder, TaskCentricProjection, TCW
 
 @dataclass(frozen=True)
 class TCWMModelSize(PredictorLayout):
-    """Widths of a TC-WM model. Defaults are the paper's (latent 256 of which 64 aligned,
-    proprio embedding 64, predictor depth 6 x 16 heads, MLP 2048, history 3); CPU scale is
-    e.g. ``latent_dim=32, aligned_dim=8, predictor_depth=2, predictor_heads=4``.
+    """Widths of a TC-WM model.
+
+    Defaults are the paper's (latent 256 of which 64 aligned, proprio embedding 64, predictor
+    depth 6 x 16 heads, MLP 2048, history 3); CPU scale is e.g. ``latent_dim=32,
+    aligned_dim=8, predictor_depth=2, predictor_heads=4``.
 
     ``projection``: ``"linear"`` (TC-WM), ``"random"`` or ``"mlp"`` (ablations).
     ``predictor_dim``: the predictor's width between blocks; None: ``latent_dim``.
@@ -42,8 +44,16 @@ class TCWMModelSize(PredictorLayout):
 
 
 def tcwm_projection(embed_dim: int, proprio_dim: int, size: TCWMModelSize) -> nn.Module:
-    """TC-WM's projection of [frozen embedding ; proprio embedding] to the latent
-    (``size.projection``: linear, or the random / mlp ablations)."""
+    """TC-WM's projection of [frozen embedding ; proprio embedding] to the latent.
+
+    Args:
+        embed_dim: the frozen embedding's size.
+        proprio_dim: the proprio size.
+        size: the model's widths (``size.projection``: linear, or the random / mlp ablations).
+
+    Returns:
+        The projection.
+    """
     return TaskCentricProjection(
         embed_dim,
         proprio_dim,
@@ -55,12 +65,28 @@ def tcwm_projection(embed_dim: int, proprio_dim: int, size: TCWMModelSize) -> nn
 
 
 def tcwm_decoder(embed_dim: int, size: TCWMModelSize) -> nn.Module:
-    """latent -> the frozen embedding, linearly."""
+    """latent -> the frozen embedding, linearly.
+
+    Args:
+        embed_dim: the frozen embedding's size.
+        size: the model's widths.
+
+    Returns:
+        The decoder.
+    """
     return LinearDecoder(size.latent_dim, embed_dim)
 
 
 def tcwm_proprio_head(proprio_dim: int, size: TCWMModelSize) -> nn.Module:
-    """latent -> proprio, an MLP of one hidden layer."""
+    """latent -> proprio, an MLP of one hidden layer.
+
+    Args:
+        proprio_dim: the proprio size.
+        size: the model's widths.
+
+    Returns:
+        The proprio head.
+    """
     return mlp(size.latent_dim, [size.proprio_head_dim], proprio_dim)
 
 
@@ -83,16 +109,27 @@ def make_tcwm_world_model(
 ) -> LatentWorldModel:
     """TC-WM world model over uint8 ``pixels [..., 3, H, W]`` and ``proprio [..., P]``.
 
-    ``frozen`` maps pixels to an embedding of ``embed_dim`` features (a patch grid
-    ``[..., N, C]`` counts as ``N * C``). Keys: encoder ``pixels, proprio -> latent``;
+    Keys: encoder ``pixels, proprio -> latent``;
     dynamics ``latent, action -> ("next", "latent")`` on windows (``history``) of
     ``[..., h, Z]`` and ``[..., h, action_dim]``; decoder ``latent -> embedding_reconstruction``
     ``[..., embed_dim]``; proprio_head ``latent -> proprio_prediction [..., proprio_dim]``.
 
     Args:
+        frozen: maps pixels to an embedding of ``embed_dim`` features (a patch grid
+            ``[..., N, C]`` counts as ``N * C``).
+        embed_dim: the frozen embedding's number of features.
+        proprio_dim: the proprio size ``P``.
+        action_dim: the action size.
+        size: the model's widths.
         parts: replacements for ``projection`` (a ``TaskCentricProjection``-like module:
             ``(embedding [..., embed_dim], proprio [..., P]) -> latent``, with ``aligned_dim``),
             ``predictor``, ``decoder`` or ``proprio_head``.
+
+    Returns:
+        The world model.
+
+    Raises:
+        TypeError: if a part's name is unknown or a part is not a module.
     """
     check_part_names(parts, TCWM_PARTS, "make_tcwm_world_model")
     defaults = {

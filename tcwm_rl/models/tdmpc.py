@@ -48,11 +48,24 @@ class TDMPCModelSize:
 
 
 def tdmpc_encoder(obs_shape: Sequence[int], size: TDMPCModelSize) -> nn.Module:
-    """TD-MPC2's encoder: an MLP for a state vector ``[D]``, a conv net for stacked frames
-    ``[C, H, W]`` (``ConvEncoder`` with ``size.shift_pad``, ``shift_in_eval``, ``conv_init``;
-    ``model=cpu`` sets its own, ``configs/tdmpc/model/cpu.yaml``); both end in SimNorm.
-    A latent narrower or wider than the conv output (512 at 64x64) adds a projection,
-    an extension: TD-MPC2's pixel latent is the conv output."""
+    """TD-MPC2's encoder: an MLP for a state vector, a conv net for stacked frames.
+
+    Both end in SimNorm. For frames, a latent narrower or wider than the conv output (512 at
+    64x64) adds a projection, an extension: TD-MPC2's pixel latent is the conv output.
+
+    Args:
+        obs_shape: the observation shape: ``[D]`` (state vector) or ``[C, H, W]`` (stacked
+            frames).
+        size: the model's widths (the conv net is a ``ConvEncoder`` with ``size.shift_pad``,
+            ``shift_in_eval``, ``conv_init``; ``model=cpu`` sets its own,
+            ``configs/tdmpc/model/cpu.yaml``).
+
+    Returns:
+        The encoder.
+
+    Raises:
+        ValueError: if ``obs_shape`` is neither ``[D]`` nor ``[C, H, W]``.
+    """
     if len(obs_shape) == 1:
         hidden = [size.enc_dim] * max(size.num_enc_layers - 1, 1)
         encoder = StateEncoder(obs_shape[0], size.latent_dim, hidden, size.simnorm_group)
@@ -79,7 +92,15 @@ def tdmpc_encoder(obs_shape: Sequence[int], size: TDMPCModelSize) -> nn.Module:
 
 
 def tdmpc_dynamics(action_dim: int, size: TDMPCModelSize) -> nn.Module:
-    """(latent, action) -> next latent, through SimNorm."""
+    """(latent, action) -> next latent, through SimNorm.
+
+    Args:
+        action_dim: the action size.
+        size: the model's widths.
+
+    Returns:
+        The dynamics.
+    """
     hidden = [size.mlp_dim, size.mlp_dim]
     return trunc_normal_init_(
         LatentActionMLP(
@@ -89,23 +110,49 @@ def tdmpc_dynamics(action_dim: int, size: TDMPCModelSize) -> nn.Module:
 
 
 def tdmpc_reward(action_dim: int, size: TDMPCModelSize) -> nn.Module:
-    """(latent, action) -> two-hot reward logits; the last layer starts at zero."""
+    """(latent, action) -> two-hot reward logits; the last layer starts at zero.
+
+    Args:
+        action_dim: the action size.
+        size: the model's widths.
+
+    Returns:
+        The reward head.
+    """
     hidden = [size.mlp_dim, size.mlp_dim]
     head = LatentActionMLP(size.latent_dim, action_dim, hidden, size.num_bins)
     return zero_last_layer_(trunc_normal_init_(head))
 
 
 def tdmpc_value(action_dim: int, size: TDMPCModelSize) -> nn.Module:
-    """(latent, action) -> two-hot logits of ``num_q`` Q-nets ``[num_q, ..., num_bins]``;
-    each head starts at zero."""
+    """(latent, action) -> two-hot logits of ``num_q`` Q-nets ``[num_q, ..., num_bins]``.
+
+    Each head starts at zero.
+
+    Args:
+        action_dim: the action size.
+        size: the model's widths.
+
+    Returns:
+        The Q ensemble.
+    """
     hidden = [size.mlp_dim, size.mlp_dim]
     q = QEnsemble(size.latent_dim, action_dim, hidden, size.num_q, size.num_bins, size.q_dropout)
     return zero_last_layer_(trunc_normal_init_(q))
 
 
 def tdmpc_policy(action_dim: int, size: TDMPCModelSize) -> nn.Module:
-    """latent -> (action, action_mean, log_std, log_prob, gaussian_log_prob): the
-    tanh-Gaussian policy prior."""
+    """The tanh-Gaussian policy prior.
+
+    latent -> (action, action_mean, log_std, log_prob, gaussian_log_prob).
+
+    Args:
+        action_dim: the action size.
+        size: the model's widths.
+
+    Returns:
+        The policy.
+    """
     hidden = [size.mlp_dim, size.mlp_dim]
     return trunc_normal_init_(
         TanhGaussianPolicy(size.latent_dim, action_dim, hidden, size.log_std_min, size.log_std_max)
@@ -113,8 +160,15 @@ def tdmpc_policy(action_dim: int, size: TDMPCModelSize) -> nn.Module:
 
 
 def tdmpc_termination(action_dim: int, size: TDMPCModelSize) -> nn.Module:
-    """latent -> termination logit ``[..., 1]`` (the reference's ``episodic`` head; it reads
-    the latent only, ``action_dim`` is unused)."""
+    """latent -> termination logit ``[..., 1]`` (the reference's ``episodic`` head).
+
+    Args:
+        action_dim: unused (the head reads the latent only).
+        size: the model's widths.
+
+    Returns:
+        The termination head.
+    """
     del action_dim
     return trunc_normal_init_(mlp(size.latent_dim, [size.mlp_dim, size.mlp_dim], 1))
 
@@ -147,18 +201,29 @@ def make_tdmpc_world_model(
     episodic: bool = False,
     **parts: nn.Module,
 ) -> LatentWorldModel:
-    """TD-MPC2 world model for a state vector (``obs_key="observation"``, shape ``[D]``) or
-    stacked uint8 frames (``obs_key="pixels"``, shape ``[C, H, W]``).
+    """TD-MPC2 world model for a state vector or stacked uint8 frames.
 
     Keys: encoder ``obs_key -> latent``; dynamics ``latent, action -> ("next", "latent")``;
     reward ``-> reward_logits``; value ``-> q_logits``; policy ``latent -> action, ...``;
     termination (``episodic`` only) ``latent -> termination_logit``.
 
     Args:
+        obs_key: the observation key: ``"observation"`` (a state vector) or ``"pixels"``
+            (stacked uint8 frames).
+        obs_shape: the observation shape: ``[D]`` (state) or ``[C, H, W]`` (frames).
+        action_dim: the action size.
+        size: the model's widths.
         episodic: add the termination head (tasks whose episodes can end early).
         parts: replacements for ``encoder``, ``dynamics``, ``reward``, ``value``, ``policy``
             or ``termination`` (an ``nn.Module`` taking and returning that part's tensors, or
             a TensorDictModule with its keys); the others are TD-MPC2's (``tdmpc_encoder``, ...).
+
+    Returns:
+        The world model.
+
+    Raises:
+        TypeError: if a part's name is unknown or a part is not a module.
+        ValueError: if a termination part is given without ``episodic=True``.
     """
     check_part_names(parts, {**DEFAULT_PARTS, **EPISODIC_PARTS}, "make_tdmpc_world_model")
     if "termination" in parts and not episodic:

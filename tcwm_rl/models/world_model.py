@@ -12,7 +12,9 @@ from tcwm_rl.modules.two_hot import TwoHot
 
 
 class LatentWorldModel(nn.Module):
-    """Holds ``encoder`` and ``dynamics`` and optional ``reward``, ``value``, ``policy``,
+    """A world model's TensorDictModules, with tensor-level calls for planners and losses.
+
+    Holds ``encoder`` and ``dynamics`` and optional ``reward``, ``value``, ``policy``,
     ``decoder``, ``proprio_head`` and ``termination`` TensorDictModules.
 
     Expected keys (the defaults of ``make_tdmpc_world_model``; any keys work as long as the
@@ -37,6 +39,21 @@ class LatentWorldModel(nn.Module):
     observed past (``past_latents``, ``past_actions``) as context.
     Composes TensorDictModules instead of subclassing torchrl's ``WorldModel``: that class
     chains modules over one TensorDict and has no tensor-level rollout over candidate batches.
+
+    Args:
+        encoder: observation(s) -> ``latent``.
+        dynamics: ``latent``, ``action`` -> ``("next", "latent")``.
+        reward: the reward head; None: none.
+        value: the Q head; None: none.
+        policy: the policy; None: none.
+        decoder: the decoder; None: none.
+        proprio_head: the proprio head; None: none.
+        termination: the termination head (episodic tasks); None: none.
+        two_hot: the two-hot codec that decodes reward and Q logits; None: none.
+        history: the dynamics' window (>= 1; > 1: window-aware).
+
+    Raises:
+        ValueError: if ``history`` < 1.
     """
 
     def __init__(
@@ -64,11 +81,25 @@ class LatentWorldModel(nn.Module):
 
     # --- TensorDict interface -------------------------------------------------------------
     def encode(self, td: TensorDictBase) -> TensorDictBase:
-        """Write ``latent`` (the encoder's out key) from the observation key(s)."""
+        """Write ``latent`` (the encoder's out key) from the observation key(s).
+
+        Args:
+            td: holds the observation key(s).
+
+        Returns:
+            ``td`` with ``latent``.
+        """
         return self.encoder(td)
 
     def step(self, td: TensorDictBase) -> TensorDictBase:
-        """One latent transition: write ``("next", "latent")`` from ``latent`` and ``action``."""
+        """One latent transition: write ``("next", "latent")`` from ``latent`` and ``action``.
+
+        Args:
+            td: holds ``latent`` and ``action``.
+
+        Returns:
+            ``td`` with ``("next", "latent")``.
+        """
         return self.dynamics(td)
 
     # --- tensor interface -----------------------------------------------------------------
@@ -91,15 +122,27 @@ class LatentWorldModel(nn.Module):
         past_latents: torch.Tensor | None = None,
         past_actions: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """``latent [..., Z]``, ``actions [..., T, A]`` -> latents ``[..., T + 1, Z]`` (the
-        first is ``latent``); one batched dynamics call per time step.
+        """Imagine latents from ``latent`` under ``actions``.
 
-        With ``history`` > 1, ``past_latents [..., k, Z]`` and ``past_actions [..., k, A]``
-        (the ``k`` observed frames before ``latent`` and the actions taken from them; leading
-        dims that broadcast to the latent's, e.g. one past per env for all candidates) open
-        the window; each prediction sees the last ``history`` latents, imagined ones included.
-        A dynamics module with ``rollout_window`` (``ActionConditionedPredictor``: a
-        key/value cache) runs that loop itself; the loop below is the reference it matches.
+        One batched dynamics call per time step. With ``history`` > 1 the past opens the
+        window; each prediction sees the last ``history`` latents, imagined ones included. A
+        dynamics module with ``rollout_window`` (``ActionConditionedPredictor``: a key/value
+        cache) runs that loop itself; the loop below is the reference it matches.
+
+        Args:
+            latent: the start latent ``[..., Z]``.
+            actions: the actions ``[..., T, A]``.
+            past_latents: ``[..., k, Z]``, the ``k`` observed frames before ``latent``
+                (``history`` > 1; leading dims that broadcast to the latent's, e.g. one past
+                per env for all candidates).
+            past_actions: ``[..., k, A]``, the actions taken from those frames.
+
+        Returns:
+            Latents ``[..., T + 1, Z]`` (the first is ``latent``).
+
+        Raises:
+            ValueError: if only one of ``past_latents`` and ``past_actions`` is given, or
+                their numbers of steps differ.
         """
         if self.history == 1:
             latents = [latent]
@@ -138,7 +181,18 @@ class LatentWorldModel(nn.Module):
         return self._require("reward")(latent, action)
 
     def predict_reward(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """Scalar reward ``[..., 1]`` decoded from the two-hot logits."""
+        """Scalar reward ``[..., 1]`` decoded from the two-hot logits.
+
+        Args:
+            latent: the latent ``[..., Z]``.
+            action: the action ``[..., A]``.
+
+        Returns:
+            The reward ``[..., 1]``.
+
+        Raises:
+            ValueError: if the model has no reward head or no two-hot support.
+        """
         return self._two_hot().decode(self.reward_logits(latent, action))
 
     def q_logits(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
@@ -147,13 +201,37 @@ class LatentWorldModel(nn.Module):
     def predict_q(
         self, latent: torch.Tensor, action: torch.Tensor, reduction: str = "avg"
     ) -> torch.Tensor:
-        """Q ``[..., 1]`` from two randomly drawn ensemble members, their ``min`` or ``avg``;
-        a ``QEnsemble`` runs only the two drawn members."""
+        """Q ``[..., 1]`` from two randomly drawn ensemble members.
+
+        A ``QEnsemble`` runs only the two drawn members.
+
+        Args:
+            latent: the latent ``[..., Z]``.
+            action: the action ``[..., A]``.
+            reduction: ``"min"`` or ``"avg"`` of the two members.
+
+        Returns:
+            Q ``[..., 1]``.
+
+        Raises:
+            ValueError: if the model has no value head or no two-hot support, or
+                ``reduction`` is neither ``"min"`` nor ``"avg"``.
+        """
         logits = pair_logits(self._require("value"), latent, action)
         return reduce_q(self._two_hot().decode(logits), reduction)
 
     def termination_logit(self, latent: torch.Tensor) -> torch.Tensor:
-        """Logit ``[..., 1]`` that the episode has ended on reaching ``latent``."""
+        """Logit ``[..., 1]`` that the episode has ended on reaching ``latent``.
+
+        Args:
+            latent: the latent ``[..., Z]``.
+
+        Returns:
+            The termination logit ``[..., 1]``.
+
+        Raises:
+            ValueError: if the model has no termination head.
+        """
         return self._require("termination")(latent)
 
     def policy_action(self, latent: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
@@ -166,8 +244,18 @@ class LatentWorldModel(nn.Module):
 
 
 def reduce_q(q_values: torch.Tensor, reduction: str) -> torch.Tensor:
-    """``q_values [..., E, 1]`` -> ``[..., 1]``: ``min`` or ``avg`` of two members drawn at
-    random (all of them when ``E == 2``), as TD-MPC2 does."""
+    """``min`` or ``avg`` of two ensemble members drawn at random, as TD-MPC2 does.
+
+    Args:
+        q_values: ``[..., E, 1]``; all members are used when ``E == 2``.
+        reduction: ``"min"`` or ``"avg"``.
+
+    Returns:
+        ``[..., 1]``.
+
+    Raises:
+        ValueError: if ``reduction`` is neither ``"min"`` nor ``"avg"``.
+    """
     num_q = q_values.shape[-2]
     if num_q > 2:
         idx = torch.randperm(num_q, device=q_values.device)[:2]

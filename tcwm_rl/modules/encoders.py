@@ -11,7 +11,14 @@ from tcwm_rl.modules.mlp import SimNorm, mlp
 
 
 class StateEncoder(nn.Module):
-    """State vector ``[..., obs_dim]`` -> SimNorm latent ``[..., latent_dim]``."""
+    """State vector ``[..., obs_dim]`` -> SimNorm latent ``[..., latent_dim]``.
+
+    Args:
+        obs_dim: the width of the state vector.
+        latent_dim: the latent width.
+        hidden: the hidden layer widths of the MLP.
+        simnorm_group: SimNorm group size.
+    """
 
     def __init__(
         self, obs_dim: int, latent_dim: int, hidden: Sequence[int], simnorm_group: int = 8
@@ -24,9 +31,11 @@ class StateEncoder(nn.Module):
 
 
 class RandomShift(nn.Module):
-    """Random-shift augmentation (DrQ, TD-MPC2's ``ShiftAug``): pad by ``pad`` (replicate)
-    and crop back at a random integer offset in ``[-pad, pad]`` per image and axis. Input
-    ``[N, C, H, W]`` of any dtype (uint8 frames shift before they become floats).
+    """Random-shift augmentation (DrQ, TD-MPC2's ``ShiftAug``).
+
+    Pads by ``pad`` (replicate) and crops back at a random integer offset in ``[-pad, pad]``
+    per image and axis. Input ``[N, C, H, W]`` of any dtype (uint8 frames shift before they
+    become floats); the images must be square.
 
     TD-MPC2 (``common/layers.py: ShiftAug``, pad 3) crops with ``grid_sample`` at pixel
     centres: the same crops up to float rounding of the bilinear weights (within 0.002 on the
@@ -39,6 +48,9 @@ class RandomShift(nn.Module):
         in_eval: shift in eval mode too. ``True`` is TD-MPC2's: its ``ShiftAug`` has no
             train/eval switch, so every encoding shifts (acting, planning, evaluation
             episodes, TD targets). ``False`` (DrQ's use) shifts in training mode only.
+
+    Raises:
+        ValueError: if ``pad`` is not a non-negative integer.
     """
 
     def __init__(self, pad: int = 3, in_eval: bool = True) -> None:
@@ -100,6 +112,9 @@ class ConvEncoder(nn.Module):
         shift_in_eval: shift in eval mode too (TD-MPC2), or in training mode only.
         conv_init: ``"default"`` (torch's, TD-MPC2) or ``"orthogonal"``.
         simnorm_group: SimNorm group size.
+
+    Raises:
+        ValueError: if ``conv_init`` is not one of ``CONV_INITS``.
     """
 
     def __init__(
@@ -157,8 +172,17 @@ class ConvEncoder(nn.Module):
         return z.reshape(*lead, -1)
 
     def conv_features(self, pixels: torch.Tensor) -> torch.Tensor:
-        """Frames ``[N, C, H, W]`` (uint8 or float in [0, 255]) -> flat conv features
-        ``[N, conv_dim]``, shifted as :attr:`augment` says; what the projection reads."""
+        """Frames ``[N, C, H, W]`` -> flat conv features ``[N, conv_dim]``.
+
+        The frames are shifted as :attr:`augment` says; the features are what the projection
+        reads.
+
+        Args:
+            pixels: frames ``[N, C, H, W]``, uint8 or float in [0, 255].
+
+        Returns:
+            The flat conv features ``[N, conv_dim]``.
+        """
         x = self.augment(pixels)
         x = x.to(torch.float32, memory_format=torch.channels_last, copy=True)
         return self.convs(x.div_(255.0).sub_(0.5))

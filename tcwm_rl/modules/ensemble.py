@@ -17,6 +17,11 @@ class EnsembleLinear(nn.Module):
 
     Input ``[E, N, in]`` (or ``[N, in]``, shared by all members) -> ``[E, N, out]``;
     ``members`` (indices) runs only those members, ``E`` then being their number.
+
+    Args:
+        num_members: the number of members.
+        in_features: the input width.
+        out_features: the output width.
     """
 
     def __init__(self, num_members: int, in_features: int, out_features: int) -> None:
@@ -36,8 +41,14 @@ class EnsembleLinear(nn.Module):
 
 
 class EnsembleLayerNorm(nn.Module):
-    """LayerNorm with a separate affine per member; input ``[E, N, features]`` (``E`` the
-    number of ``members`` when they are given)."""
+    """LayerNorm with a separate affine per member.
+
+    Input ``[E, N, features]`` (``E`` the number of ``members`` when they are given).
+
+    Args:
+        num_members: the number of members.
+        features: the normalised width.
+    """
 
     def __init__(self, num_members: int, features: int) -> None:
         super().__init__()
@@ -66,6 +77,17 @@ class QEnsemble(nn.Module):
     on CPU (benchmarks/throughput.py) and give the same numbers as per-member evaluation.
     ``members`` (indices, e.g. ``draw_pair()``) evaluates only those members: TD-MPC2's
     min/avg targets read two drawn members, so the other ``num_q - 2`` need not run.
+
+    Args:
+        latent_dim: Z, the latent width.
+        action_dim: A, the action width.
+        hidden: the hidden layer widths (at least one).
+        num_q: the number of members (>= 2: two are drawn for targets).
+        num_bins: the number of logits per member.
+        dropout: the dropout after the first Linear (0: none).
+
+    Raises:
+        ValueError: if ``num_q`` < 2 or ``hidden`` is empty.
     """
 
     def __init__(
@@ -112,14 +134,30 @@ class QEnsemble(nn.Module):
 
     def draw_pair(self, device: torch.device | str | None = None) -> torch.Tensor | None:
         """Indices of two members drawn at random, or ``None`` (all) when ``num_q == 2``.
+
         The ``randperm`` is drawn either way, as the reference's ``WorldModel.Q`` does, so
-        the random stream after it is the reference's."""
+        the random stream after it is the reference's.
+
+        Args:
+            device: the device of the drawn indices.
+
+        Returns:
+            The indices of two members, or ``None`` (all) when ``num_q == 2``.
+        """
         pair = torch.randperm(self.num_q, device=device)[:2]
         return None if self.num_q == 2 else pair
 
     def member(self, index: int) -> nn.Sequential:
-        """Member ``index`` as a plain ``nn.Sequential`` of ``nn.Linear``/``nn.LayerNorm``
-        sharing no storage with the ensemble (used to check the batched evaluation)."""
+        """Member ``index`` as a plain ``nn.Sequential`` of ``nn.Linear``/``nn.LayerNorm``.
+
+        The copy shares no storage with the ensemble (used to check the batched evaluation).
+
+        Args:
+            index: the member's index.
+
+        Returns:
+            The member as an ``nn.Sequential``.
+        """
         modules: list[nn.Module] = []
         for layer in self.net:
             if isinstance(layer, EnsembleLinear):
@@ -138,9 +176,19 @@ class QEnsemble(nn.Module):
 
 
 def pair_logits(q_net: nn.Module, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-    """Logits ``[..., 2, bins]`` of two members drawn at random when ``q_net`` is a
-    ``QEnsemble`` (only they run); any other Q module gives all its members (``reduce_q``
-    then draws the two)."""
+    """Logits ``[..., 2, bins]`` of two members drawn at random.
+
+    When ``q_net`` is a ``QEnsemble`` only the two drawn members run; any other Q module
+    gives all its members (``reduce_q`` then draws the two).
+
+    Args:
+        q_net: the Q module.
+        latent: the latent ``[..., Z]``.
+        action: the action ``[..., A]``.
+
+    Returns:
+        The logits ``[..., 2, bins]`` (a ``QEnsemble``) or of all members (any other Q module).
+    """
     if isinstance(q_net, QEnsemble):
         return q_net(latent, action, q_net.draw_pair(latent.device))
     return q_net(latent, action)

@@ -33,6 +33,13 @@ class SimNorm(nn.Module):
     """Simplicial normalisation: a softmax over consecutive groups of ``group_size`` features.
 
     Each group sums to one, which bounds the latent and keeps TD-MPC2's dynamics stable.
+    The input's last dim must be a multiple of ``group_size``.
+
+    Args:
+        group_size: the number of features per group (> 0).
+
+    Raises:
+        ValueError: if ``group_size`` is not positive.
     """
 
     def __init__(self, group_size: int = 8) -> None:
@@ -55,11 +62,20 @@ class SimNorm(nn.Module):
 
 
 class SparseDropout(nn.Module):
-    """``nn.Dropout`` for a small ``p`` (TD-MPC2's Q dropout is 0.01): on CPU it draws the
-    dropped positions as geometric gaps (~``p * n`` random numbers instead of ``n``), the
-    same i.i.d. Bernoulli(p) mask; ``bernoulli_`` over a [2, 768, 384] activation took longer
-    than the layer's matmul (benchmarks/throughput.py, dropout rows). From p = 0.3 on (where
-    the two cost the same on CPU) and on other devices it is ``F.dropout``."""
+    """``nn.Dropout`` for a small ``p`` (TD-MPC2's Q dropout is 0.01).
+
+    On CPU it draws the dropped positions as geometric gaps (~``p * n`` random numbers
+    instead of ``n``), the same i.i.d. Bernoulli(p) mask; ``bernoulli_`` over a
+    [2, 768, 384] activation took longer than the layer's matmul (benchmarks/throughput.py,
+    dropout rows). From p = 0.3 on (where the two cost the same on CPU) and on other devices
+    it is ``F.dropout``.
+
+    Args:
+        p: the dropout probability, in [0, 1).
+
+    Raises:
+        ValueError: if ``p`` is not in [0, 1).
+    """
 
     def __init__(self, p: float) -> None:
         super().__init__()
@@ -84,8 +100,18 @@ class SparseDropout(nn.Module):
 
 
 def dropped_positions(n: int, p: float) -> torch.Tensor:
-    """Indices in ``[0, n)``, each one in independently with probability ``p``: the gaps between
-    successive ones are Geometric(p), drawn in float64 (exact positions up to 2^53)."""
+    """Indices in ``[0, n)``, each one in independently with probability ``p``.
+
+    The gaps between successive ones are Geometric(p), drawn in float64 (exact positions up
+    to 2^53).
+
+    Args:
+        n: the number of positions.
+        p: the probability of each position being in.
+
+    Returns:
+        The chosen indices, as a long tensor.
+    """
     mean = n * p
     draws = int(mean + 6.0 * math.sqrt(mean) + 16)
     while True:
@@ -107,10 +133,12 @@ def _mish_without_grad(x: torch.Tensor) -> torch.Tensor:
 
 
 class Mish(nn.Module):
-    """Mish, ``x * tanh(softplus(x))``. Without autograd (planning, targets) it runs
-    ``_mish_without_grad``, about 3x faster on CPU; with autograd the three ops, whose
-    backward kernels beat a hand-written backward and torch 2.13's fused ``F.mish``
-    (benchmarks/throughput.py, Mish rows)."""
+    """Mish, ``x * tanh(softplus(x))``.
+
+    Without autograd (planning, targets) it runs ``_mish_without_grad``, about 3x faster on
+    CPU; with autograd the three ops, whose backward kernels beat a hand-written backward and
+    torch 2.13's fused ``F.mish`` (benchmarks/throughput.py, Mish rows).
+    """
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if torch.is_grad_enabled() and x.requires_grad:
@@ -119,7 +147,14 @@ class Mish(nn.Module):
 
 
 class NormedLinear(nn.Sequential):
-    """Linear -> (Dropout) -> LayerNorm -> activation (``Mish`` by default)."""
+    """Linear -> (Dropout) -> LayerNorm -> activation (``Mish`` by default).
+
+    Args:
+        in_features: the input width.
+        out_features: the output width.
+        activation: the activation; None: ``Mish()``.
+        dropout: the dropout after the Linear (0: none).
+    """
 
     def __init__(
         self,
@@ -142,11 +177,20 @@ def mlp(
     out_activation: nn.Module | None = None,
     dropout: float = 0.0,
 ) -> nn.Sequential:
-    """``NormedLinear`` hidden layers, then a plain ``Linear`` output layer, or with
-    ``out_activation`` (e.g. ``SimNorm``) a ``NormedLinear`` one ending in it (as TD-MPC2's
-    encoder and dynamics: Linear -> LayerNorm -> SimNorm).
+    """``NormedLinear`` hidden layers, then a plain ``Linear`` output layer.
 
-    ``dropout`` applies to the first hidden layer only, as in TD-MPC2's Q-functions.
+    With ``out_activation`` (e.g. ``SimNorm``) the output layer is a ``NormedLinear`` one
+    ending in it (as TD-MPC2's encoder and dynamics: Linear -> LayerNorm -> SimNorm).
+
+    Args:
+        in_features: the input width.
+        hidden: the hidden layer widths.
+        out_features: the output width.
+        out_activation: the output layer's activation; None: a plain ``Linear`` output.
+        dropout: the dropout of the first hidden layer only, as in TD-MPC2's Q-functions.
+
+    Returns:
+        The MLP as an ``nn.Sequential``.
     """
     layers: list[nn.Module] = []
     dims = [in_features, *hidden]
@@ -163,6 +207,13 @@ class LatentActionMLP(nn.Module):
     """``f([latent ; action])``: the shape of TD-MPC2's dynamics and reward heads.
 
     ``forward(latent [..., Z], action [..., A]) -> [..., out_features]``.
+
+    Args:
+        latent_dim: Z, the latent width.
+        action_dim: A, the action width.
+        hidden: the hidden layer widths.
+        out_features: the output width.
+        out_activation: the output layer's activation; None: a plain ``Linear`` output.
     """
 
     def __init__(

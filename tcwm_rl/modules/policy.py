@@ -22,6 +22,13 @@ class TanhGaussianPolicy(nn.Module):
     TD-MPC2's scaled entropy reads, ``world_model.py: pi``). The one draw is
     ``randn_like(mean)``, as in the reference, so a seed gives its numbers. With
     ``deterministic=True`` the action is the squashed mean.
+
+    Args:
+        latent_dim: Z, the latent width.
+        action_dim: the action width.
+        hidden: the hidden layer widths of the MLP.
+        log_std_min: the lower bound of ``log_std``.
+        log_std_max: the upper bound of ``log_std``.
     """
 
     def __init__(

@@ -14,13 +14,21 @@ SMALL_KEYS = 4  # up to this many keys, attention runs elementwise (below)
 def causal_attention(
     q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, dropout_p: float = 0.0
 ) -> torch.Tensor:
-    """Causal multi-head attention of queries ``q [B, nq, heads, d]`` at the last ``nq`` of
-    the ``nk`` key positions (``k``, ``v [B, nk, heads, d]``) -> ``[B, nq, heads, d]``.
+    """Causal multi-head attention of queries at the last ``nq`` of the ``nk`` key positions.
 
     Up to ``SMALL_KEYS`` keys without dropout it runs as ``nk`` multiply-sums and a softmax
     over them (one key: the values themselves); torch's CPU SDPA kernel spends most of its
     time on fixed costs at LeWM's 1-3 keys (benchmarks/lewm_planning.py). Otherwise it calls
     ``F.scaled_dot_product_attention``.
+
+    Args:
+        q: the queries ``[B, nq, heads, d]``.
+        k: the keys ``[B, nk, heads, d]``.
+        v: the values ``[B, nk, heads, d]``.
+        dropout_p: the attention dropout probability.
+
+    Returns:
+        The attention output ``[B, nq, heads, d]``.
     """
     queries, keys = q.shape[1], k.shape[1]
     if keys > SMALL_KEYS or dropout_p > 0:
@@ -53,8 +61,9 @@ def causal_attention(
 
 
 class AdaLNZeroBlock(nn.Module):
-    """Pre-norm causal transformer block whose per-token conditioning ``c`` sets the shift,
-    scale and gate of both sublayers:
+    """Pre-norm causal transformer block with AdaLN-zero conditioning.
+
+    The per-token conditioning ``c`` sets the shift, scale and gate of both sublayers:
 
     ``x += gate_a * attn(LN(x) * (1 + scale_a) + shift_a)``, then the same with the GELU MLP.
 
@@ -66,6 +75,15 @@ class AdaLNZeroBlock(nn.Module):
     action at several window positions computes it once. ``inner_norms`` adds LeWM's own
     affine LayerNorm at the start of each sublayer (after the modulation: its ``Attention``
     and ``FeedForward`` each normalise their input first).
+
+    Args:
+        dim: the block's width.
+        num_heads: the number of attention heads.
+        head_dim: the width of each head.
+        mlp_dim: the hidden width of the GELU MLP.
+        cond_dim: the width of ``c``; None: ``dim``.
+        dropout: the dropout on attention weights and sublayer outputs.
+        inner_norms: add LeWM's affine LayerNorm at the start of each sublayer.
     """
 
     def __init__(
@@ -108,12 +126,20 @@ class AdaLNZeroBlock(nn.Module):
         past: tuple[torch.Tensor, torch.Tensor] | None = None,
         last_only: bool = False,
     ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
-        """The block on ``n`` positions ``x [B, n, dim]`` with their conditioning's
-        ``modulation(c) [B, n, 6 * dim]`` that follow ``past`` (this block's
-        keys and values of the ``m`` earlier positions, ``[B, m, heads, head_dim]`` each, or
-        None): returns their outputs ``[B, n, dim]`` (``[B, 1, dim]``, the last position's,
-        with ``last_only``) and the keys and values of all ``m + n`` positions (a cache that
-        lets the next call process only a new position)."""
+        """The block on ``n`` positions that follow ``past``, with a key/value cache.
+
+        Args:
+            x: the ``n`` positions ``[B, n, dim]``.
+            modulation: their conditioning's ``modulation(c) [B, n, 6 * dim]``.
+            past: this block's keys and values of the ``m`` earlier positions,
+                ``[B, m, heads, head_dim]`` each, or None.
+            last_only: return the last position's output only.
+
+        Returns:
+            The outputs ``[B, n, dim]`` (``[B, 1, dim]``, the last position's, with
+            ``last_only``) and the keys and values of all ``m + n`` positions (a cache that
+            lets the next call process only a new position).
+        """
         shift_a, scale_a, gate_a, shift_m, scale_m, gate_m = modulation.chunk(6, dim=-1)
         b, n, _ = x.shape
         h = self.attn_norm(torch.addcmul(shift_a, self.norm1(x), 1 + scale_a))
@@ -135,10 +161,18 @@ ACTION_EMBEDDERS = ("mlp", "lewm")
 
 
 class LeWMActionEmbedder(nn.Module):
-    """LeWM's action encoder (its ``module.Embedder``): a per-step linear map of the action
-    block to ``smoothed_dim`` (LeWM's ``Conv1d`` with kernel 1 over time, held as the
-    equivalent Linear), then ``Linear -> SiLU -> Linear`` through ``mlp_scale * out_dim``:
-    ``[..., A]`` -> ``[..., out_dim]``."""
+    """LeWM's action encoder (its ``module.Embedder``): ``[..., A]`` -> ``[..., out_dim]``.
+
+    A per-step linear map of the action block to ``smoothed_dim`` (LeWM's ``Conv1d`` with
+    kernel 1 over time, held as the equivalent Linear), then ``Linear -> SiLU -> Linear``
+    through ``mlp_scale * out_dim``.
+
+    Args:
+        action_dim: A, the width of the action block.
+        out_dim: the output width.
+        smoothed_dim: the width of the per-step linear map.
+        mlp_scale: the MLP's hidden width as a multiple of ``out_dim``.
+    """
 
     def __init__(self, action_dim: int, out_dim: int, smoothed_dim: int = 10, mlp_scale: int = 4):
         super().__init__()
@@ -156,8 +190,22 @@ class LeWMActionEmbedder(nn.Module):
 def make_action_embedder(
     kind: str, action_dim: int, out_dim: int, smoothed_dim: int = 10, mlp_scale: int = 4
 ) -> nn.Module:
-    """The predictor's action embedding: ``"mlp"`` (``Linear -> SiLU -> Linear`` at
-    ``out_dim``) or ``"lewm"`` (``LeWMActionEmbedder``)."""
+    """The predictor's action embedding.
+
+    Args:
+        kind: ``"mlp"`` (``Linear -> SiLU -> Linear`` at ``out_dim``) or ``"lewm"``
+            (``LeWMActionEmbedder``).
+        action_dim: the action width.
+        out_dim: the output width.
+        smoothed_dim: ``LeWMActionEmbedder``'s ``smoothed_dim`` (``"lewm"`` only).
+        mlp_scale: ``LeWMActionEmbedder``'s ``mlp_scale`` (``"lewm"`` only).
+
+    Returns:
+        The action embedding module.
+
+    Raises:
+        ValueError: if ``kind`` is not one of ``ACTION_EMBEDDERS``.
+    """
     if kind == "mlp":
         return nn.Sequential(nn.Linear(action_dim, out_dim), nn.SiLU(), nn.Linear(out_dim, out_dim))
     if kind == "lewm":
@@ -166,9 +214,10 @@ def make_action_embedder(
 
 
 class ActionConditionedPredictor(nn.Module):
-    """LeWM predictor: ``latents [..., T, latent_dim]``, ``actions [..., T, action_dim]`` ->
-    ``[..., T, latent_dim]``, where position ``t`` predicts the latent at ``t + 1`` from the
-    latents and actions at positions ``<= t`` (causal attention over time).
+    """LeWM predictor: ``latents [..., T, latent_dim]``, ``actions [..., T, action_dim]``.
+
+    Returns ``[..., T, latent_dim]``, where position ``t`` predicts the latent at ``t + 1``
+    from the latents and actions at positions ``<= t`` (causal attention over time).
 
     Latents go through an input Linear to the model width (``model_dim``, by default
     ``num_heads * head_dim``; ``input_proj=False``: none, as LeWM, whose width is the latent
@@ -185,6 +234,29 @@ class ActionConditionedPredictor(nn.Module):
     ``input_proj=False, block_norms=True, action_embedder="lewm"``); a CPU test size is e.g.
     ``depth=2, num_heads=4, head_dim=32, mlp_dim=256``. LeWM's own residual width is its
     latent size (192; attention is 16 x 64 inside): ``model_dim=latent_dim``.
+
+    Args:
+        latent_dim: the latent width.
+        action_dim: the action width.
+        depth: the number of ``AdaLNZeroBlock``s.
+        num_heads: the number of attention heads.
+        head_dim: the width of each head.
+        mlp_dim: the blocks' MLP hidden width.
+        max_history: the most time steps ``T`` (>= 1).
+        dropout: on attention weights and sublayer outputs (LeWM 0.1).
+        cond_dim: the conditioning width; None: the model width.
+        model_dim: the model width; None: ``num_heads * head_dim``.
+        projector_dim: the hidden width of LeWM's ``pred_proj`` head; None: a Linear head.
+        input_proj: the input Linear to the model width (False: none, as LeWM).
+        pos_std: the std of the positional embedding's init (LeWM: 1).
+        block_norms: LeWM's LayerNorms inside each sublayer.
+        action_embedder: ``"mlp"`` or ``"lewm"`` (see ``make_action_embedder``).
+        action_smoothed_dim: ``LeWMActionEmbedder``'s ``smoothed_dim``.
+        action_mlp_scale: ``LeWMActionEmbedder``'s ``mlp_scale``.
+
+    Raises:
+        ValueError: if ``max_history`` < 1, or ``input_proj=False`` with a model width other
+            than ``latent_dim``.
     """
 
     def __init__(
@@ -296,11 +368,33 @@ class ActionConditionedPredictor(nn.Module):
         )[0]
 
     def forward(self, latents: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """``[..., T, latent_dim]``, ``[..., T, action_dim]`` -> ``[..., T, latent_dim]``."""
+        """``[..., T, latent_dim]``, ``[..., T, action_dim]`` -> ``[..., T, latent_dim]``.
+
+        Args:
+            latents: the latents ``[..., T, latent_dim]``.
+            actions: the actions ``[..., T, action_dim]``.
+
+        Returns:
+            The predictions ``[..., T, latent_dim]``.
+
+        Raises:
+            ValueError: if the shapes do not match or ``T`` exceeds ``max_history``.
+        """
         return self._head(self._window_hidden(latents, actions)).view(latents.shape)
 
     def predict_next(self, latents: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """The last position's prediction only, ``[..., latent_dim]`` (the next latent)."""
+        """The last position's prediction only, ``[..., latent_dim]`` (the next latent).
+
+        Args:
+            latents: the latents ``[..., T, latent_dim]``.
+            actions: the actions ``[..., T, action_dim]``.
+
+        Returns:
+            The next latent ``[..., latent_dim]``.
+
+        Raises:
+            ValueError: if the shapes do not match or ``T`` exceeds ``max_history``.
+        """
         hidden = self._window_hidden(latents, actions, last_only=True)
         return self._head(hidden[:, -1]).view(*latents.shape[:-2], self.latent_dim)
 
@@ -312,15 +406,32 @@ class ActionConditionedPredictor(nn.Module):
         past_actions: torch.Tensor | None,
         history: int,
     ) -> torch.Tensor:
-        """``LatentWorldModel.rollout`` over windows of the last ``history`` latents, with the
-        same result as calling ``predict_next`` on each window (``latent [..., Z]``,
-        ``actions [..., T, A]``, the observed ``past_* [..., k, *]`` (leading dims that
-        broadcast to the latent's, e.g. one past per env for all its candidates) or None ->
-        ``[..., T + 1, Z]``), but cheaper: past frames at a window's start run once at the
-        past's own batch, while the window still grows (it starts at the first frame) each
-        step runs only the new position against the blocks' cached keys and values, the
-        last block runs only the position whose prediction is kept, and each action's AdaLN
-        modulation is computed once, not at each window position it takes."""
+        """``LatentWorldModel.rollout`` over windows of the last ``history`` latents.
+
+        The same result as calling ``predict_next`` on each window, but cheaper: past frames
+        at a window's start run once at the past's own batch, while the window still grows
+        (it starts at the first frame) each step runs only the new position against the
+        blocks' cached keys and values, the last block runs only the position whose
+        prediction is kept, and each action's AdaLN modulation is computed once, not at each
+        window position it takes.
+
+        Args:
+            latent: the first latent ``[..., Z]``.
+            actions: the actions ``[..., T, A]``.
+            past_latents: the observed past latents ``[..., k, Z]`` (leading dims that
+                broadcast to the latent's, e.g. one past per env for all its candidates) or
+                None.
+            past_actions: the observed past actions ``[..., k, A]`` (as ``past_latents``) or
+                None.
+            history: the window length.
+
+        Returns:
+            The latents ``[..., T + 1, Z]``.
+
+        Raises:
+            ValueError: if the shapes do not match, the past's leading dims do not broadcast
+                to the latent's, or ``history`` exceeds ``max_history``.
+        """
         lead, steps = latent.shape[:-1], actions.shape[-2]
         self._check(latent.unsqueeze(-2), actions[..., -1:, :], history)
         batch, past = lead.numel(), 0

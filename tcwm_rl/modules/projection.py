@@ -34,14 +34,26 @@ def _positive(name: str, value: int) -> None:
 
 
 class TaskCentricProjection(nn.Module):
-    """``z = W [e ; p]`` with ``p = MLP(proprio)``: ``embedding [..., E]``, ``proprio [..., P]``
-    -> ``z [..., latent_dim]``.
+    """``z = W [e ; p]`` with ``p = MLP(proprio)``.
 
+    ``embedding [..., E]``, ``proprio [..., P]`` -> ``z [..., latent_dim]``.
     ``z[..., :aligned_dim]`` is ``z^s`` (aligned with proprioception by the loss), the rest
     ``z^c``. ``kind``: ``"linear"`` (trainable ``W``, no bias: TC-WM), ``"random"`` (a fixed
     random ``W``, a buffer) or ``"mlp"`` (Linear -> GELU -> Linear, hidden ``2 * latent_dim``,
     in place of ``W``); the two last are ablations. The proprio MLP
     (``P -> proprio_embed_dim -> proprio_embed_dim``) is trainable in every kind.
+
+    Args:
+        embed_dim: E, the width of the frozen embedding (>= 1).
+        proprio_dim: P, the width of the proprio vector (>= 1).
+        latent_dim: the width of ``z`` (>= 1).
+        aligned_dim: the width of ``z^s`` (>= 1, < ``latent_dim`` so ``z^c`` is not empty).
+        proprio_embed_dim: the width of the proprio MLP (>= 1).
+        kind: ``"linear"``, ``"random"`` or ``"mlp"``.
+
+    Raises:
+        ValueError: if a width is below 1, ``aligned_dim`` >= ``latent_dim`` or ``kind`` is
+            not one of ``PROJECTION_KINDS``.
     """
 
     def __init__(
@@ -93,15 +105,36 @@ class TaskCentricProjection(nn.Module):
         return slice(self.aligned_dim, self.latent_dim)
 
     def aligned(self, z: torch.Tensor) -> torch.Tensor:
-        """``z^s [..., aligned_dim]``."""
+        """``z^s [..., aligned_dim]``.
+
+        Args:
+            z: the latent ``[..., latent_dim]``.
+
+        Returns:
+            ``z^s [..., aligned_dim]``.
+        """
         return z[..., self.aligned_slice]
 
     def context(self, z: torch.Tensor) -> torch.Tensor:
-        """``z^c [..., latent_dim - aligned_dim]``."""
+        """``z^c [..., latent_dim - aligned_dim]``.
+
+        Args:
+            z: the latent ``[..., latent_dim]``.
+
+        Returns:
+            ``z^c [..., latent_dim - aligned_dim]``.
+        """
         return z[..., self.context_slice]
 
     def project_x(self, x: torch.Tensor) -> torch.Tensor:
-        """The map alone: ``x = [e ; p] [..., E + proprio_embed_dim]`` -> ``z [..., Z]``."""
+        """The map alone: ``x`` -> ``z [..., Z]``.
+
+        Args:
+            x: ``[e ; p] [..., E + proprio_embed_dim]``.
+
+        Returns:
+            ``z [..., Z]``.
+        """
         return self.map(x)
 
     def forward(self, embedding: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
@@ -120,8 +153,14 @@ class TaskCentricProjection(nn.Module):
 
 
 class LinearDecoder(nn.Module):
-    """``z [..., latent_dim]`` -> reconstructed frozen embedding ``[..., embed_dim]`` (one
-    Linear): TC-WM's reconstruction keeps the whole embedding recoverable from ``z``."""
+    """``z [..., latent_dim]`` -> reconstructed frozen embedding ``[..., embed_dim]``.
+
+    One Linear: TC-WM's reconstruction keeps the whole embedding recoverable from ``z``.
+
+    Args:
+        latent_dim: the width of ``z``.
+        embed_dim: the width of the frozen embedding.
+    """
 
     def __init__(self, latent_dim: int, embed_dim: int) -> None:
         super().__init__()
@@ -139,6 +178,10 @@ class TCWMEncoder(nn.Module):
     embeddings). ``frozen`` maps pixels to ``[..., E]`` or a patch grid ``[..., N, C]``, which
     is flattened to ``[..., N * C]``. It runs under ``no_grad`` and stays in eval mode; its
     parameters keep the ``requires_grad`` they came with (False for a frozen backbone).
+
+    Args:
+        frozen: the frozen visual encoder.
+        projection: the projection of its embedding and the proprio.
     """
 
     def __init__(self, frozen: nn.Module, projection: TaskCentricProjection) -> None:
@@ -152,7 +195,17 @@ class TCWMEncoder(nn.Module):
         return self
 
     def embed(self, pixels: torch.Tensor) -> torch.Tensor:
-        """``pixels [..., 3, H, W]`` -> flattened frozen embedding ``[..., E]``."""
+        """``pixels [..., 3, H, W]`` -> flattened frozen embedding ``[..., E]``.
+
+        Args:
+            pixels: the frames ``[..., 3, H, W]``.
+
+        Returns:
+            The flattened frozen embedding ``[..., E]``.
+
+        Raises:
+            ValueError: if the frozen encoder does not keep the pixels' leading dims.
+        """
         lead = pixels.dim() - 3
         with torch.no_grad():
             out = self.frozen(pixels)

@@ -10,12 +10,22 @@ from torchrl.objectives.tdmpc2 import symlog_two_hot
 
 
 class TwoHot(nn.Module):
-    """Discrete regression over ``num_bins`` bins uniformly spaced in symlog space on
-    ``[vmin, vmax]``; wraps TorchRL's ``symlog_two_hot`` / ``symlog_two_hot_decode``.
+    """Discrete regression over ``num_bins`` bins uniformly spaced in symlog space.
+
+    The bins span ``[vmin, vmax]``; wraps TorchRL's ``symlog_two_hot`` /
+    ``symlog_two_hot_decode``.
 
     ``encode``: scalars ``[..., 1]`` -> two-hot targets ``[..., num_bins]``;
     ``decode``: logits ``[..., num_bins]`` -> scalars ``[..., 1]``;
     ``cross_entropy``: logits and scalar targets -> per-element loss ``[..., 1]``.
+
+    Args:
+        num_bins: the number of bins (>= 2).
+        vmin: the lower end of the bins, in symlog space.
+        vmax: the upper end of the bins, in symlog space (> ``vmin``).
+
+    Raises:
+        ValueError: if ``num_bins`` < 2 or ``vmax`` <= ``vmin``.
     """
 
     def __init__(self, num_bins: int = 101, vmin: float = -10.0, vmax: float = 10.0) -> None:
@@ -27,7 +37,16 @@ class TwoHot(nn.Module):
         self.num_bins, self.vmin, self.vmax = num_bins, float(vmin), float(vmax)
 
     def encode(self, value: torch.Tensor) -> torch.Tensor:
-        """NaN scalars give NaN rows (so a NaN reward surfaces as a NaN loss, not an index error)."""
+        """Scalars ``[..., 1]`` -> two-hot targets ``[..., num_bins]``.
+
+        NaN scalars give NaN rows (so a NaN reward surfaces as a NaN loss, not an index error).
+
+        Args:
+            value: the scalars ``[..., 1]``.
+
+        Returns:
+            The two-hot targets ``[..., num_bins]``.
+        """
         nan = torch.isnan(value)
         encoded = symlog_two_hot(value.masked_fill(nan, 0.0), self.vmin, self.vmax, self.num_bins)
         mask = nan if value.shape[-1:] == (1,) else nan.unsqueeze(-1)

@@ -17,7 +17,13 @@ from torch.nn import functional as F
 
 
 class SmallConvNet(nn.Module):
-    """Four strided 3x3 convs (GELU) and a Linear: ``[N, 3, H, W]`` -> ``[N, out_dim]``."""
+    """Four strided 3x3 convs (GELU) and a Linear: ``[N, 3, H, W]`` -> ``[N, out_dim]``.
+
+    Args:
+        image_size: H = W of the frames.
+        channels: the first conv's channels (doubled per conv up to 4x).
+        out_dim: the output width.
+    """
 
     def __init__(self, image_size: int = 64, channels: int = 32, out_dim: int = 128) -> None:
         super().__init__()
@@ -39,7 +45,15 @@ class SmallConvNet(nn.Module):
 
 
 class SelfAttention(nn.Module):
-    """Multi-head self-attention, fused QKV projection and SDPA: ``[N, T, dim]`` -> same."""
+    """Multi-head self-attention, fused QKV projection and SDPA: ``[N, T, dim]`` -> same.
+
+    Args:
+        dim: the width (a multiple of ``num_heads``).
+        num_heads: the number of heads.
+
+    Raises:
+        ValueError: if ``dim`` is not a multiple of ``num_heads``.
+    """
 
     def __init__(self, dim: int, num_heads: int) -> None:
         super().__init__()
@@ -57,7 +71,12 @@ class SelfAttention(nn.Module):
 
 
 class Mlp(nn.Module):
-    """``fc2(GELU(fc1(x)))``: the transformer block's MLP."""
+    """``fc2(GELU(fc1(x)))``: the transformer block's MLP.
+
+    Args:
+        dim: the input and output width.
+        hidden: the hidden width.
+    """
 
     def __init__(self, dim: int, hidden: int) -> None:
         super().__init__()
@@ -68,7 +87,12 @@ class Mlp(nn.Module):
 
 
 class LayerScale(nn.Module):
-    """A learned per-channel scale ``x * gamma``, ``gamma`` starting at ``init``."""
+    """A learned per-channel scale ``x * gamma``, ``gamma`` starting at ``init``.
+
+    Args:
+        dim: the number of channels.
+        init: the initial value of ``gamma``.
+    """
 
     def __init__(self, dim: int, init: float) -> None:
         super().__init__()
@@ -88,13 +112,19 @@ _LEGACY_KEYS = {
 
 
 class ViTBlock(nn.Module):
-    """Pre-norm transformer block: ``x + ls1(attn(norm1(x)))``, then
-    ``x + ls2(mlp(norm2(x)))`` (self-attention and a GELU MLP, both residual).
+    """Pre-norm transformer block: ``x + ls1(attn(norm1(x)))``, then ``x + ls2(mlp(norm2(x)))``.
 
-    ``layer_scale``: initial value of the LayerScales ``ls1``/``ls2`` (DINOv2: 1e-5), None
-    for none. ``eps``: the LayerNorms' epsilon. Module names are DINOv2's (``attn.qkv``,
+    Self-attention and a GELU MLP, both residual. Module names are DINOv2's (``attn.qkv``,
     ``mlp.fc1``, ``ls1.gamma``, ...), so its checkpoints load as they are; a state dict of
     the earlier layout (``qkv``, ``proj``, ``mlp.0``, ``mlp.2``) loads too.
+
+    Args:
+        dim: the width.
+        num_heads: the number of attention heads.
+        mlp_ratio: the MLP's hidden width as a multiple of ``dim``.
+        layer_scale: initial value of the LayerScales ``ls1``/``ls2`` (DINOv2: 1e-5), None
+            for none.
+        eps: the LayerNorms' epsilon.
     """
 
     def __init__(
@@ -144,6 +174,19 @@ class ViT(nn.Module):
     weights here); ``init="hf"`` initialises as it does (every Linear and the patch conv
     trunc-normal(0.02) with zero bias, CLS token and positions trunc-normal(0.02)),
     ``"default"`` keeps torch's layer init with a zero CLS token and N(0, 0.02^2) positions.
+
+    Args:
+        image_size: H = W of the frames (a multiple of ``patch_size``).
+        patch_size: the patch size in pixels.
+        dim: the width.
+        depth: the number of ``ViTBlock``s.
+        num_heads: the number of attention heads.
+        eps: the LayerNorms' epsilon.
+        init: ``"default"`` or ``"hf"``.
+
+    Raises:
+        ValueError: if ``image_size`` is not a multiple of ``patch_size`` or ``init`` is not
+            one of ``VIT_INITS``.
     """
 
     def __init__(
@@ -189,7 +232,13 @@ class ViT(nn.Module):
 
 
 class Projector(nn.Module):
-    """LeWM's projector: Linear -> BatchNorm1d -> GELU -> Linear, on ``[N, in_dim]``."""
+    """LeWM's projector: Linear -> BatchNorm1d -> GELU -> Linear, on ``[N, in_dim]``.
+
+    Args:
+        in_dim: the input width.
+        hidden_dim: the hidden width.
+        out_dim: the output width.
+    """
 
     def __init__(self, in_dim: int, hidden_dim: int, out_dim: int) -> None:
         super().__init__()
@@ -211,8 +260,15 @@ IMAGENET_MEAN, IMAGENET_STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
 class ImageEncoder(nn.Module):
     """uint8 frames ``[..., 3, H, W]`` -> ``projector(backbone(frames))`` ``[..., latent_dim]``.
 
-    ``pixel_normalization``: ``"symmetric"`` scales to [-1, 1]; ``"imagenet"`` to [0, 1] then
-    per channel by ImageNet's mean and std (LeWM's ``ToImage`` transform).
+    Args:
+        backbone: the image backbone, on ``[N, 3, H, W]`` frames.
+        projector: the projector of the backbone's output.
+        image_size: H = W of the frames.
+        pixel_normalization: ``"symmetric"`` scales to [-1, 1]; ``"imagenet"`` to [0, 1] then
+            per channel by ImageNet's mean and std (LeWM's ``ToImage`` transform).
+
+    Raises:
+        ValueError: if ``pixel_normalization`` is not one of ``PIXEL_NORMALIZATIONS``.
     """
 
     def __init__(

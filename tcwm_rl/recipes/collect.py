@@ -22,7 +22,14 @@ CONFIG_DIR = config_dir("collect")
 
 
 def output_dir(cfg: DictConfig) -> Path:
-    """``cfg.out``, or the default folder named after the collection (or import) settings."""
+    """The dataset folder of a collection or import.
+
+    Args:
+        cfg: the ``collect`` config.
+
+    Returns:
+        ``cfg.out``, or the default folder named after the collection (or import) settings.
+    """
     if cfg.out is not None:
         return Path(cfg.out)
     if cfg.import_hdf5 is not None:
@@ -34,7 +41,17 @@ def output_dir(cfg: DictConfig) -> Path:
 
 
 def make_dataset(cfg: DictConfig, out: Path) -> DatasetMeta:
-    """Import ``cfg.import_hdf5`` into ``out`` when it is set, else collect from the env."""
+    """Import or collect the dataset into ``out``.
+
+    Imports ``cfg.import_hdf5`` into ``out`` when it is set, else collects from the env.
+
+    Args:
+        cfg: the ``collect`` config.
+        out: the dataset folder to write.
+
+    Returns:
+        The dataset's meta.
+    """
     if cfg.import_hdf5 is not None:
         h = cfg.hdf5
         return import_hdf5(

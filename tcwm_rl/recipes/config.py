@@ -44,8 +44,18 @@ OmegaConf.register_new_resolver("tcwm_abspath", lambda p: os.path.abspath(str(p)
 
 
 def config_dir(recipe: str | Path) -> Path:
-    """The config folder of ``recipe`` (``tdmpc``, ``lewm``, ...) inside the package, or
-    ``recipe`` itself when it is a path to a folder."""
+    """The config folder of a recipe inside the package.
+
+    Args:
+        recipe: a recipe name (``tdmpc``, ``lewm``, ...) or a path to a config folder.
+
+    Returns:
+        The config folder of ``recipe`` inside the package, or ``recipe`` itself when it is a
+        path to a folder.
+
+    Raises:
+        ConfigError: if the recipe has no configs, listing the known recipes.
+    """
     path = Path(recipe)
     if path.is_dir():
         return path.resolve()
@@ -125,8 +135,17 @@ def compose_config(
 
 
 def first_of_each_sweep(overrides: Sequence[str]) -> list[str]:
-    """The command line's overrides with every sweep (``seed=1,2,3``, ``range(...)``) replaced
-    by its first value and hydra's own keys (``hydra.*``) left out: one job's overrides."""
+    """One job's overrides of the command line's overrides.
+
+    Every sweep (``seed=1,2,3``, ``range(...)``) is replaced by its first value and hydra's own
+    keys (``hydra.*``) are left out.
+
+    Args:
+        overrides: the command line's overrides.
+
+    Returns:
+        One job's overrides.
+    """
     job = []
     for override in OverridesParser.create().parse_overrides(list(overrides)):
         if override.is_hydra_override():
@@ -140,9 +159,19 @@ def first_of_each_sweep(overrides: Sequence[str]) -> list[str]:
 
 
 def check_run_folder(cfg: DictConfig) -> None:
-    """``resume=true`` and ``eval_only=true`` need a checkpoint in ``cfg.output_dir`` (or, for
-    ``eval_only``, a ``checkpoint=`` file), and exclude each other: raise
-    ``FileNotFoundError`` / ``ValueError`` saying what to set."""
+    """Check the run folder that ``resume=true`` and ``eval_only=true`` need.
+
+    Both need a checkpoint in ``cfg.output_dir`` (or, for ``eval_only``, a ``checkpoint=``
+    file), and they exclude each other.
+
+    Args:
+        cfg: the run's config.
+
+    Raises:
+        FileNotFoundError: if the checkpoint a flag needs is missing, saying what to set.
+        ValueError: if the flags conflict (or ``checkpoint=`` comes without ``eval_only=true``),
+            saying what to set.
+    """
     if cfg.get("eval_only") and cfg.get("resume"):
         raise ValueError("eval_only=true and resume=true: set one (evaluate or continue training).")
     if cfg.get("checkpoint"):  # a reference implementation's checkpoint file, evaluated
@@ -172,9 +201,20 @@ def check_run_folder(cfg: DictConfig) -> None:
 def check_command_line(
     recipe: str, argv: Sequence[str], check: Callable[[DictConfig], None] | None = None
 ) -> None:
-    """Compose the first job of the command line ``argv`` and run ``check`` on it before hydra
-    starts (and writes its run folder): an unknown key or option, or a config ``check``
-    refuses, exits with the message (hydra's and ours), no traceback."""
+    """Check the first job of the command line before hydra starts (and writes its run folder).
+
+    Composes the first job of the command line ``argv`` and runs ``check`` on it: an unknown key
+    or option, or a config ``check`` refuses, exits with the message (hydra's and ours), no
+    traceback.
+
+    Args:
+        recipe: the recipe whose configs compose the job.
+        argv: the command line.
+        check: run on the composed job; None: no check.
+
+    Raises:
+        SystemExit: (status 2) on an unknown key or option, or a config ``check`` refuses.
+    """
     args = get_args_parser().parse_args(list(argv))
     try:
         cfg = compose_config(recipe, overrides=first_of_each_sweep(args.overrides))
@@ -192,9 +232,18 @@ def run_hydra(
     config_dir: Path | None = None,
     config: DictConfig | None = None,
 ) -> None:
-    """Run ``task(cfg)`` under ``@hydra.main`` on the command line ``argv``, over
-    ``config_dir/config.yaml`` or over the in-memory ``config`` (given to hydra through its
-    ConfigStore); ``app`` names the program (``tcwm-<app>``) in hydra's help."""
+    """Run ``task(cfg)`` under ``@hydra.main`` on the command line ``argv``.
+
+    The config is ``config_dir/config.yaml`` or the in-memory ``config`` (given to hydra through
+    its ConfigStore).
+
+    Args:
+        app: names the program (``tcwm-<app>``) in hydra's help.
+        task: called with the config of each job.
+        argv: the command line.
+        config_dir: the folder holding ``config.yaml``.
+        config: the in-memory config; None: ``config_dir/config.yaml``.
+    """
     name = "config" if config is None else f"tcwm_{app}_config"
 
     @hydra.main(
@@ -221,8 +270,9 @@ def hydra_app(
     task: Callable[[DictConfig], object],
     check: Callable[[DictConfig], None] | None = None,
 ) -> Callable[..., None]:
-    """A console entry point running ``task(cfg)`` under ``@hydra.main`` over the recipe's
-    package configs.
+    """A console entry point running ``task(cfg)`` under ``@hydra.main``.
+
+    It runs over the recipe's package configs.
 
     Args:
         recipe: the config folder's name under ``tcwm_rl/configs/``.
@@ -246,16 +296,21 @@ def hydra_app(
 def build_parts(
     parts_cfg: DictConfig | None, args: Mapping[str, Mapping[str, Any]]
 ) -> dict[str, Any]:
-    """The parts named in a config's ``model.parts``: each node (``{_target_: ..., key: value}``)
-    is called with its keys plus ``args[name]`` (what the recipe knows: sizes, dims).
+    """Build the parts named in a config's ``model.parts``.
+
+    Each node (``{_target_: ..., key: value}``) is called with its keys plus ``args[name]``
+    (what the recipe knows: sizes, dims).
 
     Args:
         parts_cfg: ``cfg.model.parts``; None (a config from before parts were named) builds none,
             so the model builder uses its defaults.
         args: part name -> keyword arguments the recipe passes to it.
 
+    Returns:
+        Part name -> the built part.
+
     Raises:
-        ConfigError: a part the recipe does not have, naming the ones it has.
+        ConfigError: if a part is one the recipe does not have, naming the ones it has.
     """
     parts = {}
     for name, node in (parts_cfg or {}).items():
@@ -269,15 +324,34 @@ def build_parts(
 
 
 def build_proposal(cfg: DictConfig) -> nn.Module | None:
-    """The planner's candidate proposal of ``cfg.proposal`` (``{_target_: ..., key: value}``,
-    called with its keys); None for a config without one (the planner's default, Gaussian)."""
+    """Build the planner's candidate proposal of ``cfg.proposal``.
+
+    The node (``{_target_: ..., key: value}``) is called with its keys.
+
+    Args:
+        cfg: the recipe's config.
+
+    Returns:
+        The proposal; None for a config without one (the planner's default, Gaussian).
+    """
     node = cfg.get("proposal")
     return None if node is None else instantiate(node)
 
 
 def run_logger(cfg: DictConfig, out: Path, resume: bool) -> Logger:
-    """The logger of ``cfg.logger`` writing under the run folder ``out``; a new run (not
-    ``resume``) logs the whole config as hyperparameters, a resumed wandb run continues."""
+    """The logger of ``cfg.logger`` writing under the run folder ``out``.
+
+    A new run (not ``resume``) logs the whole config as hyperparameters, a resumed wandb run
+    continues.
+
+    Args:
+        cfg: the run's config.
+        out: the run folder.
+        resume: whether the run is resumed.
+
+    Returns:
+        The logger.
+    """
     return make_logger(
         cfg.logger.backend,
         out,
@@ -290,7 +364,18 @@ def run_logger(cfg: DictConfig, out: Path, resume: bool) -> Logger:
 
 
 def resolve_device(name: str) -> torch.device:
-    """``device`` config value -> torch device: ``auto`` picks CUDA when present."""
+    """Map a ``device`` config value to a torch device.
+
+    Args:
+        name: the ``device`` config value: ``auto`` (picks CUDA when present), ``cpu``, ``cuda``
+            or ``cuda:N``.
+
+    Returns:
+        The torch device.
+
+    Raises:
+        ValueError: if ``name`` is not one of those values.
+    """
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name not in ("cpu", "cuda") and not name.startswith("cuda:"):

@@ -67,8 +67,22 @@ def parse_args(argv: list[str]) -> tuple[Path, Path | None, list[str]]:
 
 
 def load_run_config(run_dir: Path, overrides: list[str]) -> DictConfig:
-    """The run's config.yaml over its recipe's current defaults (so a folder written before a
-    config key existed still loads, with that key's default), then ``overrides``."""
+    """The run's config.yaml over its recipe's current defaults, then ``overrides``.
+
+    Over the defaults, a folder written before a config key existed still loads, with that
+    key's default.
+
+    Args:
+        run_dir: the run's output folder (its config.yaml and checkpoint).
+        overrides: ``key=value`` overrides of the run's config.
+
+    Returns:
+        The run's config.
+
+    Raises:
+        ConfigError: if ``run_dir`` holds no config.yaml, its recipe is not a goal recipe, or an
+            override names an unknown config key.
+    """
     path = run_dir / "config.yaml"
     if not path.is_file():
         raise ConfigError(
@@ -91,7 +105,16 @@ def load_run_config(run_dir: Path, overrides: list[str]) -> DictConfig:
 
 
 def load_world_model(cfg: DictConfig, run_dir: Path, dataset: OfflineDataset) -> LatentWorldModel:
-    """The run's world model (``cfg.recipe``) with the weights of its newest checkpoint."""
+    """The run's world model (``cfg.recipe``) with the weights of its newest checkpoint.
+
+    Args:
+        cfg: the run's config.
+        run_dir: the run's output folder.
+        dataset: the dataset the world model is built for.
+
+    Returns:
+        The world model.
+    """
     state = load_checkpoint(run_dir, {"env": cfg.env, "model": cfg.model.name})
     world_model = build_world_model(cfg, dataset)
     prefix = "world_model."
@@ -103,8 +126,19 @@ def load_world_model(cfg: DictConfig, run_dir: Path, dataset: OfflineDataset) ->
 
 
 def load_action_normalizer(cfg: DictConfig, run_dir: Path) -> ActionNormalizer | None:
-    """The action statistics the run's newest checkpoint was trained with (None: raw
-    actions), checked against ``cfg.dataset.normalize_actions``."""
+    """The action statistics the run's newest checkpoint was trained with.
+
+    Args:
+        cfg: the run's config; the statistics are checked against
+            ``cfg.dataset.normalize_actions``.
+        run_dir: the run's output folder.
+
+    Returns:
+        The action statistics; None: raw actions.
+
+    Raises:
+        ConfigError: if ``cfg.dataset.normalize_actions`` does not match the checkpoint.
+    """
     meta = Checkpoint.manifest(find_checkpoint(run_dir))["metadata"]["meta"]
     normalizer = normalizer_from_meta(meta)
     wanted = bool(cfg.dataset.get("normalize_actions", False))
@@ -120,8 +154,18 @@ def load_action_normalizer(cfg: DictConfig, run_dir: Path) -> ActionNormalizer |
 
 
 def evaluate(cfg: DictConfig, run_dir: Path, out: Path) -> dict:
-    """LeWM's protocol for the model of ``run_dir`` under ``cfg`` (its config, with any
-    overrides): writes eval.json, summary.png and videos to ``out``, prints one line."""
+    """Run LeWM's protocol for the model of ``run_dir`` under ``cfg``.
+
+    Writes eval.json, summary.png and videos to ``out``, prints one line.
+
+    Args:
+        cfg: the run's config, with any overrides.
+        run_dir: the run's output folder.
+        out: the folder the outputs are written to.
+
+    Returns:
+        The evaluation report.
+    """
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.num_threads)
     dataset = prepare_dataset(cfg, collect=False)
@@ -139,15 +183,30 @@ def evaluate(cfg: DictConfig, run_dir: Path, out: Path) -> dict:
 
 
 def run(argv: list[str]) -> dict:
-    """``run=DIR [out=DIR] [key=value ...]`` from Python: the report of ``evaluate``."""
+    """Evaluate from Python with the arguments of the command line.
+
+    Args:
+        argv: ``run=DIR [out=DIR] [key=value ...]``.
+
+    Returns:
+        The report of ``evaluate``.
+    """
     run_dir, out, overrides = parse_args(argv)
     return evaluate(load_run_config(run_dir, overrides), run_dir, out or run_dir / "evaluate")
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``tcwm-evaluate run=DIR [out=DIR] [key=value ...]`` with hydra's command line over
-    the run's own config: ``--help`` lists its keys, ``--cfg job`` prints it, ``-m`` sweeps
-    (e.g. ``-m eval.seed=0,1,2``: one folder per job under ``out``)."""
+    """``tcwm-evaluate run=DIR [out=DIR] [key=value ...]``.
+
+    Hydra's command line over the run's own config: ``--help`` lists its keys, ``--cfg job``
+    prints it, ``-m`` sweeps (e.g. ``-m eval.seed=0,1,2``: one folder per job under ``out``).
+
+    Args:
+        argv: the command line; None: ``sys.argv[1:]``.
+
+    Raises:
+        SystemExit: (status 2) on a bad argument or an unknown config key.
+    """
     argv = sys.argv[1:] if argv is None else list(argv)
     paths = [a for a in argv if a.partition("=")[0] in ("run", "out")]
     rest = [a for a in argv if a not in paths]

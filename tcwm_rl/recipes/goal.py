@@ -62,7 +62,14 @@ NORMALIZER_META = "action_normalizer"  # the checkpoint meta field holding the s
 
 
 def dataset_dir(cfg: DictConfig) -> Path:
-    """``cfg.dataset.path``, or the default folder named after the dataset settings."""
+    """The dataset folder of a config.
+
+    Args:
+        cfg: the recipe's config.
+
+    Returns:
+        ``cfg.dataset.path``, or the default folder named after the dataset settings.
+    """
     if cfg.dataset.path is not None:
         return Path(cfg.dataset.path)
     d = cfg.dataset
@@ -72,16 +79,34 @@ def dataset_dir(cfg: DictConfig) -> Path:
 
 
 def env_options(cfg: DictConfig) -> dict:
-    """``cfg.env_options``: keyword arguments of the goal env's constructor, for collecting
-    and evaluating alike (``model=paper``: the reference envs' rendering and action scale,
-    ``configs/lewm/env_model/<env>_paper.yaml``); none in configs without the key."""
+    """The keyword arguments of the goal env's constructor (``cfg.env_options``).
+
+    For collecting and evaluating alike (``model=paper``: the reference envs' rendering and
+    action scale, ``configs/lewm/env_model/<env>_paper.yaml``).
+
+    Args:
+        cfg: the recipe's config.
+
+    Returns:
+        ``cfg.env_options``; none in configs without the key.
+    """
     return dict(cfg.get("env_options") or {})
 
 
 def prepare_dataset(cfg: DictConfig, collect: bool = True) -> OfflineDataset:
-    """Load the config's dataset (collecting it first when the folder does not hold a
-    complete one and ``collect``), checked against the env, image size, frame skip and the
-    training window / goal offset."""
+    """Load the config's dataset, collecting it first when needed.
+
+    The dataset is collected first when the folder does not hold a complete one and
+    ``collect``; it is checked against the env, image size, frame skip and the training window /
+    goal offset.
+
+    Args:
+        cfg: the recipe's config.
+        collect: whether to collect the dataset when its folder does not hold a complete one.
+
+    Returns:
+        The checked dataset.
+    """
     path = dataset_dir(cfg)
     if collect and (not (path / "meta.json").exists() or not read_meta(path).complete):
         d = cfg.dataset
@@ -101,8 +126,21 @@ def prepare_dataset(cfg: DictConfig, collect: bool = True) -> OfflineDataset:
 
 
 def load_checked_dataset(cfg: DictConfig, path: Path) -> OfflineDataset:
-    """The dataset at ``path``, checked against the config's env, image size and frame skip
-    and long enough for the training window and the goal offset."""
+    """The dataset at ``path``, checked against the config.
+
+    It is checked against the config's env, image size and frame skip and long enough for the
+    training window and the goal offset.
+
+    Args:
+        cfg: the recipe's config.
+        path: the dataset folder.
+
+    Returns:
+        The dataset.
+
+    Raises:
+        DatasetError: if the dataset was recorded with other ``env_options`` than the config's.
+    """
     offset_steps = cfg.eval.goal_offset // cfg.dataset.frame_skip
     dataset = load_dataset(
         path,
@@ -123,15 +161,32 @@ def load_checked_dataset(cfg: DictConfig, path: Path) -> OfflineDataset:
 
 
 def block_dim(dataset: OfflineDataset) -> int:
-    """Size of one model step's action: ``frame_skip`` env actions, concatenated."""
+    """Size of one model step's action: ``frame_skip`` env actions, concatenated.
+
+    Args:
+        dataset: the offline dataset.
+
+    Returns:
+        ``action_dim`` x ``frame_skip`` of the dataset's meta.
+    """
     return dataset.meta.action_dim * dataset.meta.frame_skip
 
 
 def action_normalizer(cfg: DictConfig, dataset: OfflineDataset) -> ActionNormalizer | None:
-    """With ``dataset.normalize_actions`` (LeWM's reference): the z-scoring statistics of
-    every action block of ``dataset`` (the whole file, as the reference fits them; for a
-    dataset imported from a reference file, that file's action column, kept at import);
-    else None (raw actions). A config without the key (TC-WM's) trains on raw actions."""
+    """The z-scoring statistics of the dataset's actions, with ``dataset.normalize_actions``.
+
+    With ``dataset.normalize_actions`` (LeWM's reference): the z-scoring statistics of every
+    action block of ``dataset`` (the whole file, as the reference fits them; for a dataset
+    imported from a reference file, that file's action column, kept at import). A config
+    without the key (TC-WM's) trains on raw actions.
+
+    Args:
+        cfg: the recipe's config.
+        dataset: the offline dataset.
+
+    Returns:
+        The statistics; else None (raw actions).
+    """
     if not cfg.dataset.get("normalize_actions", False):
         return None
     frame_skip = dataset.meta.frame_skip
@@ -142,7 +197,14 @@ def action_normalizer(cfg: DictConfig, dataset: OfflineDataset) -> ActionNormali
 
 
 def normalizer_from_meta(meta: dict) -> ActionNormalizer | None:
-    """The statistics a run's checkpoint meta carries (None: trained on raw actions)."""
+    """The statistics a run's checkpoint meta carries.
+
+    Args:
+        meta: the checkpoint meta.
+
+    Returns:
+        The statistics; None: trained on raw actions.
+    """
     values = meta.get(NORMALIZER_META)
     return None if values is None else ActionNormalizer.from_dict(values)
 
@@ -154,12 +216,26 @@ def build_frozen_encoder(cfg: DictConfig) -> FrozenEncoder:
 
 
 def lewm_model_size(cfg: DictConfig) -> LeWMModelSize:
-    """A LeWM config's widths (``tcwm_rl/configs/lewm/model/``, plus its env_model/ file)."""
+    """A LeWM config's widths (``tcwm_rl/configs/lewm/model/``, plus its env_model/ file).
+
+    Args:
+        cfg: a LeWM config.
+
+    Returns:
+        The widths.
+    """
     return LeWMModelSize(**{k: v for k, v in cfg.model.items() if k not in ("name", "parts")})
 
 
 def tcwm_model_size(cfg: DictConfig) -> TCWMModelSize:
-    """A TC-WM config's widths (``tcwm_rl/configs/tcwm/model/``)."""
+    """A TC-WM config's widths (``tcwm_rl/configs/tcwm/model/``).
+
+    Args:
+        cfg: a TC-WM config.
+
+    Returns:
+        The widths.
+    """
     skip = ("name", "image_size", "parts")
     return TCWMModelSize(**{k: v for k, v in cfg.model.items() if k not in skip})
 
@@ -170,11 +246,24 @@ def build_world_model(
     frozen: FrozenEncoder | None = None,
     **parts: nn.Module,
 ) -> LatentWorldModel:
-    """The world model of ``cfg.recipe`` (``lewm``: trained encoder; ``tcwm``: ``frozen``, or
-    the config's frozen encoder, under the task-centric projection) for ``dataset``.
+    """The world model of ``cfg.recipe`` for ``dataset``.
 
-    ``parts`` (LeWM: ``encoder``, ``predictor``; TC-WM: ``projection``, ``predictor``,
-    ``decoder``, ``proprio_head``) replace the parts of ``cfg.model.parts``."""
+    ``lewm``: trained encoder; ``tcwm``: ``frozen``, or the config's frozen encoder, under the
+    task-centric projection.
+
+    Args:
+        cfg: the recipe's config.
+        dataset: the dataset the world model is built for.
+        frozen: TC-WM's frozen encoder; None: the config's.
+        parts: replace the parts of ``cfg.model.parts`` (LeWM: ``encoder``, ``predictor``;
+            TC-WM: ``projection``, ``predictor``, ``decoder``, ``proprio_head``).
+
+    Returns:
+        The world model.
+
+    Raises:
+        ValueError: if ``cfg.recipe`` is not one of ``GOAL_RECIPES``.
+    """
     recipe = cfg.get("recipe", "lewm")
     action_dim = block_dim(dataset)
     if recipe == "lewm":
@@ -199,9 +288,19 @@ def build_world_model(
 
 
 def build_goal_cost(cfg: DictConfig, world_model: LatentWorldModel) -> nn.Module:
-    """The goal cost of ``cfg.cost`` (``GoalLatentCost`` by default, for configs from before
-    the key), called with the node's keys plus the world model's proprio head when
-    ``cost.proprio_weight`` > 0 (TC-WM's predicted-proprio term)."""
+    """The goal cost of ``cfg.cost``.
+
+    ``GoalLatentCost`` by default, for configs from before the key; called with the node's keys
+    plus the world model's proprio head when ``cost.proprio_weight`` > 0 (TC-WM's
+    predicted-proprio term).
+
+    Args:
+        cfg: the recipe's config.
+        world_model: the world model whose proprio head the cost may use.
+
+    Returns:
+        The goal cost.
+    """
     node = dict(cfg.cost)
     node.setdefault("_target_", "tcwm_rl.planners.GoalLatentCost")
     make = instantiate(node, _partial_=True)
@@ -216,14 +315,24 @@ def build_goal_planner(
     action_dim: int,
     action_normalizer: ActionNormalizer | None = None,
 ) -> LatentMPC:
-    """``cfg.planner`` (CEM by default) with the cost of ``cfg.cost`` toward the goal's latent,
-    encoded once per episode from the goal observation of every encoder key (``pixels`` ->
-    ``goal_pixels``, ...); ``cfg.cost.every_step`` scores the whole predicted path,
-    ``cfg.cost.proprio_weight`` > 0 adds the predicted-proprio term (TC-WM).
+    """``cfg.planner`` (CEM by default) with the cost of ``cfg.cost`` toward the goal's latent.
+
+    The goal latent is encoded once per episode from the goal observation of every encoder key
+    (``pixels`` -> ``goal_pixels``, ...); ``cfg.cost.every_step`` scores the whole predicted
+    path, ``cfg.cost.proprio_weight`` > 0 adds the predicted-proprio term (TC-WM).
     ``cfg.eval.receding_horizon`` blocks of each plan are executed before the next solve, from
-    ``cfg.eval.history`` observed frames (null: the model's window). With
-    ``action_normalizer`` the planner searches z-scored actions; ``planner.clamp_actions``
-    then keeps them within the env's bounds mapped into that space."""
+    ``cfg.eval.history`` observed frames (null: the model's window).
+
+    Args:
+        cfg: the recipe's config.
+        world_model: the world model planned with.
+        action_dim: the size of one action block.
+        action_normalizer: given, the planner searches z-scored actions; ``planner.clamp_actions``
+            then keeps them within the env's bounds mapped into that space.
+
+    Returns:
+        The planner.
+    """
     weight = float(cfg.cost.get("proprio_weight", 0.0))
     settings = dict(cfg.planner)
     if action_normalizer is not None and settings.get("clamp_actions", True):
@@ -244,8 +353,16 @@ def build_goal_planner(
 
 
 def check_protocol(cfg: DictConfig) -> None:
-    """``cfg.eval``'s task source, cadence and history with ``cfg.planner`` (a bad value
-    raises here, not after training)."""
+    """Check ``cfg.eval``'s task source, cadence and history with ``cfg.planner``.
+
+    A bad value raises here, not after training.
+
+    Args:
+        cfg: the recipe's config.
+
+    Raises:
+        ConfigError: if a value is bad.
+    """
     e = cfg.eval
     if e.task_source not in TASK_SOURCES:
         raise ConfigError(f"eval.task_source must be one of {TASK_SOURCES}, got {e.task_source!r}.")
@@ -261,9 +378,21 @@ def check_protocol(cfg: DictConfig) -> None:
 
 
 def goal_tasks(cfg: DictConfig, dataset: OfflineDataset) -> list[GoalTask]:
-    """``cfg.eval.episodes`` tasks of ``cfg.eval.task_source``: ``heldout`` (ours: random
-    states of the held-out episodes) or ``dataset`` (LeWM's reference: random rows of the
-    whole dataset, ``sample_dataset_tasks``), seeded by ``cfg.eval.seed``."""
+    """``cfg.eval.episodes`` tasks of ``cfg.eval.task_source``, seeded by ``cfg.eval.seed``.
+
+    ``heldout`` (ours: random states of the held-out episodes) or ``dataset`` (LeWM's
+    reference: random rows of the whole dataset, ``sample_dataset_tasks``).
+
+    Args:
+        cfg: the recipe's config.
+        dataset: the dataset the tasks are drawn from.
+
+    Returns:
+        The tasks.
+
+    Raises:
+        ConfigError: as ``check_protocol``.
+    """
     e = cfg.eval
     check_protocol(cfg)
     if e.task_source == "heldout":
@@ -280,10 +409,23 @@ def evaluate_planner(
     train_history: list[dict[str, float]] | None = None,
     action_normalizer: ActionNormalizer | None = None,
 ) -> dict:
-    """LeWM's protocol on tasks of the dataset (or of ``cfg.eval.tasks_dataset`` when set) by
-    ``cfg.eval.task_source`` for the planner (in the z-scored action space of
-    ``action_normalizer``, the run's own statistics, when given) and a random policy; writes
-    eval.json, summary.png and videos under ``out_dir``."""
+    """LeWM's protocol for the planner and a random policy.
+
+    On tasks of the dataset (or of ``cfg.eval.tasks_dataset`` when set) by
+    ``cfg.eval.task_source``; writes eval.json, summary.png and videos under ``out_dir``.
+
+    Args:
+        cfg: the recipe's config.
+        world_model: the world model planned with.
+        dataset: the dataset of the tasks (unless ``cfg.eval.tasks_dataset`` is set).
+        out_dir: the folder the outputs are written under.
+        train_history: the training history, passed to ``run_goal_evaluation``.
+        action_normalizer: the run's own statistics; when given the planner plans in its
+            z-scored action space.
+
+    Returns:
+        The report: ``env``, ``model``, ``protocol`` and the evaluation's results.
+    """
     tasks_from = cfg.eval.tasks_dataset
     if tasks_from is not None:
         dataset = load_checked_dataset(cfg, Path(tasks_from))
@@ -316,9 +458,17 @@ def evaluate_planner(
 
 
 def start_run(cfg: DictConfig) -> tuple[torch.device, OfflineLoopConfig]:
-    """Seed torch, set its threads and pick the device; check ``cfg.train``, the evaluation
-    protocol and, with ``resume=true``, that the run folder holds a checkpoint, before
-    anything is written."""
+    """Seed torch, set its threads and pick the device, checking the config first.
+
+    Checks ``cfg.train``, the evaluation protocol and, with ``resume=true``, that the run folder
+    holds a checkpoint, before anything is written.
+
+    Args:
+        cfg: the recipe's config.
+
+    Returns:
+        ``(device, loop settings)``.
+    """
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.num_threads)
     check_run_folder(cfg)
@@ -327,11 +477,23 @@ def start_run(cfg: DictConfig) -> tuple[torch.device, OfflineLoopConfig]:
 
 
 def epoch_window_offsets(cfg: DictConfig, meta: DatasetMeta | None = None) -> int:
-    """Window starts per dataset row that ``train.epochs`` counts (``epoch_steps``):
+    """Window starts per dataset row that ``train.epochs`` counts (``epoch_steps``).
+
     ``train.epoch_unit=env_steps`` one per env step, as LeWM's clips (``frame_skip``),
     ``model_steps`` one per row; ``auto`` is ``model_steps`` for a dataset imported with
     every block phase (its rows already start at every env step: ``import_hdf5``) and
-    ``env_steps`` otherwise (also while the dataset is not known yet)."""
+    ``env_steps`` otherwise (also while the dataset is not known yet).
+
+    Args:
+        cfg: the recipe's config.
+        meta: the dataset's meta; None: the dataset is not known yet.
+
+    Returns:
+        The window starts per dataset row.
+
+    Raises:
+        ValueError: if ``train.epoch_unit`` is not one of ``EPOCH_UNITS``.
+    """
     unit = cfg.train.epoch_unit
     if unit not in EPOCH_UNITS:
         raise ValueError(f"train.epoch_unit must be one of {EPOCH_UNITS}, got {unit!r}.")
@@ -342,9 +504,18 @@ def epoch_window_offsets(cfg: DictConfig, meta: DatasetMeta | None = None) -> in
 
 
 def offline_loop_config(cfg: DictConfig, meta: DatasetMeta | None = None) -> OfflineLoopConfig:
-    """The loop settings of ``cfg.train`` for a dataset of ``meta`` (checked here, so a bad
-    value fails at start; the epoch size of ``train.epochs`` comes from the training windows,
-    in ``OfflineLoop``, counted per ``epoch_window_offsets``)."""
+    """The loop settings of ``cfg.train`` for a dataset of ``meta``.
+
+    Checked here, so a bad value fails at start; the epoch size of ``train.epochs`` comes from
+    the training windows, in ``OfflineLoop``, counted per ``epoch_window_offsets``.
+
+    Args:
+        cfg: the recipe's config.
+        meta: the dataset's meta; None: the dataset is not known yet.
+
+    Returns:
+        The loop settings.
+    """
     t = cfg.train
     return OfflineLoopConfig(
         steps=t.steps,
@@ -373,11 +544,27 @@ def make_offline_loop(
     action_normalizer: ActionNormalizer | None = None,
     dataset_meta: DatasetMeta | None = None,
 ) -> OfflineLoop:
-    """The offline loop (``loop_config``, with the epoch unit resolved for the dataset of
-    ``dataset_meta`` when given; ``cfg.logger``), checkpointing to ``out`` with the
-    recipe, env and model size as the checkpoint's identity, and the action statistics the
-    model trains with (``action_normalizer``: a resumed run must have the same, and
-    ``tcwm-evaluate`` plans with them); writes config.yaml unless resuming."""
+    """The offline loop checkpointing to ``out``; writes config.yaml unless resuming.
+
+    The loop runs ``loop_config`` and logs per ``cfg.logger``; the checkpoint's identity is the
+    recipe, env and model size, and it holds the action statistics the model trains with.
+
+    Args:
+        cfg: the recipe's config.
+        loop_config: the loop settings; the epoch unit is resolved for the dataset of
+            ``dataset_meta`` when given.
+        loss: the loss trained.
+        optimizer: the optimizer.
+        buffer: the replay buffer of training windows.
+        out: the run folder.
+        device: the device the loop trains on.
+        action_normalizer: the action statistics the model trains with (a resumed run must have
+            the same, and ``tcwm-evaluate`` plans with them); None: raw actions.
+        dataset_meta: the dataset's meta.
+
+    Returns:
+        The offline loop.
+    """
     out.mkdir(parents=True, exist_ok=True)
     if not cfg.resume:
         (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
@@ -410,8 +597,23 @@ def evaluate_and_report(
     out: Path,
     seconds: dict[str, float],
 ) -> dict:
-    """Run the protocol, write ``eval.json`` (with the training summary and ``seconds``, e.g.
-    dataset and training times) and print one line next to the random policy's success."""
+    """Run the protocol, write ``eval.json`` and print one line.
+
+    ``eval.json`` holds the report with the training summary and ``seconds``; the line gives
+    the planner's success next to the random policy's.
+
+    Args:
+        cfg: the recipe's config.
+        world_model: the trained world model.
+        dataset: the offline dataset.
+        loop: the training loop (its history, updates and meta).
+        last: the final training metrics.
+        out: the run folder.
+        seconds: name -> seconds, e.g. dataset and training times.
+
+    Returns:
+        The report written to ``eval.json``.
+    """
     report = evaluate_planner(
         cfg, world_model, dataset, out, loop.history, normalizer_from_meta(loop.meta)
     )

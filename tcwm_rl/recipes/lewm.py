@@ -39,9 +39,19 @@ CONFIG_DIR = config_dir("lewm")
 
 
 def check(cfg: DictConfig) -> None:
-    """What must hold before anything is written: ``eval_only=true`` goes with a reference
-    ``checkpoint=`` (a run of ours is re-evaluated by tcwm-evaluate), then
-    ``check_run_folder``."""
+    """Check what must hold before anything is written.
+
+    ``eval_only=true`` goes with a reference ``checkpoint=`` (a run of ours is re-evaluated by
+    tcwm-evaluate), then ``check_run_folder``.
+
+    Args:
+        cfg: the run's config.
+
+    Raises:
+        ConfigError: if ``eval_only=true`` comes without ``checkpoint=``.
+        FileNotFoundError: as ``check_run_folder``.
+        ValueError: as ``check_run_folder``.
+    """
     if cfg.get("eval_only") and cfg.get("checkpoint") is None:
         raise ConfigError(
             "eval_only=true evaluates a checkpoint the reference saved: give checkpoint=PATH "
@@ -90,12 +100,27 @@ def run(cfg: DictConfig) -> dict:
 def evaluate_reference_checkpoint(
     cfg: DictConfig, dataset: OfflineDataset, out: Path, device: torch.device
 ) -> dict:
-    """``checkpoint=PATH``: a LeWM saved by the reference (stable-worldmodel's
-    ``save_pretrained``: a weights ``.pt``, or its folder with the ``config.json``), converted
-    by ``tcwm_rl.convert.from_lewm`` and evaluated with the config's planner and protocol on
-    tasks of ``dataset`` (which also gives the action statistics it plans with, under
-    ``dataset.normalize_actions``); nothing is trained. Writes eval.json, summary.png and
-    videos to ``out``."""
+    """Evaluate a LeWM saved by the reference (``checkpoint=PATH``); nothing is trained.
+
+    The checkpoint (stable-worldmodel's ``save_pretrained``: a weights ``.pt``, or its folder
+    with the ``config.json``) is converted by ``tcwm_rl.convert.from_lewm`` and evaluated with
+    the config's planner and protocol on tasks of ``dataset``. Writes eval.json, summary.png and
+    videos to ``out``.
+
+    Args:
+        cfg: the run's config, with ``checkpoint=PATH``.
+        dataset: the dataset of the tasks; it also gives the action statistics the model plans
+            with, under ``dataset.normalize_actions``.
+        out: the folder the outputs are written to.
+        device: the device the world model runs on.
+
+    Returns:
+        The evaluation report.
+
+    Raises:
+        ConfigError: if the checkpoint's action blocks or frame size do not match the dataset's
+            or ``model.image_size``.
+    """
     state_dict, config = load_lewm_checkpoint(cfg.checkpoint)
     size, block = lewm_model_size(state_dict, config)
     if block != block_dim(dataset):

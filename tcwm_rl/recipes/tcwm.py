@@ -40,7 +40,16 @@ CONFIG_DIR = config_dir("tcwm")
 
 
 def training_rows(dataset, embeddings: torch.Tensor, episodes: torch.Tensor) -> TensorDict:
-    """The rows of ``episodes`` with their cached ``embedding`` (flattened) instead of pixels."""
+    """The rows of ``episodes`` with their cached ``embedding`` (flattened) instead of pixels.
+
+    Args:
+        dataset: the offline dataset.
+        embeddings: the cached frozen embeddings, indexed as the dataset's rows.
+        episodes: the episodes whose rows are taken.
+
+    Returns:
+        The rows, with ``embedding`` and without ``pixels``.
+    """
     index = dataset.row_index(episodes)
     rows = dataset.steps[index].exclude("pixels")
     rows.set("embedding", embeddings[index].reshape(len(index), -1))
@@ -50,9 +59,20 @@ def training_rows(dataset, embeddings: torch.Tensor, episodes: torch.Tensor) -> 
 def make_optimizer(
     loss: TCWMLoss, world_model: torch.nn.Module, optim: DictConfig
 ) -> torch.optim.Optimizer:
-    """AdamW over every trainable parameter; the projection's map at ``optim.projection_lr``
-    when set. Adam moves each weight by about lr per step, so the latent moves by about
-    lr x the input's L1 norm: a wide patch-grid input needs a smaller step than the pooled one."""
+    """AdamW over every trainable parameter, the projection's map at its own learning rate.
+
+    The projection's map is at ``optim.projection_lr`` when set. Adam moves each weight by about
+    lr per step, so the latent moves by about lr x the input's L1 norm: a wide patch-grid input
+    needs a smaller step than the pooled one.
+
+    Args:
+        loss: the loss whose trainable parameters are optimised.
+        world_model: the world model whose ``encoder.module.projection.map`` is the projection.
+        optim: AdamW's settings plus ``projection_lr`` (None: one group for all parameters).
+
+    Returns:
+        The optimizer.
+    """
     settings = {k: v for k, v in optim.items() if k != "projection_lr"}
     trainable = [p for p in loss.parameters() if p.requires_grad]
     if optim.get("projection_lr") is None:  # one group, as runs from before the option

@@ -96,8 +96,17 @@ REFERENCE = {
 
 
 def reference_deviations(cfg: DictConfig) -> list[str]:
-    """``key=value (reference R)`` for each setting of ``cfg`` that differs from TD-MPC2's
-    (``REFERENCE``); empty at a paper size run as published. ``model=cpu`` is not checked."""
+    """The settings of ``cfg`` that differ from TD-MPC2's (``REFERENCE``).
+
+    ``model=cpu`` is not checked.
+
+    Args:
+        cfg: a ``tdmpc`` config.
+
+    Returns:
+        ``key=value (reference R)`` for each differing setting; empty at a paper size run as
+        published.
+    """
     out = []
     for key, reference in REFERENCE.items():
         value = OmegaConf.select(cfg, key, default=reference)
@@ -107,7 +116,11 @@ def reference_deviations(cfg: DictConfig) -> list[str]:
 
 
 def warn_if_not_reference(cfg: DictConfig) -> None:
-    """One log line naming the deviations when a paper size (``model=1M``, ...) runs with any."""
+    """One log line naming the deviations when a paper size (``model=1M``, ...) runs with any.
+
+    Args:
+        cfg: a ``tdmpc`` config.
+    """
     deviations = [] if cfg.model.name == "cpu" else reference_deviations(cfg)
     if deviations:
         LOG.warning(
@@ -118,7 +131,16 @@ def warn_if_not_reference(cfg: DictConfig) -> None:
 
 
 def tdmpc_discount(episode_length: int) -> float:
-    """TD-MPC2's heuristic: (L/5 - 1) / (L/5) for episode length L, clipped to [0.95, 0.995]."""
+    """TD-MPC2's discount heuristic for episode length L.
+
+    (L/5 - 1) / (L/5), clipped to [0.95, 0.995].
+
+    Args:
+        episode_length: the episode length L.
+
+    Returns:
+        The discount.
+    """
     frac = episode_length / 5
     return min(max((frac - 1) / frac, 0.95), 0.995)
 
@@ -128,20 +150,44 @@ def auto(value, default):
 
 
 def planner_iterations(cfg: DictConfig, action_dim: int) -> int:
-    """``planner.iterations``, plus ``extra_iterations_high_dim`` for ``action_dim >= 20``
-    (TD-MPC2's heuristic for large action spaces, ``tdmpc2.py: TDMPC2.__init__``)."""
+    """``planner.iterations``, plus ``extra_iterations_high_dim`` for ``action_dim >= 20``.
+
+    TD-MPC2's heuristic for large action spaces (``tdmpc2.py: TDMPC2.__init__``).
+
+    Args:
+        cfg: a ``tdmpc`` config.
+        action_dim: the env's action size.
+
+    Returns:
+        The planner's iterations.
+    """
     extra = cfg.get("extra_iterations_high_dim", 0)  # a run's config from before the key: 0
     return cfg.planner.iterations + extra * (action_dim >= 20)
 
 
 def tdmpc_model_size(cfg: DictConfig) -> TDMPCModelSize:
-    """The widths of ``cfg.model`` (the ``model=`` size file)."""
+    """The widths of ``cfg.model`` (the ``model=`` size file).
+
+    Args:
+        cfg: a ``tdmpc`` config.
+
+    Returns:
+        The widths.
+    """
     return TDMPCModelSize(**{k: v for k, v in cfg.model.items() if k not in ("name", "parts")})
 
 
 def build_cost(cfg: DictConfig, world_model: LatentWorldModel, discount: float) -> nn.Module:
-    """The planner's cost of ``cfg.cost`` (TD-MPC2's ``RewardValueCost`` by default), called
-    with ``world_model`` and ``discount``."""
+    """The planner's cost of ``cfg.cost`` (TD-MPC2's ``RewardValueCost`` by default).
+
+    Args:
+        cfg: a ``tdmpc`` config.
+        world_model: the world model the cost is called with.
+        discount: the discount the cost is called with.
+
+    Returns:
+        The cost.
+    """
     node = cfg.get("cost") or {"_target_": "tcwm_rl.planners.RewardValueCost"}
     return instantiate(node, _partial_=True)(world_model=world_model, discount=discount)
 
@@ -154,9 +200,21 @@ def build_updater(
     device: torch.device | str = "cpu",
     **parts: nn.Module,
 ) -> TDMPCUpdater:
-    """World model of ``cfg.model`` for observations of ``obs_shape`` (``[D]`` state or
-    ``[C, H, W]`` pixels), its ``TDMPCLoss`` (``cfg.loss``) and optimisers (``cfg.optim``).
-    ``parts`` (``encoder=...``, ...) replace the config's parts."""
+    """The world model, its ``TDMPCLoss`` (``cfg.loss``) and optimisers (``cfg.optim``).
+
+    The world model is that of ``cfg.model``.
+
+    Args:
+        cfg: a ``tdmpc`` config.
+        obs_shape: the observations' shape: ``[D]`` state or ``[C, H, W]`` pixels.
+        action_dim: the env's action size.
+        discount: the loss's discount.
+        device: the device of the world model.
+        parts: (``encoder=...``, ...) replace the config's parts.
+
+    Returns:
+        The updater.
+    """
     obs_key = "observation" if len(obs_shape) == 1 else "pixels"
     size = tdmpc_model_size(cfg)
     episodic = bool(cfg.get("episodic", False))
@@ -182,6 +240,9 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
         parts: world-model parts to use instead of the config's: ``encoder``, ``dynamics``,
             ``reward``, ``value``, ``policy`` (``nn.Module`` or TensorDictModule, see
             ``make_tdmpc_world_model``).
+
+    Returns:
+        The online loop.
     """
     warn_if_not_reference(cfg)
     torch.manual_seed(cfg.seed)
@@ -264,9 +325,19 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
 
 
 def evaluate_run(cfg: DictConfig, **parts: nn.Module) -> dict:
-    """``eval_only=true``: the planner of ``output_dir``'s checkpoint (or of the official
-    TD-MPC2 checkpoint file ``checkpoint=``) and a random policy, ``train.eval_episodes``
-    episodes each; writes ``eval_checkpoint.json`` to ``output_dir``."""
+    """Evaluate a checkpoint's planner and a random policy (``eval_only=true``).
+
+    The planner of ``output_dir``'s checkpoint (or of the official TD-MPC2 checkpoint file
+    ``checkpoint=``) and a random policy, ``train.eval_episodes`` episodes each; writes
+    ``eval_checkpoint.json`` to ``output_dir``.
+
+    Args:
+        cfg: a ``tdmpc`` config.
+        parts: as in ``build``.
+
+    Returns:
+        The evaluation report.
+    """
     check_run_folder(cfg)
     out = Path(cfg.output_dir)
     loop = build(cfg, **parts)
@@ -291,22 +362,45 @@ def evaluate_run(cfg: DictConfig, **parts: nn.Module) -> dict:
 
 
 def load_reference_checkpoint(loss: TDMPCLoss, path: str | Path) -> None:
-    """The official TD-MPC2 checkpoint file at ``path`` into ``loss`` (``load_reference_state``)."""
+    """Load the official TD-MPC2 checkpoint file at ``path`` into ``loss``.
+
+    It is loaded with ``load_reference_state``.
+
+    Args:
+        loss: the loss whose world model and target Q-nets are loaded.
+        path: the checkpoint file.
+    """
     load_reference_state(loss, load_tdmpc2_state_dict(path))
 
 
 def load_reference_state(loss: TDMPCLoss, state: Mapping[str, torch.Tensor]) -> None:
-    """An official TD-MPC2 ``WorldModel`` state dict into ``loss``'s world model and target
-    Q-nets; ``CheckpointMismatchError`` names every key that does not fit the config's model
-    (another size, obs or action dim, a multi-task checkpoint)."""
+    """Load an official TD-MPC2 ``WorldModel`` state dict into ``loss``.
+
+    It goes into ``loss``'s world model and target Q-nets.
+
+    Args:
+        loss: the loss whose world model and target Q-nets are loaded.
+        state: the TD-MPC2 ``WorldModel`` state dict.
+
+    Raises:
+        CheckpointMismatchError: naming every key that does not fit the config's model (another
+            size, obs or action dim, a multi-task checkpoint).
+    """
     from_tdmpc2(state, loss.world_model)
     target = tdmpc2_target_q(state, loss.world_model.value.module)
     loss.target_qnet_params.data.update_(TensorDict(target, []).unflatten_keys("."))
 
 
 def run(cfg: DictConfig, **parts: nn.Module) -> list[dict[str, float]]:
-    """Train (or with ``resume=true`` continue) the run of ``cfg``; ``parts`` as in ``build``.
-    Returns the evaluation rows."""
+    """Train (or with ``resume=true`` continue) the run of ``cfg``.
+
+    Args:
+        cfg: a ``tdmpc`` config.
+        parts: as in ``build``.
+
+    Returns:
+        The evaluation rows.
+    """
     check_run_folder(cfg)
     out = Path(cfg.output_dir)
     loop = build(cfg, **parts)
@@ -325,7 +419,14 @@ def run(cfg: DictConfig, **parts: nn.Module) -> list[dict[str, float]]:
 
 
 def train_or_evaluate(cfg: DictConfig) -> list[dict[str, float]] | dict:
-    """``run(cfg)``, or ``evaluate_run(cfg)`` with ``eval_only=true``."""
+    """``run(cfg)``, or ``evaluate_run(cfg)`` with ``eval_only=true``.
+
+    Args:
+        cfg: a ``tdmpc`` config.
+
+    Returns:
+        The result of ``run`` or ``evaluate_run``.
+    """
     return evaluate_run(cfg) if cfg.eval_only else run(cfg)
 
 

@@ -30,8 +30,20 @@ class CheckpointError(TorchRLCheckpointError):
 
 
 def find_checkpoint(path: str | Path) -> Path:
-    """The newest checkpoint of the run folder ``path`` (``path`` itself when it is a
-    checkpoint folder); ``CheckpointError`` when there is none."""
+    """Find the newest checkpoint of a run folder.
+
+    ``path`` itself is the answer when it is a checkpoint folder.
+
+    Args:
+        path: the run folder, or a checkpoint folder.
+
+    Returns:
+        The newest checkpoint of the run folder ``path`` (``path`` itself when it is a
+        checkpoint folder).
+
+    Raises:
+        CheckpointError: if there is none.
+    """
     path = Path(path)
     if (path / "manifest.json").is_file():
         return path
@@ -48,9 +60,22 @@ def find_checkpoint(path: str | Path) -> Path:
 
 
 def check_checkpoint(path: str | Path, expected_meta: dict[str, Any]) -> Path:
-    """``find_checkpoint(path)``, checked: raises ``CheckpointError`` when it cannot be read,
-    when its format differs, or when a ``meta`` field (env, obs type, model size, ...)
-    differs from ``expected_meta``; the message names the field and both values."""
+    """Find the newest checkpoint and check its format and ``meta`` fields.
+
+    ``find_checkpoint(path)``, checked against this version's format and ``expected_meta``.
+
+    Args:
+        path: the run folder, or a checkpoint folder.
+        expected_meta: the ``meta`` fields (env, obs type, model size, ...) the checkpoint must
+            have.
+
+    Returns:
+        The checkpoint folder.
+
+    Raises:
+        CheckpointError: if it cannot be read, if its format differs, or if a ``meta`` field
+            differs from ``expected_meta``; the message names the field and both values.
+    """
     path = find_checkpoint(path)
     try:
         info = Checkpoint.manifest(path)["metadata"]
@@ -72,10 +97,22 @@ def check_checkpoint(path: str | Path, expected_meta: dict[str, Any]) -> Path:
 
 
 def load_checkpoint(path: str | Path, expected_meta: dict[str, Any]) -> dict[str, Any]:
-    """The components of the checkpoint ``check_checkpoint(path, expected_meta)``, by name,
-    without live objects: state dicts and JSON values as saved (tensors on the CPU), and a
-    component saved through its own files (the replay buffer: ``tcwm_rl.data.read_buffer``)
-    as the folder holding them."""
+    """Read the components of a checked checkpoint, without live objects.
+
+    The checkpoint is ``check_checkpoint(path, expected_meta)``.
+
+    Args:
+        path: the run folder, or a checkpoint folder.
+        expected_meta: the ``meta`` fields the checkpoint must have.
+
+    Returns:
+        The components by name: state dicts and JSON values as saved (tensors on the CPU),
+        and a component saved through its own files (the replay buffer:
+        ``tcwm_rl.data.read_buffer``) as the folder holding them.
+
+    Raises:
+        CheckpointError: as :func:`check_checkpoint`.
+    """
     path = check_checkpoint(path, expected_meta)
     state: dict[str, Any] = {}
     for name, record in Checkpoint.manifest(path)["components"].items():

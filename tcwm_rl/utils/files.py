@@ -21,8 +21,14 @@ from typing import IO, Any
 
 
 def fsync_dir(path: str | Path) -> None:
-    """Flush the entries of the folder ``path`` (names created, renamed or removed in it) to
-    disk; a no-op where a folder cannot be opened (Windows, whose renames are durable)."""
+    """Flush the entries of a folder to disk.
+
+    The entries are the names created, renamed or removed in it. A no-op where a folder
+    cannot be opened (Windows, whose renames are durable).
+
+    Args:
+        path: the folder.
+    """
     if os.name == "nt":
         return
     fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
@@ -33,8 +39,14 @@ def fsync_dir(path: str | Path) -> None:
 
 
 def fsync_tree(root: str | Path) -> None:
-    """Flush every file under the folder ``root`` (memory-mapped writes too) and every folder's
-    entries to disk, deepest first, ``root`` last. Symbolic links are not followed."""
+    """Flush every file and every folder's entries under a folder to disk.
+
+    Files include memory-mapped writes; folders go deepest first, ``root`` last. Symbolic
+    links are not followed.
+
+    Args:
+        root: the folder.
+    """
     for folder, _, files in os.walk(root, topdown=False):
         for name in files:
             path = os.path.join(folder, name)
@@ -49,10 +61,21 @@ def fsync_tree(root: str | Path) -> None:
 
 
 def publish_dir(source: str | Path, destination: str | Path) -> Path:
-    """Rename the finished folder ``source`` to the new name ``destination`` (in the same
-    parent folder, which must not hold it yet) durably: ``source`` fsynced
-    (:func:`fsync_tree`), one ``os.replace``, then the parent fsynced. Returns
-    ``destination``."""
+    """Durably rename a finished folder to a new name.
+
+    ``source`` is fsynced (:func:`fsync_tree`), renamed in one ``os.replace``, then the parent
+    is fsynced.
+
+    Args:
+        source: the finished folder.
+        destination: the new name, in the same parent folder, which must not hold it yet.
+
+    Returns:
+        ``destination``.
+
+    Raises:
+        FileExistsError: if ``destination`` exists.
+    """
     source, destination = Path(source), Path(destination)
     if destination.exists():
         raise FileExistsError(f"publish_dir: '{destination}' exists; publish under a new name.")
@@ -64,10 +87,19 @@ def publish_dir(source: str | Path, destination: str | Path) -> Path:
 
 @contextmanager
 def atomic_write(path: str | Path, mode: str = "w") -> Iterator[IO[Any]]:
-    """Open a temporary file next to ``path`` (``mode`` ``"w"`` or ``"wb"``); when the block
-    ends without an error, flush it to disk, rename it over ``path`` (``os.replace``) and
-    fsync the folder, else delete it. A killed write leaves the previous file (or none),
-    never half of one. Creates ``path``'s folder."""
+    """Write a file atomically through a temporary file next to it.
+
+    When the block ends without an error the temporary file is flushed to disk, renamed over
+    ``path`` (``os.replace``) and the folder fsynced, else it is deleted. A killed write
+    leaves the previous file (or none), never half of one. Creates ``path``'s folder.
+
+    Args:
+        path: the file to write.
+        mode: ``"w"`` or ``"wb"``.
+
+    Returns:
+        A context manager yielding the open temporary file.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     # The pid keeps two processes writing the same file from sharing a temporary file.
@@ -85,24 +117,43 @@ def atomic_write(path: str | Path, mode: str = "w") -> Iterator[IO[Any]]:
 
 
 def write_text_atomic(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` through :func:`atomic_write`."""
+    """Write ``text`` to ``path`` through :func:`atomic_write`.
+
+    Args:
+        path: the file to write.
+        text: the text.
+    """
     with atomic_write(path) as f:
         f.write(text)
 
 
 def write_json_atomic(path: str | Path, payload: Any) -> None:
-    """Write ``payload`` as indented JSON to ``path`` through :func:`atomic_write`."""
+    """Write ``payload`` as indented JSON to ``path`` through :func:`atomic_write`.
+
+    Args:
+        path: the file to write.
+        payload: the JSON value.
+    """
     with atomic_write(path) as f:
         json.dump(payload, f, indent=1)
 
 
 @contextmanager
 def atomic_dir(path: str | Path) -> Iterator[Path]:
-    """A hidden temporary folder next to ``path`` to fill; when the block ends without an
-    error it is fsynced (:func:`fsync_tree`) and replaces ``path`` (an old ``path`` is first
-    moved aside, so the name never points at a half-deleted folder), and the parent folder
-    is fsynced; else it is deleted. A SIGKILL may leave a hidden ``.<name>.*`` folder
-    behind, never a partial ``path``."""
+    """Fill a folder atomically through a hidden temporary folder next to it.
+
+    When the block ends without an error the temporary folder is fsynced
+    (:func:`fsync_tree`) and replaces ``path`` (an old ``path`` is first moved aside, so the
+    name never points at a half-deleted folder), and the parent folder is fsynced; else it is
+    deleted. A SIGKILL may leave a hidden ``.<name>.*`` folder behind, never a partial
+    ``path``. Creates ``path``'s parent folder.
+
+    Args:
+        path: the folder to write.
+
+    Returns:
+        A context manager yielding the temporary folder to fill.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
@@ -121,7 +172,15 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
 
 
 def file_sha1(path: str | Path, chunk: int = 1 << 22) -> str:
-    """Hex SHA-1 of the file ``path``, read in chunks of ``chunk`` bytes."""
+    """Hex SHA-1 of a file.
+
+    Args:
+        path: the file.
+        chunk: the size in bytes of the chunks it is read in.
+
+    Returns:
+        The hex SHA-1 digest.
+    """
     digest = hashlib.sha1()
     with Path(path).open("rb") as f:
         while block := f.read(chunk):

@@ -12,9 +12,23 @@ V = TypeVar("V")
 
 
 def require(module: str, extra: str, what: str) -> ModuleType:
-    """``import module`` and return it; when it (or a package it needs) is not installed,
-    a one-line ``ImportError`` naming the extra that installs it, e.g. ``dm_control is needed
-    for env 'dmc/cartpole-swingup': pip install 'tcwm_rl[dmc]'``."""
+    """Import an optional dependency, naming the extra that installs it when missing.
+
+    ``import module`` and return it.
+
+    Args:
+        module: the module to import.
+        extra: the ``tcwm_rl`` extra that installs it.
+        what: what needs it, for the message (e.g. ``env 'dmc/cartpole-swingup'``).
+
+    Returns:
+        The imported module.
+
+    Raises:
+        ImportError: a one-line one when it (or a package it needs) is not installed, naming
+            the extra that installs it, e.g. ``dm_control is needed for env
+            'dmc/cartpole-swingup': pip install 'tcwm_rl[dmc]'``.
+    """
     try:
         return importlib.import_module(module)
     except ModuleNotFoundError as err:
@@ -25,9 +39,14 @@ def require(module: str, extra: str, what: str) -> ModuleType:
 
 
 class LazyRegistry(Mapping[str, V]):
-    """A read-only ``name -> value`` mapping whose value is made by ``loaders[name]()`` on
-    first access (e.g. a loader that imports an optional suite), then kept. Listing the
-    names, ``len`` and ``in`` load nothing."""
+    """A read-only ``name -> value`` mapping whose values are made on first access.
+
+    A value is made by ``loaders[name]()`` on first access (e.g. a loader that imports an
+    optional suite), then kept. Listing the names, ``len`` and ``in`` load nothing.
+
+    Args:
+        loaders: the loader that makes each name's value.
+    """
 
     def __init__(self, loaders: Mapping[str, Callable[[], V]]) -> None:
         self._loaders = dict(loaders)

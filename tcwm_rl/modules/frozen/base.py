@@ -19,13 +19,23 @@ WEIGHTS_CONFIG_KEY = "frozen.weights_path"
 class FrozenEncoder(nn.Module):
     """A pretrained backbone with no gradient and always in eval mode.
 
-    ``backbone`` maps normalised float frames ``[N, 3, input_size, input_size]`` to
-    ``[N, *out_shape]``. ``forward(pixels)``: uint8 ``[..., 3, H, W]`` -> ``[..., *out_shape]``
-    (resized bilinearly with antialias when ``H, W != input_size``, then ``(x - mean) / std``
-    in pixel units; ``mean=None`` passes 0..255 floats, for a backbone that scales itself).
-    ``grid_hw``: the backbone's patch grid ``(h, w)`` (None when it has none).
-    ``weights_path``: the file the weights came from (the embedding cache keys on it).
-    ``feature_stride``: input pixels per grid cell of the feature map (None: no grid).
+    ``forward(pixels)``: uint8 ``[..., 3, H, W]`` -> ``[..., *out_shape]`` (resized
+    bilinearly with antialias when ``H, W != input_size``, then ``(x - mean) / std`` in pixel
+    units).
+
+    Args:
+        backbone: maps normalised float frames ``[N, 3, input_size, input_size]`` to
+            ``[N, *out_shape]``.
+        backend: the backend's name.
+        output: the kind of output (``OUTPUTS``: ``"pooled"`` or ``"grid"``).
+        input_size: the side in pixels the frames are resized to.
+        out_shape: the backbone's output shape per frame.
+        mean: the per-channel mean in pixel units; None passes 0..255 floats, for a backbone
+            that scales itself.
+        std: the per-channel std in pixel units.
+        grid_hw: the backbone's patch grid ``(h, w)`` (None when it has none).
+        weights_path: the file the weights came from (the embedding cache keys on it).
+        feature_stride: input pixels per grid cell of the feature map (None: no grid).
     """
 
     def __init__(
@@ -70,7 +80,14 @@ class FrozenEncoder(nn.Module):
         return self._out_shape
 
     def train(self, mode: bool = True) -> FrozenEncoder:
-        """Stays in eval mode whatever ``mode`` (BatchNorm statistics, dropout stay frozen)."""
+        """Stays in eval mode whatever ``mode`` (BatchNorm statistics, dropout stay frozen).
+
+        Args:
+            mode: ignored.
+
+        Returns:
+            ``self``.
+        """
         return super().train(False)
 
     def forward(self, pixels: torch.Tensor) -> torch.Tensor:
@@ -100,13 +117,33 @@ class FrozenEncoder(nn.Module):
 def frozen_encoder_module(
     encoder: FrozenEncoder, in_key: NestedKey = "pixels", out_key: NestedKey = "embedding"
 ) -> TensorDictModule:
-    """``encoder`` as a TensorDictModule: reads uint8 ``in_key``, writes ``out_key``."""
+    """``encoder`` as a TensorDictModule: reads uint8 ``in_key``, writes ``out_key``.
+
+    Args:
+        encoder: the frozen encoder.
+        in_key: the key of the uint8 frames it reads.
+        out_key: the key of the embedding it writes.
+
+    Returns:
+        The TensorDictModule.
+    """
     return TensorDictModule(encoder, in_keys=[in_key], out_keys=[out_key])
 
 
 def require_weights_file(path: Path | None, what: str) -> Path:
-    """``path``, checked to be a file; FileNotFoundError naming ``what`` (the file expected)
-    and the config key that sets it."""
+    """``path``, checked to be a file.
+
+    Args:
+        path: the weights file, or None.
+        what: the file expected, named in the error.
+
+    Returns:
+        ``path``.
+
+    Raises:
+        FileNotFoundError: if ``path`` is None or not a file, naming ``what`` and the config
+            key that sets it.
+    """
     if path is None:
         raise FileNotFoundError(
             f"this frozen encoder needs {what}; no weights_path was given (set the config key "
@@ -121,7 +158,18 @@ def require_weights_file(path: Path | None, what: str) -> Path:
 
 
 def read_state_dict(path: Path, what: str) -> dict[str, torch.Tensor]:
-    """The state dict in the weights file ``path`` (ValueError naming ``what`` otherwise)."""
+    """The state dict in the weights file ``path``.
+
+    Args:
+        path: the weights file.
+        what: what the file should hold, named in the error.
+
+    Returns:
+        The state dict.
+
+    Raises:
+        ValueError: if the file cannot be read or holds no state dict, naming ``what``.
+    """
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:
@@ -132,8 +180,17 @@ def read_state_dict(path: Path, what: str) -> dict[str, torch.Tensor]:
 
 
 def load_checked(module: nn.Module, state: Mapping[str, torch.Tensor], path: Path) -> None:
-    """``module.load_state_dict(state)`` after checking every key and shape: ValueError
-    naming the first missing, mis-shaped or unexpected key (and the expected shape)."""
+    """``module.load_state_dict(state)`` after checking every key and shape.
+
+    Args:
+        module: the module to load into.
+        state: the state dict.
+        path: the file the state dict came from, named in the error.
+
+    Raises:
+        ValueError: naming the first missing, mis-shaped or unexpected key (and the expected
+            shape).
+    """
     expected = module.state_dict()
     for key, value in expected.items():
         if key not in state:

@@ -36,12 +36,21 @@ class _PatchEmbed(nn.Module):
 
 
 class DINOv2ViT(nn.Module):
-    """DINOv2's ViT (ViT-S/14 by default, no registers), module names as in the official
-    checkpoints: ImageNet-normalised ``[N, 3, H, W]`` (``H, W`` multiples of the patch) ->
-    tokens after the final norm ``[N, 1 + (H / 14) * (W / 14), dim]`` (CLS first).
+    """DINOv2's ViT (ViT-S/14 by default, no registers).
+
+    Module names are as in the official checkpoints. ImageNet-normalised ``[N, 3, H, W]``
+    (``H, W`` multiples of the patch) -> tokens after the final norm
+    ``[N, 1 + (H / 14) * (W / 14), dim]`` (CLS first).
 
     The learned positional embedding is for ``pretrain_size`` px (37 x 37 patches) and is
     interpolated bicubically to other sizes with DINOv2's 0.1 scale offset.
+
+    Args:
+        patch_size: the patch size in pixels.
+        dim: the width.
+        depth: the number of ``ViTBlock``s.
+        num_heads: the number of attention heads.
+        pretrain_size: the side in pixels the positional embedding is for.
     """
 
     def __init__(
@@ -98,8 +107,21 @@ def make_dinov2_encoder(
     input_size: int = DINOV2_INPUT_SIZE,
     weights_path: Path | None = None,
 ) -> FrozenEncoder:
-    """DINOv2 ViT-S/14 giving ``output`` (``"pooled"``: CLS, ``"grid"``: patch tokens) at
-    ``input_size`` px (a multiple of 14), weights from ``weights_path`` (``DINOV2_FILE``)."""
+    """DINOv2 ViT-S/14 as a ``FrozenEncoder``.
+
+    Args:
+        output: ``"pooled"``: CLS, ``"grid"``: patch tokens.
+        input_size: the side in px (a multiple of 14).
+        weights_path: the weights file (``DINOV2_FILE``).
+
+    Returns:
+        The frozen encoder.
+
+    Raises:
+        ValueError: if ``input_size`` is not a multiple of 14, or the file does not hold the
+            weights.
+        FileNotFoundError: if ``weights_path`` is None or not a file.
+    """
     vit = DINOv2ViT()
     if input_size % vit.patch_size:
         raise ValueError(
