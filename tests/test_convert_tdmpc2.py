@@ -24,8 +24,13 @@ def outputs(wm, obs, action):
     wm.eval()
     z = wm.encode_obs(obs)
     torch.manual_seed(0)
-    return [z, wm.next_latent(z, action), wm.reward_logits(z, action), wm.q_logits(z, action),
-            wm.policy.module(z, deterministic=True)[0]]
+    return [
+        z,
+        wm.next_latent(z, action),
+        wm.reward_logits(z, action),
+        wm.q_logits(z, action),
+        wm.policy.module(z, deterministic=True)[0],
+    ]
 
 
 def legacy_layout(sd):
@@ -33,9 +38,12 @@ def legacy_layout(sd):
     fields = ("weight", "bias", "ln.weight", "ln.bias")
     out = {}
     for key, value in sd.items():
-        for prefix, legacy in (("_Qs.params.", "_Qs.params."), ("_target_Qs_params.", "_target_Qs.params.")):
+        for prefix, legacy in (
+            ("_Qs.params.", "_Qs.params."),
+            ("_target_Qs_params.", "_target_Qs.params."),
+        ):
             if key.startswith(prefix):
-                layer, field = key[len(prefix):].split(".", 1)
+                layer, field = key[len(prefix) :].split(".", 1)
                 out[f"{legacy}{4 * int(layer) + fields.index(field)}"] = value
                 break
         else:
@@ -50,7 +58,11 @@ def test_the_fixture_state_dict_gives_its_sizes(tdmpc2_reference):
     )
     assert (obs_shape, action_dim, episodic) == ([5], 1, False)
     assert (size.latent_dim, size.enc_dim, size.mlp_dim, size.num_q, size.num_bins) == (
-        32, 64, 64, 5, 101
+        32,
+        64,
+        64,
+        5,
+        101,
     )
 
 
@@ -97,9 +109,15 @@ def test_another_size_names_the_key_and_both_shapes():
 
 def test_another_action_or_observation_dim_is_named():
     sd = to_tdmpc2(make_tdmpc_world_model("observation", [24], 6, ONE_M))
-    with pytest.raises(CheckpointMismatchError, match=r"_dynamics\.0\.weight: expected shape \(384, 129\), found \(384, 134\)"):
+    with pytest.raises(
+        CheckpointMismatchError,
+        match=r"_dynamics\.0\.weight: expected shape \(384, 129\), found \(384, 134\)",
+    ):
         from_tdmpc2(sd, make_tdmpc_world_model("observation", [24], 1, ONE_M))
-    with pytest.raises(CheckpointMismatchError, match=r"_encoder\.state\.0\.weight: expected shape \(256, 17\), found \(256, 24\)"):
+    with pytest.raises(
+        CheckpointMismatchError,
+        match=r"_encoder\.state\.0\.weight: expected shape \(256, 17\), found \(256, 24\)",
+    ):
         from_tdmpc2(sd, make_tdmpc_world_model("observation", [17], 6, ONE_M))
 
 
@@ -113,7 +131,9 @@ def test_missing_extra_and_multitask_keys_are_named(tdmpc2_reference):
     assert "extra _termination.0.weight (64, 32)" in str(err.value)
     multitask = dict(tdmpc2_reference("q2")["init"]["state_dict"])
     multitask["_task_emb.weight"] = torch.zeros(30, 96)
-    with pytest.raises(CheckpointMismatchError, match=r"_task_emb\.weight: a multi-task .*30 tasks"):
+    with pytest.raises(
+        CheckpointMismatchError, match=r"_task_emb\.weight: a multi-task .*30 tasks"
+    ):
         from_tdmpc2(multitask)
 
 
@@ -122,7 +142,9 @@ def test_not_a_checkpoint_file_is_refused(tmp_path):
         load_tdmpc2_state_dict(tmp_path / "missing.pt")
     path = tmp_path / "list.pt"
     torch.save([1, 2], path)
-    with pytest.raises(CheckpointMismatchError, match="holds a list, not a state dict .give an official TD-MPC2"):
+    with pytest.raises(
+        CheckpointMismatchError, match="holds a list, not a state dict .give an official TD-MPC2"
+    ):
         load_tdmpc2_state_dict(path)
     code = tmp_path / "code.pt"  # a pickle of an arbitrary object is never executed
     torch.save({"model": {"x": Path("a")}}, code)

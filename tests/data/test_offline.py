@@ -10,6 +10,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+import tcwm_rl.data.offline as offline_module
 from tcwm_rl.data.collect import (
     TwoRoomWanderingExpert,
     collect_dataset,
@@ -155,14 +156,14 @@ def test_resume_after_a_kill_between_episodes_gives_the_uninterrupted_data(
 
 def _die_after_writing_rows(monkeypatch):
     """The third episode's rows reach disk, then the process dies before meta.json is saved."""
-    original_save = DatasetWriter._save_meta
+    original_write = offline_module.write_json_atomic
 
-    def save_unless_third_episode(writer):
-        if writer.meta.num_episodes == 3:
+    def write_unless_third_episode(path, payload):
+        if payload["num_episodes"] == 3:
             raise SimulatedKill
-        original_save(writer)
+        original_write(path, payload)
 
-    monkeypatch.setattr(DatasetWriter, "_save_meta", save_unless_third_episode)
+    monkeypatch.setattr(offline_module, "write_json_atomic", write_unless_third_episode)
 
 
 def _die_after_writing_half_the_rows(monkeypatch):

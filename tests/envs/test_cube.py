@@ -120,6 +120,7 @@ def test_success_boundary(env, offset, success):
         assert info["success"] is True
 
 
+@pytest.mark.slow  # 400 rendered steps
 def test_scripted_pusher_moves_the_cube_more_than_random(env):
     rng = np.random.default_rng(0)
     moves = {"scripted": [], "random": []}
@@ -129,7 +130,7 @@ def test_scripted_pusher_moves_the_cube_more_than_random(env):
             policy = factory()
             start = env.cube_position(env.get_state())
             for _ in range(100):
-                env._sim.step(policy(env, rng))  # physics only: frames are too slow here
+                env.step(policy(env, rng))
             moves[name].append(np.linalg.norm(env.cube_position(env.get_state()) - start))
     assert np.mean(moves["scripted"]) > 0.05
     assert np.mean(moves["scripted"]) > 3 * np.mean(moves["random"])

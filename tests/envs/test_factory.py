@@ -166,7 +166,7 @@ def test_dmc_pixels_keys_shapes(dmc_pixels):
 )
 def test_dmc_pixels_rendered_once_per_agent_step(kwargs, camera, size):
     env = make_env("dmc/cartpole-swingup", action_repeat=4, **kwargs)
-    physics = env.base_env._env.physics
+    physics = env.base_env.physics
     calls = []
     original = physics.render
 
@@ -209,7 +209,7 @@ def test_dmc_video_camera_keeps_the_cart_in_frame():
     while td["observation"][0] < 1.6:  # cart position; the rail ends at 1.8
         td = _step(env, td, [1.0])["next"]
     video = _body_columns(td["pixels"].permute(1, 2, 0).numpy())
-    fixed = _body_columns(env.base_env._env.physics.render(size, size, camera_id=0))
+    fixed = _body_columns(env.base_env.physics.render(size, size, camera_id=0))
     assert fixed.max() == size - 1  # clipped by camera 0's frame
     assert len(video) > 50 and size / 4 < video.mean() < 3 * size / 4
 
@@ -297,7 +297,7 @@ def test_gym_pendulum_keys_and_action_bounds(pendulum):
     td = env.rollout(4)
     _assert_common(td, 1)
     assert td["observation"].shape == (4, 3) and td["observation"].dtype == torch.float32
-    unwrapped = env.base_env._env.unwrapped
+    unwrapped = env.base_env.unwrapped
     td = env.reset()
     for a, native in ((1.0, 2.0), (-1.0, -2.0), (0.25, 0.5)):
         _step(env, td, [a])
@@ -308,7 +308,7 @@ def test_gym_pendulum_keys_and_action_bounds(pendulum):
 def test_gym_action_repeat_sums_rewards():
     seed = 7
     env = make_env("Pendulum-v1", action_repeat=2, seed=seed)
-    assert env.base_env._env.num_repeats == 2  # gymnasium's RepeatAction
+    assert env.base_env.num_repeats == 2  # gymnasium's RepeatAction
     raw = gym.make("Pendulum-v1")
     raw.reset(seed=seed)  # what env.set_seed(seed) does
     td = env.reset()

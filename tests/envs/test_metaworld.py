@@ -82,7 +82,7 @@ def test_mw_episode_is_tdmpc2s_100_agent_steps_and_discount_095(mw_state):
     assert td.shape == (100,)
     assert td["next", "truncated"][-1].item() and not td["next", "truncated"][:-1].any()
     assert not td["next", "terminated"].any()
-    assert mw_state.base_env._env.unwrapped.curr_path_length == 200
+    assert mw_state.base_env.unwrapped.curr_path_length == 200
     assert tdmpc_discount(get_max_episode_steps(mw_state)) == pytest.approx(0.95)  # (20-1)/20
     # the episode is 200 env steps whatever the action repeat, as TD-MPC2's time
     assert get_max_episode_steps(make_env("mw/reach-v3", action_repeat=1)) == 200
@@ -146,11 +146,11 @@ def test_mw_pixels_from_tdmpc2s_camera():
     assert "observation" not in td.keys()  # noqa: SIM118 (TensorDict has no `in`)
     assert td["next", "success"].dtype == torch.bool
     # TD-MPC2 moves corner2 to (0.75, 0.075, 0.7): v3's corner4, corner2's view from there
-    mw = env.base_env._env.unwrapped
+    mw = env.base_env.unwrapped  # TorchRL's wrapper forwards attributes to the gym env
     assert mw.camera_name == "corner4"
     cam = {name: mw.model.camera(name).id for name in ("corner2", "corner4")}
     assert np.allclose(mw.model.cam_pos[cam["corner4"]], [0.75, 0.075, 0.7])
     assert np.allclose(mw.model.cam_quat[cam["corner4"]], mw.model.cam_quat[cam["corner2"]])
     assert np.allclose(mw.model.cam_fovy[cam["corner4"]], mw.model.cam_fovy[cam["corner2"]])
     wide = make_metaworld_base("reach-v3", obs_type="pixels", image_size=32, camera="corner2")[0]
-    assert wide._env.unwrapped.camera_name == "corner2"
+    assert wide.unwrapped.camera_name == "corner2"

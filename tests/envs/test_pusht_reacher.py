@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pygame
 import pytest
+from gym_pusht.envs import PushTEnv
 
 from tcwm_rl.data import POLICIES, CorrelatedRandomPolicy
 from tcwm_rl.envs import GOAL_ENVS, make_goal_gym_env
@@ -77,8 +78,16 @@ def test_pusht_reference_layout_state_sets_the_agent_velocity(pusht):
     appended velocity and keeps it; a goal's velocity is dropped."""
     state = np.array([100.0, 100.0, 300.0, 300.0, 0.5, 40.0, -20.0])
     pusht.reset(options={"state": state, "goal_state": state})
-    np.testing.assert_allclose(pusht.get_state(), state[:5] + [0.4, -0.2, 0, 0, 0], atol=1e-9)
-    np.testing.assert_allclose(pusht._pusht.agent.velocity, state[5:])
+    moved = pusht.get_state()
+    np.testing.assert_allclose(moved, state[:5] + [0.4, -0.2, 0, 0, 0], atol=1e-9)
+    pusht.step(
+        np.zeros(2, np.float32)
+    )  # the PD target is where the agent is: only its velocity moves it
+    drift = pusht.get_state() - moved
+    assert drift[0] > 0.5 and drift[1] < -0.25 and np.all(drift[2:] == 0)
+    pusht.reset(options={"state": moved})  # the same place at rest stays put
+    pusht.step(np.zeros(2, np.float32))
+    np.testing.assert_allclose(pusht.get_state(), moved, atol=1e-9)
     assert pusht.goal_state.shape == (5,)
     with pytest.raises(ValueError, match="7 values"):
         pusht.reset(options={"state": state[:6]})
@@ -86,9 +95,11 @@ def test_pusht_reference_layout_state_sets_the_agent_velocity(pusht):
 
 def test_pusht_render_is_gym_pusht_frame_without_goal_zone():
     env = PushTGoalEnv(image_size=512)
-    _advance(env, 5)
-    theirs = pygame.surfarray.array3d(env._pusht._draw()).transpose(1, 0, 2)
-    mine = env.render()
+    reference = PushTEnv(
+        obs_type="state", render_mode="rgb_array", visualization_width=512, visualization_height=512
+    )
+    reference.reset(options={"reset_to_state": reset_to_state_arg(_advance(env, 5))})
+    theirs, mine = reference.render(), env.render()
     goal_zone = np.all(theirs == pygame.Color("LightGreen")[:3], axis=-1)
     assert goal_zone.any()
     np.testing.assert_array_equal(mine[~goal_zone], theirs[~goal_zone])

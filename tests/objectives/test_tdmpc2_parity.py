@@ -23,7 +23,9 @@ FORWARD_ATOL = 1e-5
 
 
 def reference_model(fx, variant, weights):
-    state = fx["update"]["state_dict_after"] if weights == "after_update" else fx[weights]["state_dict"]
+    state = (
+        fx["update"]["state_dict_after"] if weights == "after_update" else fx[weights]["state_dict"]
+    )
     return from_tdmpc2(state, q_dropout=DROPOUT[variant]).eval()
 
 
