@@ -27,6 +27,9 @@ planner:
   max_std: 1.0
   num_policy_samples: 0
   warm_start: true
+  mean_candidate: false      # ours: every candidate drawn; true: candidate 0 is the current mean (LeWM's CEMSolver)
+  unbiased_std: false        # ours: the elites' population std; true: the unbiased one (LeWM's)
+  clamp_std: true            # ours: std kept in [min_std, max_std]; false: unclamped (LeWM's)
   clamp_actions: true        # ours: candidates within the env's bounds (mapped into the z-scored space with
                              # dataset.normalize_actions); the reference plans unclamped (model=paper)
   autocast_dtype: null       # bfloat16: plan with bf16 matmuls (faster only on CPUs with bf16 units)
