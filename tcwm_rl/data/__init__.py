@@ -24,6 +24,7 @@ from tcwm_rl.data.offline import (
     load_dataset,
     make_window_buffer,
     read_meta,
+    verify_dataset,
 )
 from tcwm_rl.data.replay import (
     DEFAULT_TRAJ_KEY,
@@ -66,4 +67,5 @@ __all__ = [
     "read_buffer",
     "open_writer",
     "read_meta",
+    "verify_dataset",
 ]

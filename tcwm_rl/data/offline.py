@@ -4,8 +4,13 @@ never leaves a folder that loads as complete.
 
 Layout of a dataset folder::
 
-    meta.json      env, image size, frame skip, action bounds, policy, seed, counts, version
+    meta.json      env, image size, frame skip, action bounds, policy, seed, counts, version,
+                   checksums of the finished episodes' rows (one chain per storage file)
     steps/         tensordict memmap, batch [capacity]; rows [0, num_steps) are valid
+
+Every load checks the storage files' sizes against ``meta.json`` and maps them read-only
+(copy-on-write), so a load never changes the folder; ``verify_dataset`` (``tcwm-collect
+verify DIR``) or ``load_dataset(..., verify_checksums=True)`` also recompute the checksums.
 
 One row is one *model step*: ``pixels`` uint8 ``[3, H, W]`` (the frame at the block start),
 ``proprio`` float32 ``[P]``, ``state`` float32 ``[S]`` (what the env resets to), ``action``
@@ -16,29 +21,37 @@ concatenated), ``episode`` int64 and ``step`` int64 (model step within its episo
 from __future__ import annotations
 
 import json
+import types
+import warnings
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Union, get_args, get_origin, get_type_hints
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.data import TensorDictReplayBuffer, TensorStorage
 from torchrl.data.replay_buffers import SliceSampler
 
+from tcwm_rl.data.storage import (
+    EPISODE_KEY,
+    STEPS_DIR,
+    DatasetError,
+    StorageFile,
+    extend_checksums,
+    open_steps,
+    storage_layout,
+    verify_checksums,
+)
 from tcwm_rl.utils import write_json_atomic
 
 FORMAT_VERSION = 1
 META_FILE = "meta.json"
-STEPS_DIR = "steps"
-EPISODE_KEY = "episode"
 # Metadata fields a consumer may pin (``load_dataset(expect=...)``).
 CHECKED_FIELDS = ("env", "image_size", "frame_skip", "format_version")
 ENV_OPTIONS = "env_options"  # the meta.extra field of the env constructor's options, when any
-
-
-class DatasetError(ValueError):
-    """A dataset folder is missing, incomplete, empty or does not match the config."""
+# Counts of meta.json that cannot be negative.
+COUNT_FIELDS = ("capacity", "num_episodes", "num_steps", "target_episodes")
 
 
 @dataclass
@@ -46,7 +59,10 @@ class DatasetMeta:
     """What ``meta.json`` holds.
 
     ``num_episodes``/``num_steps`` count what is on disk; ``target_episodes`` is what the
-    collection was asked for (complete when equal).
+    collection was asked for (complete when equal). ``checksums`` maps each storage file
+    (``steps/pixels.memmap``) to the checksum chain of its finished episodes' rows
+    (``tcwm_rl.data.storage.extend_checksums``); None for a dataset written before checksums
+    were kept, which loads as before and verifies as "no checksums".
     """
 
     env: str
@@ -64,10 +80,76 @@ class DatasetMeta:
     num_steps: int = 0
     format_version: int = FORMAT_VERSION
     extra: dict[str, Any] = field(default_factory=dict)
+    checksums: dict[str, str] | None = None
 
     @property
     def complete(self) -> bool:
         return self.num_episodes >= self.target_episodes
+
+
+# JSON value types that a field's annotation accepts (a float field takes an integer too).
+_JSON_TYPES: dict[type, tuple[type, ...]] = {
+    int: (int,),
+    float: (int, float),
+    str: (str,),
+    dict: (dict,),
+}
+
+
+def _matches(value: Any, hint: Any) -> bool:
+    """Whether a JSON value fits a field's annotation (``int``, ``dict[str, str] | None``...)."""
+    if hint is type(None):
+        return value is None
+    if get_origin(hint) in (Union, types.UnionType):
+        return any(_matches(value, arg) for arg in get_args(hint))
+    base = get_origin(hint) or hint
+    if isinstance(value, bool) or not isinstance(value, _JSON_TYPES[base]):
+        return False
+    args = get_args(hint)
+    return (
+        base is not dict
+        or not args
+        or args[1] is Any
+        or all(_matches(item, args[1]) for item in value.values())
+    )
+
+
+def _check_fields(payload: dict[str, Any], path: Path) -> None:
+    """Check that a ``meta.json`` payload holds every field of ``DatasetMeta``, typed.
+
+    Args:
+        payload: the parsed ``meta.json``.
+        path: the dataset folder, for the messages.
+
+    Raises:
+        DatasetError: naming the folder, the field, the value found and what is valid.
+    """
+    where = f"dataset {path}: {META_FILE}"
+    known, hints = {f.name: f for f in fields(DatasetMeta)}, get_type_hints(DatasetMeta)
+    unknown = sorted(set(payload) - set(known))
+    if unknown:
+        raise DatasetError(f"{where} has unknown field(s) {unknown}; its fields are {list(known)}.")
+    for name, spec in known.items():
+        if name not in payload:
+            if spec.default is MISSING and spec.default_factory is MISSING:
+                raise DatasetError(
+                    f"{where} lacks the field {name!r} (the file was cut or edited); restore "
+                    "it from a copy or collect the dataset again."
+                )
+        elif not _matches(payload[name], hints[name]):
+            hint = hints[name]
+            hint = hint.__name__ if isinstance(hint, type) else str(hint).replace("typing.", "")
+            raise DatasetError(
+                f"{where}: field {name!r} is {payload[name]!r} "
+                f"({type(payload[name]).__name__}), expected {hint}."
+            )
+    for name in COUNT_FIELDS:
+        if payload.get(name, 0) < 0:
+            raise DatasetError(f"{where}: field {name!r} is {payload[name]}, expected >= 0.")
+    if payload.get("num_steps", 0) > payload["capacity"]:
+        raise DatasetError(
+            f"{where}: num_steps={payload['num_steps']} exceeds capacity={payload['capacity']}."
+        )
 
 
 def read_meta(path: str | Path) -> DatasetMeta:
@@ -80,8 +162,9 @@ def read_meta(path: str | Path) -> DatasetMeta:
         The metadata of the dataset folder ``path``.
 
     Raises:
-        DatasetError: if it is not one (no ``meta.json``) or its format version is not the
-            one this code reads.
+        DatasetError: if it is not one (no ``meta.json``), ``meta.json`` is not valid JSON,
+            lacks a field or has one of the wrong type (naming the folder and the field), or
+            its format version is not the one this code reads.
     """
     meta_path = Path(path) / META_FILE
     if not meta_path.is_file():
@@ -89,13 +172,25 @@ def read_meta(path: str | Path) -> DatasetMeta:
             f"{path} is not a dataset folder: {META_FILE} is missing (make one with "
             "`python recipes/collect.py env=<env> episodes=<N> out=<DIR>`)."
         )
-    payload = json.loads(meta_path.read_text())
+    try:
+        payload = json.loads(meta_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise DatasetError(
+            f"dataset {path}: {META_FILE} is not valid JSON ({err}); it was cut or edited: "
+            "restore it from a copy or collect the dataset again."
+        ) from None
+    if not isinstance(payload, dict):
+        raise DatasetError(
+            f"dataset {path}: {META_FILE} holds a JSON {type(payload).__name__}, not an object "
+            "of the dataset's fields; restore it from a copy or collect the dataset again."
+        )
     version = payload.get("format_version")
     if version != FORMAT_VERSION:
         raise DatasetError(
             f"dataset {path}: format_version is {version}, this code reads {FORMAT_VERSION}; "
             "collect it again with recipes/collect.py."
         )
+    _check_fields(payload, Path(path))
     return DatasetMeta(**payload)
 
 
@@ -104,8 +199,9 @@ class DatasetWriter:
 
     ``DatasetWriter.create(path, meta, example_row)`` allocates ``meta.capacity`` rows
     shaped like ``example_row`` (a TensorDict with batch ``[]``); ``DatasetWriter.resume(path)``
-    reopens one. ``append(episode)`` writes the rows first and then ``meta.json``
-    (atomically), so the metadata never counts a row that is not on disk.
+    reopens one after checking its files' sizes. ``append(episode)`` writes the rows first and
+    then ``meta.json`` (atomically, with the counts and the files' checksums extended by the
+    episode), so the metadata never counts a row that is not on disk.
 
     Args:
         path: the dataset folder.
@@ -115,25 +211,53 @@ class DatasetWriter:
 
     def __init__(self, path: Path, meta: DatasetMeta, steps: TensorDictBase) -> None:
         self.path, self.meta, self.steps = path, meta, steps
+        self.files = storage_layout(path)
 
     @classmethod
     def create(
         cls, path: str | Path, meta: DatasetMeta, example_row: TensorDictBase
     ) -> DatasetWriter:
+        """Allocate a new dataset folder and write its ``meta.json`` (no episode yet).
+
+        Args:
+            path: the new dataset folder.
+            meta: the dataset's metadata (its checksums start empty).
+            example_row: a row (batch ``[]``) the rows are shaped like.
+
+        Returns:
+            A writer on the new folder.
+
+        Raises:
+            DatasetError: if ``path`` already holds a dataset.
+        """
         path = Path(path)
         if (path / META_FILE).exists():
             raise DatasetError(f"{path} already holds a dataset; resume it or pick another folder.")
         path.mkdir(parents=True, exist_ok=True)
         steps = example_row.expand(meta.capacity).memmap_like(prefix=path / STEPS_DIR)
-        writer = cls(path, meta, steps)
+        writer = cls(path, replace(meta, checksums={}), steps)
+        writer.meta.checksums = {file.name: "" for file in writer.files}  # chains of no episode
         writer._save_meta()
         return writer
 
     @classmethod
     def resume(cls, path: str | Path) -> DatasetWriter:
+        """Reopen a dataset folder to append to it.
+
+        Args:
+            path: the dataset folder.
+
+        Returns:
+            A writer on it. A dataset written before checksums were kept stays without them.
+
+        Raises:
+            DatasetError: as :func:`read_meta`, or if a storage file is missing or its size
+                differs from ``meta.json``'s (:func:`tcwm_rl.data.storage.check_storage`);
+                nothing is written then.
+        """
         path = Path(path)
         meta = read_meta(path)
-        return cls(path, meta, TensorDict.load_memmap(path / STEPS_DIR))
+        return cls(path, meta, open_steps(path, meta.capacity, writable=True)[1])
 
     def append(self, episode: TensorDictBase) -> None:
         """Write one episode, then ``meta.json``.
@@ -152,6 +276,11 @@ class DatasetWriter:
                 f"({start} used, episode of {n}); collect into a new folder."
             )
         self.steps[start : start + n] = episode
+        if self.meta.checksums is not None:
+            # hashed as read back from the mapped files, i.e. what the files now hold
+            self.meta.checksums = extend_checksums(
+                self.meta.checksums, self.files, self.steps, start, start + n
+            )
         self.meta.num_steps += n
         self.meta.num_episodes += 1
         self._save_meta()
@@ -241,10 +370,80 @@ class OfflineDataset:
         return self.steps[self.row_index(episodes)]
 
 
+def _check_episode_count(dataset: OfflineDataset, path: str | Path) -> None:
+    """Check that the ``episode`` column's runs count the episodes ``meta.json`` counts."""
+    found, meta = len(dataset.episode_lengths), dataset.meta
+    if found != meta.num_episodes:
+        raise DatasetError(
+            f"dataset {path}: {STEPS_DIR}/{EPISODE_KEY}.memmap holds {found} episodes in its "
+            f"first {meta.num_steps} rows, meta.json counts {meta.num_episodes}. Its files "
+            "were edited or damaged: restore the folder from a copy or collect it again."
+        )
+
+
+def _verify(
+    path: str | Path, meta: DatasetMeta, files: list[StorageFile], steps: TensorDictBase
+) -> bool:
+    """Recompute the finished rows' checksums; False when the dataset has none.
+
+    Raises:
+        DatasetError: naming each file whose rows do not match its checksum.
+    """
+    if meta.checksums is None:
+        return False
+    problems = verify_checksums(meta.checksums, files, steps, meta.num_steps)
+    if problems:
+        raise DatasetError(
+            f"dataset {path}: the finished rows ({meta.num_episodes} episodes) do not match "
+            f"meta.json's checksums: {'; '.join(problems)}. Restore the folder from a copy or "
+            "collect the dataset again."
+        )
+    return True
+
+
+def verify_dataset(path: str | Path) -> str:
+    """Check a dataset folder whole: metadata, storage sizes, episode count and checksums.
+
+    Works on an incomplete dataset too (its finished episodes). Reads the files, writes
+    nothing.
+
+    Args:
+        path: the dataset folder.
+
+    Returns:
+        A one-line report: the checksums matched, or the dataset has "no checksums" (written
+        before they were kept; the other checks passed).
+
+    Raises:
+        DatasetError: as :func:`read_meta` and ``check_storage``, if the ``episode`` column
+            counts other episodes than ``meta.json``, or naming each file whose rows do not
+            match its checksum.
+    """
+    meta = read_meta(path)
+    files, steps = open_steps(Path(path), meta.capacity, writable=False)
+    if not _verify(path, meta, files, steps):
+        _check_episode_count(OfflineDataset(steps[: meta.num_steps], meta), path)
+        return (
+            f"dataset {path}: no checksums (written before they were kept); metadata, file "
+            f"sizes and episode count OK, {meta.num_episodes} episodes."
+        )
+    return (
+        f"dataset {path}: checksums OK for {len(files)} files, {meta.num_episodes} of "
+        f"{meta.target_episodes} episodes ({meta.num_steps} rows)."
+    )
+
+
 def load_dataset(
-    path: str | Path, expect: dict[str, Any] | None = None, min_episode_steps: int = 1
+    path: str | Path,
+    expect: dict[str, Any] | None = None,
+    min_episode_steps: int = 1,
+    verify_checksums: bool = False,
 ) -> OfflineDataset:
     """Open the dataset folder ``path``.
+
+    Always checks the storage files' sizes against ``meta.json`` and maps them copy-on-write,
+    so that loading never writes to the folder; the checksums (which read every file) only
+    when asked.
 
     Args:
         path: the dataset folder.
@@ -252,14 +451,19 @@ def load_dataset(
             "image_size": 64, "frame_skip": 5}``).
         min_episode_steps: the fewest model steps an episode must have (e.g. the training
             window or the goal offset).
+        verify_checksums: also recompute every file's checksums (:func:`verify_dataset`); a
+            dataset without them loads with a warning.
 
     Returns:
         The loaded dataset: its valid rows, memory-mapped, and its metadata.
 
     Raises:
-        DatasetError: if a pinned field mismatches (naming the field and both values), or
-            the dataset is incomplete (collection killed), empty, or too short (episodes of
-            fewer than ``min_episode_steps`` model steps).
+        DatasetError: if a pinned field mismatches (naming the field and both values), the
+            dataset is incomplete (collection killed), empty, or too short (episodes of
+            fewer than ``min_episode_steps`` model steps), ``meta.json`` is unreadable or
+            lacks a field, a storage file is missing or of another size than ``meta.json``
+            says (naming the file, the expected and the found size), the ``episode`` column
+            counts other episodes, or (``verify_checksums``) a file's checksum mismatches.
     """
     meta = read_meta(path)
     for key, wanted in (expect or {}).items():
@@ -284,8 +488,16 @@ def load_dataset(
             f"dataset {path}: episodes have {meta.episode_steps} model steps, fewer than the "
             f"{min_episode_steps} the training window / goal offset needs."
         )
-    steps = TensorDict.load_memmap(Path(path) / STEPS_DIR)[: meta.num_steps]
-    return OfflineDataset(steps=steps, meta=meta)
+    files, steps = open_steps(Path(path), meta.capacity, writable=False)
+    if verify_checksums and not _verify(path, meta, files, steps):
+        warnings.warn(
+            f"dataset {path} has no checksums (written before they were kept): only its "
+            "file sizes and episode count were checked.",
+            stacklevel=2,
+        )
+    dataset = OfflineDataset(steps=steps[: meta.num_steps], meta=meta)
+    _check_episode_count(dataset, path)
+    return dataset
 
 
 def make_window_buffer(

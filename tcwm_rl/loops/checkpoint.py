@@ -18,8 +18,11 @@ from tcwm_rl.data.replay import ReplayBufferAdapter
 from tcwm_rl.utils.checkpoint import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_PREFIX,
+    DIGEST_ALGORITHM,
     CheckpointError,
     check_checkpoint,
+    list_checkpoints,
+    write_digests,
 )
 from tcwm_rl.utils.files import publish_dir
 
@@ -29,18 +32,22 @@ class RunCheckpoint:
 
     ``meta`` (env, model size, ...) is checked on load, a ``CheckpointError`` naming the field.
     ``save(step)`` writes ``<run_dir>/checkpoint-<n>/``, a TorchRL ``Checkpoint`` folder:
-    ``manifest.json`` (its metadata: ``meta``, ``step``, the format) and one folder per
-    component of ``components`` plus ``rng`` (``GlobalRNGState``). Objects with
+    ``manifest.json`` (its metadata: ``meta``, ``step``, the format, the digests' algorithm),
+    one folder per component of ``components`` plus ``rng`` (``GlobalRNGState``), and
+    ``digests.json``: the size and SHA-256 of every other file (TorchRL records none), checked
+    before anything loads, so a damaged file is a ``CheckpointError`` naming it and the older
+    checkpoint that checks out (``tcwm_rl.utils.check_checkpoint``). Objects with
     ``state_dict``/``load_state_dict`` go through TorchRL's state-dict adapter (tensors as
     memmap files); replay buffers through their own ``dumps``/``loads`` (memmap storage,
-    ``ReplayBufferAdapter``). ``CheckpointRotation`` keeps the newest only. ``load`` restores
-    the RNG last, so nothing drawn while the run's objects were built changes it.
+    ``ReplayBufferAdapter``). ``CheckpointRotation`` keeps the newest ``keep_checkpoints``, so
+    one damaged write leaves an older checkpoint to continue from. ``load`` restores the RNG
+    last, so nothing drawn while the run's objects were built changes it.
 
-    Atomic and durable: TorchRL writes the folder under a hidden name; it is then fsynced
-    (every file and folder), published with one rename and the run folder fsynced
-    (``tcwm_rl.utils.publish_dir``), before the older checkpoint is deleted. So a kill leaves
-    the previous checkpoint or the new one, and a power cut cannot leave a published
-    checkpoint whose files are still empty (TorchRL's own publish does not fsync).
+    Atomic and durable: TorchRL writes the folder under a hidden name; its digests are added,
+    it is fsynced (every file and folder), published with one rename and the run folder
+    fsynced (``tcwm_rl.utils.publish_dir``), before the oldest checkpoint is deleted. So a kill
+    leaves the previous checkpoints (and the new one, once published), and a power cut cannot leave a
+    published checkpoint whose files are still empty (TorchRL's own publish does not fsync).
     Publishing over an existing folder would move that one aside first, leaving no
     checkpoint between its two renames; so ``n`` counts the saves and is new every time (not
     the step, as in ``RunCheckpointer``: LeWM saves twice at its last step, before and after
@@ -49,18 +56,39 @@ class RunCheckpoint:
     Args:
         run_dir: the run folder the checkpoints are written to.
         meta: the run's identity (env, model size, ...), checked on load.
+        keep_checkpoints: the newest checkpoints kept (``train.keep_checkpoints``, >= 1).
         components: the objects to checkpoint, by name (``state_dict``/``load_state_dict``
             objects or replay buffers).
+
+    Raises:
+        ValueError: if ``keep_checkpoints`` is not an integer >= 1.
     """
 
-    def __init__(self, run_dir: str | Path, meta: dict[str, Any], **components: Any) -> None:
+    def __init__(
+        self,
+        run_dir: str | Path,
+        meta: dict[str, Any],
+        keep_checkpoints: int = 2,
+        **components: Any,
+    ) -> None:
+        if (
+            isinstance(keep_checkpoints, bool)
+            or not isinstance(keep_checkpoints, int)
+            or keep_checkpoints < 1
+        ):
+            raise ValueError(
+                f"train.keep_checkpoints={keep_checkpoints!r}: the checkpoints kept must be an "
+                "integer >= 1 (2 keeps one to continue from if the newest is damaged)."
+            )
         self.run_dir, self.meta = Path(run_dir), dict(meta)
         self.checkpoint = Checkpoint(rng=GlobalRNGState(), **components)
         self.checkpoint.register_adapter(ReplayBuffer, ReplayBufferAdapter())
-        self.rotation = CheckpointRotation(self.run_dir, keep_last=1, prefix=CHECKPOINT_PREFIX)
+        self.rotation = CheckpointRotation(
+            self.run_dir, keep_last=keep_checkpoints, prefix=CHECKPOINT_PREFIX
+        )
 
     def save(self, step: int) -> Path:
-        """Write every component as the checkpoint of ``step``.
+        """Write every component as the checkpoint of ``step``, with its digests.
 
         Args:
             step: the step the checkpoint is saved at (stored in its metadata).
@@ -71,11 +99,17 @@ class RunCheckpoint:
         # a killed save's folders: .checkpoint-<n>.publish and TorchRL's stage inside its name
         for leftover in self.run_dir.glob(f".*{CHECKPOINT_PREFIX}-*"):
             shutil.rmtree(leftover, ignore_errors=True)
-        numbers = [p.name.rpartition("-")[2] for p in self.run_dir.glob(f"{CHECKPOINT_PREFIX}-*")]
-        number = max((int(n) for n in numbers if n.isdigit()), default=-1) + 1
+        saved = list_checkpoints(self.run_dir)
+        number = int(saved[-1].name.rpartition("-")[2]) + 1 if saved else 0
         final = self.run_dir / f"{CHECKPOINT_PREFIX}-{number:012d}"  # CheckpointRotation's name
-        metadata = {"format": CHECKPOINT_FORMAT, "step": step, "meta": self.meta}
+        metadata = {
+            "format": CHECKPOINT_FORMAT,
+            "step": step,
+            "meta": self.meta,
+            "digests": DIGEST_ALGORITHM,
+        }
         written = self.checkpoint.save(self.run_dir / f".{final.name}.publish", metadata=metadata)
+        write_digests(written)
         publish_dir(written, final)
         self.rotation.prune()
         return final
@@ -83,7 +117,8 @@ class RunCheckpoint:
     def load(self, components: Collection[str] | None = None) -> int:
         """Restore ``components`` from the newest checkpoint.
 
-        The components are restored once the checkpoint's format and ``meta`` check out.
+        The components are restored once the checkpoint's files (digests), format and
+        ``meta`` check out; a checkpoint that does not check out restores nothing.
 
         Args:
             components: the names of the components to restore; None: all.
@@ -92,7 +127,8 @@ class RunCheckpoint:
             The step the checkpoint was saved at.
 
         Raises:
-            CheckpointError: if its format or ``meta`` does not check out, or it does not load.
+            CheckpointError: if a file is damaged (naming it and the older checkpoint that
+                checks out), its format or ``meta`` does not check out, or it does not load.
         """
         path = check_checkpoint(self.run_dir, self.meta)
         names = set(self.checkpoint.components if components is None else components)

@@ -4,6 +4,7 @@ statistics recomputed after training."""
 
 from __future__ import annotations
 
+import sys
 import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -21,6 +22,7 @@ from tcwm_rl.loops.checkpoint import RunCheckpoint
 from tcwm_rl.loops.logging import trim_csv_scalars
 from tcwm_rl.loops.lr_schedule import LR_SCHEDULES, make_lr_scheduler, warmup_length
 from tcwm_rl.loops.lr_schedule import lr_factor as schedule_factor
+from tcwm_rl.loops.resume import say_finished
 from tcwm_rl.loops.updater import Updater
 
 SCHEDULE_INTERVALS = ("step", "epoch")
@@ -65,6 +67,7 @@ class OfflineLoopConfig:
         precision: ``fp32`` or ``bf16``.
         window_offsets: the window starts counted per row of an epoch (>= 1).
         steps_per_epoch: updates per epoch (>= 1); None: set by ``OfflineLoop``.
+        keep_checkpoints: the newest checkpoints kept in the run folder (>= 1).
 
     Raises:
         ValueError: if not exactly one of ``steps`` and ``epochs`` is set, a count is not an
@@ -85,6 +88,7 @@ class OfflineLoopConfig:
     precision: str = "fp32"
     window_offsets: int = 1
     steps_per_epoch: int | None = None
+    keep_checkpoints: int = 2
 
     def __post_init__(self) -> None:
         if (self.steps is None) == (self.epochs is None):
@@ -214,6 +218,11 @@ class OfflineLoop:
     (``output_dir/checkpoint-<n>/``, ``RunCheckpoint``) holds the updater (loss modules,
     optimiser, update count), the logged history, the scheduler and the RNG state, so
     ``run(resume=True)`` continues exactly; ``meta`` is stored with it and must match on resume.
+    Each save first checks the weights and moments finite (``Updater.check_finite``), so no
+    checkpoint keeps a blown-up model. A resumed run takes the optimiser settings that the
+    config changed since the checkpoint (``optim.lr=...``: the scheduler follows the new base
+    lr; said on stderr); a finished one trains, logs and saves nothing, says so and sets
+    ``resumed_finished`` (the recipes then skip what followed training, when it is done).
 
     Args:
         loss: the LossModule to train, returning ``loss_*`` terms.
@@ -248,9 +257,14 @@ class OfflineLoop:
         )
         self.history: list[dict[str, float]] = []
         self.checkpoints = RunCheckpoint(
-            self.output_dir, self.meta, updater=self.updater, loop=self
+            self.output_dir,
+            self.meta,
+            keep_checkpoints=config.keep_checkpoints,
+            updater=self.updater,
+            loop=self,
         )
         self._saved_at = -1
+        self.resumed_finished = False  # run(resume=True) found the run already at its end
         self._scheduler_state: dict[str, Any] | None = None
 
     @property
@@ -286,13 +300,18 @@ class OfflineLoop:
             resume: continue from the newest checkpoint.
 
         Returns:
-            The last update's scalars.
+            The last update's scalars (none for a finished run resumed).
         """
-        if resume:
-            self.load()
-            trim_csv_scalars(self.logger, self.num_updates)
         metrics: dict[str, float] = {}
         total = self.config.total_steps
+        if resume:
+            self.load()
+            self.resumed_finished = self.num_updates >= total
+            if self.resumed_finished:
+                key = "train.steps" if self.config.steps is not None else "train.epochs"
+                say_finished(self.output_dir, self.num_updates, "updates", key, total)
+                return metrics
+            trim_csv_scalars(self.logger, self.num_updates)
         bar = tqdm(
             total=total, initial=self.num_updates, desc="train", disable=not self.config.progress
         )
@@ -329,7 +348,11 @@ class OfflineLoop:
 
         Returns:
             The checkpoint's folder.
+
+        Raises:
+            NonFiniteStateError: if a weight or moment is NaN or inf (nothing is written).
         """
+        self.updater.check_finite()
         path = self.checkpoints.save(self.num_updates)
         self._saved_at = self.num_updates
         return path
@@ -338,7 +361,10 @@ class OfflineLoop:
         """Restore the newest checkpoint.
 
         One written before the scheduler was saved (its lr a function of the update count)
-        gets the scheduler stepped up to its update count.
+        gets the scheduler stepped up to its update count. The optimiser settings that the
+        config changed since win (``Updater.resume_notes``, each said on stderr); each group's
+        lr is its (maybe new) base lr x the schedule's factor at the restored position, as the
+        scheduler would have set it (the checkpoint's own value if nothing changed).
         """
         self.checkpoints.load()
         if self._scheduler_state is not None:
@@ -348,6 +374,12 @@ class OfflineLoop:
                 warnings.filterwarnings("ignore", message="Detected call of `lr_scheduler.step")
                 for _ in range(self._schedule_position(self.num_updates)):
                     self.scheduler.step()
+        position, groups = self.scheduler.last_epoch, self.optimizer.param_groups
+        self.scheduler.base_lrs = [group["initial_lr"] for group in groups]
+        for group, factor in zip(groups, self.scheduler.lr_lambdas, strict=True):
+            group["lr"] = group["initial_lr"] * factor(position)
+        for note in self.updater.resume_notes:
+            sys.stderr.write(f"{note}\n")
         self._saved_at = self.num_updates
 
 

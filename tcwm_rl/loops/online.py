@@ -27,6 +27,7 @@ from tcwm_rl.loops.checkpoint import RunCheckpoint
 from tcwm_rl.loops.evaluation import EvalResult, evaluate
 from tcwm_rl.loops.logging import trim_csv_scalars
 from tcwm_rl.loops.plot import plot_learning_curve
+from tcwm_rl.loops.resume import say_finished
 from tcwm_rl.loops.updater import Updater
 from tcwm_rl.utils import write_json_atomic
 from tcwm_rl.utils.checkpoint import CheckpointError, find_checkpoint
@@ -52,6 +53,7 @@ class OnlineLoopConfig:
         checkpoint_every: checkpoint every ``checkpoint_every`` agent steps (and at the end).
         video_episodes: the episodes recorded as videos at the end.
         log_every: log the training metrics every ``log_every`` agent steps.
+        keep_checkpoints: the newest checkpoints kept in the run folder (>= 1).
     """
 
     total_steps: int
@@ -66,6 +68,7 @@ class OnlineLoopConfig:
     checkpoint_every: int = 5_000
     video_episodes: int = 1
     log_every: int = 500
+    keep_checkpoints: int = 2
 
 
 @dataclass
@@ -179,8 +182,12 @@ class OnlineLoop:
     (``RunCheckpoint`` at step = agent steps: updater, replay buffer, loop state, RNG) every
     ``checkpoint_every`` steps and at the end, then writes ``learning_curve.png`` (evaluations
     and training-episode returns against agent steps, physics steps on the top axis) and
-    videos from ``video_env``. A resumed run continues from the checkpoint's counters with a
-    fresh episode; a finished one collects nothing more. Each evaluation row carries
+    videos from ``video_env``; each save first checks the updater's weights and moments
+    finite (``Updater.check_finite``), so no checkpoint keeps a blown-up model. A resumed run
+    continues from the checkpoint's counters with a fresh episode and the optimiser settings
+    that the config changed since (``optim.lr=...``, said on stderr); a finished one (at
+    ``total_steps``, evaluated there) collects, trains, logs and saves nothing, says so on
+    stderr and only draws a curve or videos that are missing. Each evaluation row carries
     ``agent_steps`` and ``env_steps``, keeps the per-episode ``returns`` and has ``wall_min``,
     the minutes the run has spent so far summed over its resumed pieces, and ``peak_rss_mb``,
     the largest peak resident set of any piece. ``progress`` shows tqdm bars (rate, ETA) on
@@ -229,7 +236,12 @@ class OnlineLoop:
         self.progress = progress
         self.state = LoopState()
         self.checkpoints = RunCheckpoint(
-            self.out_dir, meta, updater=updater, replay_buffer=buffer, loop=self
+            self.out_dir,
+            meta,
+            keep_checkpoints=config.keep_checkpoints,
+            updater=updater,
+            replay_buffer=buffer,
+            loop=self,
         )
         self._clock = (time.perf_counter(), 0.0)  # (start of this piece, wall before it)
         self._stop: StopOnSignal | None = None  # run()'s, while it runs
@@ -264,6 +276,15 @@ class OnlineLoop:
         self.state.traj_offset = self.state.next_traj_id  # a new collector counts from 0 again
 
     def save(self) -> Path:
+        """Checkpoint now, once the updater's weights and moments are checked finite.
+
+        Returns:
+            The checkpoint's folder.
+
+        Raises:
+            NonFiniteStateError: if a weight or moment is NaN or inf (nothing is written).
+        """
+        self.updater.check_finite()
         self._account()
         path = self.checkpoints.save(self.state.agent_steps)
         self._saved = self._progress_mark()
@@ -287,7 +308,11 @@ class OnlineLoop:
         raise stopped
 
     def load(self) -> None:
+        """Restore the newest checkpoint; the optimiser settings that the config changed since
+        win (``Updater.resume_notes``, each said on stderr)."""
         self.checkpoints.load()
+        for note in self.updater.resume_notes:
+            sys.stderr.write(f"{note}\n")
         self._saved = self._progress_mark()
 
     def evaluate_checkpoint(self, episodes: int) -> dict[str, Any]:
@@ -459,11 +484,12 @@ class OnlineLoop:
             self.state.last_eval = self.state.agent_steps
             result = self._evaluate()
             bar.set_postfix(eval_return=f"{result.mean_return:.1f}")
-        if self.state.agent_steps >= self.cfg.total_steps:
-            return  # run() writes the last checkpoint
         if self.state.agent_steps - self.state.last_checkpoint >= self.cfg.checkpoint_every:
+            # counted at the end too, where run() writes the checkpoint after the final
+            # evaluation: a resume with a larger steps= then saves where a longer run would
             self.state.last_checkpoint = self.state.agent_steps
-            self.save()
+            if self.state.agent_steps < self.cfg.total_steps:
+                self.save()
 
     def _collect(self) -> None:
         """Collect, train, evaluate and checkpoint up to ``total_steps``, or until a stop is
@@ -515,9 +541,22 @@ class OnlineLoop:
                 self._stop = None
         return self.state.evals
 
+    def _finished(self) -> bool:
+        """Whether the run has nothing left to do but its curve and videos: at (or past)
+        ``total_steps`` with its evaluation at the last step."""
+        last = self.state.evals[-1]["agent_steps"] if self.state.evals else None
+        return self.state.agent_steps >= self.cfg.total_steps and last == self.state.agent_steps
+
     def _run(self, resume: bool) -> None:
         if resume:
             self.load()
+            if self._finished():  # trains, evaluates, logs and saves nothing
+                unit = "agent steps"
+                say_finished(
+                    self.out_dir, self.state.agent_steps, unit, "steps", self.cfg.total_steps
+                )
+                self._finish(missing_only=True)
+                return
             trim_csv_scalars(self.logger, self.state.agent_steps)
         self._clock = (time.perf_counter(), self.state.wall_seconds)
         if not resume:
@@ -536,7 +575,7 @@ class OnlineLoop:
         evaluated = last != self.state.agent_steps
         if evaluated:
             self._evaluate()
-        if evaluated or self.state.agent_steps > start:  # a finished run, resumed, has nothing new
+        if evaluated or self.state.agent_steps > start:  # a run stopped at its end has nothing new
             self.save()
         self._stop_if_requested()  # a resume draws the curve and the videos
         self._finish()
@@ -552,25 +591,35 @@ class OnlineLoop:
         self.state.train_returns += [(self.state.agent_steps, r) for r in ended]
         self._log({"episode_return": float(np.mean(ended))}, "train")
 
-    def _finish(self) -> None:
-        plot_learning_curve(
-            [int(r["agent_steps"]) for r in self.state.evals],
-            [r["return"] for r in self.state.evals],
-            self.out_dir / "learning_curve.png",
-            title=str(self.meta.get("env", "")),
-            action_repeat=self.cfg.action_repeat,
-            random_return=self.state.random_return,
-            stds=[r["return_std"] for r in self.state.evals],
-            train_returns=self.state.train_returns,
-        )
-        if self.video_env is not None and self.cfg.video_episodes > 0:
+    def _finish(self, missing_only: bool = False) -> None:
+        """Draw ``learning_curve.png`` and record the videos.
+
+        Args:
+            missing_only: only those not there yet (a finished run resumed: one killed after
+                its last save lacks them).
+        """
+        curve = self.out_dir / "learning_curve.png"
+        if not (missing_only and curve.is_file()):
+            plot_learning_curve(
+                [int(r["agent_steps"]) for r in self.state.evals],
+                [r["return"] for r in self.state.evals],
+                curve,
+                title=str(self.meta.get("env", "")),
+                action_repeat=self.cfg.action_repeat,
+                random_return=self.state.random_return,
+                stds=[r["return_std"] for r in self.state.evals],
+                train_returns=self.state.train_returns,
+            )
+        episodes, videos = self.cfg.video_episodes, self.out_dir / "videos"
+        recorded = missing_only and (videos / f"eval_ep{episodes - 1}.gif").is_file()
+        if self.video_env is not None and episodes > 0 and not recorded:
             self._episodes(
                 self.video_env,
                 self.policy,
-                self.cfg.video_episodes,
+                episodes,
                 "video",
-                video_dir=self.out_dir / "videos",
-                video_episodes=self.cfg.video_episodes,
+                video_dir=videos,
+                video_episodes=episodes,
                 logger=self.logger,
                 step=self.state.agent_steps,
             )

@@ -13,10 +13,19 @@ from torch import nn
 from torchrl.objectives import LossModule, SoftUpdate, TargetNetUpdater
 
 from tcwm_rl.loops.checkpoint import load_optimizer_state
+from tcwm_rl.loops.resume import group_settings, keep_config_settings
 
 
 class NonFiniteLossError(RuntimeError):
     """A loss term became NaN or inf; the run stops and keeps its last good checkpoint."""
+
+
+class NonFiniteStateError(NonFiniteLossError):
+    """An update with a finite loss left a parameter, buffer or optimiser moment NaN or inf.
+
+    Checked before each save (``Updater.check_finite``), so the checkpoint on disk is the
+    last one with finite weights; a ``NonFiniteLossError``, so one ``except`` takes both.
+    """
 
 
 class StaleOptimizerError(RuntimeError):
@@ -52,8 +61,12 @@ class Updater:
 
     Each step: the loss on ``batch``; its ``loss_*`` terms checked finite and summed;
     backward; the gradients of each optimiser's parameters clipped to norm ``grad_clip``
-    (0: off) on their own; every group's lr set to its initial lr x ``lr_factor(update)``;
+    (0: off) on their own; every group's lr set to its ``initial_lr`` x ``lr_factor(update)``;
     the optimisers stepped; ``target_updater`` (e.g. TorchRL's ``SoftUpdate``) stepped.
+    ``check_finite`` (the loops call it before each save) checks the weights and moments the
+    steps left. ``load_state_dict`` keeps the optimiser settings that the config changed
+    since the checkpoint (``resume.keep_config_settings``) and lists them in
+    ``resume_notes``.
 
     Args:
         loss: a LossModule whose output holds ``loss_*`` scalars.
@@ -87,10 +100,11 @@ class Updater:
             name: [p for group in opt.param_groups for p in group["params"]]
             for name, opt in self.optimizers.items()
         }
-        self._base_lrs = {
-            name: [group["lr"] for group in opt.param_groups]
-            for name, opt in self.optimizers.items()
-        }
+        if lr_factor is not None:  # the schedule's base, as a torch lr scheduler keeps it
+            for opt in self.optimizers.values():
+                for group in opt.param_groups:
+                    group.setdefault("initial_lr", group["lr"])
+        self.resume_notes: list[str] = []
         self._stepped = {id(p) for params in self._params.values() for p in params}
         self.check_parameters()
 
@@ -137,8 +151,8 @@ class Updater:
             norms[name] = float(nn.utils.clip_grad_norm_(self._params[name], clip))
             opt = self.optimizers[name]
             if self.lr_factor is not None:
-                for group, base in zip(opt.param_groups, self._base_lrs[name], strict=True):
-                    group["lr"] = base * factor
+                for group in opt.param_groups:
+                    group["lr"] = group["initial_lr"] * factor
             opt.step()
         return norms
 
@@ -167,9 +181,44 @@ class Updater:
 
     def load_state_dict(self, state: dict) -> None:
         self.loss.load_state_dict(state["loss"])
+        self.resume_notes = []
         for name, opt in self.optimizers.items():
+            built = [group_settings(group) for group in opt.param_groups]
             load_optimizer_state(opt, state["optimizers"][name])
+            self.resume_notes += keep_config_settings(opt, built, name)
         self.num_updates = state["num_updates"]
+
+    def check_finite(self) -> None:
+        """Check that the loss's parameters and buffers and the optimisers' state are finite.
+
+        The loss guard (``loss_terms``) sees a loss before its step; this sees what the step
+        did, so an update with a finite loss that blew up the weights stops the run before a
+        checkpoint keeps them.
+
+        Raises:
+            NonFiniteStateError: naming the first tensor with a NaN or inf and the update count.
+        """
+        names = {id(p): n for n, p in self.loss.named_parameters()}
+        tensors = [(f"loss tensor '{k}'", v) for k, v in self.loss.state_dict().items()]
+        for opt_name, opt in self.optimizers.items():
+            for param, per_param in opt.state.items():
+                for key, value in per_param.items():
+                    what = f"optimiser '{opt_name}' {key} of '{names.get(id(param), '?')}'"
+                    tensors.append((what, value))
+        tensors = [(w, t) for w, t in tensors if torch.is_tensor(t) and t.is_floating_point()]
+        if not tensors:
+            return
+        finite = torch.stack([torch.isfinite(t).all() for _, t in tensors])
+        if bool(finite.all()):
+            return
+        what, bad = tensors[int((~finite).nonzero()[0])]
+        count = int((~torch.isfinite(bad)).sum())
+        raise NonFiniteStateError(
+            f"{what} holds {count} NaN/inf value(s) after {self.num_updates} updates (the "
+            "last one's loss was finite); the run stops before saving, so its last checkpoint "
+            "keeps finite weights (resume from it with a lower lr, e.g. optim.lr=..., or a "
+            "grad_clip)."
+        )
 
 
 class TDMPCUpdater(Updater):

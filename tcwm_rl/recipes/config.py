@@ -1,9 +1,11 @@
 """The recipes' configs: compose one from the package's ``tcwm_rl/configs/<recipe>/`` with
-errors that name the bad key or option and list what is valid, and run a recipe as a hydra
+errors that name the bad key or option and list what is valid, check its values
+(``validation``) and its output folder before anything is written, and run a recipe as a hydra
 app (hydra's whole command line: ``--help``, ``--cfg job``, ``-m`` sweeps)."""
 
 from __future__ import annotations
 
+import itertools
 import os
 import sys
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -24,13 +26,14 @@ from torch import nn
 from torchrl.record.loggers import Logger
 
 from tcwm_rl.loops import make_logger
+from tcwm_rl.recipes.validation import ConfigError, validate_config
 from tcwm_rl.utils import CheckpointError, find_checkpoint
 
 CONFIGS_DIR = Path(__file__).resolve().parent.parent / "configs"
 
 
-class ConfigError(ValueError):
-    """A config override names an unknown key or an option that does not exist."""
+class OutputFolderError(ConfigError):
+    """A run's output folder cannot be written."""
 
 
 def _slug(text: str) -> str:
@@ -134,35 +137,75 @@ def compose_config(
     return cfg
 
 
-def first_of_each_sweep(overrides: Sequence[str]) -> list[str]:
-    """One job's overrides of the command line's overrides.
+def sweep_jobs(overrides: Sequence[str]) -> Iterator[list[str]]:
+    """The jobs whose configs stand for a sweep's, first the first job.
 
-    Every sweep (``seed=1,2,3``, ``range(...)``) is replaced by its first value and hydra's own
-    keys (``hydra.*``) are left out.
+    The first job takes every sweep's (``seed=1,2,3``, ``range(...)``) first value; then, for
+    each sweep in turn, one job per other value with every other sweep at its first value. So
+    each value of the command line is in a job, in as many jobs as there are values, not in
+    hydra's product of them all. Hydra's own keys (``hydra.*``) are left out.
 
     Args:
         overrides: the command line's overrides.
 
-    Returns:
-        One job's overrides.
+    Yields:
+        One job's overrides at a time.
     """
-    job = []
-    for override in OverridesParser.create().parse_overrides(list(overrides)):
-        if override.is_hydra_override():
-            continue
-        if override.is_sweep_override():
-            value = next(override.sweep_string_iterator())
-            job.append(f"{override.get_key_element()}={value}")
-        else:
-            job.append(override.input_line)
-    return job
+    parsed = OverridesParser.create().parse_overrides(list(overrides))
+    values = [
+        [f"{o.get_key_element()}={v}" for v in o.sweep_string_iterator()]
+        if o.is_sweep_override()
+        else [o.input_line]
+        for o in parsed
+        if not o.is_hydra_override()
+    ]
+    first = [v[0] for v in values]
+    yield first
+    for i, options in enumerate(values):
+        for option in options[1:]:
+            yield [*first[:i], option, *first[i + 1 :]]
+
+
+def check_output_folder(folder: str | Path, key: str) -> None:
+    """Check that the folder ``key`` names can be written (made, when it does not exist yet).
+
+    Writes nothing: the folder (or, if it does not exist yet, the nearest folder above it that
+    does, where it would be made) and every folder inside an existing one must be folders this
+    process may write to (``os.access``, which also sees a read-only file system).
+
+    Args:
+        folder: the output folder.
+        key: the config key naming it (``output_dir``, ``out``).
+
+    Raises:
+        OutputFolderError: naming the key, the folder and the part that cannot be written.
+    """
+    path = Path(folder).absolute()
+    existing = path
+    while not existing.exists():  # also False below a regular file
+        existing = existing.parent
+    if not existing.is_dir():
+        raise OutputFolderError(
+            f"{key}={folder}: {existing} is a file, so the folder cannot be made; set {key} to a "
+            "folder path."
+        )
+    inside = [existing]
+    if existing == path:  # a run to continue: its checkpoints and logs are rewritten
+        inside += [Path(root) / d for root, dirs, _ in os.walk(path) for d in dirs]
+    for node in inside:
+        if not os.access(node, os.W_OK | os.X_OK):
+            raise OutputFolderError(
+                f"{key}={folder}: {node} is not writable; set {key} to a writable folder (or "
+                "make it writable)."
+            )
 
 
 def check_run_folder(cfg: DictConfig) -> None:
-    """Check the run folder that ``resume=true`` and ``eval_only=true`` need.
+    """Check the run folder: writable, and what ``resume=true`` and ``eval_only=true`` need.
 
-    Both need a checkpoint in ``cfg.output_dir`` (or, for ``eval_only``, a ``checkpoint=``
-    file), and they exclude each other.
+    ``cfg.output_dir`` must be writable (``check_output_folder``), fresh or continued. Both flags
+    need a checkpoint in ``cfg.output_dir`` (or, for ``eval_only``, a ``checkpoint=`` file), and
+    they exclude each other.
 
     Args:
         cfg: the run's config.
@@ -171,9 +214,11 @@ def check_run_folder(cfg: DictConfig) -> None:
         FileNotFoundError: if the checkpoint a flag needs is missing, saying what to set.
         ValueError: if the flags conflict (or ``checkpoint=`` comes without ``eval_only=true``),
             saying what to set.
+        OutputFolderError: if ``cfg.output_dir`` cannot be written.
     """
     if cfg.get("eval_only") and cfg.get("resume"):
         raise ValueError("eval_only=true and resume=true: set one (evaluate or continue training).")
+    check_output_folder(cfg.output_dir, "output_dir")
     if cfg.get("checkpoint"):  # a reference implementation's checkpoint file, evaluated
         if not cfg.get("eval_only"):
             raise ValueError(
@@ -201,25 +246,31 @@ def check_run_folder(cfg: DictConfig) -> None:
 def check_command_line(
     recipe: str, argv: Sequence[str], check: Callable[[DictConfig], None] | None = None
 ) -> None:
-    """Check the first job of the command line before hydra starts (and writes its run folder).
+    """Check the jobs of the command line before hydra starts (and writes a run folder).
 
-    Composes the first job of the command line ``argv`` and runs ``check`` on it: an unknown key
-    or option, or a config ``check`` refuses, exits with the message (hydra's and ours), no
-    traceback.
+    Composes each job of ``sweep_jobs`` (one, without ``-m``), checks its values
+    (``validate_config``) and runs ``check`` on it: an unknown key or option, a bad value, or a
+    config ``check`` refuses exits with the message (hydra's and ours), no traceback. ``--help``
+    and ``--cfg`` only compose.
 
     Args:
         recipe: the recipe whose configs compose the job.
         argv: the command line.
-        check: run on the composed job; None: no check.
+        check: run on each composed job; None: no check.
 
     Raises:
-        SystemExit: (status 2) on an unknown key or option, or a config ``check`` refuses.
+        SystemExit: (status 2) on an unknown key or option, a bad value, or a config ``check``
+            refuses.
     """
     args = get_args_parser().parse_args(list(argv))
+    only_compose = args.help or args.hydra_help or args.cfg
     try:
-        cfg = compose_config(recipe, overrides=first_of_each_sweep(args.overrides))
-        if check is not None and not (args.help or args.hydra_help or args.cfg):
-            check(cfg)
+        for job in itertools.islice(sweep_jobs(args.overrides), 1 if only_compose else None):
+            cfg = compose_config(recipe, overrides=job)
+            if not only_compose:
+                validate_config(cfg, recipe)
+                if check is not None:
+                    check(cfg)
     except (ConfigError, OverrideParseException, ValueError, FileNotFoundError) as err:
         sys.stderr.write(f"tcwm-{recipe}: {err}\n")
         raise SystemExit(2) from None
@@ -277,9 +328,9 @@ def hydra_app(
     Args:
         recipe: the config folder's name under ``tcwm_rl/configs/``.
         task: called with the composed (read-only) config of each job.
-        check: run on the command line's first job before anything is written (e.g.
-            ``check_run_folder``); a ``ValueError`` or ``FileNotFoundError`` it raises ends
-            the program with its message.
+        check: run on each job of the command line (``sweep_jobs``) before anything is written,
+            after its values passed ``validate_config`` (e.g. ``check_run_folder``); a
+            ``ValueError`` or ``FileNotFoundError`` it raises ends the program with its message.
 
     Returns:
         ``main(argv=None)``: runs hydra on ``argv`` (default ``sys.argv[1:]``).

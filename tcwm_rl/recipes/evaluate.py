@@ -33,10 +33,11 @@ from tcwm_rl.loops import find_checkpoint, load_checkpoint
 from tcwm_rl.models import LatentWorldModel
 from tcwm_rl.recipes.config import (
     ConfigError,
+    check_output_folder,
     compose_config,
-    first_of_each_sweep,
     resolve_device,
     run_hydra,
+    sweep_jobs,
 )
 from tcwm_rl.recipes.goal import (
     GOAL_RECIPES,
@@ -45,6 +46,7 @@ from tcwm_rl.recipes.goal import (
     normalizer_from_meta,
     prepare_dataset,
 )
+from tcwm_rl.recipes.validation import validate_config
 
 
 def parse_args(argv: list[str]) -> tuple[Path, Path | None, list[str]]:
@@ -80,8 +82,8 @@ def load_run_config(run_dir: Path, overrides: list[str]) -> DictConfig:
         The run's config.
 
     Raises:
-        ConfigError: if ``run_dir`` holds no config.yaml, its recipe is not a goal recipe, or an
-            override names an unknown config key.
+        ConfigError: if ``run_dir`` holds no config.yaml, its recipe is not a goal recipe, an
+            override names an unknown config key, or a value is bad (``validate_config``).
     """
     path = run_dir / "config.yaml"
     if not path.is_file():
@@ -101,7 +103,9 @@ def load_run_config(run_dir: Path, overrides: list[str]) -> DictConfig:
         key = item.partition("=")[0]
         if OmegaConf.select(cfg, key, default="__missing__") == "__missing__":
             raise ConfigError(f"evaluate: unknown config key {key!r} in override {item!r}.")
-    return OmegaConf.merge(cfg, OmegaConf.from_dotlist(overrides))
+    cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(overrides))
+    validate_config(cfg, cfg.recipe)
+    return cfg
 
 
 def load_world_model(cfg: DictConfig, run_dir: Path, dataset: OfflineDataset) -> LatentWorldModel:
@@ -216,11 +220,13 @@ def main(argv: list[str] | None = None) -> None:
         return
     try:
         run_dir, out, _ = parse_args(paths)
-        load_run_config(run_dir, first_of_each_sweep(args.overrides))  # bad keys fail here
+        for job in sweep_jobs(args.overrides):  # bad keys and values fail here
+            load_run_config(run_dir, job)
+        out = out or run_dir / "evaluate"
+        check_output_folder(out, "out")
     except (ConfigError, OverrideParseException) as err:
         sys.stderr.write(f"tcwm-evaluate: {err}\n")
         raise SystemExit(2) from None
-    out = out or run_dir / "evaluate"
     layout = {"run": {"dir": str(out)}, "sweep": {"dir": str(out), "subdir": "${hydra.job.num}"}}
     config = OmegaConf.merge(
         load_run_config(run_dir, []),

@@ -54,10 +54,10 @@ from tcwm_rl.recipes.config import (
     resolve_device,
     run_logger,
 )
+from tcwm_rl.recipes.validation import EPOCH_UNITS, TASK_SOURCES, validate_config
+from tcwm_rl.utils import write_json_atomic
 
 GOAL_RECIPES = ("lewm", "tcwm")
-EPOCH_UNITS = ("auto", "env_steps", "model_steps")  # what train.epochs counts windows in
-TASK_SOURCES = ("heldout", "dataset")  # eval.task_source: ours | LeWM's reference
 NORMALIZER_META = "action_normalizer"  # the checkpoint meta field holding the statistics
 
 
@@ -460,8 +460,8 @@ def evaluate_planner(
 def start_run(cfg: DictConfig) -> tuple[torch.device, OfflineLoopConfig]:
     """Seed torch, set its threads and pick the device, checking the config first.
 
-    Checks ``cfg.train``, the evaluation protocol and, with ``resume=true``, that the run folder
-    holds a checkpoint, before anything is written.
+    Checks every value (``validate_config``), ``cfg.train``, the evaluation protocol and the run
+    folder (``check_run_folder``), before anything is written.
 
     Args:
         cfg: the recipe's config.
@@ -469,6 +469,7 @@ def start_run(cfg: DictConfig) -> tuple[torch.device, OfflineLoopConfig]:
     Returns:
         ``(device, loop settings)``.
     """
+    validate_config(cfg, cfg.recipe)
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.num_threads)
     check_run_folder(cfg)
@@ -530,6 +531,7 @@ def offline_loop_config(cfg: DictConfig, meta: DatasetMeta | None = None) -> Off
         schedule_interval=t.schedule_interval,
         precision=t.precision,
         window_offsets=epoch_window_offsets(cfg, meta),
+        keep_checkpoints=t.keep_checkpoints,
     )
 
 
@@ -588,6 +590,25 @@ def make_offline_loop(
     )
 
 
+def finished_report(loop: OfflineLoop, out: Path) -> dict | None:
+    """The report of a finished run that ``resume=true`` found already evaluated.
+
+    Args:
+        loop: the training loop, after ``run``.
+        out: the run folder.
+
+    Returns:
+        The run's ``eval.json`` when ``loop.run`` found the run at its end and the folder holds
+        the evaluation that followed training (written last, atomically); None otherwise: what
+        follows training is still to do.
+    """
+    report = out / "eval.json"
+    if not (loop.resumed_finished and report.is_file()):
+        return None
+    print(f"[resume] {out} is already trained and evaluated: {report} stands.")
+    return json.loads(report.read_text())
+
+
 def evaluate_and_report(
     cfg: DictConfig,
     world_model: LatentWorldModel,
@@ -619,7 +640,7 @@ def evaluate_and_report(
     )
     report["train_updates"], report["final_train"] = loop.num_updates, last
     report.update({f"{k}_s": round(v, 3) for k, v in seconds.items()})
-    (out / "eval.json").write_text(json.dumps(report, indent=1))
+    write_json_atomic(out / "eval.json", report)  # written last: finished_report trusts it
     planner, random = report["planner"], report["random"]
     print(
         f"[{cfg.recipe}] {cfg.env} (model={cfg.model.name}): success "

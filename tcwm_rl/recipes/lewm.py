@@ -30,6 +30,7 @@ from tcwm_rl.recipes.goal import (
     build_world_model,
     evaluate_and_report,
     evaluate_planner,
+    finished_report,
     make_offline_loop,
     prepare_dataset,
     start_run,
@@ -87,6 +88,8 @@ def run(cfg: DictConfig) -> dict:
     )
     start = time.perf_counter()
     last = loop.run(resume=cfg.resume)
+    if (report := finished_report(loop, out)) is not None:
+        return report
     recalibrate_batchnorm(
         world_model.encoder.module, dataset.rows_of(train_eps)["pixels"].to(device)
     )

@@ -31,6 +31,7 @@ from tcwm_rl.recipes.goal import (
     build_world_model,
     dataset_dir,
     evaluate_and_report,
+    finished_report,
     make_offline_loop,
     prepare_dataset,
     start_run,
@@ -105,6 +106,8 @@ def run(cfg: DictConfig) -> dict:
     )
     start = time.perf_counter()
     last = loop.run(resume=cfg.resume)
+    if (report := finished_report(loop, out)) is not None:
+        return report
     train_s = time.perf_counter() - start
 
     seconds = {"dataset": dataset_s, "train": train_s}

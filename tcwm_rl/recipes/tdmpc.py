@@ -43,6 +43,7 @@ from tcwm_rl.recipes.config import (
     resolve_device,
     run_logger,
 )
+from tcwm_rl.recipes.validation import validate_config
 
 CONFIG_DIR = config_dir("tdmpc")
 LOG = logging.getLogger(__name__)
@@ -293,6 +294,7 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
         checkpoint_every=cfg.train.checkpoint_every,
         video_episodes=cfg.train.video_episodes,
         log_every=cfg.train.log_every,
+        keep_checkpoints=cfg.train.keep_checkpoints,
     )
     # auto: every agent step of the run, at most TD-MPC2's buffer_size (1M)
     capacity = auto(cfg.train.buffer_capacity, min(cfg.steps + 1, 1_000_000))
@@ -338,6 +340,7 @@ def evaluate_run(cfg: DictConfig, **parts: nn.Module) -> dict:
     Returns:
         The evaluation report.
     """
+    validate_config(cfg, "tdmpc")
     check_run_folder(cfg)
     out = Path(cfg.output_dir)
     loop = build(cfg, **parts)
@@ -401,6 +404,7 @@ def run(cfg: DictConfig, **parts: nn.Module) -> list[dict[str, float]]:
     Returns:
         The evaluation rows.
     """
+    validate_config(cfg, "tdmpc")
     check_run_folder(cfg)
     out = Path(cfg.output_dir)
     loop = build(cfg, **parts)

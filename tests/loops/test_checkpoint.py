@@ -19,6 +19,7 @@ from tcwm_rl.loops import (
 )
 from tcwm_rl.models import make_tdmpc_world_model
 from tcwm_rl.objectives import TDMPCLoss
+from tcwm_rl.utils.checkpoint import write_digests
 
 META = {"recipe": "tdmpc", "env": "dmc/cartpole-swingup", "obs": "state", "model": "tiny"}
 
@@ -114,7 +115,8 @@ def test_checkpoint_folder_holds_the_buffer_as_memmap_files(tmp_path, loop_of, f
     assert path == find_checkpoint(tmp_path) and path.name.startswith("checkpoint-")
     manifest = json.loads((path / "manifest.json").read_text())
     assert set(manifest["components"]) == {"updater", "loop", "replay_buffer", "rng"}
-    assert manifest["metadata"] == {"format": 3, "step": 100, "meta": META}  # agent steps
+    metadata = {"format": 3, "step": 100, "meta": META, "digests": "sha256"}  # agent steps
+    assert manifest["metadata"] == metadata
     buffer_dir = path / manifest["components"]["replay_buffer"]["path"]
     assert list((buffer_dir / "storage").rglob("*.memmap"))  # TorchRL's dumps, not a pickle
     saved = load_checkpoint(tmp_path, META)
@@ -160,7 +162,7 @@ def test_a_save_killed_half_way_leaves_the_previous_checkpoint(
     (tmp_path / f".{first.name}.stage-0123").mkdir()
     assert find_checkpoint(tmp_path) == first
     second = loop.save()
-    assert sorted(p.name for p in tmp_path.iterdir()) == [second.name]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [first.name, second.name]
 
 
 def test_a_checkpoint_is_on_disk_before_its_name_is_published(tmp_path, loop_of, fill, disk_events):
@@ -222,21 +224,23 @@ def test_incompatible_checkpoint_names_the_field_and_overwrites_nothing(tmp_path
     loop = loop_of(seed=0)
     fill(loop.buffer)
     path = loop.save()
-    manifest = path / "manifest.json"
-    before = manifest.read_bytes()
+    manifest, digests = path / "manifest.json", path / "digests.json"
+    before, before_digests = manifest.read_bytes(), digests.read_bytes()
     with pytest.raises(
         CheckpointError, match=r"env='dmc/cartpole-swingup' but this run has env='mw/reach-v3'"
     ):
         load_checkpoint(tmp_path, {**META, "env": "mw/reach-v3"})
     manifest.write_bytes(b"not a checkpoint")
-    with pytest.raises(CheckpointError, match="cannot be read"):
+    with pytest.raises(CheckpointError, match="manifest.json cannot be read"):
         load_checkpoint(path, META)
     future = json.loads(before)
     future["metadata"]["format"] = 99
     manifest.write_text(json.dumps(future))
+    write_digests(path)  # a later version's checkpoint, whole
     with pytest.raises(CheckpointError, match="format 99"):
         load_checkpoint(tmp_path, META)
     manifest.write_bytes(before)
+    digests.write_bytes(before_digests)
     assert load_checkpoint(tmp_path, META)["loop"]["agent_steps"] == 0
     shutil.rmtree(path)
     with pytest.raises(CheckpointError, match="no checkpoint"):

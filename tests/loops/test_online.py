@@ -188,17 +188,6 @@ def uninterrupted(tmp_path_factory, tiny_loop):
     return out, loop
 
 
-def counters(loop) -> dict:
-    state = loop.state
-    return {
-        "evals": [(r["agent_steps"], r["env_steps"]) for r in state.evals],
-        "updates": loop.updater.num_updates,
-        "buffer": len(loop.buffer),
-        **{k: getattr(state, k) for k in ("agent_steps", "updates_due", "pretrain_done")},
-        **{k: getattr(state, k) for k in ("last_eval", "last_checkpoint", "last_log")},
-    }
-
-
 def train_rows_at(out, step: int) -> dict[str, list[str]]:
     """The train scalars logged at ``step``, by name: their ``step,value`` rows."""
     folder = out / "logs" / "scalars" / "train"
@@ -216,7 +205,7 @@ def train_rows_at(out, step: int) -> dict[str, list[str]]:
     ids=["mid-pretraining", "between-batches"],
 )
 def test_a_signal_stops_at_a_safe_point_and_resume_ends_as_an_uninterrupted_run(
-    tmp_path, tiny_loop, uninterrupted, method, when, stopped_at
+    tmp_path, tiny_loop, uninterrupted, method, when, stopped_at, loop_counters
 ):
     whole_out, whole = uninterrupted
     loop = tiny_loop(tmp_path, *STOP_RUN)
@@ -237,7 +226,7 @@ def test_a_signal_stops_at_a_safe_point_and_resume_ends_as_an_uninterrupted_run(
         assert saved["updater"]["num_updates"] == 3
     resumed = tiny_loop(tmp_path, *STOP_RUN, "resume=true")
     resumed.run(resume=True)
-    assert counters(resumed) == counters(whole)
+    assert loop_counters(resumed) == loop_counters(whole)
     # the pretraining burst, cut or not, trained the same weights on the same samples: the
     # metrics logged after it (at agent step 100, its batch) are the uninterrupted run's
     at_100 = train_rows_at(tmp_path, 100)

@@ -14,7 +14,7 @@ from omegaconf import OmegaConf
 
 from tcwm_rl.loops import find_checkpoint
 from tcwm_rl.recipes import collect, evaluate, lewm, tdmpc
-from tcwm_rl.recipes.config import compose_config, first_of_each_sweep
+from tcwm_rl.recipes.config import compose_config, sweep_jobs
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -82,9 +82,13 @@ def test_a_bad_override_exits_naming_it_before_writing(
     assert list(tmp_path.iterdir()) == []  # nothing written
 
 
-def test_first_of_each_sweep_is_one_job():
-    job = first_of_each_sweep(["seed=3,1,2", "model=1M", "hydra.verbose=true", "steps=range(5,9)"])
-    assert job == ["seed=3", "model=1M", "steps=5"]
+def test_sweep_jobs_hold_each_value_once_beside_the_first_of_the_others():
+    jobs = list(sweep_jobs(["seed=3,1", "model=1M", "hydra.verbose=true", "steps=range(5,7)"]))
+    assert jobs == [
+        ["seed=3", "model=1M", "steps=5"],  # the first job: hydra's own keys left out
+        ["seed=1", "model=1M", "steps=5"],
+        ["seed=3", "model=1M", "steps=6"],
+    ]
 
 
 def test_a_sweep_makes_one_run_folder_per_job_with_hydras_record(tmp_path, monkeypatch, capsys):

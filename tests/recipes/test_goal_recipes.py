@@ -17,6 +17,7 @@ from tcwm_rl.recipes.goal import (
     build_world_model,
     prepare_dataset,
 )
+from tcwm_rl.utils.checkpoint import list_checkpoints
 
 
 def test_lewm_collects_trains_resumes_and_evaluates(tmp_path, lewm_cfg):
@@ -38,6 +39,11 @@ def test_lewm_collects_trains_resumes_and_evaluates(tmp_path, lewm_cfg):
     lewm.run(lewm_cfg("train.steps=20", "loss.rollout_weight=0.5", "resume=true"))
     resumed = load_checkpoint(run, {"recipe": "lewm"})
     assert first["updater"]["num_updates"] == 10 and resumed["updater"]["num_updates"] == 20
+    # resumed once more, the finished and evaluated run is left as it is
+    done = [p.name for p in list_checkpoints(run)], (run / "eval.json").read_bytes()
+    report = lewm.run(lewm_cfg("train.steps=20", "loss.rollout_weight=0.5", "resume=true"))
+    assert report == json.loads(done[1])
+    assert ([p.name for p in list_checkpoints(run)], (run / "eval.json").read_bytes()) == done
 
     again = evaluate.run([f"run={run}", f"out={tmp_path / 'eval'}", "eval.episodes=2"])
     assert again["planner"]["episodes"] == 2
@@ -87,7 +93,8 @@ def test_evaluate_errors_name_what_is_wrong(tmp_path, lewm_cfg):
     lewm.run(lewm_cfg("train.steps=2", "eval.episodes=1"))
     with pytest.raises(ConfigError, match="planner.nope"):
         evaluate.run([f"run={tmp_path / 'run'}", "planner.nope=3"])
-    shutil.rmtree(find_checkpoint(tmp_path / "run"))
+    for checkpoint in list_checkpoints(tmp_path / "run"):  # train.keep_checkpoints of them
+        shutil.rmtree(checkpoint)
     with pytest.raises(CheckpointError, match="no checkpoint"):
         evaluate.run([f"run={tmp_path / 'run'}"])
 

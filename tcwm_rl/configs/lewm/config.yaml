@@ -69,6 +69,7 @@ train:
                              # auto: model_steps on a dataset imported with every block phase, else env_steps
   log_every: 100
   checkpoint_every: 500
+  keep_checkpoints: 2        # newest checkpoints kept (>= 1; 2: one to continue from if the newest is damaged)
   grad_clip: 1.0             # gradient-norm clip (0: off)
   lr_schedule: constant       # constant | cosine (to 0 at the last update) | warmup_cosine (LeWM's: from lr 0
                              # linearly over the warm-up, then cosine to 0; docs/lewm.md)

@@ -45,6 +45,7 @@ train:                       # the offline loop's settings (as configs/lewm/conf
   epoch_unit: auto           # an epoch's windows: one per env step (LeWM's clips) | model_steps | auto (configs/lewm)
   log_every: 100
   checkpoint_every: 500
+  keep_checkpoints: 2        # newest checkpoints kept (>= 1; 2: one to continue from if the newest is damaged)
   grad_clip: 1.0
   lr_schedule: constant       # constant | cosine (to 0 at the last update) | warmup_cosine (LeWM's)
   warmup_steps: 0            # lr warm-up over the first updates; or 0 and set warmup_fraction

@@ -66,6 +66,7 @@ train:                       # every count in agent steps, as steps
   eval_every: auto           # auto: min(5000, steps // 4), so a short run has a curve
   eval_episodes: 5
   checkpoint_every: 5000
+  keep_checkpoints: 2        # newest checkpoints kept (>= 1; 2: one to continue from if the newest is damaged)
   video_episodes: 1
   log_every: 500
   buffer_capacity: auto      # auto: steps + 1 (every agent step of the run), at most 1M (TD-MPC2's buffer_size)
