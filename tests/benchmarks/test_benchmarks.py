@@ -158,6 +158,31 @@ def test_latent_neighbours_reads_a_run(tmp_path, lewm_tiny):
     assert "| tiny | tworoom | agent |" in results.with_suffix(".md").read_text()
 
 
+def test_goal_misses_reads_where_each_policy_ended(tmp_path, lewm_tiny):
+    from benchmarks import goal_misses
+    from tcwm_rl.recipes import lewm
+    from tcwm_rl.recipes.config import compose_config
+
+    run, results = tmp_path / "run", tmp_path / "misses.json"
+    overrides = [*lewm_tiny, f"dataset.path={tmp_path / 'data'}", f"output_dir={run}"]
+    overrides += ["dataset.episodes=20", "train.steps=2", "eval.episodes=3", "eval.videos=0"]
+    lewm.run(compose_config(lewm.CONFIG_DIR, overrides=overrides))
+    goal_misses.main(["--runs", str(run), "--label", "tiny", "--results", str(results)])
+    (row,) = json.loads(results.read_text())["runs"]
+    report = json.loads((run / "eval.json").read_text())
+    assert row["env"] == "tworoom" and row["episodes"] == 3
+    for policy in ("planner", "random"):
+        tasks = report["tasks"][policy]
+        goal = torch.tensor([t["goal_state"] for t in tasks])
+        for when in ("start", "final"):
+            state = torch.tensor([t[f"{when}_state"] for t in tasks])
+            agent = (state[:, :2] - goal[:, :2]).norm(dim=1).median()
+            got = row["policies"][policy]["fields"]["agent"][when]
+            assert got == pytest.approx(float(agent), rel=1e-5)
+        assert row["policies"][policy]["success_rate"] == report[policy]["success_rate"]
+    assert "| tiny | tworoom | agent |" in results.with_suffix(".md").read_text()
+
+
 def test_machine_line_names_the_bf16_units():
     from benchmarks.machine import cpu_vector_units, machine_description
 
