@@ -25,11 +25,15 @@ from omegaconf import DictConfig, OmegaConf
 from torch import nn
 from torchrl.record.loggers import Logger
 
-from tcwm_rl.loops import make_logger
+from tcwm_rl.data import DatasetError
+from tcwm_rl.loops import NonFiniteLossError, make_logger
 from tcwm_rl.recipes.validation import ConfigError, validate_config
 from tcwm_rl.utils import CheckpointError, find_checkpoint
 
 CONFIGS_DIR = Path(__file__).resolve().parent.parent / "configs"
+# Errors whose message names what is wrong and what would work: a job ends on them with the
+# message alone
+NAMED_ERRORS = (ConfigError, DatasetError, CheckpointError, NonFiniteLossError)
 
 
 class OutputFolderError(ConfigError):
@@ -286,7 +290,9 @@ def run_hydra(
     """Run ``task(cfg)`` under ``@hydra.main`` on the command line ``argv``.
 
     The config is ``config_dir/config.yaml`` or the in-memory ``config`` (given to hydra through
-    its ConfigStore).
+    its ConfigStore). One of the package's named errors (``NAMED_ERRORS``: a damaged dataset or
+    checkpoint, a bad value, a NaN) ends the job with its message on one line and exit status 1
+    instead of hydra's traceback.
 
     Args:
         app: names the program (``tcwm-<app>``) in hydra's help.
@@ -304,7 +310,11 @@ def run_hydra(
     )
     def _hydra_main(cfg: DictConfig) -> None:
         OmegaConf.set_readonly(cfg, True)
-        task(cfg)
+        try:
+            task(cfg)
+        except NAMED_ERRORS as err:  # their message says what is wrong: no traceback wall
+            sys.stderr.write(f"tcwm-{app}: {type(err).__name__}: {err}\n")
+            raise SystemExit(1) from None
 
     saved_argv, sys.argv = sys.argv, [f"tcwm-{app}", *argv]
     try:

@@ -126,6 +126,22 @@ def test_output_dir_wins_and_is_hydras_run_dir(tmp_path, monkeypatch):
     assert not (tmp_path / "runs").exists()
 
 
+def test_a_named_error_inside_a_job_ends_it_on_one_line(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    args = ["episodes=1", "episode_steps=2", "image_size=16", "out=data", "progress=false"]
+    collect.main([*args, *NO_LOGGING])
+    pixels = tmp_path / "data" / "steps" / "pixels.memmap"
+    pixels.write_bytes(pixels.read_bytes()[:100])  # a truncated storage file
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as end:
+        collect.main([*args, *NO_LOGGING])  # the same dataset, collected again
+    assert end.value.code == 1
+    err = capsys.readouterr().err
+    assert err.startswith("tcwm-collect: DatasetError: ") and "pixels.memmap" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert pixels.stat().st_size == 100
+
+
 @pytest.mark.slow
 def test_a_non_editable_install_runs_from_an_empty_folder(tmp_path):
     """The wheel (what ``pip install .`` installs) holds the configs: its recipes run from a
