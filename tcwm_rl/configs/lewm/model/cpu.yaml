@@ -15,6 +15,14 @@ model:
   predictor_mlp_dim: 256
   predictor_dim: null         # width between predictor blocks; null: latent_dim (LeWM's layout)
   predictor_projector_dim: null     # null: a Linear head after the predictor
+  predictor_input_proj: true        # ours: a Linear from the latent to the width; false: none (LeWM's)
+  predictor_pos_std: 0.02           # ours: positions N(0, 0.02^2); LeWM's: 1.0
+  predictor_block_norms: false      # true: LeWM's LayerNorm inside attention and MLP
+  predictor_dropout: 0.0            # LeWM's: 0.1
+  action_embedder: mlp              # ours: Linear, SiLU, Linear; lewm: LeWM's Conv1d-smoothed Embedder
+  action_smoothed_dim: 10           # action_embedder=lewm: its smoothing width and MLP scale
+  action_mlp_scale: 4
+  pixel_normalization: symmetric    # ours: pixels to [-1, 1]; imagenet: LeWM's ImageNet mean / std
   history: 3
 batch_size: 32               # windows of history + 1 model steps
 planner:
