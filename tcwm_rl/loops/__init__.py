@@ -13,8 +13,9 @@ from tcwm_rl.loops.goal_eval import (
 )
 from tcwm_rl.loops.logging import LOGGER_BACKENDS, make_logger, trim_csv_scalars
 from tcwm_rl.loops.offline import OfflineLoop, OfflineLoopConfig, recalibrate_batchnorm
-from tcwm_rl.loops.online import OnlineLoop, OnlineLoopConfig, RunStopped
+from tcwm_rl.loops.online import OnlineLoop, OnlineLoopConfig
 from tcwm_rl.loops.plot import plot_goal_eval, plot_learning_curve
+from tcwm_rl.loops.stopping import RunStopped
 from tcwm_rl.loops.updater import (
     NonFiniteLossError,
     StaleOptimizerError,

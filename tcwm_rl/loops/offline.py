@@ -13,6 +13,7 @@ from typing import Any
 import torch
 from torch import nn
 from torch.optim.swa_utils import update_bn
+from torchrl.checkpoint import StopOnSignal
 from torchrl.data import SliceSampler, TensorDictReplayBuffer
 from torchrl.objectives import LossModule
 from torchrl.record.loggers import Logger
@@ -23,7 +24,9 @@ from tcwm_rl.loops.logging import trim_csv_scalars
 from tcwm_rl.loops.lr_schedule import LR_SCHEDULES, make_lr_scheduler, warmup_length
 from tcwm_rl.loops.lr_schedule import lr_factor as schedule_factor
 from tcwm_rl.loops.resume import say_finished
+from tcwm_rl.loops.stopping import RunStopped, notice_stop
 from tcwm_rl.loops.updater import Updater
+from tcwm_rl.utils.checkpoint import find_checkpoint
 
 SCHEDULE_INTERVALS = ("step", "epoch")
 PRECISIONS = ("fp32", "bf16")
@@ -219,9 +222,10 @@ class OfflineLoop:
     optimiser, update count), the logged history, the scheduler and the RNG state, so
     ``run(resume=True)`` continues exactly; ``meta`` is stored with it and must match on resume.
     Each save first checks the weights and moments finite (``Updater.check_finite``), so no
-    checkpoint keeps a blown-up model. A resumed run takes the optimiser settings that the
-    config changed since the checkpoint (``optim.lr=...``: the scheduler follows the new base
-    lr; said on stderr); a finished one trains, logs and saves nothing, says so and sets
+    checkpoint keeps a blown-up model. SIGINT or SIGTERM during ``run`` (TorchRL's
+    ``StopOnSignal``) stops it after the update in flight, saved (``RunStopped``, exit code
+    130 / 143). A resumed run takes the optimiser settings that the config changed since the
+    checkpoint (``optim.lr=...``: the scheduler follows the new base lr; said on stderr); a finished one trains, logs and saves nothing, says so and sets
     ``resumed_finished`` (the recipes then skip what followed training, when it is done).
 
     Args:
@@ -301,6 +305,10 @@ class OfflineLoop:
 
         Returns:
             The last update's scalars (none for a finished run resumed).
+
+        Raises:
+            RunStopped: SIGINT or SIGTERM (TorchRL's ``StopOnSignal``) stopped the run after
+                an update, with its checkpoint saved; ``resume=true`` continues it exactly.
         """
         metrics: dict[str, float] = {}
         total = self.config.total_steps
@@ -315,7 +323,7 @@ class OfflineLoop:
         bar = tqdm(
             total=total, initial=self.num_updates, desc="train", disable=not self.config.progress
         )
-        with bar:
+        with bar, StopOnSignal(on_request=notice_stop) as stop:
             while self.num_updates < total:
                 metrics = self.update()
                 bar.update(1)
@@ -326,9 +334,21 @@ class OfflineLoop:
                     )
                 if self.num_updates % self.config.checkpoint_every == 0:
                     self.save()
+                if stop.requested:
+                    self._stop(stop.signal_name)
         if self._saved_at != self.num_updates:
             self.save()
         return metrics
+
+    def _stop(self, signal_name: str) -> None:
+        """Save (unless this update is saved), say where the run stopped and raise
+        ``RunStopped``."""
+        path = (
+            self.save() if self._saved_at != self.num_updates else find_checkpoint(self.output_dir)
+        )
+        stopped = RunStopped(signal_name, self.num_updates, "updates", path)
+        sys.stderr.write(f"{stopped}\n")
+        raise stopped
 
     def _log(self, metrics: dict[str, float]) -> None:
         self.history.append({"update": self.num_updates, **metrics})

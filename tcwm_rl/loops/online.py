@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import os
 import resource
-import signal
 import sys
 import time
 from collections.abc import Callable
@@ -28,6 +26,7 @@ from tcwm_rl.loops.evaluation import EvalResult, evaluate
 from tcwm_rl.loops.logging import trim_csv_scalars
 from tcwm_rl.loops.plot import plot_learning_curve
 from tcwm_rl.loops.resume import say_finished
+from tcwm_rl.loops.stopping import RunStopped, notice_stop
 from tcwm_rl.loops.updater import Updater
 from tcwm_rl.utils import write_json_atomic
 from tcwm_rl.utils.checkpoint import CheckpointError, find_checkpoint
@@ -96,42 +95,6 @@ class LoopState:
     wall_seconds: float = 0.0  # seconds of running summed over resumed pieces
     peak_rss_mb: float = 0.0  # the largest resident set of any piece so far
     step_unit: str = "agent"  # absent from checkpoints that counted env steps
-
-
-class RunStopped(SystemExit):
-    """A run stopped by SIGINT or SIGTERM (``OnlineLoop.run``) after saving its checkpoint.
-
-    ``resume=true`` continues it. A ``SystemExit`` with code 128 + the signal's number (130
-    for SIGINT, 143 for SIGTERM: a shell's code for a process a signal ended), so the
-    process exits without a traceback and a scheduler or a ``&&`` chain sees an unfinished
-    run, not a finished one.
-
-    Args:
-        signal_name: the signal's name (``SIGINT`` or ``SIGTERM``).
-        agent_steps: the agent steps the run stopped at.
-        checkpoint: the folder of the checkpoint it saved.
-    """
-
-    def __init__(self, signal_name: str, agent_steps: int, checkpoint: Path) -> None:
-        super().__init__(128 + signal.Signals[signal_name].value)
-        self.signal_name, self.agent_steps, self.checkpoint = signal_name, agent_steps, checkpoint
-
-    def __str__(self) -> str:
-        return (
-            f"{self.signal_name}: the run stopped at {self.agent_steps} agent steps with its "
-            f"checkpoint {self.checkpoint}; resume=true continues it."
-        )
-
-
-def _notice_stop(signal_name: str) -> None:
-    """``StopOnSignal``'s callback: say at once that the run will stop. ``os.write``, not
-    ``print``: a signal handler may run while a tqdm bar is half way through writing to
-    ``sys.stderr``, and a second buffered write there would raise."""
-    os.write(
-        2,
-        f"\n{signal_name}: the run saves a checkpoint and stops after this phase "
-        "(a second signal stops it at once, without one)\n".encode(),
-    )
 
 
 def peak_rss_mb() -> float:
@@ -303,7 +266,10 @@ class OnlineLoop:
         if not self._stopping():
             return
         path = find_checkpoint(self.out_dir) if self._saved == self._progress_mark() else None
-        stopped = RunStopped(self._stop.signal_name, self.state.agent_steps, path or self.save())
+        checkpoint = path or self.save()
+        stopped = RunStopped(
+            self._stop.signal_name, self.state.agent_steps, "agent steps", checkpoint
+        )
         sys.stderr.write(f"{stopped}\n")
         raise stopped
 
@@ -534,7 +500,7 @@ class OnlineLoop:
         Raises:
             RunStopped: SIGINT or SIGTERM stopped the run (after saving its checkpoint).
         """
-        with StopOnSignal(on_request=_notice_stop) as self._stop:
+        with StopOnSignal(on_request=notice_stop) as self._stop:
             try:
                 self._run(resume)
             finally:

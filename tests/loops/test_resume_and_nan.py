@@ -5,6 +5,7 @@ a training run killed with SIGKILL at random points and resumed ends as an unint
 
 import hashlib
 import math
+import os
 import random
 import signal
 import subprocess
@@ -16,7 +17,13 @@ import pytest
 import torch
 from torch import nn
 
-from tcwm_rl.loops import OfflineLoop, OfflineLoopConfig, find_checkpoint, load_checkpoint
+from tcwm_rl.loops import (
+    OfflineLoop,
+    OfflineLoopConfig,
+    RunStopped,
+    find_checkpoint,
+    load_checkpoint,
+)
 from tcwm_rl.loops.logging import make_logger
 from tcwm_rl.loops.updater import NonFiniteLossError, NonFiniteStateError
 from tcwm_rl.objectives.statistics import effective_rank
@@ -139,6 +146,34 @@ def test_a_finished_offline_run_resumed_trains_logs_and_saves_nothing(tmp_path, 
         assert f"already at 10 updates of {steps} (train.steps)" in err
         assert "raise train.steps= to continue" in err
         assert tree_bytes(tmp_path) == before
+
+
+def test_a_signal_stops_an_offline_run_after_an_update_and_resume_ends_as_uninterrupted(
+    tmp_path,
+):
+    whole = toy_loop(tmp_path / "whole", steps=12)
+    whole.run()
+    loop = toy_loop(tmp_path / "cut", steps=12)
+    update, handler = loop.update, signal.getsignal(signal.SIGTERM)
+
+    def update_then_signal():
+        metrics = update()
+        if loop.num_updates == 7:  # between the periodic saves at 5 and 10
+            os.kill(os.getpid(), signal.SIGTERM)
+        return metrics
+
+    loop.update = update_then_signal
+    with pytest.raises(RunStopped) as stop:
+        loop.run()
+    assert stop.value.code == 143 and stop.value.done == 7 and "updates" in str(stop.value)
+    assert signal.getsignal(signal.SIGTERM) is handler  # the run's handler is undone
+    assert stop.value.checkpoint == find_checkpoint(tmp_path / "cut")
+    assert load_checkpoint(tmp_path / "cut", loop.meta)["updater"]["num_updates"] == 7
+    resumed = toy_loop(tmp_path / "cut", steps=12)
+    resumed.run(resume=True)
+    for a, b in zip(resumed.loss.parameters(), whole.loss.parameters(), strict=True):
+        assert torch.equal(a, b)
+    assert resumed.history == whole.history
 
 
 def test_offline_resume_with_twice_the_steps_equals_an_uninterrupted_run(tmp_path):
