@@ -28,11 +28,15 @@ from tcwm_rl.data.offline import (
 )
 from tcwm_rl.data.replay import (
     DEFAULT_TRAJ_KEY,
+    PRIORITY_WEIGHT_KEY,
+    PrioritizedTrajectorySampler,
+    PrioritySettings,
     ReplayBufferAdapter,
     TrajectoryReplayBuffer,
     load_buffer,
     make_replay_buffer,
     read_buffer,
+    update_slice_priorities,
 )
 from tcwm_rl.data.writing import open_writer
 
@@ -42,6 +46,9 @@ __all__ = [
     "DEFAULT_TRAJ_KEY",
     "FORMAT_VERSION",
     "POLICIES",
+    "PRIORITY_WEIGHT_KEY",
+    "PrioritizedTrajectorySampler",
+    "PrioritySettings",
     "CorrelatedRandomPolicy",
     "DatasetError",
     "DatasetMeta",
@@ -67,5 +74,6 @@ __all__ = [
     "read_buffer",
     "open_writer",
     "read_meta",
+    "update_slice_priorities",
     "verify_dataset",
 ]

@@ -1,22 +1,229 @@
-"""Replay-buffer factory: TorchRL's TensorDictReplayBuffer with a SliceSampler, the layout
-check of what it is extended with, and its checkpoint adapter (TorchRL's own
-``dumps``/``loads`` of the filled rows only, plus loading into a buffer of another
-capacity)."""
+"""Replay-buffer factory: TorchRL's TensorDictReplayBuffer with a SliceSampler (uniform, or
+prioritised as TD-MPC's), the layout check of what it is extended with, and its checkpoint
+adapter (TorchRL's own ``dumps``/``loads`` of the filled rows only, plus loading into a
+buffer of another capacity)."""
 
 from __future__ import annotations
 
 import json
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 from torchrl.checkpoint import CheckpointAdapter
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.data.replay_buffers import SliceSampler
+from torchrl.data.replay_buffers import PrioritizedSliceSampler, SliceSampler
+from torchrl.data.replay_buffers.samplers import (
+    CudaSumSegmentTreeFp32,
+    PrioritizedSampler,
+    SumSegmentTreeFp32,
+)
+from torchrl.data.replay_buffers.storages import Storage
+from torchrl.data.replay_buffers.utils import unravel_index
 
 DEFAULT_TRAJ_KEY: NestedKey = ("collector", "traj_ids")
+# The key of a prioritised sample's importance weights ([B, T]; TorchRL's own name).
+PRIORITY_WEIGHT_KEY = "priority_weight"
+
+
+@dataclass(frozen=True)
+class PrioritySettings:
+    """Prioritised experience replay (Schaul et al. 2016) as TD-MPC's ``ReplayBuffer`` uses it.
+
+    Attributes:
+        alpha: the priority exponent of the sampling probabilities (0: uniform).
+        beta: the importance-weight exponent (0: no correction, 1: full correction).
+        eps: added to each priority a slice is given, so none is zero.
+    """
+
+    alpha: float = 0.6
+    beta: float = 0.4
+    eps: float = 1e-6
+
+    def __post_init__(self) -> None:
+        if not self.alpha >= 0:
+            raise ValueError(
+                f"PrioritySettings.alpha must be >= 0 (0 samples uniformly; TD-MPC uses 0.6), "
+                f"got {self.alpha}."
+            )
+        if not 0 <= self.beta <= 1:
+            raise ValueError(
+                f"PrioritySettings.beta must be in [0, 1] (TD-MPC uses 0.4), got {self.beta}."
+            )
+        if not self.eps > 0:
+            raise ValueError(
+                f"PrioritySettings.eps must be > 0 (TD-MPC uses 1e-6), got {self.eps}."
+            )
+
+
+class _TensorTree:
+    """A flat-tensor stand-in for TorchRL's compiled sum / min segment trees (their
+    ``[]``, ``query`` and ``scan_lower_bound``), for when torchrl's C++ extension does not load
+    (the torchrl 0.15.0 wheel's does not with torch 2.13): O(capacity) per draw, not O(log)."""
+
+    def __init__(
+        self, capacity: int, reduce: str, dtype: torch.dtype, device: torch.device | None
+    ) -> None:
+        self.reduce, self.device = reduce, torch.device(device or "cpu")
+        empty = 0.0 if reduce == "sum" else torch.finfo(dtype).max  # the trees' identities
+        self.values = torch.full((capacity,), empty, dtype=dtype, device=self.device)
+
+    def __getitem__(self, index: Any) -> Any:
+        if isinstance(index, np.ndarray):  # numpy in, numpy out (as the compiled trees)
+            return self.values[torch.from_numpy(index).to(self.device)].cpu().numpy()
+        if isinstance(index, torch.Tensor):
+            return self.values[index.to(self.device)]
+        return self.values[int(index)].item()
+
+    def __setitem__(self, index: Any, value: Any) -> None:
+        if isinstance(index, np.ndarray):
+            index = torch.from_numpy(index)
+        index = torch.as_tensor(index, device=self.device)
+        self.values[index] = torch.as_tensor(value, dtype=self.values.dtype, device=self.device)
+
+    def query(self, left: Any, right: Any) -> float:
+        values = self.values[int(left) : int(right)]
+        return (values.double().sum() if self.reduce == "sum" else values.min()).item()
+
+    def scan_lower_bound(self, mass: Any) -> Any:
+        """The first index whose running sum exceeds each ``mass`` (so never an empty entry)."""
+        cumsum = self.values.double().cumsum(0)
+        below_total = torch.nextafter(cumsum[-1], cumsum.new_zeros(()))
+        masses = torch.as_tensor(mass, dtype=torch.float64, device=self.device)
+        index = torch.searchsorted(cumsum, masses.clamp_max(below_total), side="right")
+        return index.cpu().numpy() if isinstance(mass, np.ndarray) else index
+
+
+class PrioritizedTrajectorySampler(PrioritizedSliceSampler):
+    """TorchRL's ``PrioritizedSliceSampler`` with TD-MPC's replay rules (its ``ReplayBuffer``).
+
+    A slice's priority is its start step's; a sample is ``[B, T]`` (``output_layout=
+    "batch_time"``) and carries ``"index"`` ``[B, T, storage ndim]`` (the storage coordinates;
+    ``[:, 0]`` are the starts :func:`update_slice_priorities` sets) and ``"priority_weight"``
+    ``[B, T]`` (the slice's weight along T): ``w = (N P(i)) ** -beta`` over the batch's max.
+    Where it differs from TorchRL's sampler:
+
+    - weights: normalised by the batch's max (the reference's) in :meth:`sample`, not by the
+      buffer's least probability (TorchRL's, over every stored step, starts or not).
+    - new steps enter at the highest priority of the slice starts held (the reference's
+      current max, 1.0 for the first; set by :meth:`hold_entry_priority`), not TorchRL's
+      highest ever.
+    - draws come from torch's global RNG (TorchRL's CPU trees draw from numpy's), so
+      ``torch.manual_seed`` and a checkpointed torch RNG fix them, as the uniform sampler's.
+    - TorchRL's compiled priority trees, or :class:`_TensorTree` where they do not load.
+    - :meth:`loads` keeps this sampler's alpha, beta, eps (TorchRL's takes the saved ones).
+
+    Args:
+        max_capacity: the buffer's capacity.
+        slice_len: the consecutive steps per slice.
+        traj_key: the key of the trajectory ids.
+        settings: alpha, beta, eps.
+    """
+
+    def __init__(
+        self, max_capacity: int, slice_len: int, traj_key: NestedKey, settings: PrioritySettings
+    ) -> None:
+        super().__init__(
+            max_capacity=max_capacity,
+            alpha=settings.alpha,
+            beta=settings.beta,
+            eps=settings.eps,
+            slice_len=slice_len,
+            traj_key=traj_key,
+            strict_length=True,
+        )
+        # PrioritizedSliceSampler's __init__ takes no output_layout; its sample honours it
+        self.output_layout = "batch_time"
+        self.settings = settings
+        self._entry_priority = 1.0
+
+    def _init(self) -> None:
+        cuda = self._device is not None and self._device.type == "cuda"
+        if (CudaSumSegmentTreeFp32 if cuda else SumSegmentTreeFp32) is not None:
+            return super()._init()
+        self._sum_tree = _TensorTree(self._max_capacity, "sum", self.dtype, self._device)
+        self._min_tree = _TensorTree(self._max_capacity, "min", self.dtype, self._device)
+        self._max_priority = None
+
+    @property
+    def _rng(self) -> torch.Generator | None:
+        generator = self.__dict__.get("_generator")
+        if generator is None and self.device.type == "cpu":
+            return torch.default_generator  # not None: TorchRL's CPU path would use numpy's
+        return generator
+
+    @_rng.setter
+    def _rng(self, generator: torch.Generator | None) -> None:
+        self.__dict__["_generator"] = generator
+
+    @property
+    def default_priority(self) -> float:
+        return self._entry_priority
+
+    def hold_entry_priority(self, storage: Storage) -> None:
+        """Set the priority the steps written next enter at: the highest that a slice start
+        in ``storage`` holds (the steps about to be overwritten included, as the reference's
+        ``add``), so they weigh as that start does; 1.0 when there is none."""
+        self._entry_priority = 1.0
+        if len(storage) == 0 or self._alpha == 0:  # alpha 0: every priority weighs the same
+            return
+        held = torch.as_tensor(self._sum_tree[torch.arange(len(storage))]).double()
+        held[self._invalid_starts(storage).to(held.device)] = 0.0
+        top = held.max().item()
+        if top > 0:  # the trees hold (priority + eps) ** alpha
+            self._entry_priority = max(top ** (1 / self._alpha) - self._eps, 0.0)
+
+    def _preceding_stop_idx(
+        self,
+        storage: Storage,
+        lengths: torch.Tensor,
+        seq_length: int,
+        start_idx: torch.Tensor,
+    ) -> torch.Tensor:
+        """TorchRL's steps no slice starts at (each trajectory's last ``seq_length - 1``, as
+        flat indices of the trajectories' order), without its Python loop over trajectories
+        (24 ms a draw at 1,000 of them); strict length and no span, as this sampler is."""
+        lengths = lengths.cpu()
+        forbidden = lengths.clamp_max(seq_length - 1)
+        first = torch.repeat_interleave(lengths.cumsum(0) - forbidden, forbidden)
+        within = torch.arange(int(forbidden.sum())) - torch.repeat_interleave(
+            forbidden.cumsum(0) - forbidden, forbidden
+        )
+        stops = first + within
+        if storage._is_full:
+            stops = self._wrap_within_columns(stops, start_idx, time_length=storage.shape[0])
+        return stops
+
+    def _invalid_starts(self, storage: Storage) -> torch.Tensor:
+        """The flat indices no slice starts at (each trajectory's last ``slice_len - 1``
+        steps), found as TorchRL's ``sample`` finds them."""
+        start_idx, _, lengths = self._get_stop_and_length(storage)
+        stops = self._preceding_stop_idx(storage, lengths, self.slice_len, start_idx)
+        if storage.ndim > 1:  # from the [env, time] order of the lengths to the storage's
+            coords = unravel_index(stops, (storage.shape[-1], *storage.shape[:-1]))
+            coords = (coords[-1], *coords[:-1])
+            stops = torch.as_tensor(
+                np.ravel_multi_index([c.numpy() for c in coords], storage.shape)
+            )
+        return stops
+
+    def sample(self, storage: Storage, batch_size: int) -> tuple[Any, dict]:
+        index, info = super().sample(storage, batch_size)
+        # TorchRL's weights are (p_i / p_min) ** -beta, flat: over their max they are the
+        # reference's (N P(i)) ** -beta / max over the batch; [B, T] as the index
+        weight = info[PRIORITY_WEIGHT_KEY].reshape(index[0].shape)
+        info[PRIORITY_WEIGHT_KEY] = weight / weight.max()
+        return index, info
+
+    def loads(self, path: str | Path) -> None:
+        super().loads(path)
+        # the alpha setter re-expresses the loaded trees with the saved eps, then eps is ours
+        self.alpha = self.settings.alpha
+        self.beta, self._eps = self.settings.beta, self.settings.eps
 
 
 class FilledRows:
@@ -43,7 +250,8 @@ class TrajectoryReplayBuffer(TensorDictReplayBuffer):
     checks that layout and the trajectory ids (``traj_key``: one env's own, never another's),
     and raises a ``ValueError`` that says which ``num_envs`` to build the buffer with.
     ``dumps`` writes only the filled rows (:class:`FilledRows`; read back with
-    :func:`load_buffer`).
+    :func:`load_buffer`). With a :class:`PrioritizedTrajectorySampler`, ``extend`` first sets
+    the priority the new steps enter at (``hold_entry_priority``).
 
     Args:
         num_envs: the envs whose batches ``extend`` takes.
@@ -77,6 +285,8 @@ class TrajectoryReplayBuffer(TensorDictReplayBuffer):
                     "envs of an [E, T] batch; give each env's trajectories their own ids (TorchRL's "
                     "collectors do)."
                 )
+        if isinstance(self.sampler, PrioritizedTrajectorySampler):
+            self.sampler.hold_entry_priority(self.storage)
         return super().extend(data, **kwargs)
 
 
@@ -88,6 +298,7 @@ def make_replay_buffer(
     traj_key: NestedKey = DEFAULT_TRAJ_KEY,
     scratch_dir: str | None = None,
     num_envs: int = 1,
+    priority: PrioritySettings | None = None,
 ) -> TrajectoryReplayBuffer:
     """A replay buffer that samples slices of consecutive steps of one trajectory.
 
@@ -103,11 +314,16 @@ def make_replay_buffer(
         scratch_dir: the folder of a ``LazyMemmapStorage`` (for pixel datasets larger than
             memory); None: a ``LazyTensorStorage`` on ``storage_device``.
         num_envs: the envs whose batches ``extend`` takes.
+        priority: None: slices drawn uniformly (TorchRL's ``SliceSampler``); given: drawn by
+            priority (:class:`PrioritizedTrajectorySampler`, TD-MPC's replay), the sample
+            then also carries ``"priority_weight"`` ``[batch_size, slice_len]``; set the
+            priorities with :func:`update_slice_priorities`.
 
     Returns:
         A buffer whose ``sample()`` returns ``batch_size`` slices of ``slice_len``
         consecutive steps with batch_size ``[batch_size, slice_len]``; slices never cross
-        trajectories (split by ``traj_key``).
+        trajectories (split by ``traj_key``); ``"index"`` ``[batch_size, slice_len, ndim]``
+        holds each step's storage coordinates.
 
     Raises:
         ValueError: if ``capacity`` < ``slice_len`` x ``num_envs``, or ``slice_len``,
@@ -130,12 +346,15 @@ def make_replay_buffer(
         )
     else:
         storage = LazyTensorStorage(capacity, device=storage_device, ndim=ndim)
-    sampler = SliceSampler(
-        slice_len=slice_len,
-        traj_key=traj_key,
-        strict_length=True,
-        output_layout="batch_time",
-    )
+    if priority is None:
+        sampler = SliceSampler(
+            slice_len=slice_len,
+            traj_key=traj_key,
+            strict_length=True,
+            output_layout="batch_time",
+        )
+    else:
+        sampler = PrioritizedTrajectorySampler(capacity, slice_len, traj_key, priority)
     return TrajectoryReplayBuffer(
         num_envs=num_envs,
         traj_key=traj_key,
@@ -143,6 +362,46 @@ def make_replay_buffer(
         sampler=sampler,
         batch_size=batch_size * slice_len,
     )
+
+
+def update_slice_priorities(
+    buffer: TensorDictReplayBuffer, sample: TensorDictBase, priority: torch.Tensor
+) -> None:
+    """Give each slice of ``sample`` a new priority (the reference: ``priorities[start] =
+    priority + eps``; the sampler adds eps).
+
+    Args:
+        buffer: a prioritised buffer (``make_replay_buffer(..., priority=PrioritySettings())``).
+        sample: a ``[B, T]`` sample of ``buffer``; reads ``"index"`` (its ``[:, 0]``: the
+            slice starts).
+        priority: ``[B]``, one per slice (e.g. its TD error summed over the slice), >= 0.
+
+    Raises:
+        TypeError: if ``buffer`` does not sample by priority.
+        ValueError: if ``priority`` is not ``[B]``, or not finite and >= 0.
+    """
+    if not isinstance(buffer.sampler, PrioritizedSampler):
+        raise TypeError(
+            f"update_slice_priorities: the buffer's sampler is a {type(buffer.sampler).__name__}, "
+            "which has no priorities; build the buffer with make_replay_buffer(..., "
+            "priority=PrioritySettings())."
+        )
+    start = sample.get("index")[:, 0]  # [B, ndim]: the storage coordinates of each start
+    if start.shape[-1] == 1:
+        start = start[:, 0]  # a 1-d storage's flat indices
+    if priority.shape != start.shape[:1]:
+        raise ValueError(
+            f"update_slice_priorities: priority has shape {list(priority.shape)}, but the "
+            f"sample has {start.shape[0]} slices; give one priority per slice ([B])."
+        )
+    priority = priority.detach()
+    bad = int((~torch.isfinite(priority) | (priority < 0)).sum())
+    if bad:
+        raise ValueError(
+            f"update_slice_priorities: priorities must be finite and >= 0 (e.g. absolute TD "
+            f"errors), got {bad} of {priority.numel()} that are not."
+        )
+    buffer.update_priority(start, priority)
 
 
 def read_buffer(path: str | Path) -> TensorDictBase | None:
@@ -181,7 +440,11 @@ def load_buffer(buffer: TensorDictReplayBuffer, path: str | Path) -> None:
     ``capacity`` of them when there are more), so a resumed run may change the capacity. A
     buffer saved before it filled (its :class:`FilledRows` dump) never wrapped, so extending
     an empty buffer of its capacity with its rows puts each at its index again, the writer's
-    cursor after the last: the buffer as it was.
+    cursor after the last: the buffer as it was, a prioritised one's priorities loaded back
+    with TorchRL's sampler ``loads``. Loaded into another capacity, a prioritised buffer's
+    steps move to other indices and its priorities start afresh: every step enters as into
+    an empty buffer (priority 1.0, the reference's first), as do the steps of a buffer saved
+    without priorities.
 
     Args:
         buffer: the buffer to fill.
@@ -189,9 +452,16 @@ def load_buffer(buffer: TensorDictReplayBuffer, path: str | Path) -> None:
     """
     path = Path(path)
     saved = path / "storage" / "storage_metadata.json"
+    prioritized = isinstance(buffer.sampler, PrioritizedSampler)
+    priorities = path / "sampler" / "sampler_metadata.json"
+    # saved with priorities for this capacity (a prioritised sampler's dumps names its own)
+    same_priorities = (
+        priorities.is_file()
+        and json.loads(priorities.read_text())["_max_capacity"] == buffer.storage.max_size
+    )
     if saved.is_file():
         shape = TensorDict.load_memmap(path / "storage").shape[: buffer.storage.ndim]
-        if shape.numel() == buffer.storage.max_size:
+        if shape.numel() == buffer.storage.max_size and (same_priorities or not prioritized):
             buffer.loads(path)
             return
     buffer.empty()
@@ -199,6 +469,8 @@ def load_buffer(buffer: TensorDictReplayBuffer, path: str | Path) -> None:
     if contents is not None:
         keep = buffer.storage.max_size // (contents.shape[0] if contents.ndim > 1 else 1)
         buffer.extend(contents[..., -keep:])
+        if prioritized and same_priorities:  # each step at its saved index again
+            buffer.sampler.loads(path / "sampler")
 
 
 class ReplayBufferAdapter(CheckpointAdapter):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import resource
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -177,6 +177,12 @@ class OnlineLoop:
         meta: the run's identity stored with the checkpoint (``env`` titles the curve).
         video_env: the env of the final videos; None: no videos.
         progress: show tqdm bars on stderr.
+        step_hooks: each called with the agent steps before collecting starts (a resumed run
+            included), after each batch's updates (before its evaluation) and before
+            ``evaluate_checkpoint``: schedules of the policy's settings
+            (``PlannerSchedule``), e.g. ``lambda step: schedule(planner, step)``.
+        after_update: called with each update's batch after its step (e.g. a prioritised
+            buffer's priority update from the ``td_error`` the loss wrote into it).
     """
 
     def __init__(
@@ -192,7 +198,10 @@ class OnlineLoop:
         meta: dict[str, Any],
         video_env: EnvBase | None = None,
         progress: bool = True,
+        step_hooks: Sequence[Callable[[int], None]] = (),
+        after_update: Callable[[TensorDictBase], None] | None = None,
     ) -> None:
+        self.step_hooks, self.after_update = tuple(step_hooks), after_update
         self.env, self.eval_env, self.video_env = env, eval_env, video_env
         self.policy, self.buffer, self.updater = policy, buffer, updater
         self.logger, self.out_dir, self.cfg, self.meta = logger, Path(out_dir), config, meta
@@ -302,6 +311,7 @@ class OnlineLoop:
         self.checkpoints.load({"updater"})
         # the loop state's agent_steps: agent steps in checkpoints of every version
         loop = Checkpoint.read_component(find_checkpoint(self.out_dir), "loop")
+        self._run_step_hooks(loop["agent_steps"])
         return self.evaluate_models(episodes, {"agent_steps": loop["agent_steps"]})
 
     def evaluate_models(self, episodes: int, source: dict[str, Any]) -> dict[str, Any]:
@@ -357,11 +367,23 @@ class OnlineLoop:
             dynamic_ncols=True,
         )
 
+    def _run_step_hooks(self, agent_steps: int) -> None:
+        for hook in self.step_hooks:
+            hook(agent_steps)
+
+    def _update_once(self) -> dict[str, float]:
+        """One update on a buffer sample (then ``after_update`` on it); its metrics."""
+        batch = self.buffer.sample()
+        metrics = self.updater.step(batch)
+        if self.after_update is not None:
+            self.after_update(batch)
+        return metrics
+
     def _update(self, count: int) -> dict[str, float]:
         """``count`` updates on buffer samples; the last one's metrics."""
         metrics: dict[str, float] = {}
         for _ in range(count):
-            metrics = self.updater.step(self.buffer.sample())
+            metrics = self._update_once()
         return metrics
 
     def _pretrain(self) -> dict[str, float]:
@@ -370,7 +392,7 @@ class OnlineLoop:
         total, metrics = self.cfg.pretrain_updates, {}
         with self._bar(total, "pretraining", "update", self.state.pretrain_done) as bar:
             while self.state.pretrain_done < total and not self._stopping():
-                metrics = self.updater.step(self.buffer.sample())
+                metrics = self._update_once()
                 self.state.pretrain_done += 1
                 bar.update()
         self.state.pretrained = self.state.pretrain_done >= total
@@ -443,6 +465,7 @@ class OnlineLoop:
                 count = int(self.state.updates_due)
                 self.state.updates_due -= count
                 metrics = self._update(count)
+        self._run_step_hooks(self.state.agent_steps)
         if metrics and self.state.agent_steps - self.state.last_log >= self.cfg.log_every:
             self._log(metrics, "train")
             self.state.last_log = self.state.agent_steps
@@ -470,6 +493,7 @@ class OnlineLoop:
             dynamic_ncols=True,
         )
         try:
+            self._run_step_hooks(self.state.agent_steps)
             if self.state.agent_steps >= self.cfg.seed_steps and not self.state.pretrained:
                 self._train_and_check(0, bar)  # a burst a stop cut short, resumed
             if self._stopping() or self.state.agent_steps >= self.cfg.total_steps:

@@ -156,12 +156,16 @@ class Updater:
             opt.step()
         return norms
 
+    def _target_due(self) -> bool:
+        """Whether this update steps the target updater (every update here)."""
+        return True
+
     def _lr_factor(self) -> float:
         return self.lr_factor(self.num_updates) if self.lr_factor is not None else 1.0
 
     def _finish(self, out: TensorDictBase, norms: dict[str, float]) -> dict[str, float]:
-        """Target update, count, and the metrics of ``step``."""
-        if self.target_updater is not None:
+        """Target update (when due), count, and the metrics of ``step``."""
+        if self.target_updater is not None and self._target_due():
             self.target_updater.step()
         factor = self._lr_factor()
         self.num_updates += 1
@@ -222,20 +226,27 @@ class Updater:
 
 
 class TDMPCUpdater(Updater):
-    """TD-MPC2's update (``tdmpc2.py: TDMPC2._update``).
+    """TD-MPC2's update (``tdmpc2.py: TDMPC2._update``), and TD-MPC's with its settings.
 
     Adam on the world model (encoder at ``lr * enc_lr_scale``) steps on the model terms
     first; then the policy terms are computed on the detached latent rollout against the
-    *updated* Q-nets and a separate Adam on the policy prior (eps 1e-5) steps; each clipped
-    to ``grad_clip``; then ``SoftUpdate`` of the target Q-nets at ``tau``. ``step`` also
-    returns ``policy_grad_norm``.
+    *updated* Q-nets and a separate Adam on the policy prior (eps ``policy_eps``) steps; each
+    clipped to ``grad_clip``; then ``SoftUpdate`` of the target networks at ``tau``, every
+    ``target_update_every`` updates (the first update's included). TD-MPC
+    (``tdmpc.py: TDMPC.update``) is ``enc_lr_scale=1``, ``policy_eps=1e-8`` (Adam's default),
+    ``grad_clip=10``, ``target_update_every=2``. ``step`` also returns ``policy_grad_norm``.
 
     Args:
-        loss: the TD-MPC2 loss, with ``world_model``, ``model_terms`` and ``policy_terms``.
+        loss: the TD-MPC loss, with ``world_model``, ``model_terms`` and ``policy_terms``.
         lr: the learning rate of both Adams.
         enc_lr_scale: the encoder's lr as a multiple of ``lr``.
         grad_clip: max gradient norm per optimiser.
-        tau: the ``SoftUpdate`` rate of the target Q-nets.
+        tau: the ``SoftUpdate`` rate of the target networks.
+        policy_eps: the policy Adam's eps.
+        target_update_every: update the target networks every this many updates (>= 1).
+
+    Raises:
+        ValueError: if ``target_update_every`` < 1.
     """
 
     def __init__(
@@ -245,7 +256,13 @@ class TDMPCUpdater(Updater):
         enc_lr_scale: float = 0.3,
         grad_clip: float = 20.0,
         tau: float = 0.01,
+        policy_eps: float = 1e-5,
+        target_update_every: int = 1,
     ) -> None:
+        if target_update_every < 1:
+            raise ValueError(
+                f"TDMPCUpdater: target_update_every must be >= 1, got {target_update_every}."
+            )
         wm = loss.world_model
         encoder = list(wm.encoder.parameters())
         policy = list(wm.policy.parameters())
@@ -256,7 +273,8 @@ class TDMPCUpdater(Updater):
             lr=lr,
             fused=True,
         )
-        policy_optim = torch.optim.Adam(policy, lr=lr, eps=1e-5, fused=True)
+        policy_optim = torch.optim.Adam(policy, lr=lr, eps=policy_eps, fused=True)
+        self.target_update_every = target_update_every
         super().__init__(
             loss,
             {"model": model_optim, "policy": policy_optim},
@@ -274,3 +292,6 @@ class TDMPCUpdater(Updater):
         metrics = self._finish(model_out.update(policy_out), norms)
         metrics["policy_grad_norm"] = norms["policy"]
         return metrics
+
+    def _target_due(self) -> bool:
+        return self.num_updates % self.target_update_every == 0

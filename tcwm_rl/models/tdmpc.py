@@ -16,7 +16,8 @@ from tcwm_rl.modules import (
     SimNorm,
     StateEncoder,
     TanhGaussianPolicy,
-    TwoHot,
+    head_width,
+    make_codec,
     mlp,
     trunc_normal_init_,
     zero_last_layer_,
@@ -120,7 +121,7 @@ def tdmpc_reward(action_dim: int, size: TDMPCModelSize) -> nn.Module:
         The reward head.
     """
     hidden = [size.mlp_dim, size.mlp_dim]
-    head = LatentActionMLP(size.latent_dim, action_dim, hidden, size.num_bins)
+    head = LatentActionMLP(size.latent_dim, action_dim, hidden, head_width(size.num_bins))
     return zero_last_layer_(trunc_normal_init_(head))
 
 
@@ -137,7 +138,8 @@ def tdmpc_value(action_dim: int, size: TDMPCModelSize) -> nn.Module:
         The Q ensemble.
     """
     hidden = [size.mlp_dim, size.mlp_dim]
-    q = QEnsemble(size.latent_dim, action_dim, hidden, size.num_q, size.num_bins, size.q_dropout)
+    width = head_width(size.num_bins)
+    q = QEnsemble(size.latent_dim, action_dim, hidden, size.num_q, width, size.q_dropout)
     return zero_last_layer_(trunc_normal_init_(q))
 
 
@@ -236,4 +238,5 @@ def make_tdmpc_world_model(
         in_keys, out_keys = PART_KEYS[name]
         in_keys = [obs_key if k == "obs" else k for k in in_keys]
         modules[name] = as_part(name, module, in_keys, out_keys)
-    return LatentWorldModel(**modules, two_hot=TwoHot(size.num_bins, size.vmin, size.vmax))
+    codec = make_codec(size.num_bins, size.vmin, size.vmax)
+    return LatentWorldModel(**modules, two_hot=codec)

@@ -8,7 +8,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from tcwm_rl.modules.ensemble import pair_logits
-from tcwm_rl.modules.two_hot import TwoHot
+from tcwm_rl.modules.two_hot import ScalarValue, TwoHot
 
 
 class LatentWorldModel(nn.Module):
@@ -49,7 +49,8 @@ class LatentWorldModel(nn.Module):
         decoder: the decoder; None: none.
         proprio_head: the proprio head; None: none.
         termination: the termination head (episodic tasks); None: none.
-        two_hot: the two-hot codec that decodes reward and Q logits; None: none.
+        two_hot: the codec that decodes reward and Q head outputs (``TwoHot`` bins or
+            ``ScalarValue``, TD-MPC's plain scalars); None: none.
         history: the dynamics' window (>= 1; > 1: window-aware).
 
     Raises:
@@ -66,7 +67,7 @@ class LatentWorldModel(nn.Module):
         decoder: TensorDictModule | None = None,
         proprio_head: TensorDictModule | None = None,
         termination: TensorDictModule | None = None,
-        two_hot: TwoHot | None = None,
+        two_hot: TwoHot | ScalarValue | None = None,
         history: int = 1,
     ) -> None:
         super().__init__()
@@ -237,7 +238,7 @@ class LatentWorldModel(nn.Module):
     def policy_action(self, latent: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
         return self._require("policy")(latent, deterministic)[0]
 
-    def _two_hot(self) -> TwoHot:
+    def _two_hot(self) -> TwoHot | ScalarValue:
         if self.two_hot is None:
             raise ValueError("LatentWorldModel has no 'two_hot' support; build it with one.")
         return self.two_hot

@@ -15,7 +15,14 @@ from tcwm_rl.modules.mlp import (
 )
 from tcwm_rl.modules.policy import TanhGaussianPolicy
 from tcwm_rl.modules.predictor import ActionConditionedPredictor, AdaLNZeroBlock
-from tcwm_rl.modules.two_hot import TwoHot
+from tcwm_rl.modules.told import (
+    LatentActionNet,
+    TOLDPolicy,
+    TOLDQPair,
+    elu_mlp,
+    orthogonal_init_,
+)
+from tcwm_rl.modules.two_hot import ScalarValue, TwoHot, head_width, make_codec
 from tcwm_rl.modules.vision import ImageEncoder, Projector, SmallConvNet, ViT, ViTBlock
 
 __all__ = [
@@ -27,21 +34,29 @@ __all__ = [
     "FrozenEncoder",
     "ImageEncoder",
     "LatentActionMLP",
+    "LatentActionNet",
     "Mish",
     "NormedLinear",
     "Projector",
     "QEnsemble",
     "RandomShift",
+    "ScalarValue",
     "SimNorm",
     "SmallConvNet",
     "SparseDropout",
     "StateEncoder",
+    "TOLDPolicy",
+    "TOLDQPair",
     "TanhGaussianPolicy",
     "TwoHot",
     "ViT",
     "ViTBlock",
+    "elu_mlp",
     "frozen_encoder_module",
+    "head_width",
+    "make_codec",
     "mlp",
+    "orthogonal_init_",
     "trunc_normal_init_",
     "zero_last_layer_",
 ]

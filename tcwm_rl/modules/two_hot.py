@@ -1,4 +1,6 @@
-"""Symlog two-hot encoding of scalars (TD-MPC2's reward and value targets)."""
+"""How reward and Q heads encode scalars: symlog two-hot bins (TD-MPC2) or one plain value
+(TD-MPC). Both codecs offer ``decode(head output) -> [..., 1]`` and
+``loss(head output, target [..., 1]) -> [..., 1]``."""
 
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ class TwoHot(nn.Module):
 
     ``encode``: scalars ``[..., 1]`` -> two-hot targets ``[..., num_bins]``;
     ``decode``: logits ``[..., num_bins]`` -> scalars ``[..., 1]``;
-    ``cross_entropy``: logits and scalar targets -> per-element loss ``[..., 1]``.
+    ``cross_entropy`` (``loss``): logits and scalar targets -> per-element loss ``[..., 1]``.
 
     Args:
         num_bins: the number of bins (>= 2).
@@ -58,5 +60,54 @@ class TwoHot(nn.Module):
     def cross_entropy(self, logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         return -(self.encode(target) * F.log_softmax(logits, dim=-1)).sum(-1, keepdim=True)
 
+    def loss(self, logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        return self.cross_entropy(logits, target)
+
     def extra_repr(self) -> str:
         return f"num_bins={self.num_bins}, vmin={self.vmin}, vmax={self.vmax}"
+
+
+class ScalarValue(nn.Module):
+    """A head's one output is the scalar itself, trained by squared error (TD-MPC's reward and Q).
+
+    ``decode``: ``[..., 1]`` -> the same; ``loss``: ``(output - target) ** 2`` ``[..., 1]``
+    (the reference's ``helper.py: mse`` with ``reduction="none"``). ``num_bins`` is 0, the
+    models' word for "no bins"; a head built for it has one output.
+    """
+
+    num_bins = 0
+
+    def decode(self, output: torch.Tensor) -> torch.Tensor:
+        return output
+
+    def loss(self, output: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        return (output - target).pow(2)
+
+
+def make_codec(num_bins: int, vmin: float = -10.0, vmax: float = 10.0) -> TwoHot | ScalarValue:
+    """The codec of ``num_bins``: 0 a ``ScalarValue``, 2 or more a ``TwoHot``.
+
+    Args:
+        num_bins: 0 (a scalar head) or the number of two-hot bins (>= 2).
+        vmin: the two-hot bins' lower end, in symlog space.
+        vmax: the two-hot bins' upper end, in symlog space.
+
+    Returns:
+        The codec.
+
+    Raises:
+        ValueError: if ``num_bins`` is 1 or negative.
+    """
+    if num_bins == 0:
+        return ScalarValue()
+    if num_bins < 2:
+        raise ValueError(
+            f"num_bins must be 0 (scalar heads trained by squared error, TD-MPC) or >= 2 "
+            f"(two-hot bins, TD-MPC2), got {num_bins}."
+        )
+    return TwoHot(num_bins, vmin, vmax)
+
+
+def head_width(num_bins: int) -> int:
+    """The outputs of a reward or Q head for ``num_bins``: the bins, or 1 for a scalar head."""
+    return max(num_bins, 1)

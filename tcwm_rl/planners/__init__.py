@@ -4,12 +4,15 @@ draws candidates from."""
 from tcwm_rl.planners.costs import GoalLatentCost, RewardValueCost
 from tcwm_rl.planners.mpc import SCHEDULES, LatentMPC, MPCConfig
 from tcwm_rl.planners.proposals import GaussianProposal
+from tcwm_rl.planners.schedules import LinearSchedule, PlannerSchedule
 
 __all__ = [
     "SCHEDULES",
     "GaussianProposal",
     "GoalLatentCost",
     "LatentMPC",
+    "LinearSchedule",
     "MPCConfig",
+    "PlannerSchedule",
     "RewardValueCost",
 ]

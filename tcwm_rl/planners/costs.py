@@ -14,29 +14,37 @@ class RewardValueCost(TensorDictModuleBase):
     """TD-MPC's cost: minus (discounted predicted rewards + discounted terminal Q).
 
     Reads ``latent`` ``[..., S, T + 1, Z]`` and ``action`` ``[..., S, T, A]``; writes ``cost``
-    ``[..., S]``. The reward head runs once per step, over ``[..., S]`` rows: one call over all T
-    steps made a whole plan 9% / 7% slower at TD-MPC2's 1M / our cpu size on a 2-core Xeon (its
-    activations outgrow the L2 cache). The terminal value is Q(z_T, pi(z_T)), the average of two
-    drawn ensemble members. With a ``termination`` head (episodic tasks) a trajectory counts
+    ``[..., S]``. The terminal value is Q(z_T, pi(z_T)), the ``q_reduction`` of two drawn
+    ensemble members: ``avg`` (TD-MPC2's ``_estimate_value``) or ``min`` (TD-MPC's
+    ``estimate_value``). The reward head runs once per step, over ``[..., S]`` rows: one call
+    over all T steps made a whole plan 9% / 7% slower at TD-MPC2's 1M / our cpu size on a 2-core
+    Xeon (its activations outgrow the L2 cache). With a ``termination`` head (episodic tasks) a trajectory counts
     neither reward nor value after the first latent predicted terminal (probability > 0.5), as
     the reference's ``TDMPC2._estimate_value``.
 
     Args:
         world_model: the world model whose reward, termination, Q and policy heads score.
         discount: the per-step discount of rewards and the terminal value, in (0, 1].
+        q_reduction: ``avg`` or ``min`` of the two drawn Q-nets for the terminal value.
 
     Raises:
-        ValueError: if ``discount`` is not in (0, 1].
+        ValueError: if ``discount`` is not in (0, 1] or ``q_reduction`` is neither.
     """
 
     in_keys = ["latent", "action"]
     out_keys = ["cost"]
 
-    def __init__(self, world_model: LatentWorldModel, discount: float = 0.99) -> None:
+    def __init__(
+        self, world_model: LatentWorldModel, discount: float = 0.99, q_reduction: str = "avg"
+    ) -> None:
         super().__init__()
         if not 0.0 < discount <= 1.0:
             raise ValueError(f"RewardValueCost: discount must be in (0, 1], got {discount}.")
-        self.world_model, self.discount = world_model, discount
+        if q_reduction not in ("avg", "min"):
+            raise ValueError(
+                f"RewardValueCost: q_reduction must be 'avg' or 'min', got {q_reduction!r}."
+            )
+        self.world_model, self.discount, self.q_reduction = world_model, discount, q_reduction
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         latents, actions = td.get("latent"), td.get("action")
@@ -50,7 +58,7 @@ class RewardValueCost(TensorDictModuleBase):
                 ended = wm.termination_logit(latents[..., t + 1, :]).squeeze(-1) > 0
                 alive = alive.masked_fill(ended, 0.0)
         terminal = latents[..., -1, :]
-        q = wm.predict_q(terminal, wm.policy_action(terminal), "avg")
+        q = wm.predict_q(terminal, wm.policy_action(terminal), self.q_reduction)
         value = value + self.discount**horizon * alive * q.squeeze(-1)
         td.set("cost", -value)
         return td

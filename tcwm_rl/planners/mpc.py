@@ -62,6 +62,9 @@ class MPCConfig:
     # (None: the world model's history)
     receding_horizon: int = 1
     history: int | None = None
+    # TD-MPC's MPPI: each iteration's mean is momentum x the last one + (1 - momentum) x the
+    # elites' (0: the elites' alone, TD-MPC2)
+    momentum: float = 0.0
 
     def __post_init__(self) -> None:
         if not 1 <= self.receding_horizon <= self.horizon:
@@ -74,6 +77,8 @@ class MPCConfig:
                 "LatentMPC: receding_horizon > 1 executes the next blocks of CEM's mean; "
                 "use schedule='cem'."
             )
+        if not 0.0 <= self.momentum < 1.0:
+            raise ValueError(f"LatentMPC: momentum must be in [0, 1), got {self.momentum}.")
         if self.history is not None and self.history < 1:
             raise ValueError(f"LatentMPC: history must be >= 1 or None, got {self.history}.")
         if self.rollout_threads < 1:
@@ -222,6 +227,24 @@ class LatentMPC(TensorDictModuleBase):
             The mean ``[B, T, A]``; empty before the first plan.
         """
         return self._prev_mean
+
+    def set_search(self, **settings: Any) -> None:
+        """Replace search settings between plans (``horizon=4``, ``min_std=0.3``).
+
+        A schedule's hook (``tcwm_rl.planners.PlannerSchedule``). A new horizon drops the warm
+        start (its length changed), as TD-MPC's plan at an episode's first step does.
+
+        Args:
+            **settings: fields of ``MPCConfig``.
+
+        Raises:
+            ValueError: if the new settings are invalid (``MPCConfig``'s checks).
+        """
+        config = replace(self.config, **settings)
+        if config.horizon != self.config.horizon:
+            self._prev_mean = self._prev_mean.new_zeros(0, config.horizon, self.action_dim)
+            self._pending = None
+        self.config = config
 
     def reset(self) -> None:
         """Forget the warm start, goal, history and pending blocks of every env.
@@ -407,11 +430,12 @@ class LatentMPC(TensorDictModuleBase):
                 weights = torch.full_like(elite_cost, 1.0 / c.num_elites)
             w = weights[..., None, None]
             # equal weights: the plain mean, as stable-worldmodel's CEMSolver computes it
-            mean = (w * elites).sum(1) if c.schedule == "mppi" else elites.mean(1)
+            elite_mean = (w * elites).sum(1) if c.schedule == "mppi" else elites.mean(1)
             if c.unbiased_std:  # equal weights only (checked): torch.std's n - 1
                 std = elites.std(1)
             else:
-                std = (w * (elites - mean.unsqueeze(1)).pow(2)).sum(1).sqrt()
+                std = (w * (elites - elite_mean.unsqueeze(1)).pow(2)).sum(1).sqrt()
+            mean = elite_mean if not c.momentum else torch.lerp(elite_mean, mean, c.momentum)
             if c.clamp_std:
                 std = std.clamp(c.min_std, c.max_std)
         self._prev_mean = mean

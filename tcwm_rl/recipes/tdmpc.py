@@ -14,26 +14,31 @@ checkpoint (checkpoint-<n>/), learning_curve.png and evaluation videos to the ou
 
 from __future__ import annotations
 
-import logging
+import functools
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
 from torch import nn
 from torchrl.envs import RewardSum
 
 from tcwm_rl.convert import from_tdmpc2, load_tdmpc2_state_dict, tdmpc2_target_q
-from tcwm_rl.data import make_replay_buffer
+from tcwm_rl.data import (
+    PrioritySettings,
+    TrajectoryReplayBuffer,
+    make_replay_buffer,
+    update_slice_priorities,
+)
 from tcwm_rl.envs import get_max_episode_steps, make_env
 from tcwm_rl.loops import OnlineLoop, OnlineLoopConfig, TDMPCUpdater
 from tcwm_rl.loops.video import make_video_env
 from tcwm_rl.models import LatentWorldModel, TDMPCModelSize, make_tdmpc_world_model
 from tcwm_rl.models.tdmpc import DEFAULT_PARTS, EPISODIC_PARTS
 from tcwm_rl.objectives import TDMPCLoss
-from tcwm_rl.planners import LatentMPC
+from tcwm_rl.planners import LatentMPC, LinearSchedule, PlannerSchedule
 from tcwm_rl.recipes.config import (
     build_parts,
     build_proposal,
@@ -43,92 +48,19 @@ from tcwm_rl.recipes.config import (
     resolve_device,
     run_logger,
 )
+from tcwm_rl.recipes.tdmpc_settings import (
+    CPU_PIXEL_CONSISTENCY_COEF,
+    REFERENCE_CONSISTENCY_COEF,
+    agent_steps,
+    eval_every,
+    frames_per_batch,
+    method_name,
+    resolve_action_repeat,
+    warn_if_not_reference,
+)
 from tcwm_rl.recipes.validation import validate_config
 
 CONFIG_DIR = config_dir("tdmpc")
-LOG = logging.getLogger(__name__)
-
-
-# consistency_coef=auto: TD-MPC2's 20; at model=cpu with pixels TD-MPC1's 2: with 20 the
-# pixel encoder learnt nothing from seed-phase cartpole frames (benchmarks/pixel_representation.py)
-CPU_PIXEL_CONSISTENCY_COEF = 2.0
-REFERENCE_CONSISTENCY_COEF = 20.0
-# TD-MPC2's values (tdmpc2/config.yaml, tdmpc2.py) of the settings a paper-size run may change;
-# any other value there makes the run "not the reference" (reference_deviations).
-REFERENCE = {
-    "batch_size": 256,
-    "action_repeat": 2,
-    "frame_stack": 3,
-    "image_size": 64,
-    "episodic": False,
-    "extra_iterations_high_dim": 2,
-    "model.q_dropout": 0.01,
-    "model.simnorm_group": 8,
-    "model.num_bins": 101,
-    "model.shift_pad": 3,
-    "model.shift_in_eval": True,
-    "model.conv_init": "default",
-    "loss.discount": "auto",
-    "loss.rho": 0.5,
-    "loss.consistency_coef": "auto",
-    "loss.reward_coef": 0.1,
-    "loss.value_coef": 0.1,
-    "loss.termination_coef": 1.0,
-    "loss.entropy_coef": 1e-4,
-    "optim.lr": 3e-4,
-    "optim.enc_lr_scale": 0.3,
-    "optim.grad_clip": 20.0,
-    "optim.tau": 0.01,
-    "planner.horizon": 3,
-    "planner.num_samples": 512,
-    "planner.num_elites": 64,
-    "planner.iterations": 6,
-    "planner.num_policy_samples": 24,
-    "planner.temperature": 0.5,
-    "planner.min_std": 0.05,
-    "planner.max_std": 2.0,
-    "planner.schedule": "mppi",
-    "planner.eval_action": "sample",
-    "planner.nan_cost": 0.0,
-    "planner.warm_start": True,
-    "train.seed_steps": "auto",
-    "train.updates_per_step": 1.0,
-}
-
-
-def reference_deviations(cfg: DictConfig) -> list[str]:
-    """The settings of ``cfg`` that differ from TD-MPC2's (``REFERENCE``).
-
-    ``model=cpu`` is not checked.
-
-    Args:
-        cfg: a ``tdmpc`` config.
-
-    Returns:
-        ``key=value (reference R)`` for each differing setting; empty at a paper size run as
-        published.
-    """
-    out = []
-    for key, reference in REFERENCE.items():
-        value = OmegaConf.select(cfg, key, default=reference)
-        if value != reference:
-            out.append(f"{key}={value} (reference {reference})")
-    return out
-
-
-def warn_if_not_reference(cfg: DictConfig) -> None:
-    """One log line naming the deviations when a paper size (``model=1M``, ...) runs with any.
-
-    Args:
-        cfg: a ``tdmpc`` config.
-    """
-    deviations = [] if cfg.model.name == "cpu" else reference_deviations(cfg)
-    if deviations:
-        LOG.warning(
-            "model=%s differs from the TD-MPC2 reference in %s: this run is not the reference.",
-            cfg.model.name,
-            ", ".join(deviations),
-        )
 
 
 def tdmpc_discount(episode_length: int) -> float:
@@ -250,9 +182,11 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
     torch.set_num_threads(cfg.num_threads)
     torch.set_flush_denormal(True)  # denormal Adam moments made CPU updates ~10% slower
     device = resolve_device(cfg.device)
+    action_repeat = resolve_action_repeat(cfg)
+    steps = agent_steps(cfg, action_repeat)
     env_kwargs = dict(
         obs_type=cfg.obs,
-        action_repeat=cfg.action_repeat,
+        action_repeat=action_repeat,
         image_size=cfg.image_size,
         frame_stack=cfg.frame_stack,
         device=str(device),
@@ -282,14 +216,14 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
     out = Path(cfg.output_dir)
     seed_steps = auto(cfg.train.seed_steps, max(1000, 5 * episode_length))  # agent steps
     loop_cfg = OnlineLoopConfig(
-        total_steps=cfg.steps,
-        action_repeat=cfg.action_repeat,
+        total_steps=steps,
+        action_repeat=action_repeat,
         max_episode_steps=episode_length,
         seed_steps=seed_steps,
         pretrain_updates=auto(cfg.train.pretrain_updates, seed_steps),
         updates_per_step=cfg.train.updates_per_step,
-        frames_per_batch=cfg.train.frames_per_batch,
-        eval_every=auto(cfg.train.eval_every, min(5_000, max(1, cfg.steps // 4))),
+        frames_per_batch=frames_per_batch(cfg, episode_length),
+        eval_every=eval_every(cfg, steps, action_repeat),
         eval_episodes=cfg.train.eval_episodes,
         checkpoint_every=cfg.train.checkpoint_every,
         video_episodes=cfg.train.video_episodes,
@@ -297,17 +231,25 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
         keep_checkpoints=cfg.train.keep_checkpoints,
     )
     # auto: every agent step of the run, at most TD-MPC2's buffer_size (1M)
-    capacity = auto(cfg.train.buffer_capacity, min(cfg.steps + 1, 1_000_000))
+    capacity = auto(cfg.train.buffer_capacity, min(steps + 1, 1_000_000))
+    horizon = auto(cfg.train.get("horizon", "auto"), cfg.planner.horizon)
+    replay = cfg.get("replay") or {"prioritized": False}
+    priority = PrioritySettings(replay.alpha, replay.beta) if replay["prioritized"] else None
     buffer = make_replay_buffer(
-        capacity, slice_len=cfg.planner.horizon, batch_size=cfg.batch_size, storage_device=device
+        capacity,
+        slice_len=horizon,
+        batch_size=cfg.batch_size,
+        storage_device=device,
+        priority=priority,
     )
     meta = {
         "recipe": "tdmpc",
+        "method": method_name(cfg),
         "env": cfg.env,
         "obs": cfg.obs,
         "model": cfg.model.name,
-        "action_repeat": cfg.action_repeat,
-        "horizon": cfg.planner.horizon,
+        "action_repeat": action_repeat,
+        "horizon": horizon,
     }
     # eval_only attaches to the run: it logs no hyperparameters over the run's own
     logger = run_logger(cfg, out, resume=cfg.resume or cfg.eval_only)
@@ -323,7 +265,28 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
         meta,
         video_env=video_env,
         progress=cfg.progress,
+        step_hooks=[functools.partial(planner_schedule(cfg), planner)],
+        after_update=functools.partial(write_priorities, buffer) if priority else None,
     )
+
+
+def planner_schedule(cfg: DictConfig) -> PlannerSchedule:
+    """The schedules of ``cfg.planner_schedule`` (TD-MPC's std and horizon; none by default).
+
+    Args:
+        cfg: a ``tdmpc`` config.
+
+    Returns:
+        The schedule (it sets nothing when both are null).
+    """
+    node = cfg.get("planner_schedule") or {}
+    made = {k: LinearSchedule(**node[k]) if node.get(k) else None for k in ("min_std", "horizon")}
+    return PlannerSchedule(**made, max_horizon=cfg.planner.horizon)
+
+
+def write_priorities(buffer: TrajectoryReplayBuffer, batch: TensorDictBase) -> None:
+    """Each slice's priority from the ``td_error`` ``TDMPCLoss`` wrote into its sample."""
+    update_slice_priorities(buffer, batch, batch.get("td_error")[:, 0])
 
 
 def evaluate_run(cfg: DictConfig, **parts: nn.Module) -> dict:

@@ -33,6 +33,7 @@ from tcwm_rl.modules.frozen.base import OUTPUTS
 from tcwm_rl.modules.predictor import ACTION_EMBEDDERS
 from tcwm_rl.modules.projection import PROJECTION_KINDS
 from tcwm_rl.modules.vision import PIXEL_NORMALIZATIONS, VIT_INITS
+from tcwm_rl.objectives.tdmpc import POLICY_Q, REDUCTIONS
 from tcwm_rl.planners.mpc import AUTOCAST_DTYPES, EVAL_ACTIONS, SCHEDULES
 
 EPOCH_UNITS = ("auto", "env_steps", "model_steps")  # what train.epochs counts windows in
@@ -137,7 +138,7 @@ def or_null(rule: Rule) -> Rule:
     Returns:
         The rule.
     """
-    return Rule(f"null or {rule.valid}", lambda v: v is None or rule.test(v))
+    return Rule(f"null or {rule.valid}", lambda v: v is None or rule.test(v), rule.whole_node)
 
 
 def or_auto(rule: Rule) -> Rule:
@@ -164,6 +165,19 @@ SEED = integer(0)
 DEVICE = Rule(
     "'auto', 'cpu', 'cuda' or 'cuda:N'",
     lambda v: isinstance(v, str) and re.fullmatch(r"auto|cpu|cuda(:\d+)?", v) is not None,
+)
+
+TDMPC_METHODS = ("tdmpc2", "tdmpc")
+
+
+def _linear_schedule(value: Any) -> bool:
+    if not isinstance(value, DictConfig) or set(value) != {"start", "end", "steps"}:
+        return False
+    return _is_number(value.start) and _is_number(value.end) and COUNT.test(value.steps)
+
+
+LINEAR_SCHEDULE = Rule(
+    "a mapping {start: number, end: number, steps: integer >= 1}", _linear_schedule, True
 )
 
 # -- the keys every training recipe has ------------------------------------------------------
@@ -210,7 +224,10 @@ TDMPC = {
     "planner.nan_cost": number(finite=False),  # inf: a NaN-valued candidate is the worst
     "env": TEXT,
     "obs": one_of(*OBS_TYPES),
-    "action_repeat": COUNT,
+    "action_repeat": or_auto(COUNT),
+    "env_steps": or_null(COUNT),
+    "method.name": one_of(*TDMPC_METHODS),
+    "method.eval_every_env_steps": or_null(COUNT),
     "image_size": COUNT,
     "video_size": COUNT,
     "frame_stack": COUNT,
@@ -225,7 +242,10 @@ TDMPC = {
     "model.mlp_dim": COUNT,
     "model.num_enc_layers": COUNT,
     "model.num_q": integer(2),  # two are drawn for the TD targets
-    "model.num_bins": integer(2),
+    "model.num_bins": Rule(
+        "0 (scalar heads) or an integer >= 2 (two-hot bins)",
+        lambda v: _is_int(v) and (v == 0 or v >= 2),
+    ),
     "model.simnorm_group": COUNT,
     "model.num_channels": COUNT,
     "model.q_dropout": number(0, 1, high_open=True),
@@ -239,14 +259,32 @@ TDMPC = {
     "loss.reward_coef": number(0),
     "loss.value_coef": number(0),
     "loss.entropy_coef": number(0),
+    "loss.target_encoder": FLAG,
+    "loss.loss_clamp": or_null(number(0, low_open=True)),
+    "loss.value_member_reduction": one_of(*REDUCTIONS),
+    "loss.q_scale": FLAG,
+    "loss.policy_q": one_of(*POLICY_Q),
+    "loss.policy_horizon_reduction": one_of(*REDUCTIONS),
     "optim.lr": number(0, low_open=True),
     "optim.enc_lr_scale": number(0),
     "optim.grad_clip": number(0),
     "optim.tau": number(0, 1, low_open=True),
+    "optim.policy_eps": number(0, low_open=True),
+    "optim.target_update_every": COUNT,
+    "planner.momentum": number(0, 1, high_open=True),
+    "planner.warm_start": FLAG,
+    "planner_schedule.min_std": or_null(LINEAR_SCHEDULE),
+    "planner_schedule.horizon": or_null(LINEAR_SCHEDULE),
+    "replay.prioritized": FLAG,
+    "replay.alpha": number(0),
+    "replay.beta": number(0, 1),
+    "train.horizon": or_auto(COUNT),
     "train.seed_steps": or_auto(COUNT),
     "train.pretrain_updates": or_auto(integer(0)),
     "train.updates_per_step": number(0),
-    "train.frames_per_batch": COUNT,
+    "train.frames_per_batch": Rule(
+        "an integer >= 1 or 'episode'", lambda v: v == "episode" or COUNT.test(v)
+    ),
     "train.eval_every": or_auto(COUNT),
     "train.eval_episodes": COUNT,
     "train.video_episodes": integer(0),
@@ -403,7 +441,10 @@ def _planner_stds(cfg: DictConfig) -> str | None:
 
 def _simnorm_groups(cfg: DictConfig) -> str | None:
     m = cfg.model
-    if m.latent_dim % m.simnorm_group:
+    parts = m.get("parts") or {}
+    targets = [str((parts.get(k) or {}).get("_target_", "")) for k in ("encoder", "dynamics")]
+    simnorm = not parts or any(t.startswith("tcwm_rl.models.tdmpc.") for t in targets)
+    if simnorm and m.latent_dim % m.simnorm_group:
         return (
             f"model.latent_dim={m.latent_dim} must be a multiple of "
             f"model.simnorm_group={m.simnorm_group} (SimNorm's groups)."

@@ -1,6 +1,6 @@
 import pytest
 
-from tcwm_rl.recipes import tdmpc
+from tcwm_rl.recipes import tdmpc, tdmpc_settings
 from tcwm_rl.recipes.config import ConfigError, compose_config
 
 CONFIG_DIR = tdmpc.CONFIG_DIR
@@ -27,22 +27,24 @@ def test_paper_sizes_are_the_reference(size):
     m = cfg.model
     widths = (m.latent_dim, m.enc_dim, m.mlp_dim, m.num_enc_layers, m.num_q)
     assert widths == PAPER_SIZES[size] and m.q_dropout == 0.01
-    assert tdmpc.reference_deviations(cfg) == []
+    assert tdmpc_settings.reference_deviations(cfg) == []
     assert cfg.planner.eval_action == "sample" and cfg.train.eval_episodes == 10
 
 
 def test_a_deviation_at_a_paper_size_logs_one_line(caplog):
     cfg = compose_config(CONFIG_DIR, overrides=["model=5M", "planner.eval_action=best"])
-    assert tdmpc.reference_deviations(cfg) == ["planner.eval_action=best (reference sample)"]
+    assert tdmpc_settings.reference_deviations(cfg) == [
+        "planner.eval_action=best (reference sample)"
+    ]
     with caplog.at_level("WARNING"):
-        tdmpc.warn_if_not_reference(cfg)
+        tdmpc_settings.warn_if_not_reference(cfg)
     (record,) = caplog.records
     assert "model=5M" in record.message and "not the reference" in record.message
     caplog.clear()
     with caplog.at_level("WARNING"):  # the cpu size's deviations are its documented options
-        tdmpc.warn_if_not_reference(compose_config(CONFIG_DIR))
+        tdmpc_settings.warn_if_not_reference(compose_config(CONFIG_DIR))
     assert not caplog.records
-    assert "planner.num_samples=256 (reference 512)" in tdmpc.reference_deviations(
+    assert "planner.num_samples=256 (reference 512)" in tdmpc_settings.reference_deviations(
         compose_config(CONFIG_DIR)
     )
 

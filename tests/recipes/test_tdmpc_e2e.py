@@ -1,4 +1,4 @@
-"""End to end: a short TD-MPC2 run on an easy task beats a random policy."""
+"""End to end: a short TD-MPC2 run and a short TD-MPC run on an easy task beat a random policy."""
 
 import pytest
 
@@ -26,9 +26,24 @@ SHORT_RUN = [
 ]
 
 
+# method=tdmpc at the same budget: its schedules shortened to the run, an episode per batch
+TDMPC_SHORT_RUN = [
+    *SHORT_RUN,
+    "method=tdmpc",
+    "action_repeat=2",
+    "planner.num_samples=136",
+    "planner.num_policy_samples=8",
+    "planner.horizon=3",
+    "train.horizon=3",
+    "planner_schedule.min_std.steps=2000",
+    "planner_schedule.horizon.steps=1000",
+]
+
+
 @pytest.mark.slow
-def test_short_run_beats_random_and_writes_its_outputs(tmp_path, capsys):
-    cfg = compose_config(tdmpc.CONFIG_DIR, overrides=[*SHORT_RUN, f"output_dir={tmp_path}"])
+@pytest.mark.parametrize("overrides", [SHORT_RUN, TDMPC_SHORT_RUN], ids=["tdmpc2", "tdmpc"])
+def test_short_run_beats_random_and_writes_its_outputs(overrides, tmp_path, capsys):
+    cfg = compose_config(tdmpc.CONFIG_DIR, overrides=[*overrides, f"output_dir={tmp_path}"])
     evals = tdmpc.run(cfg)
     random_return = float(
         (tmp_path / "logs" / "scalars" / "random" / "return.csv").read_text().split(",")[1]

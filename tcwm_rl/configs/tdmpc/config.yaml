@@ -1,13 +1,16 @@
-# TD-MPC2 recipe (recipes/tdmpc.py). Every number of the recipe lives here.
-# `model=` picks a size and the matching planner/batch scale: cpu (default, minutes on
-# 2 CPU cores) or TD-MPC2's 1M / 5M / 19M / 48M / 317M (GPU scale), each exactly the reference.
+# TD-MPC2 / TD-MPC recipe (recipes/tdmpc.py). Every number of the recipe lives here.
+# `method=` picks the method: tdmpc2 (default) or tdmpc (TD-MPC / TOLD as nicklashansen/tdmpc,
+# method/tdmpc.yaml). `model=` picks a size and the matching planner/batch scale: cpu (default,
+# minutes on 2 CPU cores) or TD-MPC2's 1M / 5M / 19M / 48M / 317M (GPU scale), each exactly the
+# reference; method=tdmpc picks model=told.
 defaults:                    # _self_ first: a model= size file may set train.* too (its eval episodes)
   - _self_
   - model: cpu
+  - method: tdmpc2           # after model: a method sets its planner and batch over the size's
 
 env: dmc/cartpole-swingup    # dmc/<domain>-<task> | mw/<task>-v3 | a gymnasium id
 obs: state                   # state | pixels
-action_repeat: 2
+action_repeat: 2             # physics steps per agent step; auto: TD-MPC's per-task value
 image_size: 64
 video_size: 256              # evaluation videos: height = width (obs=state: a camera that follows the body;
                              # obs=pixels: the observation's camera, shrunk to image_size for the policy)
@@ -15,6 +18,7 @@ frame_stack: 3
 seed: 1
 steps: 100000                # agent steps, collected exactly: TD-MPC2's unit (its steps, eval_freq, seed_steps);
                              # physics (env) steps = steps x action_repeat
+env_steps: null              # set: steps = env_steps / action_repeat (TD-MPC's unit, env steps)
 episodic: false              # true: a termination head, in the TD target and planning (tasks that can end early)
 extra_iterations_high_dim: 2 # added to planner.iterations when action_dim >= 20 (TD-MPC2's heuristic)
 checkpoint: null             # an official TD-MPC2 checkpoint (.pt, single-task) to evaluate with eval_only=true
@@ -39,6 +43,19 @@ model:
 
 cost:                        # the planner's cost: called with world_model and discount
   _target_: tcwm_rl.planners.RewardValueCost
+  q_reduction: avg           # the terminal Q of two drawn Q-nets: avg (TD-MPC2) | min (TD-MPC)
+
+planner:                     # the search (model= sets its scale; docs/planner.md)
+  momentum: 0.0              # TD-MPC's MPPI: mean = momentum x last + (1 - momentum) x elites'
+
+planner_schedule:            # TD-MPC's schedules over agent steps, {start, end, steps}; null: fixed
+  min_std: null              # planner.min_std (the refitted std's floor)
+  horizon: null              # planner.horizon, as int(min(planner.horizon, value))
+
+replay:
+  prioritized: false         # true: TorchRL's prioritised slice sampler (TD-MPC's PER)
+  alpha: 0.6
+  beta: 0.4
 
 proposal:                    # the planner's candidate proposal (tcwm_rl/planners/proposals.py): called with its keys
   _target_: tcwm_rl.planners.GaussianProposal
@@ -51,19 +68,30 @@ loss:
   reward_coef: 0.1
   value_coef: 0.1
   entropy_coef: 1.0e-4
+  # TD-MPC's settings of the same loss (method/tdmpc.yaml; objectives/tdmpc.py: TDMPCLoss)
+  target_encoder: false      # consistency against an EMA target encoder
+  loss_clamp: null           # clamp each slice's term sums (TD-MPC: 1e4)
+  value_member_reduction: mean   # over the Q-nets: mean | sum
+  q_scale: true              # the policy's Q divided by the running Q scale
+  policy_q: avg              # the policy's Q of two drawn Q-nets: avg | min
+  policy_horizon_reduction: mean # over the policy term's steps: mean | sum
 
 optim:
   lr: 3.0e-4
   enc_lr_scale: 0.3
   grad_clip: 20.0
   tau: 0.01
+  policy_eps: 1.0e-5         # the policy Adam's eps
+  target_update_every: 1     # target networks' EMA every this many updates
 
 train:                       # every count in agent steps, as steps
   seed_steps: auto           # random actions first; auto: max(1000, 5 x episode length), TD-MPC2's rule
   pretrain_updates: auto     # updates after seeding; auto: one per seed step
   updates_per_step: 1.0      # per agent step
-  frames_per_batch: 4        # per collector batch
-  eval_every: auto           # auto: min(5000, steps // 4), so a short run has a curve
+  frames_per_batch: 4        # per collector batch; episode: one episode per batch (TD-MPC)
+  horizon: auto              # the update's slice length; auto: planner.horizon
+  eval_every: auto           # auto: method.eval_every_env_steps / action_repeat, else
+                             # min(5000, steps // 4), so a short run has a curve
   eval_episodes: 5
   checkpoint_every: 5000
   keep_checkpoints: 2        # newest checkpoints kept (>= 1; 2: one to continue from if the newest is damaged)
