@@ -3,6 +3,7 @@ draws candidates from."""
 
 from tcwm_rl.planners.costs import GoalLatentCost, RewardValueCost
 from tcwm_rl.planners.mpc import SCHEDULES, LatentMPC, MPCConfig
+from tcwm_rl.planners.policy import PolicyPriorActor
 from tcwm_rl.planners.proposals import GaussianProposal
 from tcwm_rl.planners.schedules import LinearSchedule, PlannerSchedule
 
@@ -14,5 +15,6 @@ __all__ = [
     "LinearSchedule",
     "MPCConfig",
     "PlannerSchedule",
+    "PolicyPriorActor",
     "RewardValueCost",
 ]

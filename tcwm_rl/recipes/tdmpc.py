@@ -38,7 +38,7 @@ from tcwm_rl.loops.video import make_video_env
 from tcwm_rl.models import LatentWorldModel, TDMPCModelSize, make_tdmpc_world_model
 from tcwm_rl.models.tdmpc import DEFAULT_PARTS, EPISODIC_PARTS
 from tcwm_rl.objectives import TDMPCLoss
-from tcwm_rl.planners import LatentMPC, LinearSchedule, PlannerSchedule
+from tcwm_rl.planners import LatentMPC, LinearSchedule, PlannerSchedule, PolicyPriorActor
 from tcwm_rl.recipes.config import (
     build_parts,
     build_proposal,
@@ -205,13 +205,19 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
     obs_shape = env.observation_spec[obs_key].shape
     updater = build_updater(cfg, obs_shape, action_dim, discount, device, **parts)
     world_model = updater.loss.world_model
-    planner = LatentMPC(
-        world_model,
-        build_cost(cfg, world_model, discount),
-        action_dim,
-        proposal=build_proposal(cfg),
-        **{**cfg.planner, "iterations": planner_iterations(cfg, action_dim)},
-    )
+    search = {k: v for k, v in cfg.planner.items() if k != "mode"}
+    planner: LatentMPC | PolicyPriorActor
+    if cfg.planner.get("mode", "mpc") == "policy":
+        planner, hooks = PolicyPriorActor(world_model), []
+    else:
+        planner = LatentMPC(
+            world_model,
+            build_cost(cfg, world_model, discount),
+            action_dim,
+            proposal=build_proposal(cfg),
+            **{**search, "iterations": planner_iterations(cfg, action_dim)},
+        )
+        hooks = [functools.partial(planner_schedule(cfg), planner)]
 
     out = Path(cfg.output_dir)
     seed_steps = auto(cfg.train.seed_steps, max(1000, 5 * episode_length))  # agent steps
@@ -265,7 +271,7 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
         meta,
         video_env=video_env,
         progress=cfg.progress,
-        step_hooks=[functools.partial(planner_schedule(cfg), planner)],
+        step_hooks=hooks,
         after_update=functools.partial(write_priorities, buffer) if priority else None,
     )
 

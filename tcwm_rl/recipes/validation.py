@@ -271,6 +271,7 @@ TDMPC = {
     "optim.tau": number(0, 1, low_open=True),
     "optim.policy_eps": number(0, low_open=True),
     "optim.target_update_every": COUNT,
+    "planner.mode": one_of("mpc", "policy"),
     "planner.momentum": number(0, 1, high_open=True),
     "planner.warm_start": FLAG,
     "planner_schedule.min_std": or_null(LINEAR_SCHEDULE),

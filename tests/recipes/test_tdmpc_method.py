@@ -155,3 +155,16 @@ def test_frames_per_batch_episode_is_one_episode():
 def test_bad_method_settings_are_named(override, message):
     with pytest.raises(ConfigError, match=message):
         validate_config(compose_config(CONFIG_DIR, overrides=[override]), "tdmpc")
+
+
+def test_planner_policy_acts_from_the_policy_prior_in_training_too(tmp_path, tdmpc_tiny):
+    from tcwm_rl.planners import PolicyPriorActor
+
+    overrides = [*tdmpc_tiny, "planner=policy", "steps=200", f"output_dir={tmp_path}"]
+    cfg = compose_config(CONFIG_DIR, overrides=overrides)
+    loop = tdmpc.build(cfg)
+    assert isinstance(loop.policy, PolicyPriorActor) and loop.step_hooks == ()
+    evals = tdmpc.run(cfg)
+    assert evals[-1]["agent_steps"] == 200
+    with pytest.raises(ConfigError, match="planner.mode"):
+        validate_config(compose_config(CONFIG_DIR, overrides=["planner.mode=random"]), "tdmpc")

@@ -7,6 +7,7 @@ defaults:                    # _self_ first: a model= size file may set train.* 
   - _self_
   - model: cpu
   - method: tdmpc2           # after model: a method sets its planner and batch over the size's
+  - planner: mpc             # how the agent acts: mpc (search) | policy (the policy prior alone)
 
 env: dmc/cartpole-swingup    # dmc/<domain>-<task> | mw/<task>-v3 | a gymnasium id
 obs: state                   # state | pixels
