@@ -30,6 +30,9 @@ DEFAULT_EPISODE_STEPS = 1000
 
 # Camera of the pixel observation (TD-MPC2's); the default camera of quadruped looks at the floor.
 _CAMERA_IDS = {"quadruped": 2}
+# Camera of the state+pixels observation where it differs from the pixels one: quadruped's
+# egocentric camera (on the torso, looking ahead: what the body's proprioception cannot tell).
+STATE_PIXELS_CAMERAS: dict[str, int | str] = {"quadruped": "egocentric"}
 # Camera of ``record_pixels`` videos where it differs from the observation's: cartpole's camera
 # 0 is fixed and the cart drives out of its view, "lookatcart" turns to follow the cart. The
 # walking domains' camera 0 already tracks the body (mode trackcom); the other domains' bodies
@@ -103,6 +106,46 @@ def parse_dmc_name(domain_task: str) -> tuple[str, str]:
             f"Valid names: {['dmc/' + t for t in dmc_tasks()]}"
         )
     return domain, task
+
+
+def default_camera(domain: str, obs_type: str) -> int | str:
+    """The pixel observation's camera of ``domain`` when none is asked for.
+
+    Args:
+        domain: the dm_control domain.
+        obs_type: ``"pixels"`` or ``"state+pixels"``.
+
+    Returns:
+        The camera's index or name.
+    """
+    camera = _CAMERA_IDS.get(domain, 0)
+    return STATE_PIXELS_CAMERAS.get(domain, camera) if obs_type == "state+pixels" else camera
+
+
+def check_camera(physics: Any, domain: str, camera: int | str) -> int | str:
+    """``camera`` if the domain's model has it: a camera name or an index into its cameras.
+
+    Args:
+        physics: the task's physics (its ``model`` lists the cameras).
+        domain: the dm_control domain, for the message.
+        camera: a camera name or index.
+
+    Returns:
+        ``camera``.
+
+    Raises:
+        ValueError: naming the camera and the domain's cameras (names and indices).
+    """
+    model = physics.model
+    names = [model.id2name(i, "camera") for i in range(model.ncam)]
+    is_index = isinstance(camera, int) and not isinstance(camera, bool)
+    if (is_index and 0 <= camera < model.ncam) or (isinstance(camera, str) and camera in names):
+        return camera
+    cameras = ", ".join(f"{i}: {name!r}" for i, name in enumerate(names))
+    raise ValueError(
+        f"Unknown camera {camera!r} for dm_control domain {domain!r}; its cameras (index: "
+        f"name) are {cameras}."
+    )
 
 
 class _DmEnvWrapper(dm_env.Environment):
@@ -276,32 +319,37 @@ def make_dmc_base(
     seed: int = 0,
     image_size: int = 64,
     record_pixels: bool = False,
+    camera: int | str | None = None,
     device: str = "cpu",
 ) -> tuple[DMCWrapper, int]:
     """Builds the TorchRL base env for ``dmc/<domain>-<task>`` (before transforms).
 
     Writes (per step, under ``"next"``): ``"observation"`` float32 ``[obs_dim]`` when
-    ``obs_type="state"``; ``"pixels"`` uint8 ``[H, W, 3]`` (HWC, H = W = ``image_size``)
-    when ``obs_type="pixels"`` (camera 0, quadruped camera 2) or ``record_pixels`` (the
-    domain's :data:`VIDEO_CAMERAS` camera, else the same); ``"reward"`` float64
+    ``obs_type`` is ``"state"`` or ``"state+pixels"``; ``"pixels"`` uint8 ``[H, W, 3]``
+    (HWC, H = W = ``image_size``) when ``obs_type`` is ``"pixels"`` or ``"state+pixels"``
+    (``camera``, by default :func:`default_camera`: camera 0, quadruped camera 2, for
+    state+pixels quadruped's ``egocentric``) or ``record_pixels`` (the domain's
+    :data:`VIDEO_CAMERAS` camera, else the same); ``"reward"`` float64
     ``[1]`` summed over the repeated physics steps; ``"done"``, ``"terminated"``,
     ``"truncated"`` bool ``[1]`` (the time limit gives ``truncated=True``). Reads
     ``"action"`` (float64 ``[action_dim]``, native bounds).
 
     Args:
         domain_task: the name ``"<domain>-<task>"``.
-        obs_type: ``"state"`` or ``"pixels"``.
+        obs_type: ``"state"``, ``"pixels"`` or ``"state+pixels"``.
         action_repeat: physics steps per agent step.
         seed: the task's random seed (``task_kwargs={"random": seed}``).
         image_size: height = width of the ``"pixels"`` frame.
         record_pixels: with ``obs_type="state"``, also write ``"pixels"``.
+        camera: the pixel observation's camera (a name or an index of the domain's
+            cameras); None: :func:`default_camera`.
         device: device of the output tensors.
 
     Returns:
         The env and the episode length in agent steps.
 
     Raises:
-        ValueError: for an unknown domain or task.
+        ValueError: for an unknown domain, task or camera.
     """
     from dm_control import suite
 
@@ -316,15 +364,18 @@ def make_dmc_base(
     use_small_shadow_map(raw.physics.model)
     env: dm_env.Environment = ActionRepeat(raw, action_repeat)
 
-    pixels = obs_type == "pixels" or record_pixels
-    if obs_type == "state":
+    pixels = obs_type != "state" or record_pixels
+    if obs_type != "pixels":  # the state vector, beside the frames of state+pixels
         env = FlattenObservation(env)
     kwargs: dict[str, Any] = {}
     if pixels:
         env = RebindGLContext(env)
-        camera = _CAMERA_IDS.get(domain, 0)
         if obs_type == "state":  # record_pixels: a video frame
-            camera = VIDEO_CAMERAS.get(domain, camera)
+            camera = VIDEO_CAMERAS.get(domain, _CAMERA_IDS.get(domain, 0))
+        elif camera is None:
+            camera = default_camera(domain, obs_type)
+        else:
+            camera = check_camera(raw.physics, domain, camera)
         kwargs = {
             "from_pixels": True,
             "pixels_only": obs_type == "pixels",

@@ -17,7 +17,16 @@ from tcwm_rl.utils import require
 # Valid family prefixes of an env name ("<family>/<rest>"). A name without a known
 # prefix is a plain gymnasium id; "gym/<id>" is accepted too.
 ENV_FAMILIES: tuple[str, ...] = ("dmc", "mw", "gym")
-OBS_TYPES: tuple[str, ...] = ("state", "pixels")
+OBS_TYPES: tuple[str, ...] = ("state", "pixels", "state+pixels")
+# The observation keys of each obs_type, in the order a fused encoder reads them.
+OBS_KEYS: dict[str, tuple[str, ...]] = {
+    "state": ("observation",),
+    "pixels": ("pixels",),
+    "state+pixels": ("observation", "pixels"),
+}
+PIXEL_OBS_TYPES: tuple[str, ...] = ("pixels", "state+pixels")  # stacked frames observed
+# The families that render a state+pixels observation (proprioception beside a camera).
+STATE_PIXELS_FAMILIES: tuple[str, ...] = ("dmc",)
 
 
 def parse_env_name(name: str) -> tuple[str, str]:
@@ -63,29 +72,36 @@ def make_env(
     frame_stack: int = 3,
     record_pixels: bool = False,
     video_size: int = 256,
+    camera: int | str | None = None,
     device: str = "cpu",
 ) -> TransformedEnv:
     """Builds an environment with the package's data contract.
 
     Args:
         name: ``"dmc/<domain>-<task>"``, ``"mw/<task>-v3"`` or a gymnasium id.
-        obs_type: ``"state"`` or ``"pixels"``.
+        obs_type: ``"state"``, ``"pixels"`` or ``"state+pixels"`` (dm_control only: the
+            state vector and the camera's frames, both rendered from the same agent step).
         action_repeat: physics/env steps per agent step (rewards summed; pixels
             rendered once per agent step).
         seed: seeds the task RNG; same as calling ``env.set_seed(seed)``.
         image_size: height = width of the pixel observation.
-        frame_stack: frames stacked on the channel dim in ``"pixels"`` mode.
+        frame_stack: frames stacked on the channel dim in ``"pixels"`` and
+            ``"state+pixels"`` modes.
         record_pixels: with ``obs_type="state"``, also write a single uint8 frame
             ``"pixels"`` ``[3, video_size, video_size]`` (for videos; the policy ignores
             it), from a camera that keeps the body in view (dm_control: see
             ``dmc.VIDEO_CAMERAS``), rendered once per agent step.
         video_size: height = width of the ``record_pixels`` frame (not of
             ``image_size``'s pixel observation).
+        camera: dm_control only, the pixel observation's camera (``"pixels"``,
+            ``"state+pixels"``): a camera name of the domain's model or its index; None:
+            the per-domain default (``dmc.default_camera``: quadruped's ``egocentric``
+            for ``"state+pixels"``).
         device: device of the output tensors.
 
     TensorDict keys written (root after reset, under ``"next"`` after a step):
     ``"observation"`` float32 ``[obs_dim]`` (state) or ``"pixels"`` uint8
-    ``[3 * frame_stack, H, W]`` (pixels); ``"reward"`` float32 ``[1]``;
+    ``[3 * frame_stack, H, W]`` (pixels), both for state+pixels; ``"reward"`` float32 ``[1]``;
     ``"done"``/``"terminated"``/``"truncated"`` bool ``[1]``; ``"is_init"`` bool
     ``[1]``; for Meta-World ``"success"`` bool ``[1]``. Reads ``"action"`` float32
     ``[action_dim]`` in [-1, 1].
@@ -98,8 +114,10 @@ def make_env(
         The TorchRL env.
 
     Raises:
-        ValueError: unknown family / domain / task / gymnasium id / obs_type, or
-            a bad numeric argument; the message names the value and the valid ones.
+        ValueError: unknown family / domain / task / gymnasium id / obs_type / camera,
+            ``"state+pixels"`` or a camera outside dm_control, a camera without a pixel
+            observation, or a bad numeric argument; the message names the value and the
+            valid ones.
     """
     if obs_type not in OBS_TYPES:
         raise ValueError(f"Unknown obs_type {obs_type!r}; valid obs_types: {list(OBS_TYPES)}")
@@ -113,11 +131,24 @@ def make_env(
             raise ValueError(f"{arg} must be a positive integer, got {value!r}")
 
     family, rest = parse_env_name(name)
+    if obs_type == "state+pixels" and family not in STATE_PIXELS_FAMILIES:
+        raise ValueError(
+            f"obs_type 'state+pixels' (env {name!r}, family {family!r}) renders dm_control's "
+            f"cameras only: valid families {list(STATE_PIXELS_FAMILIES)} ('dmc/<domain>-<task>'); "
+            f"for {family!r} use obs_type 'state' or 'pixels'."
+        )
+    if camera is not None and (family != "dmc" or obs_type not in PIXEL_OBS_TYPES):
+        raise ValueError(
+            f"camera={camera!r} picks the pixel observation's dm_control camera: it needs a "
+            f"'dmc/' env and obs_type in {list(PIXEL_OBS_TYPES)}, got env {name!r} with "
+            f"obs_type {obs_type!r}; leave camera None."
+        )
+    pixel_obs = obs_type in PIXEL_OBS_TYPES
     common: dict[str, Any] = {
         "obs_type": obs_type,
         "action_repeat": action_repeat,
         # the size of the one frame rendered: the observation's, or the video's
-        "image_size": image_size if obs_type == "pixels" else video_size,
+        "image_size": image_size if pixel_obs else video_size,
         "record_pixels": record_pixels,
         "device": device,
     }
@@ -125,7 +156,7 @@ def make_env(
         require("dm_control", "dmc", f"env {name!r}")
         from tcwm_rl.envs.dmc import make_dmc_base
 
-        base, episode_steps = make_dmc_base(rest, seed=seed, **common)
+        base, episode_steps = make_dmc_base(rest, seed=seed, camera=camera, **common)
     elif family == "mw":
         require("metaworld", "metaworld", f"env {name!r}")
         from tcwm_rl.envs.metaworld import make_metaworld_base
@@ -134,7 +165,7 @@ def make_env(
     else:
         base, episode_steps = make_gym_base(rest, **common)
 
-    pixels = obs_type == "pixels" or record_pixels
+    pixels = pixel_obs or record_pixels
     env = TransformedEnv(
         base, contract_transforms(base, obs_type=obs_type, frame_stack=frame_stack, pixels=pixels)
     )

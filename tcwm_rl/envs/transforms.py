@@ -48,14 +48,16 @@ def contract_transforms(
     * ``ActionScaling`` (only if needed): exposes ``"action"`` in [-1, 1] and maps
       it affinely to the native bounds before the env sees it.
     * ``PermuteTransform`` on ``"pixels"`` (when pixels exist): uint8 HWC -> CHW.
-    * ``CatFrames(frame_stack, dim=-3)`` on ``"pixels"`` (``obs_type="pixels"``):
+    * ``CatFrames(frame_stack, dim=-3)`` on ``"pixels"`` (``obs_type`` ``"pixels"`` or
+      ``"state+pixels"``, whose ``"observation"`` is not stacked):
       ``[3 * frame_stack, H, W]``, oldest frame first; at reset the first frame is
       repeated.
     * ``InitTracker``: writes ``"is_init"`` bool ``[1]``, True only on the reset step.
 
     Args:
         base_env: the family's base env (its action spec decides ``ActionScaling``).
-        obs_type: ``"state"`` or ``"pixels"``; ``"pixels"`` adds ``CatFrames``.
+        obs_type: ``"state"``, ``"pixels"`` or ``"state+pixels"``; the last two add
+            ``CatFrames``.
         frame_stack: frames stacked by ``CatFrames`` (only added when > 1).
         pixels: whether the env writes ``"pixels"`` (adds ``PermuteTransform``).
 
@@ -70,7 +72,7 @@ def contract_transforms(
         transforms.append(ActionScaling())
     if pixels:
         transforms.append(PermuteTransform((-1, -3, -2), in_keys=["pixels"]))
-        if obs_type == "pixels" and frame_stack > 1:
+        if obs_type in ("pixels", "state+pixels") and frame_stack > 1:
             transforms.append(CatFrames(N=frame_stack, dim=-3, in_keys=["pixels"]))
     transforms.append(InitTracker())
     return Compose(*transforms)

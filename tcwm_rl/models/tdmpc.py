@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from torch import nn
@@ -22,6 +22,7 @@ from tcwm_rl.modules import (
     trunc_normal_init_,
     zero_last_layer_,
 )
+from tcwm_rl.modules.encoders import SumFusedEncoder
 
 
 @dataclass(frozen=True)
@@ -48,15 +49,22 @@ class TDMPCModelSize:
     conv_init: str = "default"
 
 
-def tdmpc_encoder(obs_shape: Sequence[int], size: TDMPCModelSize) -> nn.Module:
+def tdmpc_encoder(
+    obs_shape: Sequence[int] | Mapping[str, Sequence[int]], size: TDMPCModelSize
+) -> nn.Module:
     """TD-MPC2's encoder: an MLP for a state vector, a conv net for stacked frames.
 
     Both end in SimNorm. For frames, a latent narrower or wider than the conv output (512 at
     64x64) adds a projection, an extension: TD-MPC2's pixel latent is the conv output.
 
+    Several modalities (``obs_shape`` a mapping, ``obs=state+pixels``): a ``SumFusedEncoder``
+    of one encoder per key, each ending in a plain Linear to the latent width (the state MLP
+    without its SimNorm, the conv net's ``out_norm=False``), then LayerNorm -> SimNorm after
+    the sum, as the single encoders end. An extension: TD-MPC2 has one modality.
+
     Args:
         obs_shape: the observation shape: ``[D]`` (state vector) or ``[C, H, W]`` (stacked
-            frames).
+            frames); or observation key -> shape, in the order the encoder reads them.
         size: the model's widths (the conv net is a ``ConvEncoder`` with ``size.shift_pad``,
             ``shift_in_eval``, ``conv_init``; ``model=cpu`` sets its own,
             ``configs/tdmpc/model/cpu.yaml``).
@@ -65,26 +73,52 @@ def tdmpc_encoder(obs_shape: Sequence[int], size: TDMPCModelSize) -> nn.Module:
         The encoder.
 
     Raises:
-        ValueError: if ``obs_shape`` is neither ``[D]`` nor ``[C, H, W]``.
+        ValueError: if ``obs_shape`` (or a mapping's shape) is neither ``[D]`` nor
+            ``[C, H, W]``.
     """
+    if isinstance(obs_shape, Mapping):
+        out = nn.Sequential(nn.LayerNorm(size.latent_dim), SimNorm(size.simnorm_group))
+        branches = {k: _tdmpc_projection(shape, size) for k, shape in obs_shape.items()}
+        return SumFusedEncoder(branches, out)
     if len(obs_shape) == 1:
         hidden = [size.enc_dim] * max(size.num_enc_layers - 1, 1)
         encoder = StateEncoder(obs_shape[0], size.latent_dim, hidden, size.simnorm_group)
         return trunc_normal_init_(encoder)
     if len(obs_shape) == 3:
-        return ConvEncoder(
-            obs_shape[0],
-            size.latent_dim,
-            image_size=obs_shape[-1],
-            channels=size.num_channels,
-            shift_pad=size.shift_pad,
-            shift_in_eval=size.shift_in_eval,
-            conv_init=size.conv_init,
-            simnorm_group=size.simnorm_group,
-        )
+        return _conv_encoder(obs_shape, size, out_norm=True)
     raise ValueError(
         f"tdmpc_encoder: observation shape {tuple(obs_shape)}; expected [obs_dim] (state) or "
         "[C, H, W] (pixels)."
+    )
+
+
+def _conv_encoder(obs_shape: Sequence[int], size: TDMPCModelSize, out_norm: bool) -> ConvEncoder:
+    """The conv net of ``size`` for frames ``[C, H, W]``; ``out_norm``: ending in LayerNorm ->
+    SimNorm (the pixel encoder), else in the plain projection (a fused encoder's branch)."""
+    return ConvEncoder(
+        obs_shape[0],
+        size.latent_dim,
+        image_size=obs_shape[-1],
+        channels=size.num_channels,
+        shift_pad=size.shift_pad,
+        shift_in_eval=size.shift_in_eval,
+        conv_init=size.conv_init,
+        simnorm_group=size.simnorm_group,
+        out_norm=out_norm,
+    )
+
+
+def _tdmpc_projection(obs_shape: Sequence[int], size: TDMPCModelSize) -> nn.Module:
+    """One modality's branch of the fused encoder: its features, projected to the latent width
+    by a plain Linear (no norm)."""
+    if len(obs_shape) == 1:
+        hidden = [size.enc_dim] * max(size.num_enc_layers - 1, 1)
+        return trunc_normal_init_(mlp(obs_shape[0], hidden, size.latent_dim))
+    if len(obs_shape) == 3:
+        return _conv_encoder(obs_shape, size, out_norm=False)
+    raise ValueError(
+        f"tdmpc_encoder: observation shape {tuple(obs_shape)} in a mapping of shapes; expected "
+        "[obs_dim] (state) or [C, H, W] (pixels)."
     )
 
 
@@ -175,6 +209,33 @@ def tdmpc_termination(action_dim: int, size: TDMPCModelSize) -> nn.Module:
     return trunc_normal_init_(mlp(size.latent_dim, [size.mlp_dim, size.mlp_dim], 1))
 
 
+def tdmpc_decoder(obs_shape: Sequence[int], size: TDMPCModelSize) -> nn.Module:
+    """latent -> the state vector ``[..., obs_dim]`` (``loss.latent_objective=reconstruction``).
+
+    The state encoder's mirror: ``NormedLinear`` (Mish + LayerNorm) layers of ``enc_dim``, then
+    a plain Linear to the observation; trunc-normal(0.02) init, as every TD-MPC2 part. TD-MPC2
+    has no decoder: this is the part the reconstruction ablation of TD-MPC (its Figure 10) adds.
+
+    Args:
+        obs_shape: ``[obs_dim]``.
+        size: the model's widths (``latent_dim``, ``enc_dim``, ``num_enc_layers``).
+
+    Returns:
+        The decoder.
+
+    Raises:
+        ValueError: if ``obs_shape`` is not a state vector's.
+    """
+    if len(obs_shape) != 1:
+        raise ValueError(
+            f"tdmpc_decoder: observation shape {tuple(obs_shape)}; the reconstruction decoder "
+            "here outputs a state vector [obs_dim] (obs=state); for frames give your own "
+            "model.parts.decoder."
+        )
+    hidden = [size.enc_dim] * max(size.num_enc_layers - 1, 1)
+    return trunc_normal_init_(mlp(size.latent_dim, hidden, obs_shape[0]))
+
+
 # The TensorDict keys each part reads and writes ("obs" stands for the observation key).
 PART_KEYS: dict[str, tuple[list[str], list]] = {
     "encoder": (["obs"], ["latent"]),
@@ -183,6 +244,7 @@ PART_KEYS: dict[str, tuple[list[str], list]] = {
     "value": (["latent", "action"], ["q_logits"]),
     "policy": (["latent"], ["action", "action_mean", "log_std", "log_prob", "gaussian_log_prob"]),
     "termination": (["latent"], ["termination_logit"]),
+    "decoder": (["latent"], ["reconstruction"]),
 }
 DEFAULT_PARTS = {
     "encoder": tdmpc_encoder,
@@ -193,31 +255,40 @@ DEFAULT_PARTS = {
 }
 # Built only for an episodic task (``episodic=True``), as the reference's ``_termination``.
 EPISODIC_PARTS = {"termination": tdmpc_termination}
+# Built only for the reconstruction objective (``reconstruction=True``); called with obs_shape.
+RECONSTRUCTION_PARTS = {"decoder": tdmpc_decoder}
 
 
 def make_tdmpc_world_model(
-    obs_key: str,
-    obs_shape: Sequence[int],
+    obs_key: str | Sequence[str],
+    obs_shape: Sequence[int] | Mapping[str, Sequence[int]],
     action_dim: int,
     size: TDMPCModelSize,
     episodic: bool = False,
+    reconstruction: bool = False,
     **parts: nn.Module,
 ) -> LatentWorldModel:
     """TD-MPC2 world model for a state vector or stacked uint8 frames.
 
     Keys: encoder ``obs_key -> latent``; dynamics ``latent, action -> ("next", "latent")``;
     reward ``-> reward_logits``; value ``-> q_logits``; policy ``latent -> action, ...``;
-    termination (``episodic`` only) ``latent -> termination_logit``.
+    termination (``episodic`` only) ``latent -> termination_logit``; decoder (``reconstruction``
+    only) ``latent -> reconstruction``.
 
     Args:
         obs_key: the observation key: ``"observation"`` (a state vector) or ``"pixels"``
-            (stacked uint8 frames).
-        obs_shape: the observation shape: ``[D]`` (state) or ``[C, H, W]`` (frames).
+            (stacked uint8 frames); or the keys the encoder reads, in its order
+            (``["observation", "pixels"]``: obs=state+pixels).
+        obs_shape: the observation shape: ``[D]`` (state) or ``[C, H, W]`` (frames); with
+            several keys, key -> shape in ``obs_key``'s order (the default encoder then fuses
+            one encoder per key, ``tdmpc_encoder``).
         action_dim: the action size.
         size: the model's widths.
         episodic: add the termination head (tasks whose episodes can end early).
-        parts: replacements for ``encoder``, ``dynamics``, ``reward``, ``value``, ``policy``
-            or ``termination`` (an ``nn.Module`` taking and returning that part's tensors, or
+        reconstruction: add the observation decoder (``TDMPCLoss(latent_objective=
+            "reconstruction")``; ``tdmpc_decoder`` by default).
+        parts: replacements for ``encoder``, ``dynamics``, ``reward``, ``value``, ``policy``,
+            ``termination`` or ``decoder`` (an ``nn.Module`` taking and returning that part's tensors, or
             a TensorDictModule with its keys); the others are TD-MPC2's (``tdmpc_encoder``, ...).
 
     Returns:
@@ -225,18 +296,35 @@ def make_tdmpc_world_model(
 
     Raises:
         TypeError: if a part's name is unknown or a part is not a module.
-        ValueError: if a termination part is given without ``episodic=True``.
+        ValueError: if a termination part is given without ``episodic=True`` or a decoder
+            without ``reconstruction=True``, or a mapping of shapes has other keys than
+            ``obs_key``.
     """
-    check_part_names(parts, {**DEFAULT_PARTS, **EPISODIC_PARTS}, "make_tdmpc_world_model")
+    obs_keys = [obs_key] if isinstance(obs_key, str) else list(obs_key)
+    if isinstance(obs_shape, Mapping) and list(obs_shape) != obs_keys:
+        raise ValueError(
+            f"make_tdmpc_world_model: obs_shape's keys {list(obs_shape)} must be obs_key "
+            f"{obs_keys}, in the same order (the order the encoder reads them)."
+        )
+    known = {**DEFAULT_PARTS, **EPISODIC_PARTS, **RECONSTRUCTION_PARTS}
+    check_part_names(parts, known, "make_tdmpc_world_model")
     if "termination" in parts and not episodic:
         raise ValueError("make_tdmpc_world_model: a termination part needs episodic=True.")
+    if "decoder" in parts and not reconstruction:
+        raise ValueError("make_tdmpc_world_model: a decoder part needs reconstruction=True.")
     modules = {}
-    for name, default in {**DEFAULT_PARTS, **(EPISODIC_PARTS if episodic else {})}.items():
+    names = {
+        **DEFAULT_PARTS,
+        **(EPISODIC_PARTS if episodic else {}),
+        **(RECONSTRUCTION_PARTS if reconstruction else {}),
+    }
+    for name, default in names.items():
         module = parts.get(name)
         if module is None:
-            module = default(obs_shape, size) if name == "encoder" else default(action_dim, size)
+            from_obs = name in ("encoder", "decoder")
+            module = default(obs_shape, size) if from_obs else default(action_dim, size)
         in_keys, out_keys = PART_KEYS[name]
-        in_keys = [obs_key if k == "obs" else k for k in in_keys]
+        in_keys = [key for k in in_keys for key in (obs_keys if k == "obs" else [k])]
         modules[name] = as_part(name, module, in_keys, out_keys)
     codec = make_codec(size.num_bins, size.vmin, size.vmax)
     return LatentWorldModel(**modules, two_hot=codec)

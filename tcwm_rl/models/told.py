@@ -10,7 +10,7 @@ trained by squared error) or ``num_bins`` two-hot logits.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 from tensordict.nn import TensorDictModule
 from torch import nn
@@ -26,27 +26,81 @@ from tcwm_rl.modules import (
     orthogonal_init_,
     zero_last_layer_,
 )
+from tcwm_rl.modules.encoders import SumFusedEncoder
+from tcwm_rl.modules.told import TOLDPixelEncoder
 
 
-def told_encoder(obs_shape: Sequence[int], size: TDMPCModelSize) -> nn.Module:
-    """TOLD's state encoder (``helper.py: enc``): Linear -> ELU -> Linear to the latent, no norm.
+def told_encoder(
+    obs_shape: Sequence[int] | Mapping[str, Sequence[int]], size: TDMPCModelSize
+) -> nn.Module:
+    """TOLD's encoder (``helper.py: enc``) of a state vector or of stacked frames; no norm.
+
+    A state vector ``[obs_dim]``: Linear -> ELU -> Linear to the latent. Frames ``[C, H, W]``:
+    ``TOLDPixelEncoder`` (four stride-2 ReLU convs of ``num_channels``, Linear to the latent,
+    random shift by ``shift_pad`` as ``shift_in_eval`` says). Orthogonal weights (convs at the
+    ReLU gain), zero biases; with ``conv_init="default"`` the convs keep torch's init.
+
+    A mapping key -> shape (``obs=state+pixels``): a ``SumFusedEncoder`` of this function's
+    encoder of each shape (each ends in its Linear to the latent), summed, no norm after: TD-MPC's
+    fusion (nicklashansen/tdmpc issue #10; MoDem adds an MLP after the sum, not done here).
 
     Args:
-        obs_shape: ``[obs_dim]``.
-        size: the widths (``enc_dim``, ``latent_dim``).
+        obs_shape: ``[obs_dim]`` or ``[C, H, W]`` (H = W); or key -> shape for several.
+        size: the widths (``enc_dim``, ``latent_dim``; ``num_channels``, ``shift_pad``,
+            ``shift_in_eval``, ``conv_init`` for frames).
 
     Returns:
         The encoder.
 
     Raises:
-        ValueError: if ``obs_shape`` is not a state vector's.
+        ValueError: if ``obs_shape`` is neither.
     """
-    if len(obs_shape) != 1:
+    if isinstance(obs_shape, Mapping):
+        return SumFusedEncoder({k: told_encoder(shape, size) for k, shape in obs_shape.items()})
+    if len(obs_shape) == 1:
+        return orthogonal_init_(elu_mlp(obs_shape[0], [size.enc_dim], size.latent_dim))
+    if len(obs_shape) == 3:
+        return told_pixel_encoder(obs_shape, size)
+    raise ValueError(
+        f"told_encoder: observation shape {tuple(obs_shape)}; TOLD's encoder takes a state "
+        "vector [obs_dim] (obs=state) or stacked frames [C, H, W] (obs=pixels)."
+    )
+
+
+def told_pixel_encoder(obs_shape: Sequence[int], size: TDMPCModelSize) -> TOLDPixelEncoder:
+    """TOLD's pixel encoder for frames ``[C, H, W]`` at ``size``'s widths (``told_encoder``'s).
+
+    Args:
+        obs_shape: ``[C, H, W]``, H = W.
+        size: the widths.
+
+    Returns:
+        The encoder, initialised as the reference's.
+
+    Raises:
+        ValueError: if the frames are not square.
+    """
+    channels, height, width = obs_shape
+    if height != width:
         raise ValueError(
-            f"told_encoder: observation shape {tuple(obs_shape)}; TOLD's encoder here takes a "
-            "state vector [obs_dim] (obs=state)."
+            f"told_pixel_encoder: frames {height}x{width}; TOLD's random shift needs square "
+            "frames (image_size=N)."
         )
-    return orthogonal_init_(elu_mlp(obs_shape[0], [size.enc_dim], size.latent_dim))
+    encoder = orthogonal_init_(
+        TOLDPixelEncoder(
+            channels,
+            size.latent_dim,
+            image_size=height,
+            channels=size.num_channels,
+            shift_pad=size.shift_pad,
+            shift_in_eval=size.shift_in_eval,
+        )
+    )
+    if size.conv_init == "default":
+        for layer in encoder.modules():
+            if isinstance(layer, nn.Conv2d):
+                layer.reset_parameters()
+    return encoder
 
 
 def _latent_action_net(action_dim: int, size: TDMPCModelSize, out: int) -> LatentActionNet:
@@ -126,6 +180,32 @@ def told_policy(
         TOLDPolicy(size.latent_dim, action_dim, hidden, noise_std, noise_clip)
     )
     return TensorDictModule(policy, in_keys=["latent"], out_keys=["action", "action_mean"])
+
+
+def told_decoder(obs_shape: Sequence[int], size: TDMPCModelSize) -> nn.Module:
+    """latent -> the state vector (``loss.latent_objective=reconstruction``), TOLD's style.
+
+    The mirror of ``told_encoder``'s state MLP: Linear -> ELU -> Linear, orthogonal init and
+    zero biases.
+    TOLD has no decoder; this is the part of TD-MPC's reconstruction ablation (its Figure 10),
+    whose layout the paper does not give.
+
+    Args:
+        obs_shape: ``[obs_dim]``.
+        size: the widths (``latent_dim``, ``enc_dim``).
+
+    Returns:
+        The decoder.
+
+    Raises:
+        ValueError: if ``obs_shape`` is not a state vector's.
+    """
+    if len(obs_shape) != 1:
+        raise ValueError(
+            f"told_decoder: observation shape {tuple(obs_shape)}; the decoder here outputs a "
+            "state vector [obs_dim] (obs=state)."
+        )
+    return orthogonal_init_(elu_mlp(size.latent_dim, [size.enc_dim], obs_shape[0]))
 
 
 def make_told_world_model(

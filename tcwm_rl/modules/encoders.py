@@ -1,8 +1,9 @@
-"""Observation encoders: an MLP for state vectors and a conv net for stacked 64x64 frames."""
+"""Observation encoders: an MLP for state vectors, a conv net for stacked 64x64 frames, and
+the sum of one encoder per modality (state + pixels)."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import torch
 from torch import nn
@@ -101,6 +102,9 @@ class ConvEncoder(nn.Module):
       features of cartpole frames differ by 0.002 across frames at the default and 0.05
       orthogonal (benchmarks/pixel_representation.py).
     - ``shift_pad``, ``shift_in_eval``: see :class:`RandomShift` (TD-MPC2: 3, True).
+    - ``out_norm=False``: the frames' branch of a :class:`SumFusedEncoder`: a plain Linear
+      projection to ``latent_dim`` (at any conv width) and no norm, the fused encoder's norm
+      following the sum.
 
     Args:
         in_channels: C (3 x stacked frames).
@@ -112,6 +116,8 @@ class ConvEncoder(nn.Module):
         shift_in_eval: shift in eval mode too (TD-MPC2), or in training mode only.
         conv_init: ``"default"`` (torch's, TD-MPC2) or ``"orthogonal"``.
         simnorm_group: SimNorm group size.
+        out_norm: end in SimNorm (after LayerNorm when projecting); False: a plain Linear
+            projection to ``latent_dim``, no norm.
 
     Raises:
         ValueError: if ``conv_init`` is not one of ``CONV_INITS``.
@@ -127,6 +133,7 @@ class ConvEncoder(nn.Module):
         shift_in_eval: bool = True,
         conv_init: str = "default",
         simnorm_group: int = 8,
+        out_norm: bool = True,
     ) -> None:
         super().__init__()
         if conv_init not in CONV_INITS:
@@ -151,12 +158,13 @@ class ConvEncoder(nn.Module):
                     nn.init.zeros_(conv.bias)
         with torch.no_grad():
             conv_dim = self.convs(torch.zeros(1, in_channels, image_size, image_size)).shape[-1]
-        self.project = (
-            nn.Identity()
-            if conv_dim == latent_dim
-            else nn.Sequential(nn.Linear(conv_dim, latent_dim), nn.LayerNorm(latent_dim))
-        )
-        self.simnorm = SimNorm(simnorm_group)
+        if not out_norm:
+            self.project: nn.Module = nn.Linear(conv_dim, latent_dim)
+        elif conv_dim == latent_dim:
+            self.project = nn.Identity()
+        else:
+            self.project = nn.Sequential(nn.Linear(conv_dim, latent_dim), nn.LayerNorm(latent_dim))
+        self.simnorm = SimNorm(simnorm_group) if out_norm else nn.Identity()
         self.in_channels, self.image_size, self.conv_dim = in_channels, image_size, conv_dim
         self.conv_init = conv_init
         self.convs.to(memory_format=torch.channels_last)  # ~1.5x faster convs on CPU
@@ -189,3 +197,39 @@ class ConvEncoder(nn.Module):
 
     def extra_repr(self) -> str:
         return f"conv_init={self.conv_init!r}"
+
+
+class SumFusedEncoder(nn.Module):
+    """One encoder per modality, their outputs summed, then ``out``: ``[..., latent_dim]``.
+
+    TD-MPC's fusion of modalities (its author's answer, nicklashansen/tdmpc issue #10, and
+    facebookresearch/modem ``algorithm/tdmpc.py``): each modality's features are projected to
+    the latent width and the projections summed. Each of ``encoders`` ends in that projection
+    (no norm of its own); ``out`` is the method's output norm after the sum (TD-MPC2:
+    LayerNorm -> SimNorm; TOLD: none). The model's ``in_keys`` are :attr:`keys`, in order.
+
+    Args:
+        encoders: observation key -> its encoder (``[..., *shape] -> [..., latent_dim]``); the
+            keys' order is the order ``forward`` takes the observations in.
+        out: applied to the sum; None: the sum is the latent.
+
+    Raises:
+        ValueError: if ``encoders`` is empty.
+    """
+
+    def __init__(self, encoders: Mapping[str, nn.Module], out: nn.Module | None = None) -> None:
+        super().__init__()
+        if not encoders:
+            raise ValueError("SumFusedEncoder needs at least one encoder, got none.")
+        self.keys = list(encoders)
+        self.encoders = nn.ModuleDict(encoders)
+        self.out = nn.Identity() if out is None else out
+
+    def forward(self, *observations: torch.Tensor) -> torch.Tensor:
+        if len(observations) != len(self.keys):
+            raise ValueError(
+                f"SumFusedEncoder reads {len(self.keys)} observations ({self.keys}, in that "
+                f"order), got {len(observations)}."
+            )
+        projections = [self.encoders[k](x) for k, x in zip(self.keys, observations, strict=True)]
+        return self.out(torch.stack(projections).sum(0))

@@ -1,6 +1,6 @@
 """TD-MPC's TOLD networks (Hansen et al. 2022; nicklashansen/tdmpc ``src/algorithm/helper.py``):
-ELU MLPs, the pair of Q-functions with a LayerNorm -> tanh first layer, the deterministic tanh
-policy with clipped Gaussian noise, and orthogonal initialisation."""
+ELU MLPs, the pixel encoder, the pair of Q-functions with a LayerNorm -> tanh first layer, the
+deterministic tanh policy with clipped Gaussian noise, and orthogonal initialisation."""
 
 from __future__ import annotations
 
@@ -8,6 +8,8 @@ from collections.abc import Sequence
 
 import torch
 from torch import nn
+
+from tcwm_rl.modules.encoders import RandomShift
 
 
 def elu_mlp(in_features: int, hidden: Sequence[int], out_features: int) -> nn.Sequential:
@@ -28,6 +30,74 @@ def elu_mlp(in_features: int, hidden: Sequence[int], out_features: int) -> nn.Se
         layers += [nn.Linear(d_in, d_out), nn.ELU()]
     layers.append(nn.Linear(dims[-1], out_features))
     return nn.Sequential(*layers)
+
+
+class UnitPixels(nn.Module):
+    """Frames in [0, 255] (uint8 or float) -> float32 in [0, 1] (``helper.py: NormalizeImg``)."""
+
+    def forward(self, pixels: torch.Tensor) -> torch.Tensor:
+        return pixels.to(torch.float32).div(255.0)
+
+
+class TOLDPixelEncoder(nn.Module):
+    """TOLD's pixel encoder (``helper.py: enc``, ``modality: pixels``).
+
+    ``forward(pixels [..., C, H, W]) -> latent [..., Z]``, the frames uint8 (or float in
+    [0, 255]), converted here. ``net`` is the reference's ``nn.Sequential`` index for index, so
+    its ``_encoder.<i>.*`` keys are ``net.<i>.*``: 0 x / 255, 1 Conv2d(C, ch, 7, s2), 3
+    Conv2d(ch, ch, 5, s2), 5 and 7 Conv2d(ch, ch, 3, s2), a ReLU after each (2, 4, 6, 8),
+    9 Flatten, 10 Linear(conv_dim, Z); no norm on the latent. Before ``net``, ``augment`` is
+    TD-MPC's ``RandomShiftsAug`` (``RandomShift``, the same crops; pad ``int(img_size / 21)``,
+    4 at 84 px): with ``shift_in_eval=False`` (the reference) it shifts in training mode only,
+    so in updates (the loss's ``train()``) and never when planning (the planner's ``eval()``).
+
+    Args:
+        in_channels: C (3 x stacked frames).
+        latent_dim: Z, the latent width.
+        image_size: H = W of the frames (the reference's ``img_size``).
+        channels: the convs' channels (``num_channels``).
+        shift_pad: the random shift's pad (0: none).
+        shift_in_eval: shift in eval mode too.
+
+    Raises:
+        ValueError: if ``image_size`` is below the 39 px the convs need.
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        latent_dim: int,
+        image_size: int = 84,
+        channels: int = 32,
+        shift_pad: int = 4,
+        shift_in_eval: bool = False,
+    ) -> None:
+        super().__init__()
+        self.augment = RandomShift(shift_pad, in_eval=shift_in_eval)
+        layers: list[nn.Module] = [UnitPixels()]
+        for i, kernel in enumerate((7, 5, 3, 3)):
+            layers += [nn.Conv2d(channels if i else in_channels, channels, kernel, 2), nn.ReLU()]
+        side = image_size
+        for kernel in (7, 5, 3, 3):  # each conv's output side, no padding
+            side = (side - kernel) // 2 + 1
+        if side < 1:
+            raise ValueError(
+                f"TOLDPixelEncoder: image_size={image_size} leaves nothing after its four "
+                "stride-2 convs; give image_size >= 39 (the reference's: 84)."
+            )
+        conv_dim = channels * side * side
+        self.net = nn.Sequential(*layers, nn.Flatten(), nn.Linear(conv_dim, latent_dim))
+        self.in_channels, self.image_size, self.conv_dim = in_channels, image_size, conv_dim
+
+    def forward(self, pixels: torch.Tensor) -> torch.Tensor:
+        if pixels.shape[-3:] != (self.in_channels, self.image_size, self.image_size):
+            raise ValueError(
+                f"TOLDPixelEncoder expects pixels [..., {self.in_channels}, {self.image_size}, "
+                f"{self.image_size}], got {tuple(pixels.shape)}."
+            )
+        lead = pixels.shape[:-3]
+        x = self.augment(pixels.reshape(-1, *pixels.shape[-3:]))
+        return self.net(x).reshape(*lead, -1)
 
 
 def orthogonal_init_(module: nn.Module) -> nn.Module:

@@ -17,12 +17,38 @@ from tcwm_rl.objectives.running_scale import RunningScale
 
 POLICY_Q = ("avg", "min")  # the policy term's reduction of the two drawn Q-nets
 REDUCTIONS = ("mean", "sum")
+# what shapes the latent besides reward, value and policy (TD-MPC's Figure 10 ablation)
+LATENT_OBJECTIVES = ("consistency", "reconstruction", "contrastive", "none")
+
+
+def latent_info_nce(
+    predicted: torch.Tensor, target: torch.Tensor, temperature: float
+) -> torch.Tensor:
+    """InfoNCE of each predicted latent against the batch's targets: ``[..., B, Z] -> [..., B]``.
+
+    Row ``i``'s positive is ``target[i]``, its negatives the other ``B - 1`` rows; the logits are
+    cosine similarities over ``temperature``. Cosine, not a dot product: TOLD's latent has no
+    norm, so a dot product's InfoNCE could fall by growing the predictions' norm, not by
+    matching them. One-directional (predictions query the targets), unlike ``tcwm.info_nce``,
+    and per row, so the term is rho-weighted and clamped per slice as the others.
+
+    Args:
+        predicted: the queries ``[..., B, Z]``.
+        target: the keys ``[..., B, Z]`` (row ``i`` is query ``i``'s positive).
+        temperature: divides the cosine similarities (> 0).
+
+    Returns:
+        ``-log softmax(logits)[i, i]`` per row ``[..., B]``.
+    """
+    logits = F.normalize(predicted, dim=-1) @ F.normalize(target, dim=-1).transpose(-1, -2)
+    logits = logits / temperature
+    return logits.logsumexp(-1) - logits.diagonal(dim1=-2, dim2=-1)
 
 
 class TDMPCLoss(LossModule):
     """TD-MPC2's world-model and policy losses, and TD-MPC's (TOLD's) as settings of the same.
 
-    Latent consistency + reward + TD value (+ termination) + policy prior, as the reference's
+    A latent term + reward + TD value (+ termination) + policy prior, as the reference's
     ``TDMPC2._update`` and ``update_pi`` compute them (the defaults), or as TD-MPC's
     ``TDMPC.update`` and ``update_pi`` do (``target_encoder=True``, scalar heads, ``loss_clamp``
     1e4, ``value_member_reduction="sum"``, ``entropy_coef=0``, ``q_scale=False``,
@@ -42,6 +68,24 @@ class TDMPCLoss(LossModule):
     steps of ``|Q_i - td_target|`` over the Q-nets, TD-MPC's priority), which the prioritised
     buffer's ``update_slice_priorities`` reads.
 
+    The latent term (``latent_objective``, TD-MPC's Figure 10 ablation), per step ``t`` of the
+    latent rollout ``z_{t+1} = d(z_t, a_t)`` against the step's next observation ``o_{t+1}``,
+    rho-weighted, clamped and PER-weighted as the reward and value terms:
+
+    - ``consistency`` (both methods' own): ``mean((z_{t+1} - sg(e(o_{t+1})))^2)``, ``e`` the
+      online or (``target_encoder``) the EMA target encoder; ``loss_consistency``.
+    - ``reconstruction``: ``mean((decoder(z_{t+1}) - o_{t+1})^2)`` with the world model's
+      ``decoder`` (a decoder of the state, as in the ablation; which latents it decodes is chosen
+      here: the rollout's steps, not the encoder's ``z_0``, so it differs from consistency only
+      in its target); ``loss_reconstruction``.
+    - ``contrastive``: ``latent_info_nce`` of ``z_{t+1}`` against the targets of consistency,
+      the other slices of the batch at that step the negatives (``contrastive_temperature``);
+      ``loss_contrastive``.
+    - ``none``: no latent term; the latent is shaped by reward, value (and termination) alone.
+
+    Each is weighted by ``consistency_coef``; with an objective other than consistency the
+    consistency error is still reported, detached, as ``consistency``.
+
     The TD target is ``r + discount * (1 - terminated) * min Q_target(z', pi(z'))`` over two
     drawn target members (evaluated without dropout), ``z'`` the online encoder's; target
     Q-nets are ``target_qnet_params`` (and with ``target_encoder`` the encoder's
@@ -58,8 +102,8 @@ class TDMPCLoss(LossModule):
     Args:
         world_model: has ``reward``, ``value`` (a TensorDictModule), ``policy`` and ``two_hot``.
         discount: the discount of the TD target.
-        rho: the per-step weight ``rho ** t`` of the reward, value and consistency terms.
-        consistency_coef: the weight of ``loss_consistency``.
+        rho: the per-step weight ``rho ** t`` of the reward, value and latent terms.
+        consistency_coef: the weight of the latent term, whichever ``latent_objective``.
         reward_coef: the weight of ``loss_reward``.
         value_coef: the weight of ``loss_value``.
         termination_coef: the weight of ``loss_termination``.
@@ -77,10 +121,14 @@ class TDMPCLoss(LossModule):
         policy_q: ``avg`` (TD-MPC2) or ``min`` (TD-MPC) of two drawn Q-nets in the policy term.
         policy_horizon_reduction: ``mean`` (TD-MPC2) or ``sum`` (TD-MPC) of the policy term's
             rho-weighted steps.
+        latent_objective: ``consistency`` (both methods), ``reconstruction`` (needs the world
+            model's ``decoder``, latent -> observation), ``contrastive`` or ``none``.
+        contrastive_temperature: the InfoNCE temperature of ``contrastive`` (> 0).
 
     Raises:
-        ValueError: if the world model lacks one of those modules or its ``value`` is not a
-            TensorDictModule, or an option is not one of its values.
+        ValueError: if the world model lacks one of those modules (or the decoder that
+            ``reconstruction`` needs) or its ``value`` is not a TensorDictModule, or an option
+            is not one of its values.
     """
 
     @dataclass
@@ -118,6 +166,8 @@ class TDMPCLoss(LossModule):
         q_scale: bool = True,
         policy_q: str = "avg",
         policy_horizon_reduction: str = "mean",
+        latent_objective: str = "consistency",
+        contrastive_temperature: float = 0.1,
     ) -> None:
         super().__init__()
         for name in ("reward", "value", "policy", "two_hot"):
@@ -129,9 +179,25 @@ class TDMPCLoss(LossModule):
             ("value_member_reduction", value_member_reduction, REDUCTIONS),
             ("policy_q", policy_q, POLICY_Q),
             ("policy_horizon_reduction", policy_horizon_reduction, REDUCTIONS),
+            ("latent_objective", latent_objective, LATENT_OBJECTIVES),
         ):
             if value not in valid:
                 raise ValueError(f"TDMPCLoss: {name} must be one of {valid}, got {value!r}.")
+        if latent_objective == "reconstruction" and world_model.decoder is None:
+            raise ValueError(
+                "TDMPCLoss: latent_objective='reconstruction' needs a world model with a "
+                "'decoder' module (latent -> observation): make_tdmpc_world_model(..., "
+                "reconstruction=True) builds one."
+            )
+        if latent_objective == "reconstruction" and len(world_model.encoder.in_keys) != 1:
+            raise ValueError(
+                "TDMPCLoss: latent_objective='reconstruction' decodes one observation; the "
+                f"encoder reads {list(world_model.encoder.in_keys)}."
+            )
+        if not contrastive_temperature > 0:
+            raise ValueError(
+                f"TDMPCLoss: contrastive_temperature must be > 0, got {contrastive_temperature}."
+            )
         if loss_clamp is not None and not loss_clamp > 0:
             raise ValueError(f"TDMPCLoss: loss_clamp must be > 0 or None, got {loss_clamp}.")
         self.world_model = world_model
@@ -148,6 +214,8 @@ class TDMPCLoss(LossModule):
         self.loss_clamp, self.value_member_reduction = loss_clamp, value_member_reduction
         self.use_q_scale, self.policy_q = q_scale, policy_q
         self.policy_horizon_reduction = policy_horizon_reduction
+        self.latent_objective = latent_objective
+        self.contrastive_temperature = contrastive_temperature
         self.q_scale = RunningScale(scale_tau)
         self.obs_keys = list(world_model.encoder.in_keys)
 
@@ -201,8 +269,9 @@ class TDMPCLoss(LossModule):
     def model_terms(self, td: TensorDictBase) -> tuple[TensorDict, torch.Tensor]:
         """The world-model terms and diagnostics, and the latent rollout the policy terms read.
 
-        The terms are ``loss_consistency``, ``loss_reward``, ``loss_value`` and, with a termination
-        head, ``loss_termination``.
+        The terms are the latent objective's (``loss_consistency``, ``loss_reconstruction``,
+        ``loss_contrastive``; none for ``none``), ``loss_reward``, ``loss_value`` and, with a
+        termination head, ``loss_termination``.
 
         Args:
             td: a batch of slices with batch size ``[B, T]`` (the keys of the class docstring).
@@ -237,14 +306,19 @@ class TDMPCLoss(LossModule):
                 with self.target_encoder_params.to_module(self.encoder):
                     next_z = time_major(wm.encode_obs(*next_obs))
 
+        objective = self.latent_objective
+        # reconstruction's targets: the next observations, time-major [T, B, D]
+        next_obs_t = time_major(next_obs[0]) if objective == "reconstruction" else None
         z = wm.encode_obs(*[td.get(k)[:, 0] for k in self.obs_keys])
-        latents, consistency = [z], []
+        latents, latent_steps = [z], []
         for t in range(horizon):
             z = wm.next_latent(z, action[t])
-            consistency.append((z - next_z[t]).pow(2).mean(-1))  # [B]
+            if objective != "none":
+                target = next_obs_t[t] if next_obs_t is not None else next_z[t]
+                latent_steps.append(self._latent_step(z, target))  # [B]
             latents.append(z)
         zs = torch.stack(latents)  # [T + 1, B, Z]
-        consistency = self._per_slice(torch.stack(consistency), rho)  # [B]
+        latent = self._per_slice(torch.stack(latent_steps), rho) if latent_steps else None  # [B]
         reward_loss = codec.loss(wm.reward_logits(zs[:-1], action), reward).squeeze(-1)
         reward_loss = self._per_slice(reward_loss, rho)
         q_out = self._q(self.qnet_params, zs[:-1], action)  # [T, B, E, out]
@@ -259,28 +333,42 @@ class TDMPCLoss(LossModule):
                 if self.loss_clamp is not None:
                     td_error = td_error.clamp(max=self.loss_clamp)
             td.set(self.tensor_keys.priority, td_error.unsqueeze(1).expand(td.batch_size))
-            w = weight[:, 0].to(consistency.dtype)
-            consistency, reward_loss, value_loss = (
-                w * x for x in (consistency, reward_loss, value_loss)
-            )
-        consistency, reward_loss, value_loss = (
-            x.mean() for x in (consistency, reward_loss, value_loss)
-        )
-        out = {
-            "loss_consistency": self.consistency_coef * consistency,
-            "loss_reward": self.reward_coef * reward_loss,
-            "loss_value": self.value_coef * value_loss,
-            "consistency": consistency.detach(),
-            "reward_ce": reward_loss.detach(),
-            "value_ce": value_loss.detach(),
-            "td_target": td_target.mean().detach(),
-        }
+            w = weight[:, 0].to(reward_loss.dtype)
+            reward_loss, value_loss = w * reward_loss, w * value_loss
+            latent = None if latent is None else w * latent
+        reward_loss, value_loss = reward_loss.mean(), value_loss.mean()
+        out = {}  # the latent term first: the updater sums the terms in this order
+        if latent is not None:
+            latent = latent.mean()
+            out[f"loss_{objective}"] = self.consistency_coef * latent
+        out["loss_reward"] = self.reward_coef * reward_loss
+        out["loss_value"] = self.value_coef * value_loss
+        if latent is not None:
+            out[objective] = latent.detach()
+        if objective != "consistency":  # the latent's prediction error, a diagnostic only
+            with torch.no_grad():
+                error = (zs[1:] - next_z).pow(2).mean(-1)  # [T, B]
+                out["consistency"] = self._per_slice(error, rho).mean()
+        out["reward_ce"] = reward_loss.detach()
+        out["value_ce"] = value_loss.detach()
+        out["td_target"] = td_target.mean().detach()
         if wm.termination is not None:  # unweighted over the horizon, as the reference
             logits = wm.termination_logit(zs[1:])
             termination = F.binary_cross_entropy_with_logits(logits, terminated)
             out["loss_termination"] = self.termination_coef * termination
             out["termination_bce"] = termination.detach()
         return TensorDict(out, batch_size=[]), zs.detach()
+
+    def _latent_step(self, z: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """One rollout step's latent term per slice ``[B]``: ``z`` ``[B, Z]`` (the predicted
+        latent) against ``target``, the encoded next latent ``[B, Z]`` or (reconstruction) the
+        next observation ``[B, D]``."""
+        if self.latent_objective == "consistency":
+            return (z - target).pow(2).mean(-1)
+        if self.latent_objective == "contrastive":
+            return latent_info_nce(z, target, self.contrastive_temperature)
+        predicted = self.world_model.decoder.module(z)
+        return (predicted - target.to(predicted.dtype)).pow(2).mean(-1)
 
     def _per_slice(self, per_step: torch.Tensor, rho: torch.Tensor) -> torch.Tensor:
         """``[T, B]`` -> ``[B]``: the rho-weighted sum over steps, clamped at ``loss_clamp``,

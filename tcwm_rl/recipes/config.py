@@ -27,6 +27,7 @@ from torchrl.record.loggers import Logger
 
 from tcwm_rl.data import DatasetError
 from tcwm_rl.loops import NonFiniteLossError, make_logger
+from tcwm_rl.recipes import tdmpc_settings  # noqa: F401  (registers the tdmpc_* resolvers)
 from tcwm_rl.recipes.validation import ConfigError, validate_config
 from tcwm_rl.utils import CheckpointError, find_checkpoint
 

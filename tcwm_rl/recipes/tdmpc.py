@@ -23,7 +23,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
-from torchrl.envs import RewardSum
+from torchrl.envs import EnvBase, RewardSum
 
 from tcwm_rl.convert import from_tdmpc2, load_tdmpc2_state_dict, tdmpc2_target_q
 from tcwm_rl.data import (
@@ -33,10 +33,11 @@ from tcwm_rl.data import (
     update_slice_priorities,
 )
 from tcwm_rl.envs import get_max_episode_steps, make_env
+from tcwm_rl.envs.factory import OBS_KEYS
 from tcwm_rl.loops import OnlineLoop, OnlineLoopConfig, TDMPCUpdater
 from tcwm_rl.loops.video import make_video_env
 from tcwm_rl.models import LatentWorldModel, TDMPCModelSize, make_tdmpc_world_model
-from tcwm_rl.models.tdmpc import DEFAULT_PARTS, EPISODIC_PARTS
+from tcwm_rl.models.tdmpc import DEFAULT_PARTS, EPISODIC_PARTS, RECONSTRUCTION_PARTS
 from tcwm_rl.objectives import TDMPCLoss
 from tcwm_rl.planners import LatentMPC, LinearSchedule, PlannerSchedule, PolicyPriorActor
 from tcwm_rl.recipes.config import (
@@ -58,7 +59,7 @@ from tcwm_rl.recipes.tdmpc_settings import (
     resolve_action_repeat,
     warn_if_not_reference,
 )
-from tcwm_rl.recipes.validation import validate_config
+from tcwm_rl.recipes.validation import ConfigError, validate_config
 
 CONFIG_DIR = config_dir("tdmpc")
 
@@ -110,6 +111,49 @@ def tdmpc_model_size(cfg: DictConfig) -> TDMPCModelSize:
     return TDMPCModelSize(**{k: v for k, v in cfg.model.items() if k not in ("name", "parts")})
 
 
+def observation_keys(cfg: DictConfig) -> list[str]:
+    """The observation keys of ``cfg.obs`` the encoder reads, in its order.
+
+    Args:
+        cfg: a ``tdmpc`` config.
+
+    Returns:
+        ``["observation"]`` (state), ``["pixels"]`` or ``["observation", "pixels"]``
+        (state+pixels: one encoder per key, fused).
+    """
+    return list(OBS_KEYS[cfg.obs])
+
+
+def observation_shapes(cfg: DictConfig, env: EnvBase) -> Sequence[int] | dict[str, Sequence[int]]:
+    """The encoder's ``obs_shape`` from ``env.observation_spec``: the one key's shape, or key ->
+    shape for several (state+pixels), in ``observation_keys``'s order.
+
+    Args:
+        cfg: a ``tdmpc`` config.
+        env: the env of ``cfg``.
+
+    Returns:
+        The shape or the shapes.
+    """
+    shapes = {k: tuple(env.observation_spec[k].shape) for k in observation_keys(cfg)}
+    return next(iter(shapes.values())) if len(shapes) == 1 else shapes
+
+
+def encoder_keys(obs_shape: Sequence[int] | Mapping[str, Sequence[int]]) -> list[str]:
+    """The keys an encoder of ``obs_shape`` reads: a mapping's keys, else ``observation`` for a
+    state vector ``[D]`` and ``pixels`` for frames ``[C, H, W]``."""
+    if isinstance(obs_shape, Mapping):
+        return list(obs_shape)
+    return ["observation" if len(obs_shape) == 1 else "pixels"]
+
+
+def _shape_arg(obs_shape: Sequence[int] | Mapping[str, Sequence[int]]) -> list | dict:
+    """``obs_shape`` as a part builder's argument: a list, or key -> list."""
+    if isinstance(obs_shape, Mapping):
+        return {k: list(v) for k, v in obs_shape.items()}
+    return list(obs_shape)
+
+
 def build_cost(cfg: DictConfig, world_model: LatentWorldModel, discount: float) -> nn.Module:
     """The planner's cost of ``cfg.cost`` (TD-MPC2's ``RewardValueCost`` by default).
 
@@ -127,7 +171,7 @@ def build_cost(cfg: DictConfig, world_model: LatentWorldModel, discount: float) 
 
 def build_updater(
     cfg: DictConfig,
-    obs_shape: Sequence[int],
+    obs_shape: Sequence[int] | Mapping[str, Sequence[int]],
     action_dim: int,
     discount: float,
     device: torch.device | str = "cpu",
@@ -135,11 +179,16 @@ def build_updater(
 ) -> TDMPCUpdater:
     """The world model, its ``TDMPCLoss`` (``cfg.loss``) and optimisers (``cfg.optim``).
 
-    The world model is that of ``cfg.model``.
+    The world model is that of ``cfg.model``, with a termination head for ``episodic=true``
+    and an observation decoder for ``loss.latent_objective=reconstruction`` only: the one
+    ``model.parts.decoder`` names, by default the encoder's layout's (``told_decoder`` for a
+    ``tcwm_rl.models.told`` encoder, else ``tdmpc_decoder``).
 
     Args:
         cfg: a ``tdmpc`` config.
-        obs_shape: the observations' shape: ``[D]`` state or ``[C, H, W]`` pixels.
+        obs_shape: the observations' shape: ``[D]`` state or ``[C, H, W]`` pixels; or key ->
+            shape for several (``obs=state+pixels``: ``observation_shapes``), which the
+            encoder fuses.
         action_dim: the env's action size.
         discount: the loss's discount.
         device: the device of the world model.
@@ -147,22 +196,66 @@ def build_updater(
 
     Returns:
         The updater.
+
+    Raises:
+        ConfigError: if ``model.parts.decoder`` is named without
+            ``loss.latent_objective=reconstruction``.
     """
-    obs_key = "observation" if len(obs_shape) == 1 else "pixels"
+    obs_key = encoder_keys(obs_shape)  # the encoder's keys: two for state+pixels
     size = tdmpc_model_size(cfg)
     episodic = bool(cfg.get("episodic", False))
-    names = {**DEFAULT_PARTS, **(EPISODIC_PARTS if episodic else {})}
+    reconstruction = cfg.loss.get("latent_objective", "consistency") == "reconstruction"
+    names = {
+        **DEFAULT_PARTS,
+        **(EPISODIC_PARTS if episodic else {}),
+        **(RECONSTRUCTION_PARTS if reconstruction else {}),
+    }
     args = {name: {"action_dim": action_dim, "size": size} for name in names}
-    args["encoder"] = {"obs_shape": list(obs_shape), "size": size}
-    parts = {**build_parts(cfg.model.get("parts"), args), **parts}
-    world_model = make_tdmpc_world_model(obs_key, obs_shape, action_dim, size, episodic, **parts)
+    for name in ("encoder", "decoder"):
+        if name in names:
+            args[name] = {"obs_shape": _shape_arg(obs_shape), "size": size}
+    part_nodes = parts_with_decoder(cfg, reconstruction)
+    parts = {**build_parts(part_nodes, args), **parts}
+    world_model = make_tdmpc_world_model(
+        obs_key, obs_shape, action_dim, size, episodic, reconstruction, **parts
+    )
     world_model = world_model.to(device)
     coefs = {k: v for k, v in cfg.loss.items() if k not in ("discount", "consistency_coef")}
-    cpu_pixels = obs_key == "pixels" and cfg.model.name == "cpu"
+    cpu_pixels = "pixels" in obs_key and cfg.model.name == "cpu"  # state+pixels too
     default = CPU_PIXEL_CONSISTENCY_COEF if cpu_pixels else REFERENCE_CONSISTENCY_COEF
     consistency = auto(cfg.loss.consistency_coef, default)
     loss = TDMPCLoss(world_model, discount=discount, consistency_coef=consistency, **coefs)
     return TDMPCUpdater(loss, **cfg.optim)
+
+
+def parts_with_decoder(cfg: DictConfig, reconstruction: bool) -> Mapping | None:
+    """``cfg.model.parts``, with the decoder of the encoder's layout added when the
+    reconstruction objective needs one and the config names none.
+
+    Args:
+        cfg: a ``tdmpc`` config.
+        reconstruction: ``loss.latent_objective`` is ``reconstruction``.
+
+    Returns:
+        The part nodes (None: a config from before parts were named).
+
+    Raises:
+        ConfigError: if ``model.parts.decoder`` is named without the reconstruction objective.
+    """
+    nodes = cfg.model.get("parts")
+    named = nodes is not None and "decoder" in nodes
+    if named and not reconstruction:
+        raise ConfigError(
+            "model.parts.decoder is built for loss.latent_objective=reconstruction only, got "
+            f"loss.latent_objective={cfg.loss.get('latent_objective', 'consistency')}; set it "
+            "to reconstruction or drop model.parts.decoder."
+        )
+    if not reconstruction or named or nodes is None:
+        return nodes
+    encoder = str(OmegaConf.select(cfg, "model.parts.encoder._target_", default=""))
+    if not encoder.startswith("tcwm_rl.models.told."):
+        return nodes  # make_tdmpc_world_model's default, tdmpc_decoder
+    return {**nodes, "decoder": {"_target_": "tcwm_rl.models.told.told_decoder"}}
 
 
 def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
@@ -189,6 +282,7 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
         action_repeat=action_repeat,
         image_size=cfg.image_size,
         frame_stack=cfg.frame_stack,
+        camera=cfg.get("camera"),  # a run's config from before the key: the default camera
         device=str(device),
     )
     env = make_env(cfg.env, seed=cfg.seed, **env_kwargs).append_transform(RewardSum())
@@ -199,10 +293,9 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
             cfg.env, seed=cfg.seed + 20_000, video_size=cfg.video_size, **env_kwargs
         )
     episode_length = get_max_episode_steps(env)
-    obs_key = "observation" if cfg.obs == "state" else "pixels"
     action_dim = env.action_spec.shape[-1]
     discount = auto(cfg.loss.discount, tdmpc_discount(episode_length))
-    obs_shape = env.observation_spec[obs_key].shape
+    obs_shape = observation_shapes(cfg, env)  # key -> shape for state+pixels
     updater = build_updater(cfg, obs_shape, action_dim, discount, device, **parts)
     world_model = updater.loss.world_model
     search = {k: v for k, v in cfg.planner.items() if k != "mode"}
@@ -257,6 +350,8 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
         "action_repeat": action_repeat,
         "horizon": horizon,
     }
+    if cfg.get("camera") is not None:  # only when set: the checkpoints before the key resume
+        meta["camera"] = cfg.camera
     # eval_only attaches to the run: it logs no hyperparameters over the run's own
     logger = run_logger(cfg, out, resume=cfg.resume or cfg.eval_only)
     return OnlineLoop(

@@ -1,7 +1,9 @@
 """The reference values of the ``tdmpc`` recipe's methods and the counts its config leaves to
-rules: TD-MPC2's (``REFERENCE``) and TD-MPC's (``TDMPC_REFERENCE``) settings, the check that
-names a run's deviations from them, TD-MPC's per-task action repeat and the step counts of
-``env_steps=``, ``train.frames_per_batch=episode`` and ``train.eval_every=auto``."""
+rules: TD-MPC2's (``REFERENCE``) and TD-MPC's (``TDMPC_REFERENCE``, ``TDMPC_PIXELS_REFERENCE``)
+settings, the check that names a run's deviations from them, TD-MPC's per-task files
+(``TDMPC_TASKS``: action repeat, ``${tdmpc_task:...}`` and ``${tdmpc_steps:...}``, resolvers
+registered on import) and the step counts of ``env_steps=``, ``train.frames_per_batch=episode``
+and ``train.eval_every=auto``."""
 
 from __future__ import annotations
 
@@ -65,6 +67,7 @@ REFERENCE = {
     "loss.q_scale": True,
     "loss.policy_q": "avg",
     "loss.policy_horizon_reduction": "mean",
+    "loss.latent_objective": "consistency",
     "optim.policy_eps": 1e-5,
     "optim.target_update_every": 1,
     "replay.prioritized": False,
@@ -97,6 +100,7 @@ TDMPC_REFERENCE = {
     "loss.q_scale": False,
     "loss.policy_q": "min",
     "loss.policy_horizon_reduction": "sum",
+    "loss.latent_objective": "consistency",
     "optim.lr": 1e-3,
     "optim.enc_lr_scale": 1.0,
     "optim.grad_clip": 10.0,
@@ -146,8 +150,24 @@ def method_name(cfg: DictConfig) -> str:
     return OmegaConf.select(cfg, "method.name", default="tdmpc2")
 
 
+def method_reference(cfg: DictConfig) -> dict:
+    """The reference values of ``cfg``'s method: TD-MPC2's (``REFERENCE``), or TD-MPC's for
+    ``cfg``'s env and obs (``tdmpc_reference``).
+
+    Args:
+        cfg: a ``tdmpc`` config.
+
+    Returns:
+        Recipe key -> the reference's value.
+    """
+    method = method_name(cfg)
+    if method == "tdmpc":
+        return tdmpc_reference(cfg.env, cfg.obs)
+    return REFERENCES[method][1]
+
+
 def reference_deviations(cfg: DictConfig) -> list[str]:
-    """The settings of ``cfg`` that differ from its method's reference (``REFERENCES``).
+    """The settings of ``cfg`` that differ from its method's reference (``method_reference``).
 
     Args:
         cfg: a ``tdmpc`` config.
@@ -157,7 +177,7 @@ def reference_deviations(cfg: DictConfig) -> list[str]:
         published.
     """
     out = []
-    for key, reference in REFERENCES[method_name(cfg)][1].items():
+    for key, reference in method_reference(cfg).items():
         value = OmegaConf.select(cfg, key, default=reference)
         if isinstance(value, DictConfig):
             value = OmegaConf.to_container(value)
@@ -189,9 +209,159 @@ def warn_if_not_reference(cfg: DictConfig) -> None:
         )
 
 
-# TD-MPC's action repeat per dm_control domain (cfgs/tasks/<domain>.yaml; default.yaml: 4)
-TDMPC_ACTION_REPEAT = {"cartpole": 8, "finger": 2, "walker": 2, "dog": 2, "humanoid": 2}
-TDMPC_DEFAULT_ACTION_REPEAT = 4
+# TD-MPC's per-task files (nicklashansen/tdmpc f4d85ec cfgs/tasks/<domain>.yaml) in the
+# reference's keys. Its parse_cfg merges the domain's file (a domain without one: default.yaml)
+# over cfgs/default.yaml and, for pixels, pixels.yaml; command-line values over all. Here the
+# configs read them through ``${tdmpc_task:<key>,<default.yaml's value>}`` (model/told.yaml,
+# method/tdmpc*.yaml), ``action_repeat: auto`` and ``${tdmpc_steps:<env steps>}``. train_steps
+# is the file's numerator in env steps (train_steps: 5000000/${action_repeat} agent steps).
+TDMPC_TASKS: dict[str, dict[str, int | float]] = {
+    "default": {"action_repeat": 4},
+    "cartpole": {"action_repeat": 8},
+    "finger": {"action_repeat": 2},
+    "walker": {"action_repeat": 2},
+    "dog": {
+        "train_steps": 5_000_000,
+        "action_repeat": 2,
+        "iterations": 8,
+        "latent_dim": 100,
+        "batch_size": 2048,
+        "lr": 3e-4,
+    },
+    "humanoid": {"train_steps": 3_000_000, "action_repeat": 2, "iterations": 12, "latent_dim": 100},
+}
+# The recipe's key of each task-file key that ``${tdmpc_task:...}`` sets (and so the task's
+# reference of it); action_repeat is ``auto``'s, train_steps ``steps`` through ``tdmpc_steps``.
+TDMPC_TASK_KEYS = {
+    "iterations": "planner.iterations",
+    "latent_dim": "model.latent_dim",
+    "batch_size": "batch_size",
+    "lr": "optim.lr",
+}
+# pixels.yaml's values (frame_stack, num_channels, img_size, lr, batch_size) as this recipe's
+# keys, and the pixel encoder's as helper.py builds it: RandomShiftsAug's pad int(img_size / 21),
+# in updates only, orthogonal convs; method=tdmpc_pixels sets them (train_steps: tdmpc_steps).
+TDMPC_PIXELS_REFERENCE = {
+    "obs": "pixels",
+    "image_size": 84,
+    "frame_stack": 3,
+    "model.num_channels": 32,
+    "model.shift_pad": 4,
+    "model.shift_in_eval": False,
+    "model.conv_init": "orthogonal",
+    "optim.lr": 3e-4,
+    "batch_size": 256,
+}
+
+
+def dmc_domain(env: str | None) -> str | None:
+    """The dm_control domain of ``env`` (``dmc/<domain>-<task>``); None for another suite's."""
+    env = str(env)
+    return env.removeprefix("dmc/").split("-")[0] if env.startswith("dmc/") else None
+
+
+def tdmpc_task(env: str | None) -> dict[str, int | float]:
+    """TD-MPC's task file of ``env``'s dm_control domain (``TDMPC_TASKS``); {} outside dm_control.
+
+    Args:
+        env: the recipe's ``env`` (None: no env, {}).
+
+    Returns:
+        The file's keys and values.
+    """
+    domain = dmc_domain(env)
+    if domain is None:
+        return {}
+    return TDMPC_TASKS.get(domain, TDMPC_TASKS["default"])
+
+
+def tdmpc_task_value(env: str, key: str, default: int | float) -> int | float:
+    """``${tdmpc_task:key,default}``: the task file's ``key`` for ``env``, else ``default``.
+
+    Args:
+        env: the recipe's ``env``.
+        key: a task-file key (``iterations``, ``latent_dim``, ``batch_size``, ``lr``).
+        default: the value without a task file's (cfgs/default.yaml's or pixels.yaml's).
+
+    Returns:
+        The value.
+
+    Raises:
+        ConfigError: if ``key`` is no task-file key.
+    """
+    if key not in TDMPC_TASK_KEYS:
+        raise ConfigError(
+            f"tdmpc_task: {key!r} is not a TD-MPC task-file key; use one of "
+            f"{list(TDMPC_TASK_KEYS)}."
+        )
+    return tdmpc_task(env).get(key, default)
+
+
+def tdmpc_reference(env: str, obs: str) -> dict:
+    """TD-MPC's reference values for ``env`` and ``obs`` as its parse_cfg merges them.
+
+    cfgs/default.yaml's (``TDMPC_REFERENCE``), pixels.yaml's for ``obs=pixels``
+    (``TDMPC_PIXELS_REFERENCE``), then the domain's task file (``TDMPC_TASK_KEYS``).
+
+    Args:
+        env: the recipe's ``env``.
+        obs: ``state`` or ``pixels``.
+
+    Returns:
+        Recipe key -> the reference's value.
+    """
+    reference = {**TDMPC_REFERENCE, **(TDMPC_PIXELS_REFERENCE if obs == "pixels" else {})}
+    task = tdmpc_task(env)
+    reference.update({TDMPC_TASK_KEYS[k]: v for k, v in task.items() if k in TDMPC_TASK_KEYS})
+    return reference
+
+
+def _action_repeat(env: str, value: int | str) -> int:
+    if value != "auto":
+        return int(value)
+    if dmc_domain(env) is None:
+        raise ConfigError(
+            f"action_repeat=auto is TD-MPC's per-task table of dm_control domains; env={env} "
+            "is not one: set action_repeat=N (TD-MPC2 uses 2)."
+        )
+    return int(tdmpc_task(env)["action_repeat"])
+
+
+def tdmpc_steps(env: str, action_repeat: int | str, default_env_steps: int) -> int:
+    """``${tdmpc_steps:default}``: TD-MPC's ``train_steps`` in agent steps.
+
+    The task file's ``train_steps`` numerator (else ``default_env_steps``, cfgs/default.yaml's
+    500000 or pixels.yaml's 3000000) over the action repeat, as the reference divides it.
+
+    Args:
+        env: the recipe's ``env``.
+        action_repeat: the recipe's ``action_repeat`` (``auto``: the task file's).
+        default_env_steps: the env steps without a task file's.
+
+    Returns:
+        The agent steps.
+
+    Raises:
+        ConfigError: if ``action_repeat`` is ``auto`` outside dm_control.
+    """
+    env_steps = tdmpc_task(env).get("train_steps", default_env_steps)
+    return int(env_steps) // _action_repeat(env, action_repeat)
+
+
+# The configs' ${tdmpc_task:KEY,DEFAULT} and ${tdmpc_steps:DEFAULT}: of the config's env (and
+# action_repeat); a file read alone, without an env, gives the defaults (cfgs/default.yaml's).
+OmegaConf.register_new_resolver(
+    "tdmpc_task",
+    lambda key, default, _root_: tdmpc_task_value(_root_.get("env"), key, default),
+    replace=True,
+)
+OmegaConf.register_new_resolver(
+    "tdmpc_steps",
+    lambda default, _root_: tdmpc_steps(
+        _root_.get("env"), _root_.get("action_repeat", "auto"), default
+    ),
+    replace=True,
+)
 
 
 def resolve_action_repeat(cfg: DictConfig) -> int:
@@ -206,15 +376,7 @@ def resolve_action_repeat(cfg: DictConfig) -> int:
     Raises:
         ConfigError: if ``auto`` is asked for an env that is not dm_control's.
     """
-    if cfg.action_repeat != "auto":
-        return int(cfg.action_repeat)
-    if not str(cfg.env).startswith("dmc/"):
-        raise ConfigError(
-            f"action_repeat=auto is TD-MPC's per-task table of dm_control domains; env={cfg.env} "
-            "is not one: set action_repeat=N (TD-MPC2 uses 2)."
-        )
-    domain = str(cfg.env).removeprefix("dmc/").split("-")[0]
-    return TDMPC_ACTION_REPEAT.get(domain, TDMPC_DEFAULT_ACTION_REPEAT)
+    return _action_repeat(cfg.env, cfg.action_repeat)
 
 
 def agent_steps(cfg: DictConfig, action_repeat: int) -> int:

@@ -33,7 +33,7 @@ from tcwm_rl.modules.frozen.base import OUTPUTS
 from tcwm_rl.modules.predictor import ACTION_EMBEDDERS
 from tcwm_rl.modules.projection import PROJECTION_KINDS
 from tcwm_rl.modules.vision import PIXEL_NORMALIZATIONS, VIT_INITS
-from tcwm_rl.objectives.tdmpc import POLICY_Q, REDUCTIONS
+from tcwm_rl.objectives.tdmpc import LATENT_OBJECTIVES, POLICY_Q, REDUCTIONS
 from tcwm_rl.planners.mpc import AUTOCAST_DTYPES, EVAL_ACTIONS, SCHEDULES
 
 EPOCH_UNITS = ("auto", "env_steps", "model_steps")  # what train.epochs counts windows in
@@ -231,6 +231,9 @@ TDMPC = {
     "image_size": COUNT,
     "video_size": COUNT,
     "frame_stack": COUNT,
+    "camera": or_null(  # dm_control's camera of the pixel observation: a name or an index
+        Rule("a camera name or an index >= 0", lambda v: TEXT.test(v) or integer(0).test(v))
+    ),
     "steps": COUNT,
     "episodic": FLAG,
     "extra_iterations_high_dim": integer(0),
@@ -265,6 +268,8 @@ TDMPC = {
     "loss.q_scale": FLAG,
     "loss.policy_q": one_of(*POLICY_Q),
     "loss.policy_horizon_reduction": one_of(*REDUCTIONS),
+    "loss.latent_objective": one_of(*LATENT_OBJECTIVES),
+    "loss.contrastive_temperature": number(0, low_open=True),
     "optim.lr": number(0, low_open=True),
     "optim.enc_lr_scale": number(0),
     "optim.grad_clip": number(0),

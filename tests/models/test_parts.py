@@ -67,8 +67,8 @@ def test_a_module_given_in_python_wins_over_the_config(slice_batch):
 
 
 def test_an_unknown_part_or_a_non_module_is_named(tiny_size):
-    with pytest.raises(TypeError, match="unknown part.*'decoder'"):
-        make_tdmpc_world_model("observation", [5], 2, tiny_size, decoder=nn.Identity())
+    with pytest.raises(TypeError, match="unknown part.*'proprio_head'"):
+        make_tdmpc_world_model("observation", [5], 2, tiny_size, proprio_head=nn.Identity())
     with pytest.raises(TypeError, match="encoder must be an nn.Module"):
         make_tdmpc_world_model("observation", [5], 2, tiny_size, encoder=lambda x: x)
 

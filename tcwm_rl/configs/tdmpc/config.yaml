@@ -10,12 +10,15 @@ defaults:                    # _self_ first: a model= size file may set train.* 
   - planner: mpc             # how the agent acts: mpc (search) | policy (the policy prior alone)
 
 env: dmc/cartpole-swingup    # dmc/<domain>-<task> | mw/<task>-v3 | a gymnasium id
-obs: state                   # state | pixels
+obs: state                   # state | pixels | state+pixels (dm_control: the state vector and the camera's
+                             # stacked frames, one encoder each, summed into one latent)
 action_repeat: 2             # physics steps per agent step; auto: TD-MPC's per-task value
 image_size: 64
 video_size: 256              # evaluation videos: height = width (obs=state: a camera that follows the body;
                              # obs=pixels: the observation's camera, shrunk to image_size for the policy)
 frame_stack: 3
+camera: null                 # dm_control, obs=pixels | state+pixels: the observation's camera, a name or an index;
+                             # null: the domain's default (quadruped: camera 2, for state+pixels egocentric)
 seed: 1
 steps: 100000                # agent steps, collected exactly: TD-MPC2's unit (its steps, eval_freq, seed_steps);
                              # physics (env) steps = steps x action_repeat
@@ -76,6 +79,11 @@ loss:
   q_scale: true              # the policy's Q divided by the running Q scale
   policy_q: avg              # the policy's Q of two drawn Q-nets: avg | min
   policy_horizon_reduction: mean # over the policy term's steps: mean | sum
+  # what shapes the latent besides reward and value (TD-MPC's Figure 10), weighed by consistency_coef:
+  # consistency (both methods) | reconstruction (a decoder of the state: model.parts.decoder, by default
+  # the encoder's layout's) | contrastive (InfoNCE of predicted vs encoded next latents) | none
+  latent_objective: consistency
+  contrastive_temperature: 0.1   # contrastive's InfoNCE temperature (cosine similarities)
 
 optim:
   lr: 3.0e-4

@@ -9,6 +9,9 @@ method:
   name: tdmpc
   eval_every_env_steps: 20000  # eval_freq, in env steps
 action_repeat: auto            # tasks/*.yaml: cartpole 8; finger, walker, dog, humanoid 2; others 4
+# train_steps: 500000/${action_repeat} agent steps (tasks/dog.yaml 5M, humanoid.yaml 3M env steps);
+# ${tdmpc_steps:...} divides the task file's (else this) env steps by the action repeat
+steps: ${tdmpc_steps:500000}
 extra_iterations_high_dim: 0   # TD-MPC2's heuristic; TD-MPC's iterations are per task file
 loss:
   discount: 0.99
@@ -24,7 +27,7 @@ loss:
   policy_q: min                # torch.min(*Q(z, pi(z)))
   policy_horizon_reduction: sum
 optim:
-  lr: 1.0e-3
+  lr: ${tdmpc_task:lr,1.0e-3}  # tasks/dog.yaml: 3e-4 (model/told.yaml: the resolver)
   enc_lr_scale: 1.0            # one Adam over the whole TOLD
   grad_clip: 10.0
   tau: 0.01
