@@ -16,12 +16,16 @@ from tcwm_rl.convert.tdmpc2 import (
     load_tdmpc2_state_dict,
     tdmpc2_current_layout,
     tdmpc2_model_size,
+    tdmpc2_num_tasks,
     tdmpc2_target_q,
     to_tdmpc2,
 )
+from tcwm_rl.convert.tdmpc2_tasks import TASK_SETS, UnknownTaskError, multitask_checkpoint
 
 __all__ = [
+    "TASK_SETS",
     "CheckpointMismatchError",
+    "UnknownTaskError",
     "from_lewm",
     "from_tdmpc",
     "from_tdmpc2",
@@ -31,10 +35,12 @@ __all__ = [
     "load_tdmpc2_state_dict",
     "load_tensor_file",
     "make_told_world_model",
+    "multitask_checkpoint",
     "tdmpc_model_size",
     "tdmpc_target",
     "tdmpc2_current_layout",
     "tdmpc2_model_size",
+    "tdmpc2_num_tasks",
     "tdmpc2_target_q",
     "to_tdmpc",
     "to_tdmpc2",

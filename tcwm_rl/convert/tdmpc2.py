@@ -4,6 +4,12 @@
 (github.com/nicklashansen/tdmpc2; its ``TDMPC2.save`` writes ``{"model": state_dict}``), in
 the current layout (``_Qs.params.0.weight``) or the older one its released checkpoints use
 (``_Qs.params.0``), into a ``LatentWorldModel`` built by ``make_tdmpc_world_model``.
+
+Multi-task checkpoints (mt30 / mt80: ``_task_emb.weight`` ``[num_tasks, task_dim]``,
+``_action_masks`` ``[num_tasks, action_dim]``, first layers ``task_dim`` wider) load into a
+task-conditioned model (``TDMPCModelSize.task_dim``, ``num_tasks``); the reference
+concatenates ``[x ; task_emb]`` before the action (``[z ; task_emb ; a]``), as ours does, so
+every weight copies as it is.
 """
 
 from __future__ import annotations
@@ -63,15 +69,31 @@ def tdmpc2_current_layout(state_dict: StateDict) -> dict[str, torch.Tensor]:
     return out
 
 
+def tdmpc2_num_tasks(state_dict: StateDict) -> int:
+    """The number of tasks of a reference state dict (its task embedding's rows; 0: single-task).
+
+    Args:
+        state_dict: a reference state dict.
+
+    Returns:
+        The number of tasks, 0 for a single-task checkpoint.
+    """
+    emb = state_dict.get("_task_emb.weight")
+    return 0 if emb is None else int(emb.shape[0])
+
+
 def tdmpc2_model_size(
     state_dict: StateDict, simnorm_group: int = 8, q_dropout: float = 0.01
 ) -> tuple[TDMPCModelSize, list[int], int, bool]:
-    """The sizes of a single-task reference state dict (current layout).
+    """The sizes of a reference state dict (current layout), single- or multi-task.
 
-    ``simnorm_group`` and ``q_dropout`` are not in a state dict: give the run's.
+    ``simnorm_group`` and ``q_dropout`` are not in a state dict: give the run's. A multi-task
+    one's ``size.task_dim`` is its embedding's width, ``obs_shape`` the padded observation
+    (the first layer's inputs less ``task_dim``) and ``action_dim`` the widest task's
+    (``tdmpc2_num_tasks`` gives the tasks).
 
     Args:
-        state_dict: a single-task reference state dict.
+        state_dict: a reference state dict.
         simnorm_group: the run's SimNorm group size (the reference's default: 8).
         q_dropout: the run's Q-net dropout (the reference's default: 0.01).
 
@@ -79,10 +101,12 @@ def tdmpc2_model_size(
         ``(size, obs_shape, action_dim, episodic)``.
 
     Raises:
-        CheckpointMismatchError: if the state dict is multi-task or not a TD-MPC2 world model's.
+        CheckpointMismatchError: if the state dict is not a TD-MPC2 world model's, or a
+            multi-task one whose first layers leave no room for its task embedding or that
+            encodes pixels.
     """
     sd = tdmpc2_current_layout(state_dict)
-    _check_single_task(sd)
+    task_dim = int(sd["_task_emb.weight"].shape[1]) if "_task_emb.weight" in sd else 0
     need = ("_dynamics.0.weight", "_dynamics.2.weight", "_reward.2.weight", "_Qs.params.0.weight")
     missing = [k for k in need if k not in sd]
     if missing:
@@ -93,14 +117,14 @@ def tdmpc2_model_size(
     latent_dim = sd["_dynamics.2.weight"].shape[0]
     if "_encoder.state.0.weight" in sd:
         layers = _count_layers(sd, "_encoder.state")
-        obs_shape = [sd["_encoder.state.0.weight"].shape[1]]
+        obs_shape = [sd["_encoder.state.0.weight"].shape[1] - task_dim]
         enc_dim, num_enc_layers = sd["_encoder.state.0.weight"].shape[0], max(layers, 2)
-    elif "_encoder.rgb.2.weight" in sd:
+    elif "_encoder.rgb.2.weight" in sd and not task_dim:
         conv = sd["_encoder.rgb.2.weight"]
         obs_shape, enc_dim, num_enc_layers = [conv.shape[1], 64, 64], 256, 2
     else:
         raise CheckpointMismatchError(
-            "TD-MPC2 state dict: no encoder (_encoder.state.* or _encoder.rgb.*)."
+            "TD-MPC2 state dict: no encoder (_encoder.state.* or, single-task, _encoder.rgb.*)."
         )
     log_std_min = float(sd.get("log_std_min", torch.tensor(-10.0)))
     size = TDMPCModelSize(
@@ -115,8 +139,19 @@ def tdmpc2_model_size(
         num_channels=sd["_encoder.rgb.2.weight"].shape[0] if "_encoder.rgb.2.weight" in sd else 32,
         log_std_min=log_std_min,
         log_std_max=log_std_min + float(sd.get("log_std_dif", torch.tensor(12.0))),
+        task_dim=task_dim,
     )
-    action_dim = sd["_dynamics.0.weight"].shape[1] - latent_dim
+    action_dim = sd["_dynamics.0.weight"].shape[1] - latent_dim - task_dim
+    if task_dim and (obs_shape[0] < 1 or action_dim < 1):
+        emb = tuple(sd["_task_emb.weight"].shape)
+        raise CheckpointMismatchError(
+            f"_task_emb.weight: a multi-task TD-MPC2 checkpoint ({emb[0]} tasks, task embedding "
+            f"{task_dim}-dim, shape {emb}) whose _encoder.state.0.weight "
+            f"{tuple(sd['_encoder.state.0.weight'].shape)} and _dynamics.0.weight "
+            f"{tuple(sd['_dynamics.0.weight'].shape)} leave no room for it (their inputs are "
+            "obs_dim + task_dim and latent_dim + task_dim + action_dim): not a consistent "
+            "multi-task state dict."
+        )
     return size, obs_shape, action_dim, "_termination.0.weight" in sd
 
 
@@ -129,9 +164,15 @@ def from_tdmpc2(
 ) -> LatentWorldModel:
     """Load an official TD-MPC2 ``WorldModel`` state dict into a world model and return it.
 
+    A multi-task state dict goes into a task-conditioned model (``task_dim`` and
+    ``num_tasks`` as its ``_task_emb.weight``), its ``_action_masks`` into the model's (a
+    state dict without them keeps the model's own, as the reference's
+    ``api_model_conversion`` takes them from the model it loads into).
+
     Args:
         state_dict: the official ``WorldModel`` state dict.
-        world_model: the model to load into; None: built from the state dict's own sizes.
+        world_model: the model to load into; None: built from the state dict's own sizes
+            (multi-task: its task embedding's).
         simnorm_group: the SimNorm group size when ``world_model`` is None.
         q_dropout: the Q-net dropout when ``world_model`` is None.
 
@@ -140,19 +181,24 @@ def from_tdmpc2(
 
     Raises:
         CheckpointMismatchError: naming every missing, extra or mis-shaped key (expected vs
-            found shape, in the reference's layout).
+            found shape, in the reference's layout); a multi-task state dict into a
+            single-task model or the reverse is named by ``_task_emb.weight``.
     """
     sd = tdmpc2_current_layout(state_dict)
     if world_model is None:
         size, obs_shape, action_dim, episodic = tdmpc2_model_size(sd, simnorm_group, q_dropout)
         obs_key = "observation" if len(obs_shape) == 1 else "pixels"
-        world_model = make_tdmpc_world_model(obs_key, obs_shape, action_dim, size, episodic)
-    _check_single_task(sd)
+        world_model = make_tdmpc_world_model(
+            obs_key, obs_shape, action_dim, size, episodic, num_tasks=tdmpc2_num_tasks(sd)
+        )
+    _check_tasks(sd, world_model)
     targets = dict(_tdmpc2_targets(world_model))
     _check_keys(sd, targets, world_model)
     with torch.no_grad():
         for key, (tensor, to_ours) in targets.items():
             tensor.copy_(to_ours(sd[key]).to(tensor.dtype))
+        if "_action_masks" in sd:
+            world_model.action_masks.copy_(sd["_action_masks"])
     return world_model
 
 
@@ -202,6 +248,8 @@ def to_tdmpc2(world_model: LatentWorldModel) -> dict[str, torch.Tensor]:
         field = key[len("_Qs.params.") :]
         out[f"_detach_Qs_params.{field}"] = out[key]
         out[f"_target_Qs_params.{field}"] = out[key].clone()
+    if world_model.task_conditioned:
+        out["_action_masks"] = world_model.action_masks.detach().clone()
     policy = world_model.policy.module
     out["log_std_min"] = torch.tensor(policy.log_std_min)
     out["log_std_dif"] = torch.tensor(policy.log_std_max - policy.log_std_min)
@@ -212,7 +260,10 @@ def to_tdmpc2(world_model: LatentWorldModel) -> dict[str, torch.Tensor]:
 
 
 def _tdmpc2_targets(wm: LatentWorldModel) -> Iterator[tuple[str, tuple]]:
-    """(reference key, (our tensor, reference -> our layout)) for every tensor of ``wm``."""
+    """(reference key, (our tensor, reference -> our layout)) for every tensor of ``wm``
+    (but the action masks, which are optional)."""
+    if wm.task_embedding is not None:
+        yield "_task_emb.weight", (wm.task_embedding.embedding.weight, _same)
     encoder = wm.encoder.module
     convs = [m for m in encoder.modules() if isinstance(m, nn.Conv2d)]
     if convs:  # the reference's Sequential: ShiftAug, Preprocess, then conv/ReLU pairs
@@ -316,14 +367,32 @@ def _check_shape(key: str, tensor: torch.Tensor, to_ours, source: torch.Tensor) 
         )
 
 
-def _check_single_task(sd: StateDict) -> None:
-    if "_task_emb.weight" in sd:
-        tasks = sd["_task_emb.weight"].shape[0]
+def _check_tasks(sd: StateDict, wm: LatentWorldModel) -> None:
+    """A multi-task state dict for a task-conditioned model, a single-task one for a
+    single-task model; the action masks' shape."""
+    emb = wm.task_embedding
+    if "_task_emb.weight" in sd and emb is None:
+        shape = tuple(sd["_task_emb.weight"].shape)
         raise CheckpointMismatchError(
-            f"_task_emb.weight: a multi-task TD-MPC2 checkpoint ({tasks} tasks, task embedding "
-            f"{sd['_task_emb.weight'].shape[1]}-dim); this converter loads single-task "
-            "checkpoints only (no task embedding, no action masks)."
+            f"_task_emb.weight: a multi-task TD-MPC2 checkpoint ({shape[0]} tasks, task "
+            f"embedding {shape[1]}-dim, shape {shape}) into a single-task model (no task "
+            f"embedding): build the model with task_dim={shape[1]} and num_tasks={shape[0]} "
+            "(from_tdmpc2(state_dict) without a model does)."
         )
+    if "_task_emb.weight" not in sd and emb is not None:
+        shape = tuple(emb.embedding.weight.shape)
+        raise CheckpointMismatchError(
+            f"missing _task_emb.weight (expected shape {shape}): a single-task TD-MPC2 "
+            f"checkpoint into a multi-task model ({shape[0]} tasks, task_dim {shape[1]}); "
+            "build a single-task model (task_dim=0) for it."
+        )
+    if "_action_masks" in sd and emb is not None:
+        expected = tuple(wm.action_masks.shape)
+        if tuple(sd["_action_masks"].shape) != expected:
+            raise CheckpointMismatchError(
+                f"_action_masks: expected shape {expected}, found "
+                f"{tuple(sd['_action_masks'].shape)}."
+            )
 
 
 def _check_keys(sd: StateDict, targets: dict, wm: LatentWorldModel) -> None:
@@ -337,7 +406,7 @@ def _check_keys(sd: StateDict, targets: dict, wm: LatentWorldModel) -> None:
                 f"found {tuple(sd[key].shape)}"
             )
     # the detached and target copies of the Q-nets (tdmpc2_target_q) and the policy bounds
-    known = re.compile(r"^_(detach|target)_Qs_params\.|^log_std_(min|dif)$")
+    known = re.compile(r"^_(detach|target)_Qs_params\.|^log_std_(min|dif)$|^_action_masks$")
     extra = [k for k in sd if k not in targets and not known.search(k)]
     problems += [f"extra {k} {tuple(sd[k].shape)} (the model has no such part)" for k in extra]
     policy = wm.policy.module

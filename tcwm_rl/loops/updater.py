@@ -287,7 +287,9 @@ class TDMPCUpdater(Updater):
         self.loss.train()
         model_out, latents = self.loss.model_terms(batch)
         norms = self._optimise(loss_terms(model_out, self.num_updates), ["model"])
-        policy_out = self.loss.policy_terms(latents)
+        slice_task = getattr(self.loss, "slice_task", None)  # a user's loss may have none
+        task = slice_task(batch) if slice_task is not None else None  # None: single-task
+        policy_out = self.loss.policy_terms(latents, *([] if task is None else [task]))
         norms.update(self._optimise(loss_terms(policy_out, self.num_updates), ["policy"]))
         metrics = self._finish(model_out.update(policy_out), norms)
         metrics["policy_grad_norm"] = norms["policy"]

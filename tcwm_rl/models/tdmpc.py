@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+import torch
 from torch import nn
 
 from tcwm_rl.models.parts import as_part, check_part_names
@@ -23,6 +24,7 @@ from tcwm_rl.modules import (
     zero_last_layer_,
 )
 from tcwm_rl.modules.encoders import SumFusedEncoder
+from tcwm_rl.modules.task import TaskEmbedding
 
 
 @dataclass(frozen=True)
@@ -47,6 +49,9 @@ class TDMPCModelSize:
     shift_pad: int = 3
     shift_in_eval: bool = True
     conv_init: str = "default"
+    # multi-task (TD-MPC2's task_dim): the task embedding's width, added to the input of the
+    # state encoder and to the latent input of every other part; 0: single-task
+    task_dim: int = 0
 
 
 def tdmpc_encoder(
@@ -76,13 +81,20 @@ def tdmpc_encoder(
         ValueError: if ``obs_shape`` (or a mapping's shape) is neither ``[D]`` nor
             ``[C, H, W]``.
     """
+    if size.task_dim and not (not isinstance(obs_shape, Mapping) and len(obs_shape) == 1):
+        raise ValueError(
+            f"tdmpc_encoder: task_dim {size.task_dim} (multi-task) embeds the task into a state "
+            f"vector, as TD-MPC2 does; got observation shape {obs_shape}."
+        )
     if isinstance(obs_shape, Mapping):
         out = nn.Sequential(nn.LayerNorm(size.latent_dim), SimNorm(size.simnorm_group))
         branches = {k: _tdmpc_projection(shape, size) for k, shape in obs_shape.items()}
         return SumFusedEncoder(branches, out)
     if len(obs_shape) == 1:
         hidden = [size.enc_dim] * max(size.num_enc_layers - 1, 1)
-        encoder = StateEncoder(obs_shape[0], size.latent_dim, hidden, size.simnorm_group)
+        encoder = StateEncoder(
+            obs_shape[0] + size.task_dim, size.latent_dim, hidden, size.simnorm_group
+        )
         return trunc_normal_init_(encoder)
     if len(obs_shape) == 3:
         return _conv_encoder(obs_shape, size, out_norm=True)
@@ -139,7 +151,11 @@ def tdmpc_dynamics(action_dim: int, size: TDMPCModelSize) -> nn.Module:
     hidden = [size.mlp_dim, size.mlp_dim]
     return trunc_normal_init_(
         LatentActionMLP(
-            size.latent_dim, action_dim, hidden, size.latent_dim, SimNorm(size.simnorm_group)
+            size.latent_dim + size.task_dim,
+            action_dim,
+            hidden,
+            size.latent_dim,
+            SimNorm(size.simnorm_group),
         )
     )
 
@@ -155,7 +171,8 @@ def tdmpc_reward(action_dim: int, size: TDMPCModelSize) -> nn.Module:
         The reward head.
     """
     hidden = [size.mlp_dim, size.mlp_dim]
-    head = LatentActionMLP(size.latent_dim, action_dim, hidden, head_width(size.num_bins))
+    width = size.latent_dim + size.task_dim
+    head = LatentActionMLP(width, action_dim, hidden, head_width(size.num_bins))
     return zero_last_layer_(trunc_normal_init_(head))
 
 
@@ -173,7 +190,8 @@ def tdmpc_value(action_dim: int, size: TDMPCModelSize) -> nn.Module:
     """
     hidden = [size.mlp_dim, size.mlp_dim]
     width = head_width(size.num_bins)
-    q = QEnsemble(size.latent_dim, action_dim, hidden, size.num_q, width, size.q_dropout)
+    latent = size.latent_dim + size.task_dim
+    q = QEnsemble(latent, action_dim, hidden, size.num_q, width, size.q_dropout)
     return zero_last_layer_(trunc_normal_init_(q))
 
 
@@ -191,7 +209,13 @@ def tdmpc_policy(action_dim: int, size: TDMPCModelSize) -> nn.Module:
     """
     hidden = [size.mlp_dim, size.mlp_dim]
     return trunc_normal_init_(
-        TanhGaussianPolicy(size.latent_dim, action_dim, hidden, size.log_std_min, size.log_std_max)
+        TanhGaussianPolicy(
+            size.latent_dim + size.task_dim,
+            action_dim,
+            hidden,
+            size.log_std_min,
+            size.log_std_max,
+        )
     )
 
 
@@ -206,7 +230,8 @@ def tdmpc_termination(action_dim: int, size: TDMPCModelSize) -> nn.Module:
         The termination head.
     """
     del action_dim
-    return trunc_normal_init_(mlp(size.latent_dim, [size.mlp_dim, size.mlp_dim], 1))
+    width = size.latent_dim + size.task_dim
+    return trunc_normal_init_(mlp(width, [size.mlp_dim, size.mlp_dim], 1))
 
 
 def tdmpc_decoder(obs_shape: Sequence[int], size: TDMPCModelSize) -> nn.Module:
@@ -266,6 +291,8 @@ def make_tdmpc_world_model(
     size: TDMPCModelSize,
     episodic: bool = False,
     reconstruction: bool = False,
+    num_tasks: int = 0,
+    action_dims: Sequence[int] | None = None,
     **parts: nn.Module,
 ) -> LatentWorldModel:
     """TD-MPC2 world model for a state vector or stacked uint8 frames.
@@ -287,6 +314,12 @@ def make_tdmpc_world_model(
         episodic: add the termination head (tasks whose episodes can end early).
         reconstruction: add the observation decoder (``TDMPCLoss(latent_objective=
             "reconstruction")``; ``tdmpc_decoder`` by default).
+        num_tasks: with ``size.task_dim`` > 0, the tasks of a multi-task model (TD-MPC2's
+            ``task_emb``): a ``TaskEmbedding(num_tasks, task_dim)`` and action masks; the
+            observations are the tasks' zero-padded to ``obs_shape``, the actions
+            ``action_dim`` wide. 0: single-task.
+        action_dims: each task's action size (its mask's leading ones); None: ``action_dim``
+            for every task.
         parts: replacements for ``encoder``, ``dynamics``, ``reward``, ``value``, ``policy``,
             ``termination`` or ``decoder`` (an ``nn.Module`` taking and returning that part's tensors, or
             a TensorDictModule with its keys); the others are TD-MPC2's (``tdmpc_encoder``, ...).
@@ -297,8 +330,9 @@ def make_tdmpc_world_model(
     Raises:
         TypeError: if a part's name is unknown or a part is not a module.
         ValueError: if a termination part is given without ``episodic=True`` or a decoder
-            without ``reconstruction=True``, or a mapping of shapes has other keys than
-            ``obs_key``.
+            without ``reconstruction=True``, a mapping of shapes has other keys than
+            ``obs_key``, or ``num_tasks`` / ``action_dims`` do not fit ``size.task_dim`` and
+            ``action_dim``.
     """
     obs_keys = [obs_key] if isinstance(obs_key, str) else list(obs_key)
     if isinstance(obs_shape, Mapping) and list(obs_shape) != obs_keys:
@@ -327,4 +361,27 @@ def make_tdmpc_world_model(
         in_keys = [key for k in in_keys for key in (obs_keys if k == "obs" else [k])]
         modules[name] = as_part(name, module, in_keys, out_keys)
     codec = make_codec(size.num_bins, size.vmin, size.vmax)
-    return LatentWorldModel(**modules, two_hot=codec)
+    tasks = _task_parts(size.task_dim, num_tasks, action_dim, action_dims)
+    return LatentWorldModel(**modules, two_hot=codec, **tasks)
+
+
+def _task_parts(
+    task_dim: int, num_tasks: int, action_dim: int, action_dims: Sequence[int] | None
+) -> dict:
+    """A multi-task model's ``task_embedding`` and ``action_masks`` (none for single-task)."""
+    if (task_dim > 0) != (num_tasks > 0) or (action_dims is not None and not num_tasks):
+        raise ValueError(
+            f"make_tdmpc_world_model: a multi-task model needs size.task_dim > 0 and "
+            f"num_tasks > 0 (and action_dims only with them), got task_dim {task_dim}, "
+            f"num_tasks {num_tasks}, action_dims {action_dims}."
+        )
+    if not num_tasks:
+        return {}
+    dims = [action_dim] * num_tasks if action_dims is None else list(action_dims)
+    if len(dims) != num_tasks or not all(1 <= d <= action_dim for d in dims):
+        raise ValueError(
+            f"make_tdmpc_world_model: action_dims must give {num_tasks} sizes in "
+            f"[1, action_dim={action_dim}], got {dims}."
+        )
+    masks = (torch.arange(action_dim) < torch.tensor(dims)[:, None]).float()
+    return {"task_embedding": TaskEmbedding(num_tasks, task_dim), "action_masks": masks}

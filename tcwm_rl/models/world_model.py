@@ -8,7 +8,11 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from tcwm_rl.modules.ensemble import pair_logits
+from tcwm_rl.modules.task import TaskEmbedding
 from tcwm_rl.modules.two_hot import ScalarValue, TwoHot
+
+# the TensorDict key of a multi-task model's task index: int64 [..., 1]
+TASK_KEY = "task"
 
 
 class LatentWorldModel(nn.Module):
@@ -37,6 +41,14 @@ class LatentWorldModel(nn.Module):
     predicting the latent after ``i`` from latents and actions ``<= i`` (causal; losses use
     every position, ``rollout`` the last of the last ``history``), and ``rollout`` takes the
     observed past (``past_latents``, ``past_actions``) as context.
+
+    Multi-task (TD-MPC2's ``task_emb``): with a ``task_embedding`` every tensor-level call takes
+    ``task``, int64 indices ``[..., 1]`` (the TensorDict key ``"task"``, ``TASK_KEY``) whose
+    leading dims broadcast against the input's; the task's embedding row is concatenated to
+    the encoder's input and to the latent input of dynamics, reward, Q, policy and termination
+    (their first layers are ``task_dim`` wider: ``TDMPCModelSize.task_dim``), and
+    ``action_masks`` ``[num_tasks, A]`` zero the policy's unused action dims. ``encode`` and
+    ``step`` then read ``"task"`` too. Without one (``task=None``) the model is single-task.
     Composes TensorDictModules instead of subclassing torchrl's ``WorldModel``: that class
     chains modules over one TensorDict and has no tensor-level rollout over candidate batches.
 
@@ -52,9 +64,14 @@ class LatentWorldModel(nn.Module):
         two_hot: the codec that decodes reward and Q head outputs (``TwoHot`` bins or
             ``ScalarValue``, TD-MPC's plain scalars); None: none.
         history: the dynamics' window (>= 1; > 1: window-aware).
+        task_embedding: the task embedding of a multi-task model; None: single-task.
+        action_masks: ``[num_tasks, A]``, 1 on each task's action dims (given with
+            ``task_embedding`` and only with it).
 
     Raises:
-        ValueError: if ``history`` < 1.
+        ValueError: if ``history`` < 1, only one of ``task_embedding`` and ``action_masks``
+            is given, the masks have another number of tasks, or a task embedding comes with
+            ``history`` > 1.
     """
 
     def __init__(
@@ -69,39 +86,57 @@ class LatentWorldModel(nn.Module):
         termination: TensorDictModule | None = None,
         two_hot: TwoHot | ScalarValue | None = None,
         history: int = 1,
+        task_embedding: TaskEmbedding | None = None,
+        action_masks: torch.Tensor | None = None,
     ) -> None:
         super().__init__()
         if history < 1:
             raise ValueError(f"LatentWorldModel: history must be >= 1, got {history}.")
+        _check_tasks(task_embedding, action_masks, history)
         self.history = history
         self.encoder, self.dynamics = encoder, dynamics
         self.reward, self.value, self.policy = reward, value, policy
         self.decoder, self.proprio_head = decoder, proprio_head
         self.termination = termination
         self.two_hot = two_hot
+        self.task_embedding = task_embedding
+        # None for a single-task model: then absent from the state dict, as before
+        self.register_buffer("action_masks", action_masks)
+
+    @property
+    def task_conditioned(self) -> bool:
+        """Whether the model is multi-task (has a task embedding and reads ``"task"``)."""
+        return self.task_embedding is not None
 
     # --- TensorDict interface -------------------------------------------------------------
     def encode(self, td: TensorDictBase) -> TensorDictBase:
         """Write ``latent`` (the encoder's out key) from the observation key(s).
 
         Args:
-            td: holds the observation key(s).
+            td: holds the observation key(s) (and ``"task"`` for a multi-task model).
 
         Returns:
             ``td`` with ``latent``.
         """
-        return self.encoder(td)
+        if not self.task_conditioned:
+            return self.encoder(td)
+        obs = [td.get(k) for k in self.encoder.in_keys]
+        return td.set(self.encoder.out_keys[0], self.encode_obs(*obs, task=td.get(TASK_KEY)))
 
     def step(self, td: TensorDictBase) -> TensorDictBase:
         """One latent transition: write ``("next", "latent")`` from ``latent`` and ``action``.
 
         Args:
-            td: holds ``latent`` and ``action``.
+            td: holds ``latent`` and ``action`` (and ``"task"`` for a multi-task model).
 
         Returns:
             ``td`` with ``("next", "latent")``.
         """
-        return self.dynamics(td)
+        if not self.task_conditioned:
+            return self.dynamics(td)
+        latent, action = (td.get(k) for k in self.dynamics.in_keys)
+        nxt = self.next_latent(latent, action, td.get(TASK_KEY))
+        return td.set(self.dynamics.out_keys[0], nxt)
 
     # --- tensor interface -----------------------------------------------------------------
     def _require(self, name: str) -> nn.Module:
@@ -110,11 +145,67 @@ class LatentWorldModel(nn.Module):
             raise ValueError(f"LatentWorldModel has no '{name}' module; build it with one.")
         return module.module
 
-    def encode_obs(self, *observations: torch.Tensor) -> torch.Tensor:
-        return self.encoder.module(*observations)
+    def with_task(self, x: torch.Tensor, task: torch.Tensor | None) -> torch.Tensor:
+        """``[x ; embedding(task)]`` ``[..., D + task_dim]``, or ``x`` for a single-task model.
 
-    def next_latent(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return self.dynamics.module(latent, action)
+        Args:
+            x: an input ``[..., D]`` (observation or latent).
+            task: task indices ``[..., 1]`` broadcasting against ``x``'s leading dims (None for
+                a single-task model).
+
+        Returns:
+            The input the task-conditioned part reads.
+
+        Raises:
+            ValueError: if a multi-task model gets no task or a single-task one gets one.
+        """
+        if task is None and self.task_embedding is None:
+            return x
+        if self.task_embedding is None:
+            raise ValueError(
+                "LatentWorldModel: a task was given to a single-task model (no task "
+                "embedding); build it with task_dim > 0 and num_tasks, or pass task=None."
+            )
+        if task is None:
+            raise ValueError(
+                "LatentWorldModel: this multi-task model needs task indices [..., 1] (the "
+                f"'{TASK_KEY}' key, {self.task_embedding.num_tasks} tasks); got task=None."
+            )
+        emb = self.task_embedding(task)
+        return torch.cat([x, emb.expand(*x.shape[:-1], emb.shape[-1])], dim=-1)
+
+    def action_mask(self, task: torch.Tensor) -> torch.Tensor:
+        """The action masks ``[..., A]`` (1 on the task's action dims) of ``task`` ``[..., 1]``.
+
+        Args:
+            task: task indices ``[..., 1]``.
+
+        Returns:
+            The masks, in the dtype of the model's buffers.
+
+        Raises:
+            ValueError: if the model is single-task.
+        """
+        if self.action_masks is None:
+            raise ValueError("LatentWorldModel: a single-task model has no action masks.")
+        return self.action_masks[task.squeeze(-1).long()]
+
+    def encode_obs(
+        self, *observations: torch.Tensor, task: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        if task is None and self.task_embedding is None:
+            return self.encoder.module(*observations)
+        if len(observations) != 1:  # the reference embeds the task into one state vector
+            raise ValueError(
+                f"LatentWorldModel: a multi-task encoder reads one state vector, got "
+                f"{len(observations)} observations."
+            )
+        return self.encoder.module(self.with_task(observations[0], task))
+
+    def next_latent(
+        self, latent: torch.Tensor, action: torch.Tensor, task: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        return self.dynamics.module(self.with_task(latent, task), action)
 
     def rollout(
         self,
@@ -122,6 +213,7 @@ class LatentWorldModel(nn.Module):
         actions: torch.Tensor,
         past_latents: torch.Tensor | None = None,
         past_actions: torch.Tensor | None = None,
+        task: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Imagine latents from ``latent`` under ``actions``.
 
@@ -137,6 +229,8 @@ class LatentWorldModel(nn.Module):
                 (``history`` > 1; leading dims that broadcast to the latent's, e.g. one past
                 per env for all candidates).
             past_actions: ``[..., k, A]``, the actions taken from those frames.
+            task: a multi-task model's task indices ``[..., 1]`` (leading dims broadcasting
+                against the latent's; the model is then Markov, ``history`` 1).
 
         Returns:
             Latents ``[..., T + 1, Z]`` (the first is ``latent``).
@@ -148,7 +242,7 @@ class LatentWorldModel(nn.Module):
         if self.history == 1:
             latents = [latent]
             for t in range(actions.shape[-2]):
-                latents.append(self.next_latent(latents[-1], actions[..., t, :]))
+                latents.append(self.next_latent(latents[-1], actions[..., t, :], task))
             return torch.stack(latents, dim=-2)
         if (past_latents is None) != (past_actions is None) or (
             past_latents is not None and past_latents.shape[-2] != past_actions.shape[-2]
@@ -178,15 +272,20 @@ class LatentWorldModel(nn.Module):
             out.append(z)
         return torch.stack(out, dim=-2)
 
-    def reward_logits(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return self._require("reward")(latent, action)
+    def reward_logits(
+        self, latent: torch.Tensor, action: torch.Tensor, task: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        return self._require("reward")(self.with_task(latent, task), action)
 
-    def predict_reward(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def predict_reward(
+        self, latent: torch.Tensor, action: torch.Tensor, task: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Scalar reward ``[..., 1]`` decoded from the two-hot logits.
 
         Args:
             latent: the latent ``[..., Z]``.
             action: the action ``[..., A]``.
+            task: a multi-task model's task indices ``[..., 1]``.
 
         Returns:
             The reward ``[..., 1]``.
@@ -194,13 +293,19 @@ class LatentWorldModel(nn.Module):
         Raises:
             ValueError: if the model has no reward head or no two-hot support.
         """
-        return self._two_hot().decode(self.reward_logits(latent, action))
+        return self._two_hot().decode(self.reward_logits(latent, action, task))
 
-    def q_logits(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return self._require("value")(latent, action)
+    def q_logits(
+        self, latent: torch.Tensor, action: torch.Tensor, task: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        return self._require("value")(self.with_task(latent, task), action)
 
     def predict_q(
-        self, latent: torch.Tensor, action: torch.Tensor, reduction: str = "avg"
+        self,
+        latent: torch.Tensor,
+        action: torch.Tensor,
+        reduction: str = "avg",
+        task: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Q ``[..., 1]`` from two randomly drawn ensemble members.
 
@@ -210,6 +315,7 @@ class LatentWorldModel(nn.Module):
             latent: the latent ``[..., Z]``.
             action: the action ``[..., A]``.
             reduction: ``"min"`` or ``"avg"`` of the two members.
+            task: a multi-task model's task indices ``[..., 1]``.
 
         Returns:
             Q ``[..., 1]``.
@@ -218,14 +324,17 @@ class LatentWorldModel(nn.Module):
             ValueError: if the model has no value head or no two-hot support, or
                 ``reduction`` is neither ``"min"`` nor ``"avg"``.
         """
-        logits = pair_logits(self._require("value"), latent, action)
+        logits = pair_logits(self._require("value"), self.with_task(latent, task), action)
         return reduce_q(self._two_hot().decode(logits), reduction)
 
-    def termination_logit(self, latent: torch.Tensor) -> torch.Tensor:
+    def termination_logit(
+        self, latent: torch.Tensor, task: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Logit ``[..., 1]`` that the episode has ended on reaching ``latent``.
 
         Args:
             latent: the latent ``[..., Z]``.
+            task: a multi-task model's task indices ``[..., 1]``.
 
         Returns:
             The termination logit ``[..., 1]``.
@@ -233,15 +342,62 @@ class LatentWorldModel(nn.Module):
         Raises:
             ValueError: if the model has no termination head.
         """
-        return self._require("termination")(latent)
+        return self._require("termination")(self.with_task(latent, task))
 
-    def policy_action(self, latent: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
-        return self._require("policy")(latent, deterministic)[0]
+    def policy_outputs(
+        self,
+        latent: torch.Tensor,
+        deterministic: bool = False,
+        task: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, ...]:
+        """The policy module's outputs (``TanhGaussianPolicy``: action, mean, log_std,
+        log_prob, gaussian_log_prob); a multi-task model's with the task's action mask.
+
+        Args:
+            latent: the latent ``[..., Z]``.
+            deterministic: the squashed mean as the action.
+            task: a multi-task model's task indices ``[..., 1]``; its policy must take
+                ``action_mask`` (``TanhGaussianPolicy`` does).
+
+        Returns:
+            The policy's outputs.
+        """
+        policy = self._require("policy")
+        if task is None and self.task_embedding is None:
+            return policy(latent, deterministic)
+        latent = self.with_task(latent, task)  # raises for a missing or an unexpected task
+        return policy(latent, deterministic, action_mask=self.action_mask(task))
+
+    def policy_action(
+        self, latent: torch.Tensor, deterministic: bool = False, task: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        return self.policy_outputs(latent, deterministic, task)[0]
 
     def _two_hot(self) -> TwoHot | ScalarValue:
         if self.two_hot is None:
             raise ValueError("LatentWorldModel has no 'two_hot' support; build it with one.")
         return self.two_hot
+
+
+def _check_tasks(
+    task_embedding: TaskEmbedding | None, action_masks: torch.Tensor | None, history: int
+) -> None:
+    """The multi-task arguments of ``LatentWorldModel`` fit each other."""
+    if task_embedding is None:
+        if action_masks is not None:
+            raise ValueError("LatentWorldModel: action_masks need a task_embedding (multi-task).")
+        return
+    if history > 1:
+        raise ValueError(
+            f"LatentWorldModel: a task embedding needs a Markov model (history 1), got {history}."
+        )
+    if action_masks is None or (
+        action_masks.dim() != 2 or action_masks.shape[0] != task_embedding.num_tasks
+    ):
+        raise ValueError(
+            f"LatentWorldModel: action_masks must be [num_tasks={task_embedding.num_tasks}, "
+            f"action_dim], got {None if action_masks is None else tuple(action_masks.shape)}."
+        )
 
 
 def reduce_q(q_values: torch.Tensor, reduction: str) -> torch.Tensor:

@@ -21,7 +21,10 @@ class TanhGaussianPolicy(nn.Module):
     ``gaussian_log_prob`` ``[..., 1]`` is the log-density of the sample before the tanh (what
     TD-MPC2's scaled entropy reads, ``world_model.py: pi``). The one draw is
     ``randn_like(mean)``, as in the reference, so a seed gives its numbers. With
-    ``deterministic=True`` the action is the squashed mean.
+    ``deterministic=True`` the action is the squashed mean. ``action_mask`` ``[..., A]`` (0/1,
+    a multi-task model's unused action dims 0) multiplies the mean, ``log_std`` and the draw
+    before the rest, as the reference's multi-task ``pi`` does: masked dims act 0 and add the
+    density of a unit Gaussian at 0 to the log-probabilities.
 
     Args:
         latent_dim: Z, the latent width.
@@ -45,13 +48,18 @@ class TanhGaussianPolicy(nn.Module):
         self.action_dim = action_dim
 
     def forward(
-        self, latent: torch.Tensor, deterministic: bool = False
+        self,
+        latent: torch.Tensor,
+        deterministic: bool = False,
+        action_mask: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         mean, raw_log_std = self.net(latent).chunk(2, dim=-1)
         log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (
             torch.tanh(raw_log_std) + 1
         )
         eps = torch.zeros_like(mean) if deterministic else torch.randn_like(mean)
+        if action_mask is not None:
+            mean, log_std, eps = mean * action_mask, log_std * action_mask, eps * action_mask
         pre_tanh = mean + eps * log_std.exp()
         gaussian_log_prob = (-0.5 * eps.pow(2) - log_std - _HALF_LOG_2PI).sum(-1, keepdim=True)
         action = torch.tanh(pre_tanh)

@@ -11,7 +11,7 @@ from torch import nn
 from torch.nn import functional as F
 from torchrl.objectives import LossModule
 
-from tcwm_rl.models.world_model import LatentWorldModel, reduce_q
+from tcwm_rl.models.world_model import TASK_KEY, LatentWorldModel, reduce_q
 from tcwm_rl.modules.ensemble import QEnsemble, pair_logits
 from tcwm_rl.objectives.running_scale import RunningScale
 
@@ -99,9 +99,18 @@ class TDMPCLoss(LossModule):
     time-major ``[T, B]`` as in the reference, so the same seed draws the same numbers
     (tests/objectives/test_tdmpc2_parity.py).
 
+    A multi-task world model (``world_model.task_conditioned``) also reads ``"task"``
+    ``[B, T, 1]`` (int64; one task per slice, its first step's is used): every part sees the
+    task's embedding, the policy's actions (TD target and policy term) are masked to the
+    task's action dims and the scaled entropy counts those dims only (the reference's
+    ``pi`` with ``_action_masks``); ``discount`` may then be one per task, a ``[num_tasks]``
+    tensor indexed by the task (the reference's per-task ``_get_discount``). The batch's
+    actions are used as stored, as the reference does.
+
     Args:
         world_model: has ``reward``, ``value`` (a TensorDictModule), ``policy`` and ``two_hot``.
-        discount: the discount of the TD target.
+        discount: the discount of the TD target; a multi-task model's may be a
+            ``[num_tasks]`` tensor, one per task.
         rho: the per-step weight ``rho ** t`` of the reward, value and latent terms.
         consistency_coef: the weight of the latent term, whichever ``latent_objective``.
         reward_coef: the weight of ``loss_reward``.
@@ -127,8 +136,8 @@ class TDMPCLoss(LossModule):
 
     Raises:
         ValueError: if the world model lacks one of those modules (or the decoder that
-            ``reconstruction`` needs) or its ``value`` is not a TensorDictModule, or an option
-            is not one of its values.
+            ``reconstruction`` needs) or its ``value`` is not a TensorDictModule, an option
+            is not one of its values, or a per-task discount does not fit the model's tasks.
     """
 
     @dataclass
@@ -151,7 +160,7 @@ class TDMPCLoss(LossModule):
     def __init__(
         self,
         world_model: LatentWorldModel,
-        discount: float = 0.99,
+        discount: float | torch.Tensor = 0.99,
         rho: float = 0.5,
         consistency_coef: float = 20.0,
         reward_coef: float = 0.1,
@@ -207,7 +216,12 @@ class TDMPCLoss(LossModule):
             self.convert_to_functional(
                 world_model.encoder.module, "encoder", create_target_params=True
             )
-        self.discount, self.rho = discount, rho
+        if torch.is_tensor(discount):  # one per task, a buffer that follows the device
+            _check_task_discount(discount, world_model)
+            self.register_buffer("discount", discount.detach().float().clone())
+        else:
+            self.discount = discount
+        self.rho = rho
         self.consistency_coef, self.reward_coef = consistency_coef, reward_coef
         self.value_coef, self.termination_coef = value_coef, termination_coef
         self.policy_coef, self.entropy_coef = policy_coef, entropy_coef
@@ -230,7 +244,28 @@ class TDMPCLoss(LossModule):
             self.tensor_keys.action,
             self.tensor_keys.reward,
             self.tensor_keys.terminated,
+            *([TASK_KEY] if self.world_model.task_conditioned else []),
         ]
+
+    def slice_task(self, td: TensorDictBase) -> torch.Tensor | None:
+        """Each slice's task ``[B, 1]`` (its first step's ``"task"``); None for a single-task
+        model. ``policy_terms`` takes it.
+
+        Args:
+            td: a batch of slices ``[B, T]``.
+
+        Returns:
+            The tasks ``[B, 1]``, or None.
+        """
+        if not self.world_model.task_conditioned:
+            return None
+        return td.get(TASK_KEY)[:, 0].reshape(td.batch_size[0], 1)
+
+    def _discount(self, task: torch.Tensor | None) -> float | torch.Tensor:
+        """The TD target's discount: the one, or (per task) the slices' ``[B, 1]``."""
+        if not torch.is_tensor(self.discount):
+            return self.discount
+        return self.discount[task.squeeze(-1)].unsqueeze(-1)
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
@@ -296,32 +331,36 @@ class TDMPCLoss(LossModule):
         horizon = action.shape[0]
         rho = self._rho(horizon, action)[:, None]  # [T, 1]
         weight = td.get(self.tensor_keys.priority_weight, None)
+        task = self.slice_task(td)  # [B, 1]: broadcasts over time-major [T, B]
+        task_bt = None if task is None else task[:, None]  # over [B, T]
 
         with torch.no_grad():
             next_obs = self._next_obs(td)
-            next_z = time_major(wm.encode_obs(*next_obs))  # [T, B, Z]
-            next_q = codec.decode(self._target_q(next_z, wm.policy_action(next_z)))
-            td_target = reward + self.discount * (1 - terminated) * reduce_q(next_q, "min")
+            next_z = time_major(wm.encode_obs(*next_obs, task=task_bt))  # [T, B, Z]
+            next_action = wm.policy_action(next_z, task=task)
+            next_q = codec.decode(self._target_q(wm.with_task(next_z, task), next_action))
+            discount = self._discount(task)
+            td_target = reward + discount * (1 - terminated) * reduce_q(next_q, "min")
             if self.target_encoder:
                 with self.target_encoder_params.to_module(self.encoder):
-                    next_z = time_major(wm.encode_obs(*next_obs))
+                    next_z = time_major(wm.encode_obs(*next_obs, task=task_bt))
 
         objective = self.latent_objective
         # reconstruction's targets: the next observations, time-major [T, B, D]
         next_obs_t = time_major(next_obs[0]) if objective == "reconstruction" else None
-        z = wm.encode_obs(*[td.get(k)[:, 0] for k in self.obs_keys])
+        z = wm.encode_obs(*[td.get(k)[:, 0] for k in self.obs_keys], task=task)
         latents, latent_steps = [z], []
         for t in range(horizon):
-            z = wm.next_latent(z, action[t])
+            z = wm.next_latent(z, action[t], task)
             if objective != "none":
                 target = next_obs_t[t] if next_obs_t is not None else next_z[t]
                 latent_steps.append(self._latent_step(z, target))  # [B]
             latents.append(z)
         zs = torch.stack(latents)  # [T + 1, B, Z]
         latent = self._per_slice(torch.stack(latent_steps), rho) if latent_steps else None  # [B]
-        reward_loss = codec.loss(wm.reward_logits(zs[:-1], action), reward).squeeze(-1)
+        reward_loss = codec.loss(wm.reward_logits(zs[:-1], action, task), reward).squeeze(-1)
         reward_loss = self._per_slice(reward_loss, rho)
-        q_out = self._q(self.qnet_params, zs[:-1], action)  # [T, B, E, out]
+        q_out = self._q(self.qnet_params, wm.with_task(zs[:-1], task), action)  # [T, B, E, out]
         targets = td_target.unsqueeze(-2).expand(*q_out.shape[:-1], 1)
         value = codec.loss(q_out, targets).squeeze(-1)  # [T, B, E]
         value = value.sum(-1) if self.value_member_reduction == "sum" else value.mean(-1)
@@ -353,7 +392,7 @@ class TDMPCLoss(LossModule):
         out["value_ce"] = value_loss.detach()
         out["td_target"] = td_target.mean().detach()
         if wm.termination is not None:  # unweighted over the horizon, as the reference
-            logits = wm.termination_logit(zs[1:])
+            logits = wm.termination_logit(zs[1:], task)
             termination = F.binary_cross_entropy_with_logits(logits, terminated)
             out["loss_termination"] = self.termination_coef * termination
             out["termination_bce"] = termination.detach()
@@ -378,7 +417,7 @@ class TDMPCLoss(LossModule):
             total = total.clamp(max=self.loss_clamp)
         return total / per_step.shape[0]
 
-    def policy_terms(self, latents: torch.Tensor) -> TensorDict:
+    def policy_terms(self, latents: torch.Tensor, task: torch.Tensor | None = None) -> TensorDict:
         """``loss_policy`` and its diagnostics: the reference's ``update_pi``.
 
         With ``q_scale``, in training mode it folds the Q values of the first step into the
@@ -386,14 +425,16 @@ class TDMPCLoss(LossModule):
 
         Args:
             latents: ``[T + 1, B, Z]`` (detached).
+            task: a multi-task model's slice tasks ``[B, 1]`` (``slice_task(batch)``).
 
         Returns:
             A TensorDict with ``loss_policy`` and its diagnostics (``entropy`` and
             ``scaled_entropy`` with ``entropy_coef`` > 0).
         """
-        out = self.world_model.policy.module(latents)
+        wm = self.world_model
+        out = wm.policy_outputs(latents, task=task)
         action = out[0]
-        logits = self._q(self.qnet_params.detach(), latents, action, pair=True)
+        logits = self._q(self.qnet_params.detach(), wm.with_task(latents, task), action, pair=True)
         q = reduce_q(self.world_model.two_hot.decode(logits), self.policy_q)  # [T + 1, B, 1]
         if self.use_q_scale:
             if self.training:
@@ -402,8 +443,10 @@ class TDMPCLoss(LossModule):
         diagnostics = {}
         if self.entropy_coef:
             log_prob, gaussian_log_prob = out[3], out[4]
-            # the reference's scaled entropy: -log_prob x (action_dim x gaussian) / squashed
-            scale = gaussian_log_prob * action.shape[-1] / (log_prob + 1e-8)
+            # the reference's scaled entropy: -log_prob x (action_dim x gaussian) / squashed,
+            # a multi-task model's action dim the task's
+            dims = action.shape[-1] if task is None else wm.action_mask(task).sum(-1, keepdim=True)
+            scale = gaussian_log_prob * dims / (log_prob + 1e-8)
             scaled_entropy = -log_prob * scale
             q = q + self.entropy_coef * scaled_entropy
             diagnostics["entropy"] = -log_prob.mean().detach()
@@ -421,7 +464,18 @@ class TDMPCLoss(LossModule):
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         model, latents = self.model_terms(td)
-        return model.update(self.policy_terms(latents))
+        return model.update(self.policy_terms(latents, self.slice_task(td)))
+
+
+def _check_task_discount(discount: torch.Tensor, world_model: LatentWorldModel) -> None:
+    """A per-task discount is one per task of a multi-task model, in (0, 1]."""
+    tasks = world_model.task_embedding.num_tasks if world_model.task_conditioned else None
+    if discount.shape != (tasks,) or not bool(((discount > 0) & (discount <= 1)).all()):
+        raise ValueError(
+            f"TDMPCLoss: a discount tensor is one discount in (0, 1] per task of a multi-task "
+            f"world model ([num_tasks={tasks}]), got shape {tuple(discount.shape)}; a "
+            "single-task model takes a float."
+        )
 
 
 def _time_major(x: torch.Tensor) -> torch.Tensor:

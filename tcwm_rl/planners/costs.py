@@ -7,7 +7,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
-from tcwm_rl.models.world_model import LatentWorldModel
+from tcwm_rl.models.world_model import TASK_KEY, LatentWorldModel
 
 
 class RewardValueCost(TensorDictModuleBase):
@@ -20,46 +20,70 @@ class RewardValueCost(TensorDictModuleBase):
     over all T steps made a whole plan 9% / 7% slower at TD-MPC2's 1M / our cpu size on a 2-core
     Xeon (its activations outgrow the L2 cache). With a ``termination`` head (episodic tasks) a trajectory counts
     neither reward nor value after the first latent predicted terminal (probability > 0.5), as
-    the reference's ``TDMPC2._estimate_value``.
+    the reference's ``TDMPC2._estimate_value``. A multi-task world model also reads ``"task"``
+    ``[..., S, 1]`` (the planner passes it as context): every head sees the task, and
+    ``discount`` may be one per task (a ``[num_tasks]`` tensor indexed by it).
 
     Args:
         world_model: the world model whose reward, termination, Q and policy heads score.
-        discount: the per-step discount of rewards and the terminal value, in (0, 1].
+        discount: the per-step discount of rewards and the terminal value, in (0, 1]; a
+            multi-task model's may be a ``[num_tasks]`` tensor.
         q_reduction: ``avg`` or ``min`` of the two drawn Q-nets for the terminal value.
 
     Raises:
-        ValueError: if ``discount`` is not in (0, 1] or ``q_reduction`` is neither.
+        ValueError: if ``discount`` is not in (0, 1] (or a per-task one is not one per task of
+            a multi-task model), or ``q_reduction`` is neither.
     """
 
-    in_keys = ["latent", "action"]
     out_keys = ["cost"]
 
     def __init__(
-        self, world_model: LatentWorldModel, discount: float = 0.99, q_reduction: str = "avg"
+        self,
+        world_model: LatentWorldModel,
+        discount: float | torch.Tensor = 0.99,
+        q_reduction: str = "avg",
     ) -> None:
         super().__init__()
-        if not 0.0 < discount <= 1.0:
+        tasks = world_model.task_embedding.num_tasks if world_model.task_conditioned else None
+        per_task = torch.is_tensor(discount)
+        if per_task and discount.shape != (tasks,):
+            raise ValueError(
+                f"RewardValueCost: a discount tensor is one per task of a multi-task world "
+                f"model ([num_tasks={tasks}]), got shape {tuple(discount.shape)}."
+            )
+        in_range = ((discount > 0) & (discount <= 1)).all() if per_task else 0 < discount <= 1
+        if not in_range:
             raise ValueError(f"RewardValueCost: discount must be in (0, 1], got {discount}.")
         if q_reduction not in ("avg", "min"):
             raise ValueError(
                 f"RewardValueCost: q_reduction must be 'avg' or 'min', got {q_reduction!r}."
             )
-        self.world_model, self.discount, self.q_reduction = world_model, discount, q_reduction
+        self.world_model, self.q_reduction = world_model, q_reduction
+        if per_task:  # a buffer that follows the device
+            self.register_buffer("discount", discount.detach().float().clone())
+        else:
+            self.discount = discount
+        self.in_keys = ["latent", "action", *([TASK_KEY] if tasks else [])]
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         latents, actions = td.get("latent"), td.get("action")
         wm, horizon = self.world_model, actions.shape[-2]
+        task = td.get(TASK_KEY) if wm.task_conditioned else None  # [..., S, 1]
+        discount = self.discount
+        if torch.is_tensor(discount):  # one per task: the candidates' [..., S]
+            discount = discount[task.squeeze(-1)]
         value = torch.zeros_like(actions[..., 0, 0])
         alive = torch.ones_like(value)
         for t in range(horizon):  # one call per step: see the class docstring
-            reward = wm.predict_reward(latents[..., t, :], actions[..., t, :])
-            value = value + self.discount**t * alive * reward.squeeze(-1)
+            reward = wm.predict_reward(latents[..., t, :], actions[..., t, :], task)
+            value = value + discount**t * alive * reward.squeeze(-1)
             if wm.termination is not None:
-                ended = wm.termination_logit(latents[..., t + 1, :]).squeeze(-1) > 0
+                ended = wm.termination_logit(latents[..., t + 1, :], task).squeeze(-1) > 0
                 alive = alive.masked_fill(ended, 0.0)
         terminal = latents[..., -1, :]
-        q = wm.predict_q(terminal, wm.policy_action(terminal), self.q_reduction)
-        value = value + self.discount**horizon * alive * q.squeeze(-1)
+        action = wm.policy_action(terminal, task=task)
+        q = wm.predict_q(terminal, action, self.q_reduction, task=task)
+        value = value + discount**horizon * alive * q.squeeze(-1)
         td.set("cost", -value)
         return td
 

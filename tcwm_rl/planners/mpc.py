@@ -13,7 +13,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.envs.utils import ExplorationType, exploration_type
 
-from tcwm_rl.models.world_model import LatentWorldModel
+from tcwm_rl.models.world_model import TASK_KEY, LatentWorldModel
 from tcwm_rl.planners.proposals import GaussianProposal
 
 SCHEDULES = ("mppi", "cem")
@@ -142,6 +142,11 @@ class LatentMPC(TensorDictModuleBase):
     given to the cost as ``goal_latent``. The ``proposal`` draws each iteration's candidates
     around the mean and std (``tcwm_rl.planners.proposals``).
 
+    A multi-task world model (``task_conditioned``) also reads ``"task"`` ``[B, 1]`` (int64),
+    a context key the cost gets too: the encoder, rollouts and policy samples see the task,
+    and every candidate and refitted mean and std are zeroed on the task's unused action dims
+    (the reference's ``_plan`` with ``_action_masks``).
+
     Args:
         world_model: encodes observations and rolls candidates out.
         cost: scores the candidates (keys and shapes above; lower is better).
@@ -204,6 +209,8 @@ class LatentMPC(TensorDictModuleBase):
             config,
         )
         self.context_keys = tuple(context_keys)
+        if world_model.task_conditioned and TASK_KEY not in self.context_keys:
+            self.context_keys += (TASK_KEY,)
         self.goal_keys = goal_keys
         self.in_keys = [*world_model.encoder.in_keys, *self.context_keys, *goal_keys.values()]
         self.out_keys = ["action"]
@@ -311,14 +318,18 @@ class LatentMPC(TensorDictModuleBase):
             mean = mean.masked_fill(is_init.reshape(batch, 1, 1), 0.0)
         return mean
 
-    def _policy_rollouts(self, latent: torch.Tensor) -> torch.Tensor:
-        """``latent [B, Z]`` -> policy-prior action sequences ``[B, P, T, A]``."""
+    def _policy_rollouts(
+        self, latent: torch.Tensor, task: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """``latent [B, Z]`` (a multi-task model's ``task [B, 1]``) -> policy-prior action
+        sequences ``[B, P, T, A]``."""
         z = latent.unsqueeze(1).expand(-1, self.config.num_policy_samples, -1)
+        task = None if task is None else task.unsqueeze(1)  # [B, 1, 1]: over the P samples
         actions = []
         for t in range(self.config.horizon):
-            actions.append(self.world_model.policy_action(z))
+            actions.append(self.world_model.policy_action(z, task=task))
             if t + 1 < self.config.horizon:
-                z = self.world_model.next_latent(z, actions[-1])
+                z = self.world_model.next_latent(z, actions[-1], task)
         return torch.stack(actions, dim=-2)
 
     def _score(
@@ -341,8 +352,14 @@ class LatentMPC(TensorDictModuleBase):
     ) -> torch.Tensor:
         num = actions.shape[1]
         past_z, past_a = (None if p is None else p.unsqueeze(1) for p in self._past())
+        # a task only for a task-conditioned model: a single-task rollout keeps its signature
+        task = (
+            {"task": context.get(TASK_KEY).unsqueeze(1)}
+            if self.world_model.task_conditioned
+            else {}
+        )
         latents = self.world_model.rollout(
-            latent.unsqueeze(1).expand(-1, num, -1), actions, past_z, past_a
+            latent.unsqueeze(1).expand(-1, num, -1), actions, past_z, past_a, **task
         )
         td = TensorDict({"latent": latents, "action": actions}, batch_size=actions.shape[:2])
         for key, value in context.items():
@@ -389,7 +406,10 @@ class LatentMPC(TensorDictModuleBase):
         return torch.clamp(actions, low, high)
 
     def _encode(self, td: TensorDictBase) -> torch.Tensor:
-        return self.world_model.encode(td.select(*self.world_model.encoder.in_keys)).get("latent")
+        keys = [*self.world_model.encoder.in_keys]
+        if self.world_model.task_conditioned:
+            keys.append(TASK_KEY)
+        return self.world_model.encode(td.select(*keys)).get("latent")
 
     def _next_pending(self, td: TensorDictBase) -> torch.Tensor:
         """The last plan's next block, executed without a solve (``receding_horizon`` > 1);
@@ -407,9 +427,12 @@ class LatentMPC(TensorDictModuleBase):
             return self._next_pending(td)
         latent = self._encode(td)
         batch, device = latent.shape[0], latent.device
+        task = td.get(TASK_KEY) if self.world_model.task_conditioned else None
+        # [B, 1, A]: 1 on the task's action dims (multi-task), zeroing the others
+        mask = None if task is None else self.world_model.action_mask(task).unsqueeze(1)
         mean = self._initial_mean(batch, is_init, device)
         std = torch.full_like(mean, c.max_std)
-        policy_actions = self._policy_rollouts(latent) if c.num_policy_samples else None
+        policy_actions = self._policy_rollouts(latent, task) if c.num_policy_samples else None
         for _ in range(c.iterations):
             num = c.num_samples - c.num_policy_samples
             actions = self.proposal(mean, std, num, c.schedule)
@@ -419,6 +442,8 @@ class LatentMPC(TensorDictModuleBase):
                 actions[:, 0] = mean
             if policy_actions is not None:  # first, as TD-MPC2 orders its candidates
                 actions = torch.cat([policy_actions, actions], dim=1)
+            if mask is not None:
+                actions = actions * mask.unsqueeze(1)
             cost = self._score(latent, actions, context)
             elite_cost, elite_idx = cost.topk(c.num_elites, dim=1, largest=False)
             elites = actions.gather(
@@ -438,6 +463,8 @@ class LatentMPC(TensorDictModuleBase):
             mean = elite_mean if not c.momentum else torch.lerp(elite_mean, mean, c.momentum)
             if c.clamp_std:
                 std = std.clamp(c.min_std, c.max_std)
+            if mask is not None:
+                mean, std = mean * mask, std * mask
         self._prev_mean = mean
         explore = exploration_type() in (None, ExplorationType.RANDOM)
         if c.schedule == "cem" or not explore and c.eval_action == "mean":

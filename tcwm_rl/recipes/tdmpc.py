@@ -9,23 +9,27 @@
 Every setting is in ``tcwm_rl/configs/tdmpc/`` (``--help`` lists them, ``--cfg job`` prints the
 composed config); overrides are hydra's ``key=value``. Writes config.yaml, CSV metrics, the
 checkpoint (checkpoint-<n>/), learning_curve.png and evaluation videos to the output folder;
-``eval_only=true`` evaluates a run's checkpoint into eval_checkpoint.json.
+``eval_only=true`` evaluates a run's checkpoint into eval_checkpoint.json, or with
+``checkpoint=`` an official TD-MPC2 one: single-task, or one task (``env``) of a multi-task
+mt30 / mt80 checkpoint (``task_set=``).
 """
 
 from __future__ import annotations
 
 import functools
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import torch
 from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
 from torchrl.envs import EnvBase, RewardSum
 
 from tcwm_rl.convert import from_tdmpc2, load_tdmpc2_state_dict, tdmpc2_target_q
+from tcwm_rl.convert.tdmpc2_tasks import MultitaskCheckpoint, TaskAdapter, multitask_checkpoint
 from tcwm_rl.data import (
     PrioritySettings,
     TrajectoryReplayBuffer,
@@ -175,6 +179,9 @@ def build_updater(
     action_dim: int,
     discount: float,
     device: torch.device | str = "cpu",
+    *,
+    tasks: MultitaskCheckpoint | None = None,
+    env_action_dim: int | None = None,
     **parts: nn.Module,
 ) -> TDMPCUpdater:
     """The world model, its ``TDMPCLoss`` (``cfg.loss``) and optimisers (``cfg.optim``).
@@ -192,6 +199,9 @@ def build_updater(
         action_dim: the env's action size.
         discount: the loss's discount.
         device: the device of the world model.
+        tasks: a multi-task checkpoint's layout: the model is task-conditioned
+            (``tasks.task_dim``, ``tasks.num_tasks``); None: single-task.
+        env_action_dim: with ``tasks``, the evaluated task's action size (its mask's).
         parts: (``encoder=...``, ...) replace the config's parts.
 
     Returns:
@@ -203,6 +213,8 @@ def build_updater(
     """
     obs_key = encoder_keys(obs_shape)  # the encoder's keys: two for state+pixels
     size = tdmpc_model_size(cfg)
+    if tasks is not None:
+        size = replace(size, task_dim=tasks.task_dim)
     episodic = bool(cfg.get("episodic", False))
     reconstruction = cfg.loss.get("latent_objective", "consistency") == "reconstruction"
     names = {
@@ -216,8 +228,14 @@ def build_updater(
             args[name] = {"obs_shape": _shape_arg(obs_shape), "size": size}
     part_nodes = parts_with_decoder(cfg, reconstruction)
     parts = {**build_parts(part_nodes, args), **parts}
+    task_args = {}
+    if tasks is not None:
+        task_args = {
+            "num_tasks": tasks.num_tasks,
+            "action_dims": tasks.action_dims(env_action_dim or action_dim),
+        }
     world_model = make_tdmpc_world_model(
-        obs_key, obs_shape, action_dim, size, episodic, reconstruction, **parts
+        obs_key, obs_shape, action_dim, size, episodic, reconstruction, **task_args, **parts
     )
     world_model = world_model.to(device)
     coefs = {k: v for k, v in cfg.loss.items() if k not in ("discount", "consistency_coef")}
@@ -258,17 +276,27 @@ def parts_with_decoder(cfg: DictConfig, reconstruction: bool) -> Mapping | None:
     return {**nodes, "decoder": {"_target_": "tcwm_rl.models.told.told_decoder"}}
 
 
-def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
+def build(
+    cfg: DictConfig, *, tasks: MultitaskCheckpoint | None = None, **parts: nn.Module
+) -> OnlineLoop:
     """Wire env, world model, loss, planner, buffer, logger and loop from ``cfg``.
 
     Args:
         cfg: a composed ``tdmpc`` config (``compose_config("tdmpc", overrides=[...])``).
+        tasks: a multi-task checkpoint's layout with ``env``'s task (``eval_only``): the
+            model is task-conditioned at the checkpoint's padded observation and action
+            widths, and the planner acts through a ``TaskAdapter`` (the env's observation
+            zero-padded, the task's index, the action cut to the env's).
         parts: world-model parts to use instead of the config's: ``encoder``, ``dynamics``,
             ``reward``, ``value``, ``policy`` (``nn.Module`` or TensorDictModule, see
             ``make_tdmpc_world_model``).
 
     Returns:
         The online loop.
+
+    Raises:
+        ConfigError: if ``tasks`` comes with ``obs`` other than state or ``planner=policy``.
+        CheckpointMismatchError: if the env is wider than ``tasks``' observation or action.
     """
     warn_if_not_reference(cfg)
     torch.manual_seed(cfg.seed)
@@ -293,10 +321,22 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
             cfg.env, seed=cfg.seed + 20_000, video_size=cfg.video_size, **env_kwargs
         )
     episode_length = get_max_episode_steps(env)
-    action_dim = env.action_spec.shape[-1]
+    action_dim = env_action_dim = env.action_spec.shape[-1]
     discount = auto(cfg.loss.discount, tdmpc_discount(episode_length))
     obs_shape = observation_shapes(cfg, env)  # key -> shape for state+pixels
-    updater = build_updater(cfg, obs_shape, action_dim, discount, device, **parts)
+    if tasks is not None:  # the checkpoint's padded widths
+        _check_multitask_config(cfg)
+        tasks.check_env(obs_shape[0], action_dim)
+        obs_shape, action_dim = [tasks.obs_dim], tasks.action_dim
+    updater = build_updater(
+        cfg,
+        obs_shape,
+        action_dim,
+        discount,
+        device,
+        **({"tasks": tasks, "env_action_dim": env_action_dim} if tasks else {}),
+        **parts,
+    )
     world_model = updater.loss.world_model
     search = {k: v for k, v in cfg.planner.items() if k != "mode"}
     planner: LatentMPC | PolicyPriorActor
@@ -311,6 +351,9 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
             **{**search, "iterations": planner_iterations(cfg, action_dim)},
         )
         hooks = [functools.partial(planner_schedule(cfg), planner)]
+    policy = planner
+    if tasks is not None:
+        policy = TaskAdapter(planner, tasks.index, tasks.obs_dim, env_action_dim)
 
     out = Path(cfg.output_dir)
     seed_steps = auto(cfg.train.seed_steps, max(1000, 5 * episode_length))  # agent steps
@@ -357,7 +400,7 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
     return OnlineLoop(
         env,
         eval_env,
-        planner,
+        policy,
         buffer,
         updater,
         logger,
@@ -369,6 +412,16 @@ def build(cfg: DictConfig, **parts: nn.Module) -> OnlineLoop:
         step_hooks=hooks,
         after_update=functools.partial(write_priorities, buffer) if priority else None,
     )
+
+
+def _check_multitask_config(cfg: DictConfig) -> None:
+    """A multi-task checkpoint is evaluated from state, by the planner."""
+    if cfg.obs != "state" or cfg.planner.get("mode", "mpc") != "mpc":
+        raise ConfigError(
+            f"a multi-task TD-MPC2 checkpoint embeds its task into a state vector and is "
+            f"evaluated by the planner: obs=state planner=mpc, got obs={cfg.obs} "
+            f"planner.mode={cfg.planner.get('mode', 'mpc')}."
+        )
 
 
 def planner_schedule(cfg: DictConfig) -> PlannerSchedule:
@@ -395,7 +448,10 @@ def evaluate_run(cfg: DictConfig, **parts: nn.Module) -> dict:
 
     The planner of ``output_dir``'s checkpoint (or of the official TD-MPC2 checkpoint file
     ``checkpoint=``) and a random policy, ``train.eval_episodes`` episodes each; writes
-    ``eval_checkpoint.json`` to ``output_dir``.
+    ``eval_checkpoint.json`` to ``output_dir``. A multi-task checkpoint (mt30 / mt80) is
+    evaluated on ``env``'s task: its index in ``task_set`` (by default the list of the
+    checkpoint's size), the model task-conditioned at the checkpoint's widths
+    (``build(tasks=...)``); the report then names ``task`` and ``task_index``.
 
     Args:
         cfg: a ``tdmpc`` config.
@@ -403,14 +459,26 @@ def evaluate_run(cfg: DictConfig, **parts: nn.Module) -> dict:
 
     Returns:
         The evaluation report.
+
+    Raises:
+        UnknownTaskError: if a multi-task checkpoint's task list lacks ``env`` (listing them).
     """
     validate_config(cfg, "tdmpc")
     check_run_folder(cfg)
     out = Path(cfg.output_dir)
-    loop = build(cfg, **parts)
-    if cfg.get("checkpoint"):
-        load_reference_checkpoint(loop.updater.loss, cfg.checkpoint)
-        report = loop.evaluate_models(cfg.train.eval_episodes, {"checkpoint": str(cfg.checkpoint)})
+    state = load_tdmpc2_state_dict(cfg.checkpoint) if cfg.get("checkpoint") else None
+    task_set = cfg.get("task_set")
+    if isinstance(task_set, ListConfig):
+        task_set = list(task_set)
+    tasks = None if state is None else multitask_checkpoint(state, cfg.env, task_set)
+    loop = build(cfg, tasks=tasks, **parts)
+    if state is not None:
+        load_reference_state(loop.updater.loss, state)
+        source = {"checkpoint": str(cfg.checkpoint)}
+        if tasks is not None:
+            tasks.check_mask(loop.updater.loss.world_model, loop.eval_env.action_spec.shape[-1])
+            source.update(task=tasks.tasks[tasks.index], task_index=tasks.index)
+        report = loop.evaluate_models(cfg.train.eval_episodes, source)
         what = f"TD-MPC2 checkpoint {cfg.checkpoint}"
     else:
         report = loop.evaluate_checkpoint(cfg.train.eval_episodes)

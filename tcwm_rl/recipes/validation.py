@@ -22,6 +22,7 @@ from typing import Any
 
 from omegaconf import DictConfig, ListConfig
 
+from tcwm_rl.convert.tdmpc2_tasks import TASK_SETS
 from tcwm_rl.envs import GOAL_ENVS, OBS_TYPES
 from tcwm_rl.loops import LOGGER_BACKENDS
 from tcwm_rl.loops.lr_schedule import LR_SCHEDULES
@@ -238,6 +239,12 @@ TDMPC = {
     "episodic": FLAG,
     "extra_iterations_high_dim": integer(0),
     "checkpoint": or_null(TEXT),
+    "task_set": or_null(  # a multi-task checkpoint's task list
+        Rule(
+            f"one of {', '.join(map(repr, TASK_SETS))} or a non-empty list of task names",
+            lambda v: (isinstance(v, str) and v in TASK_SETS) or (TEXT_LIST.test(v) and len(v) > 0),
+        )
+    ),
     "eval_only": FLAG,
     "model.name": TEXT,
     "model.latent_dim": COUNT,
@@ -445,6 +452,15 @@ def _planner_stds(cfg: DictConfig) -> str | None:
     return None
 
 
+def _task_set(cfg: DictConfig) -> str | None:
+    if cfg.get("task_set") is not None and not cfg.get("checkpoint"):
+        return (
+            "task_set names the task list of a multi-task TD-MPC2 checkpoint: give "
+            "checkpoint=<mt30 / mt80 .pt> eval_only=true, or drop task_set."
+        )
+    return None
+
+
 def _simnorm_groups(cfg: DictConfig) -> str | None:
     m = cfg.model
     parts = m.get("parts") or {}
@@ -497,7 +513,7 @@ def _aligned_slice(cfg: DictConfig) -> str | None:
 
 GOAL_CHECKS: tuple[Check, ...] = (_planner_counts, _planner_stds, _steps_or_epochs, _protocol)
 RULES: dict[str, tuple[Mapping[str, Rule], tuple[Check, ...]]] = {
-    "tdmpc": (TDMPC, (_planner_counts, _planner_stds, _simnorm_groups)),
+    "tdmpc": (TDMPC, (_planner_counts, _planner_stds, _simnorm_groups, _task_set)),
     "lewm": (LEWM, GOAL_CHECKS),
     "tcwm": (TCWM, (*GOAL_CHECKS, _aligned_slice)),
     "collect": (COLLECT, ()),

@@ -25,7 +25,10 @@ steps: 100000                # agent steps, collected exactly: TD-MPC2's unit (i
 env_steps: null              # set: steps = env_steps / action_repeat (TD-MPC's unit, env steps)
 episodic: false              # true: a termination head, in the TD target and planning (tasks that can end early)
 extra_iterations_high_dim: 2 # added to planner.iterations when action_dim >= 20 (TD-MPC2's heuristic)
-checkpoint: null             # an official TD-MPC2 checkpoint (.pt, single-task) to evaluate with eval_only=true
+checkpoint: null             # an official TD-MPC2 checkpoint (.pt) to evaluate with eval_only=true: single-task,
+                             # or multi-task (mt30 / mt80) evaluated on env's task
+task_set: null               # a multi-task checkpoint's task list, to find env's task index: mt30 | mt80 |
+                             # [name, ...] in its order; null: mt30 or mt80 by the checkpoint's number of tasks
 device: auto                 # auto | cpu | cuda
 num_threads: 2               # torch CPU threads
 output_dir: runs/tdmpc/${tcwm_slug:${env}}-${obs}-s${seed}   # the run folder ("/" in env becomes "_")
