@@ -226,6 +226,73 @@ class PrioritizedTrajectorySampler(PrioritizedSliceSampler):
         self.beta, self._eps = self.settings.beta, self.settings.eps
 
 
+class TaskBalancedSliceSampler(SliceSampler):
+    """TorchRL's ``SliceSampler`` (strict length, ``[B, T]``) drawing the same number of slices
+    from each task's trajectories: the multi-task replay of one buffer, whatever each task's
+    share of the steps.
+
+    The tasks are the ``task_key`` values at the trajectories' first steps; each of the ``K``
+    tasks held gets ``B // K`` slices (the remainder to tasks drawn without repeats), each from
+    one of that task's trajectories drawn uniformly, then a start drawn uniformly within it
+    (TorchRL's rule). Subclassed because ``SliceSampler`` draws trajectories uniformly over all.
+
+    Args:
+        slice_len: the consecutive steps per slice.
+        traj_key: the key of the trajectory ids.
+        task_key: the key of the task index (int ``[..., 1]``).
+    """
+
+    def __init__(self, slice_len: int, traj_key: NestedKey, task_key: NestedKey = "task") -> None:
+        super().__init__(
+            slice_len=slice_len, traj_key=traj_key, strict_length=True, output_layout="batch_time"
+        )
+        self.task_key = task_key
+
+    def sample(self, storage: Storage, batch_size: int) -> tuple[Any, dict]:
+        start_idx, stop_idx, lengths = self._get_stop_and_length(storage)
+        seq_length, num_slices = self._adjusted_batch_size(batch_size)
+        long_enough = lengths >= seq_length  # filtered here: TorchRL's filter dedups traj_idx
+        if not long_enough.any():
+            raise RuntimeError(
+                f"TaskBalancedSliceSampler: no trajectory holds {seq_length} steps yet."
+            )
+        start_idx, stop_idx = start_idx[long_enough], stop_idx[long_enough]
+        lengths = lengths[long_enough]
+        traj_idx = self._balanced_trajectories(
+            self._trajectory_tasks(storage, start_idx), num_slices
+        )
+        return self._sample_slices(
+            lengths,
+            start_idx,
+            stop_idx,
+            seq_length,
+            num_slices,
+            storage_length=storage.shape[0],
+            traj_idx=traj_idx,
+            storage=storage,
+        )
+
+    def _trajectory_tasks(self, storage: Storage, start_idx: torch.Tensor) -> torch.Tensor:
+        """The task of each trajectory ``[N]``: ``task_key`` at its first step."""
+        # TensorStorage's private ``_storage`` (the stored TensorDict): one key read, not a row
+        column = storage._storage.get(self.task_key)
+        return column[tuple(start_idx.to(column.device).unbind(-1))].reshape(-1).cpu()
+
+    def _balanced_trajectories(self, tasks: torch.Tensor, num_slices: int) -> torch.Tensor:
+        """``num_slices`` trajectory indices, the same count per task (+ one for some)."""
+        held = torch.unique(tasks)
+        per_task = torch.full((held.numel(),), num_slices // held.numel())
+        extra = torch.randperm(held.numel(), generator=self._rng)[: num_slices % held.numel()]
+        per_task[extra] += 1
+        drawn = []
+        for task, count in zip(held.tolist(), per_task.tolist(), strict=True):
+            members = (tasks == task).nonzero().squeeze(-1)
+            pick = torch.randint(members.numel(), (count,), generator=self._rng)
+            drawn.append(members[pick])
+        traj_idx = torch.cat(drawn)
+        return traj_idx[torch.randperm(traj_idx.numel(), generator=self._rng)]
+
+
 class FilledRows:
     """A TorchRL storage save hook (``register_save_hook``) that writes the filled rows only.
 
@@ -299,6 +366,7 @@ def make_replay_buffer(
     scratch_dir: str | None = None,
     num_envs: int = 1,
     priority: PrioritySettings | None = None,
+    balance_key: NestedKey | None = None,
 ) -> TrajectoryReplayBuffer:
     """A replay buffer that samples slices of consecutive steps of one trajectory.
 
@@ -318,6 +386,9 @@ def make_replay_buffer(
             priority (:class:`PrioritizedTrajectorySampler`, TD-MPC's replay), the sample
             then also carries ``"priority_weight"`` ``[batch_size, slice_len]``; set the
             priorities with :func:`update_slice_priorities`.
+        balance_key: a task key (multi-task: ``"task"``): slices drawn uniformly, the same
+            number from each task's trajectories (:class:`TaskBalancedSliceSampler`); not
+            with ``priority``.
 
     Returns:
         A buffer whose ``sample()`` returns ``batch_size`` slices of ``slice_len``
@@ -327,8 +398,13 @@ def make_replay_buffer(
 
     Raises:
         ValueError: if ``capacity`` < ``slice_len`` x ``num_envs``, or ``slice_len``,
-            ``batch_size`` or ``num_envs`` < 1.
+            ``batch_size`` or ``num_envs`` < 1, or both ``priority`` and ``balance_key`` are given.
     """
+    if priority is not None and balance_key is not None:
+        raise ValueError(
+            "make_replay_buffer: priority and balance_key are two samplers; give one (a "
+            "prioritised multi-task buffer draws by priority over all tasks)."
+        )
     if capacity < slice_len * num_envs:
         raise ValueError(
             f"make_replay_buffer: capacity ({capacity}) < slice_len ({slice_len}) x num_envs "
@@ -346,7 +422,9 @@ def make_replay_buffer(
         )
     else:
         storage = LazyTensorStorage(capacity, device=storage_device, ndim=ndim)
-    if priority is None:
+    if balance_key is not None:
+        sampler = TaskBalancedSliceSampler(slice_len, traj_key, balance_key)
+    elif priority is None:
         sampler = SliceSampler(
             slice_len=slice_len,
             traj_key=traj_key,

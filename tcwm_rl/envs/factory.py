@@ -6,11 +6,13 @@ that family is built, so importing this factory needs neither.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 from torchrl.envs import EnvBase, TransformedEnv
 
 from tcwm_rl.envs.gym import make_gym_base
+from tcwm_rl.envs.multitask import is_multitask, make_multitask_env
 from tcwm_rl.envs.transforms import contract_transforms
 from tcwm_rl.utils import require
 
@@ -63,7 +65,7 @@ def parse_env_name(name: str) -> tuple[str, str]:
 
 
 def make_env(
-    name: str,
+    name: str | Sequence[str],
     *,
     obs_type: str = "state",
     action_repeat: int = 2,
@@ -78,7 +80,9 @@ def make_env(
     """Builds an environment with the package's data contract.
 
     Args:
-        name: ``"dmc/<domain>-<task>"``, ``"mw/<task>-v3"`` or a gymnasium id.
+        name: ``"dmc/<domain>-<task>"``, ``"mw/<task>-v3"`` or a gymnasium id; several tasks
+            as one env (``envs/multitask.py``: ``MultiTaskEnv``, task ``i`` seeded
+            ``seed + i``): a list of names or a task set (``"mw/mt10"``).
         obs_type: ``"state"``, ``"pixels"`` or ``"state+pixels"`` (dm_control only: the
             state vector and the camera's frames, both rendered from the same agent step).
         action_repeat: physics/env steps per agent step (rewards summed; pixels
@@ -119,6 +123,19 @@ def make_env(
             observation, or a bad numeric argument; the message names the value and the
             valid ones.
     """
+    if is_multitask(name):
+        return make_multitask_env(
+            name,
+            obs_type=obs_type,
+            action_repeat=action_repeat,
+            seed=seed,
+            image_size=image_size,
+            frame_stack=frame_stack,
+            record_pixels=record_pixels,
+            video_size=video_size,
+            camera=camera,
+            device=device,
+        )
     if obs_type not in OBS_TYPES:
         raise ValueError(f"Unknown obs_type {obs_type!r}; valid obs_types: {list(OBS_TYPES)}")
     for arg, value in (

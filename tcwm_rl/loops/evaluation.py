@@ -32,15 +32,18 @@ VIDEO_LOGGERS: dict[type[Logger], tuple[str, dict[str, Any]]] = {
 
 @dataclass
 class EvalResult:
-    """Per-episode returns (and successes when the env reports ``success``).
+    """Per-episode returns (and successes when the env reports ``success``, tasks when it is
+    a multi-task env's).
 
     Args:
         returns: the return of each episode.
         successes: each episode's success (1.0 or 0.0); empty when the env reports none.
+        tasks: each episode's task index (its ``"task"``); empty for a single-task env.
     """
 
     returns: list[float]
     successes: list[float] = field(default_factory=list)
+    tasks: list[int] = field(default_factory=list)
 
     @property
     def mean_return(self) -> float:
@@ -49,6 +52,16 @@ class EvalResult:
     @property
     def success_rate(self) -> float | None:
         return float(np.mean(self.successes)) if self.successes else None
+
+    def by_task(self) -> dict[int, EvalResult]:
+        """The episodes of each task (index -> its episodes), in task order; {} single-task."""
+        split: dict[int, EvalResult] = {}
+        for i, task in enumerate(self.tasks):
+            part = split.setdefault(task, EvalResult(returns=[]))
+            part.returns.append(self.returns[i])
+            if self.successes:
+                part.successes.append(self.successes[i])
+        return dict(sorted(split.items()))
 
 
 def frames_from_rollout(rollout: TensorDictBase, key: str = "pixels") -> torch.Tensor:
@@ -149,7 +162,7 @@ def evaluate(
 ) -> EvalResult:
     """Run ``episodes`` episodes with deterministic exploration.
 
-    Reads ``("next", "reward")``, ``("next", "success")`` when present and
+    Reads ``("next", "reward")``, ``("next", "success")`` and ``"task"`` when present and
     ``video_pixels`` (``tcwm_rl.loops.video``), else ``pixels``, for the first
     ``video_episodes`` videos: ``video_dir/<prefix>_ep<i>.gif``, also logged to ``logger``
     as ``<prefix>/video_ep<i>`` at ``step`` (:func:`log_episode_video`).
@@ -181,6 +194,8 @@ def evaluate(
                 max_steps, policy=policy, auto_reset=True, break_when_any_done=True
             )
             result.returns.append(float(rollout.get(("next", "reward")).sum()))
+            if "task" in rollout:
+                result.tasks.append(int(rollout.get("task")[0].item()))
             success = rollout.get(("next", "success"), None)
             if success is not None:
                 episode_success = success[-1] if final_success else success

@@ -84,8 +84,9 @@ class LoopState:
     traj_offset: int = 0  # added to this collector's trajectory ids
     next_traj_id: int = 0  # one more than the largest id in the buffer
     random_return: float | None = None  # the random policy's mean evaluation return
+    random_tasks: dict[str, dict[str, float]] | None = None  # multi-task: its per-task means
     # one row per evaluation: agent_steps, env_steps (physics), return (mean), return_std,
-    # returns (per episode), ...
+    # returns (per episode), multi-task: tasks (name -> its return, success), ...
     evals: list[dict[str, Any]] = field(default_factory=list)
     # (agent steps, return) of every finished training episode, at the end of its batch
     train_returns: list[tuple[int, float]] = field(default_factory=list)
@@ -105,6 +106,31 @@ def peak_rss_mb() -> float:
     """
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return peak / (2**20 if sys.platform == "darwin" else 2**10)
+
+
+def task_summaries(env: EnvBase, result: EvalResult) -> dict[str, dict[str, float]]:
+    """A multi-task env's episodes by task: name -> ``return`` (mean), ``return_std``,
+    ``episodes`` and ``success`` (when reported); {} for a single-task env.
+
+    Args:
+        env: the env evaluated on (a ``MultiTaskEnv``'s ``task_names``).
+        result: its evaluation.
+
+    Returns:
+        The summaries, in task order.
+    """
+    names = getattr(env, "task_names", None)
+    summaries = {}
+    for index, part in result.by_task().items():
+        summary = {
+            "return": part.mean_return,
+            "return_std": float(np.std(part.returns)),
+            "episodes": len(part.returns),
+        }
+        if part.success_rate is not None:
+            summary["success"] = part.success_rate
+        summaries[names[index] if names else str(index)] = summary
+    return summaries
 
 
 class _StepProgress(TensorDictModuleBase):
@@ -345,6 +371,8 @@ class OnlineLoop:
                 "success_rate": result.success_rate,
                 "successes": result.successes,
             }
+            if result.tasks:
+                report[name]["tasks"] = task_summaries(self.eval_env, result)
         write_json_atomic(self.out_dir / "eval_checkpoint.json", report)
         return report
 
@@ -353,6 +381,13 @@ class OnlineLoop:
         if self.logger is not None:
             for name, value in metrics.items():
                 self.logger.log_scalar(f"{prefix}/{name}", value, step=self.state.agent_steps)
+
+    def _log_tasks(self, tasks: dict[str, dict[str, float]], prefix: str) -> None:
+        """Each task's ``return`` and ``success`` as ``<prefix>_task/<name>/...`` ("/" in a
+        name as "_")."""
+        for name, summary in tasks.items():
+            scalars = {k: v for k, v in summary.items() if k in ("return", "success")}
+            self._log(scalars, f"{prefix}_task/{name.replace('/', '_')}")
 
     def _bar(self, total: int, desc: str | None, unit: str, initial: int = 0) -> tqdm:
         """An inner phase's bar (cleared when done); none without ``desc`` or with
@@ -420,7 +455,11 @@ class OnlineLoop:
         row["wall_min"] = round(self.state.wall_seconds / 60, 2)
         row["peak_rss_mb"] = round(self.state.peak_rss_mb, 1)
         self._log({k: v for k, v in row.items() if k != "agent_steps"}, "eval")
-        self.state.evals.append({**row, "returns": result.returns})
+        tasks = task_summaries(self.eval_env, result)
+        self._log_tasks(tasks, "eval")
+        self.state.evals.append(
+            {**row, "returns": result.returns, **({"tasks": tasks} if tasks else {})}
+        )
         return result
 
     def _collector(self) -> Collector:
@@ -557,6 +596,9 @@ class OnlineLoop:
             if baseline.success_rate is not None:
                 scalars["success"] = baseline.success_rate
             self._log(scalars, "random")
+            tasks = task_summaries(self.eval_env, baseline)
+            self.state.random_tasks = tasks or None
+            self._log_tasks(tasks, "random")
         start = self.state.agent_steps
         self._stop_if_requested()
         self._collect()

@@ -2,7 +2,8 @@
 ``TDMPCModelSize``: the ``model.parts.*`` that ``method=tdmpc`` (``model=told``) names, each a
 drop-in for the TD-MPC2 part of the same name (``models/tdmpc.py``).
 
-Every part starts as the reference's: orthogonal weights and zero biases
+A multi-task size (``task_dim`` > 0) widens every part's input by the task embedding the world
+model concatenates (the encoder's state, each latent). Every part starts as the reference's: orthogonal weights and zero biases
 (``helper.py: orthogonal_init``), the reward head's and both Q-nets' last layers at zero.
 Reward and Q heads have one output per value with ``model.num_bins: 0`` (TOLD's scalar heads,
 trained by squared error) or ``num_bins`` two-hot logits.
@@ -55,10 +56,16 @@ def told_encoder(
     Raises:
         ValueError: if ``obs_shape`` is neither.
     """
+    if size.task_dim and (isinstance(obs_shape, Mapping) or len(obs_shape) != 1):
+        raise ValueError(
+            f"told_encoder: task_dim {size.task_dim} (multi-task) embeds the task into a state "
+            f"vector; got observation shape {obs_shape}: use obs=state."
+        )
     if isinstance(obs_shape, Mapping):
         return SumFusedEncoder({k: told_encoder(shape, size) for k, shape in obs_shape.items()})
     if len(obs_shape) == 1:
-        return orthogonal_init_(elu_mlp(obs_shape[0], [size.enc_dim], size.latent_dim))
+        width = obs_shape[0] + size.task_dim  # multi-task: [obs ; task embedding]
+        return orthogonal_init_(elu_mlp(width, [size.enc_dim], size.latent_dim))
     if len(obs_shape) == 3:
         return told_pixel_encoder(obs_shape, size)
     raise ValueError(
@@ -104,7 +111,7 @@ def told_pixel_encoder(obs_shape: Sequence[int], size: TDMPCModelSize) -> TOLDPi
 
 
 def _latent_action_net(action_dim: int, size: TDMPCModelSize, out: int) -> LatentActionNet:
-    net = elu_mlp(size.latent_dim + action_dim, [size.mlp_dim, size.mlp_dim], out)
+    net = elu_mlp(size.latent_dim + size.task_dim + action_dim, [size.mlp_dim, size.mlp_dim], out)
     return LatentActionNet(orthogonal_init_(net))
 
 
@@ -153,7 +160,7 @@ def told_value(action_dim: int, size: TDMPCModelSize) -> nn.Module:
             f"num_q={size.num_q}, num_bins={size.num_bins}; for an ensemble or two-hot Q use "
             "model.parts.value._target_=tcwm_rl.models.tdmpc.tdmpc_value."
         )
-    q = orthogonal_init_(TOLDQPair(size.latent_dim, action_dim, size.mlp_dim))
+    q = orthogonal_init_(TOLDQPair(size.latent_dim + size.task_dim, action_dim, size.mlp_dim))
     for head in (q.q1, q.q2):
         zero_last_layer_(head)
     return q
@@ -177,7 +184,7 @@ def told_policy(
     """
     hidden = [size.mlp_dim, size.mlp_dim]
     policy = orthogonal_init_(
-        TOLDPolicy(size.latent_dim, action_dim, hidden, noise_std, noise_clip)
+        TOLDPolicy(size.latent_dim + size.task_dim, action_dim, hidden, noise_std, noise_clip)
     )
     return TensorDictModule(policy, in_keys=["latent"], out_keys=["action", "action_mean"])
 

@@ -21,7 +21,7 @@ from hydra.core.global_hydra import GlobalHydra
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import ConfigCompositionException, MissingConfigException, OverrideParseException
 from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 from torch import nn
 from torchrl.record.loggers import Logger
 
@@ -41,9 +41,12 @@ class OutputFolderError(ConfigError):
     """A run's output folder cannot be written."""
 
 
-def _slug(text: str) -> str:
-    """A config value as one folder name: ``dmc/cartpole-swingup`` -> ``dmc_cartpole-swingup``."""
-    return str(text).replace("/", "_")
+def _slug(value: Any) -> str:
+    """A config value as one folder name: ``dmc/cartpole-swingup`` -> ``dmc_cartpole-swingup``;
+    a list's items joined by ``+``."""
+    if isinstance(value, ListConfig | list | tuple):
+        return "+".join(_slug(item) for item in value)
+    return str(value).replace("/", "_")
 
 
 # The recipes' YAML names its default run folder with these (``output_dir``, hydra's run dir).

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Mapping, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
@@ -38,6 +38,7 @@ from tcwm_rl.data import (
 )
 from tcwm_rl.envs import get_max_episode_steps, make_env
 from tcwm_rl.envs.factory import OBS_KEYS
+from tcwm_rl.envs.multitask import TASK_KEY, is_multitask
 from tcwm_rl.loops import OnlineLoop, OnlineLoopConfig, TDMPCUpdater
 from tcwm_rl.loops.video import make_video_env
 from tcwm_rl.models import LatentWorldModel, TDMPCModelSize, make_tdmpc_world_model
@@ -85,6 +86,23 @@ def tdmpc_discount(episode_length: int) -> float:
 
 def auto(value, default):
     return default if value == "auto" else value
+
+
+@dataclass(frozen=True)
+class TaskLayout:
+    """A task-conditioned model's tasks: the embedding's width and each task's action size.
+
+    Attributes:
+        task_dim: the task embedding's width.
+        action_dims: each task's action size, in task order (its action mask's ones).
+    """
+
+    task_dim: int
+    action_dims: tuple[int, ...]
+
+    @property
+    def num_tasks(self) -> int:
+        return len(self.action_dims)
 
 
 def planner_iterations(cfg: DictConfig, action_dim: int) -> int:
@@ -180,8 +198,7 @@ def build_updater(
     discount: float,
     device: torch.device | str = "cpu",
     *,
-    tasks: MultitaskCheckpoint | None = None,
-    env_action_dim: int | None = None,
+    tasks: TaskLayout | None = None,
     **parts: nn.Module,
 ) -> TDMPCUpdater:
     """The world model, its ``TDMPCLoss`` (``cfg.loss``) and optimisers (``cfg.optim``).
@@ -199,9 +216,9 @@ def build_updater(
         action_dim: the env's action size.
         discount: the loss's discount.
         device: the device of the world model.
-        tasks: a multi-task checkpoint's layout: the model is task-conditioned
-            (``tasks.task_dim``, ``tasks.num_tasks``); None: single-task.
-        env_action_dim: with ``tasks``, the evaluated task's action size (its mask's).
+        tasks: the model is task-conditioned (a ``tasks.task_dim`` embedding of each of
+            ``tasks.num_tasks`` tasks, action masks of ``tasks.action_dims``); None:
+            single-task.
         parts: (``encoder=...``, ...) replace the config's parts.
 
     Returns:
@@ -230,10 +247,7 @@ def build_updater(
     parts = {**build_parts(part_nodes, args), **parts}
     task_args = {}
     if tasks is not None:
-        task_args = {
-            "num_tasks": tasks.num_tasks,
-            "action_dims": tasks.action_dims(env_action_dim or action_dim),
-        }
+        task_args = {"num_tasks": tasks.num_tasks, "action_dims": list(tasks.action_dims)}
     world_model = make_tdmpc_world_model(
         obs_key, obs_shape, action_dim, size, episodic, reconstruction, **task_args, **parts
     )
@@ -324,19 +338,19 @@ def build(
     action_dim = env_action_dim = env.action_spec.shape[-1]
     discount = auto(cfg.loss.discount, tdmpc_discount(episode_length))
     obs_shape = observation_shapes(cfg, env)  # key -> shape for state+pixels
+    layout = None  # a task-conditioned model's tasks
     if tasks is not None:  # the checkpoint's padded widths
-        _check_multitask_config(cfg)
+        _check_multitask_config(cfg, "a multi-task TD-MPC2 checkpoint")
         tasks.check_env(obs_shape[0], action_dim)
         obs_shape, action_dim = [tasks.obs_dim], tasks.action_dim
-    updater = build_updater(
-        cfg,
-        obs_shape,
-        action_dim,
-        discount,
-        device,
-        **({"tasks": tasks, "env_action_dim": env_action_dim} if tasks else {}),
-        **parts,
-    )
+        layout = TaskLayout(tasks.task_dim, tuple(tasks.action_dims(env_action_dim)))
+    multitask = tasks is None and is_multitask(cfg.env)
+    if multitask:  # the env pads the state and writes the task
+        _check_multitask_config(cfg, f"a multi-task env ({len(env.task_names)} tasks)")
+        layout = TaskLayout(cfg.task_dim, env.action_dims)
+        if cfg.loss.discount == "auto":  # TD-MPC2's rule per task's episode length
+            discount = torch.tensor([tdmpc_discount(n) for n in env.episode_lengths])
+    updater = build_updater(cfg, obs_shape, action_dim, discount, device, tasks=layout, **parts)
     world_model = updater.loss.world_model
     search = {k: v for k, v in cfg.planner.items() if k != "mode"}
     planner: LatentMPC | PolicyPriorActor
@@ -366,7 +380,8 @@ def build(
         updates_per_step=cfg.train.updates_per_step,
         frames_per_batch=frames_per_batch(cfg, episode_length),
         eval_every=eval_every(cfg, steps, action_repeat),
-        eval_episodes=cfg.train.eval_episodes,
+        # a multi-task env's tasks take turns: eval_episodes of each
+        eval_episodes=cfg.train.eval_episodes * (layout.num_tasks if multitask else 1),
         checkpoint_every=cfg.train.checkpoint_every,
         video_episodes=cfg.train.video_episodes,
         log_every=cfg.train.log_every,
@@ -383,11 +398,13 @@ def build(
         batch_size=cfg.batch_size,
         storage_device=device,
         priority=priority,
+        # one buffer of every task, drawn evenly from each (PER: by priority over all)
+        balance_key=TASK_KEY if multitask and priority is None else None,
     )
     meta = {
         "recipe": "tdmpc",
         "method": method_name(cfg),
-        "env": cfg.env,
+        "env": cfg.env if isinstance(cfg.env, str) else list(cfg.env),
         "obs": cfg.obs,
         "model": cfg.model.name,
         "action_repeat": action_repeat,
@@ -414,13 +431,12 @@ def build(
     )
 
 
-def _check_multitask_config(cfg: DictConfig) -> None:
-    """A multi-task checkpoint is evaluated from state, by the planner."""
+def _check_multitask_config(cfg: DictConfig, what: str) -> None:
+    """A multi-task model embeds its task into a state vector and acts by the planner."""
     if cfg.obs != "state" or cfg.planner.get("mode", "mpc") != "mpc":
         raise ConfigError(
-            f"a multi-task TD-MPC2 checkpoint embeds its task into a state vector and is "
-            f"evaluated by the planner: obs=state planner=mpc, got obs={cfg.obs} "
-            f"planner.mode={cfg.planner.get('mode', 'mpc')}."
+            f"{what} embeds the task into a state vector and acts by the planner: obs=state "
+            f"planner=mpc, got obs={cfg.obs} planner.mode={cfg.planner.get('mode', 'mpc')}."
         )
 
 
@@ -466,6 +482,11 @@ def evaluate_run(cfg: DictConfig, **parts: nn.Module) -> dict:
     validate_config(cfg, "tdmpc")
     check_run_folder(cfg)
     out = Path(cfg.output_dir)
+    if cfg.get("checkpoint") and is_multitask(cfg.env):
+        raise ConfigError(
+            f"checkpoint= evaluates one task of an official TD-MPC2 checkpoint: env must be one "
+            f"task (e.g. env=dmc/walker-walk), got the multi-task env={cfg.env}."
+        )
     state = load_tdmpc2_state_dict(cfg.checkpoint) if cfg.get("checkpoint") else None
     task_set = cfg.get("task_set")
     if isinstance(task_set, ListConfig):
@@ -478,10 +499,10 @@ def evaluate_run(cfg: DictConfig, **parts: nn.Module) -> dict:
         if tasks is not None:
             tasks.check_mask(loop.updater.loss.world_model, loop.eval_env.action_spec.shape[-1])
             source.update(task=tasks.tasks[tasks.index], task_index=tasks.index)
-        report = loop.evaluate_models(cfg.train.eval_episodes, source)
+        report = loop.evaluate_models(loop.cfg.eval_episodes, source)
         what = f"TD-MPC2 checkpoint {cfg.checkpoint}"
     else:
-        report = loop.evaluate_checkpoint(cfg.train.eval_episodes)
+        report = loop.evaluate_checkpoint(loop.cfg.eval_episodes)  # of each task, multi-task
         what = (
             f"checkpoint at {report['agent_steps']} agent steps ({report['env_steps']} "
             "physics steps)"

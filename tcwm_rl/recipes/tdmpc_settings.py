@@ -8,9 +8,11 @@ and ``train.eval_every=auto``."""
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 
 from omegaconf import DictConfig, OmegaConf
 
+from tcwm_rl.envs.multitask import env_tasks, is_multitask
 from tcwm_rl.recipes.validation import ConfigError
 
 LOG = logging.getLogger("tcwm_rl.recipes.tdmpc")
@@ -260,8 +262,18 @@ def dmc_domain(env: str | None) -> str | None:
     return env.removeprefix("dmc/").split("-")[0] if env.startswith("dmc/") else None
 
 
-def tdmpc_task(env: str | None) -> dict[str, int | float]:
+def _task_file(env: str | None) -> dict[str, int | float]:
+    """TD-MPC's task file of one env's dm_control domain; {} outside dm_control."""
+    domain = dmc_domain(env)
+    if domain is None:
+        return {}
+    return TDMPC_TASKS.get(domain, TDMPC_TASKS["default"])
+
+
+def tdmpc_task(env: str | Sequence[str] | None) -> dict[str, int | float]:
     """TD-MPC's task file of ``env``'s dm_control domain (``TDMPC_TASKS``); {} outside dm_control.
+
+    A multi-task ``env`` (a list, ``mw/mt10``): the keys every task's file gives one value.
 
     Args:
         env: the recipe's ``env`` (None: no env, {}).
@@ -269,17 +281,35 @@ def tdmpc_task(env: str | None) -> dict[str, int | float]:
     Returns:
         The file's keys and values.
     """
-    domain = dmc_domain(env)
-    if domain is None:
-        return {}
-    return TDMPC_TASKS.get(domain, TDMPC_TASKS["default"])
+    if env is None or not is_multitask(env):
+        return _task_file(env)
+    files = [_task_file(name) for name in env_tasks(env)]
+    return {k: v for k, v in files[0].items() if all(f.get(k, None) == v for f in files)}
+
+
+def _task_value(env: str | Sequence[str] | None, key: str, default: int | float) -> int | float:
+    """The task file's ``key`` of ``env`` (else ``default``): of every task of a multi-task one.
+
+    Raises:
+        ConfigError: if the tasks give ``key`` different values.
+    """
+    names = [None] if env is None else env_tasks(env)
+    values = [_task_file(name).get(key, default) for name in names]
+    if len(set(values)) > 1:
+        named = dict(zip(env_tasks(env), values, strict=True))
+        raise ConfigError(
+            f"env={list(env_tasks(env))}: TD-MPC's task files give {key} per task {named}; a "
+            "multi-task run takes one value: set it on the command line (action_repeat=N, "
+            "model.latent_dim=N, ...) or pick tasks that share it."
+        )
+    return values[0]
 
 
 def tdmpc_task_value(env: str, key: str, default: int | float) -> int | float:
     """``${tdmpc_task:key,default}``: the task file's ``key`` for ``env``, else ``default``.
 
     Args:
-        env: the recipe's ``env``.
+        env: the recipe's ``env`` (a multi-task one: the value its tasks agree on).
         key: a task-file key (``iterations``, ``latent_dim``, ``batch_size``, ``lr``).
         default: the value without a task file's (cfgs/default.yaml's or pixels.yaml's).
 
@@ -287,14 +317,14 @@ def tdmpc_task_value(env: str, key: str, default: int | float) -> int | float:
         The value.
 
     Raises:
-        ConfigError: if ``key`` is no task-file key.
+        ConfigError: if ``key`` is no task-file key, or a multi-task env's tasks disagree.
     """
     if key not in TDMPC_TASK_KEYS:
         raise ConfigError(
             f"tdmpc_task: {key!r} is not a TD-MPC task-file key; use one of "
             f"{list(TDMPC_TASK_KEYS)}."
         )
-    return tdmpc_task(env).get(key, default)
+    return _task_value(env, key, default)
 
 
 def tdmpc_reference(env: str, obs: str) -> dict:
@@ -316,18 +346,21 @@ def tdmpc_reference(env: str, obs: str) -> dict:
     return reference
 
 
-def _action_repeat(env: str, value: int | str) -> int:
+def _action_repeat(env: str | Sequence[str], value: int | str) -> int:
     if value != "auto":
         return int(value)
-    if dmc_domain(env) is None:
+    outside = [
+        name for name in ([env] if env is None else env_tasks(env)) if dmc_domain(name) is None
+    ]
+    if outside:
         raise ConfigError(
-            f"action_repeat=auto is TD-MPC's per-task table of dm_control domains; env={env} "
-            "is not one: set action_repeat=N (TD-MPC2 uses 2)."
+            f"action_repeat=auto is TD-MPC's per-task table of dm_control domains; env "
+            f"{', '.join(outside)} is not one: set action_repeat=N (TD-MPC2 uses 2)."
         )
-    return int(tdmpc_task(env)["action_repeat"])
+    return int(_task_value(env, "action_repeat", 0))
 
 
-def tdmpc_steps(env: str, action_repeat: int | str, default_env_steps: int) -> int:
+def tdmpc_steps(env: str | Sequence[str], action_repeat: int | str, default_env_steps: int) -> int:
     """``${tdmpc_steps:default}``: TD-MPC's ``train_steps`` in agent steps.
 
     The task file's ``train_steps`` numerator (else ``default_env_steps``, cfgs/default.yaml's
@@ -344,7 +377,7 @@ def tdmpc_steps(env: str, action_repeat: int | str, default_env_steps: int) -> i
     Raises:
         ConfigError: if ``action_repeat`` is ``auto`` outside dm_control.
     """
-    env_steps = tdmpc_task(env).get("train_steps", default_env_steps)
+    env_steps = _task_value(env, "train_steps", default_env_steps)
     return int(env_steps) // _action_repeat(env, action_repeat)
 
 

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from omegaconf import DictConfig, ListConfig
+from omegaconf.errors import InterpolationResolutionError
 
 from tcwm_rl.convert.tdmpc2_tasks import TASK_SETS
 from tcwm_rl.envs import GOAL_ENVS, OBS_TYPES
@@ -160,6 +161,10 @@ MAPPING = Rule("a mapping of names to values", lambda v: isinstance(v, DictConfi
 TEXT_LIST = Rule(
     "a list of strings", lambda v: isinstance(v, ListConfig) and all(isinstance(x, str) for x in v)
 )
+ENV_OR_TASKS = Rule(  # an env, or several tasks' as one multi-task env (envs/multitask.py)
+    "an env name, or a list of two or more env names (a multi-task env)",
+    lambda v: TEXT.test(v) or (TEXT_LIST.test(v) and len(v) >= 2 and "" not in v),
+)
 COUNT = integer(1)  # steps, sizes, episodes: at least one
 FRACTION = number(0, 1)  # probabilities and fractions
 SEED = integer(0)
@@ -223,7 +228,8 @@ TDMPC = {
     "planner.temperature": number(0, low_open=True),
     "planner.eval_action": one_of(*EVAL_ACTIONS),
     "planner.nan_cost": number(finite=False),  # inf: a NaN-valued candidate is the worst
-    "env": TEXT,
+    "env": ENV_OR_TASKS,
+    "task_dim": COUNT,
     "obs": one_of(*OBS_TYPES),
     "action_repeat": or_auto(COUNT),
     "env_steps": or_null(COUNT),
@@ -590,7 +596,16 @@ def validate_config(cfg: DictConfig, recipe: str) -> None:
 
 
 def _value(cfg: DictConfig, key: str) -> Any:
+    """``cfg``'s value at the dotted ``key``; a ``ConfigError`` a resolver raised, as it is."""
     node = cfg
-    for part in key.split("."):
-        node = node[part]
+    try:
+        for part in key.split("."):
+            node = node[part]
+    except InterpolationResolutionError as error:
+        cause = error.__cause__ or error.__context__  # omegaconf hides the cause by default
+        while cause is not None and not isinstance(cause, ConfigError):
+            cause = cause.__cause__ or cause.__context__
+        if cause is not None:
+            raise cause from None
+        raise
     return node

@@ -7,7 +7,8 @@ import torch
 from tcwm_rl.envs import make_env
 from tcwm_rl.loops import evaluate, make_logger, plot_learning_curve
 from tcwm_rl.loops import evaluation as evaluation_module
-from tcwm_rl.loops.evaluation import log_episode_video
+from tcwm_rl.loops.evaluation import EvalResult, log_episode_video
+from tcwm_rl.loops.online import task_summaries
 
 # an episode's frames as log_episode_video takes them: uint8 [T, 3, H, W]
 FRAMES = torch.randint(0, 256, (4, 3, 16, 16), dtype=torch.uint8)
@@ -86,3 +87,22 @@ def test_wandb_receives_the_video(tmp_path, monkeypatch):
 def test_learning_curve_is_written(tmp_path):
     path = plot_learning_curve([0, 10, 20], [1.0, 5.0, 9.0], tmp_path / "curve.png", "t", 0.5)
     assert path.stat().st_size > 1000
+
+
+def test_a_multitask_evaluation_splits_its_episodes_by_task():
+    result = EvalResult(
+        returns=[1.0, 10.0, 3.0, 20.0], successes=[1.0, 0.0, 0.0, 0.0], tasks=[0, 1, 0, 1]
+    )
+    parts = result.by_task()
+    assert list(parts) == [0, 1] and parts[0].returns == [1.0, 3.0]
+    assert parts[0].success_rate == 0.5 and parts[1].success_rate == 0.0
+
+    class Env:
+        task_names = ("mw/reach-v3", "mw/push-v3")
+
+    summary = task_summaries(Env(), result)
+    assert summary["mw/reach-v3"] == {
+        "return": 2.0, "return_std": 1.0, "episodes": 2, "success": 0.5
+    }  # fmt: skip
+    assert summary["mw/push-v3"]["return"] == 15.0
+    assert EvalResult(returns=[1.0]).by_task() == {} == task_summaries(Env(), EvalResult([1.0]))

@@ -9,7 +9,9 @@ defaults:                    # _self_ first: a model= size file may set train.* 
   - method: tdmpc2           # after model: a method sets its planner and batch over the size's
   - planner: mpc             # how the agent acts: mpc (search) | policy (the policy prior alone)
 
-env: dmc/cartpole-swingup    # dmc/<domain>-<task> | mw/<task>-v3 | a gymnasium id
+env: dmc/cartpole-swingup    # dmc/<domain>-<task> | mw/<task>-v3 | a gymnasium id; multi-task (obs=state):
+                             # a list [dmc/walker-walk,dmc/cheetah-run] or mw/mt10 (Meta-World's MT10)
+task_dim: 96                 # multi-task: the task embedding's width (TD-MPC2's task_dim)
 obs: state                   # state | pixels | state+pixels (dm_control: the state vector and the camera's
                              # stacked frames, one encoder each, summed into one latent)
 action_repeat: 2             # physics steps per agent step; auto: TD-MPC's per-task value
