@@ -1,7 +1,7 @@
 """Neural-network building blocks (plain ``nn.Module``s; the world model wraps them in
 TensorDictModules with explicit keys)."""
 
-from tcwm_rl.modules.encoders import ConvEncoder, RandomShift, StateEncoder
+from tcwm_rl.modules.encoders import ConvEncoder, RandomShift, StateEncoder, shared_shifts
 from tcwm_rl.modules.ensemble import EnsembleLayerNorm, EnsembleLinear, QEnsemble
 from tcwm_rl.modules.frozen import FrozenEncoder, frozen_encoder_module
 from tcwm_rl.modules.init import trunc_normal_init_, zero_last_layer_
@@ -40,6 +40,7 @@ __all__ = [
     "Projector",
     "QEnsemble",
     "RandomShift",
+    "shared_shifts",
     "ScalarValue",
     "SimNorm",
     "SmallConvNet",

@@ -3,7 +3,9 @@ the sum of one encoder per modality (state + pixels)."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from contextvars import ContextVar
 
 import torch
 from torch import nn
@@ -31,6 +33,24 @@ class StateEncoder(nn.Module):
         return self.net(observation)
 
 
+# (RandomShift, batch size) -> the offsets its first call drew, inside ``shared_shifts()``
+_SHARED_SHIFTS: ContextVar[dict[tuple[int, int], torch.Tensor] | None] = ContextVar(
+    "shared_shifts", default=None
+)
+
+
+@contextmanager
+def shared_shifts() -> Iterator[None]:
+    """Within it, each :class:`RandomShift` reuses the offsets its first call drew for a batch
+    of the same size: one augmentation of a batch encoded twice (TD-MPC's online and EMA target
+    encoders read the same shifted next frames, ``tdmpc.py: update``'s one ``aug``)."""
+    token = _SHARED_SHIFTS.set({})
+    try:
+        yield
+    finally:
+        _SHARED_SHIFTS.reset(token)
+
+
 class RandomShift(nn.Module):
     """Random-shift augmentation (DrQ, TD-MPC2's ``ShiftAug``).
 
@@ -43,6 +63,9 @@ class RandomShift(nn.Module):
     0-255 scale; rounded, equal), and on CPU from the same torch seed the same offsets. Here one
     gather of each image's pixels at clamped indices (the replicate padding) skips the
     bilinear sampling and the padded copy, several times faster on CPU.
+
+    Inside :func:`shared_shifts` a second call on a batch of the same size reuses the first
+    call's offsets.
 
     Args:
         pad: the largest shift in pixels; 0 is the identity.
@@ -66,8 +89,13 @@ class RandomShift(nn.Module):
         n, c, h, w = x.shape
         if h != w:
             raise ValueError(f"RandomShift expects square images, got {h}x{w}.")
-        # one draw of [N, 2] integers in [0, 2 pad], as ShiftAug's: (x, y) offset + pad
-        shift = torch.randint(0, 2 * self.pad + 1, (n, 2), device=x.device) - self.pad
+        shared, key = _SHARED_SHIFTS.get(), (id(self), n)
+        shift = None if shared is None else shared.get(key)
+        if shift is None:
+            # one draw of [N, 2] integers in [0, 2 pad], as ShiftAug's: (x, y) offset + pad
+            shift = torch.randint(0, 2 * self.pad + 1, (n, 2), device=x.device) - self.pad
+            if shared is not None:
+                shared[key] = shift
         pixels = torch.arange(h, device=x.device)
         cols = (pixels + shift[:, :1]).clamp_(0, w - 1)  # [N, W]
         rows = (pixels + shift[:, 1:]).clamp_(0, h - 1)  # [N, H]

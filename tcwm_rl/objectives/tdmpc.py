@@ -12,6 +12,7 @@ from torch.nn import functional as F
 from torchrl.objectives import LossModule
 
 from tcwm_rl.models.world_model import TASK_KEY, LatentWorldModel, reduce_q
+from tcwm_rl.modules import shared_shifts
 from tcwm_rl.modules.ensemble import QEnsemble, pair_logits
 from tcwm_rl.objectives.running_scale import RunningScale
 
@@ -334,7 +335,9 @@ class TDMPCLoss(LossModule):
         task = self.slice_task(td)  # [B, 1]: broadcasts over time-major [T, B]
         task_bt = None if task is None else task[:, None]  # over [B, T]
 
-        with torch.no_grad():
+        # one random shift of the next frames for the TD target's and the target encoder's
+        # encodings (the reference's one aug of next_obs)
+        with torch.no_grad(), shared_shifts():
             next_obs = self._next_obs(td)
             next_z = time_major(wm.encode_obs(*next_obs, task=task_bt))  # [T, B, Z]
             next_action = wm.policy_action(next_z, task=task)

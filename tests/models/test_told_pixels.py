@@ -154,3 +154,39 @@ def test_bad_frames_are_named():
     state = told_encoder([5], pixel_size())  # the state encoder is as it was
     assert [type(m) for m in state] == [nn.Linear, nn.ELU, nn.Linear]
     assert state[0].in_features == 5 and state[2].out_features == 50
+
+
+def test_the_next_frames_are_shifted_once_for_the_online_and_target_encoders(monkeypatch):
+    """The reference augments next_obs once and encodes that crop with both encoders."""
+    from tensordict import TensorDict
+
+    from tcwm_rl.modules import RandomShift
+
+    small = ["image_size=40", "model.latent_dim=8", "model.enc_dim=16", "model.mlp_dim=16"]
+    cfg = compose_config(tdmpc.CONFIG_DIR, overrides=["method=tdmpc_pixels", *small])
+    loss = tdmpc.build_updater(cfg, [9, 40, 40], 1, 0.99).loss
+    assert loss.target_encoder
+    crops, forward = [], RandomShift.forward
+    monkeypatch.setattr(
+        RandomShift, "forward", lambda self, x: crops.append(forward(self, x)) or crops[-1]
+    )
+    batch, horizon = 4, 3
+    frames = lambda: torch.randint(0, 256, (batch, horizon, 9, 40, 40), dtype=torch.uint8)  # noqa: E731
+    td = TensorDict(
+        {
+            "pixels": frames(),
+            "action": torch.rand(batch, horizon, 1) * 2 - 1,
+            ("next", "pixels"): frames(),
+            ("next", "reward"): torch.rand(batch, horizon, 1),
+            ("next", "terminated"): torch.zeros(batch, horizon, 1, dtype=torch.bool),
+        },
+        [batch, horizon],
+    )
+    torch.manual_seed(0)
+    loss(td)
+    next_crops = [c for c in crops if c.shape[0] == batch * horizon]
+    assert len(next_crops) == 2 and torch.equal(next_crops[0], next_crops[1])
+    assert not torch.equal(next_crops[0], td["next", "pixels"].reshape(-1, 9, 40, 40))
+    crops.clear()
+    loss(td)  # the next update draws its own shift
+    assert not torch.equal(next_crops[0], [c for c in crops if c.shape[0] == batch * horizon][0])

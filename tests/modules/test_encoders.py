@@ -232,3 +232,18 @@ def test_tdmpc_encoder_passes_the_size_options_to_the_conv_encoder():
     assert (cpu.augment.pad, cpu.augment.in_eval, cpu.conv_init) == (4, False, "orthogonal")
     # a state vector's MLP has no such options: the size's are ignored
     assert isinstance(tdmpc_encoder([5], replace(size, **CPU)), StateEncoder)
+
+
+def test_shared_shifts_reuse_one_draw_per_shift_and_batch_size():
+    from tcwm_rl.modules import shared_shifts
+
+    x = torch.randint(0, 256, (16, 3, 64, 64), dtype=torch.uint8)
+    shift, other = RandomShift(4).train(), RandomShift(4).train()
+    torch.manual_seed(0)
+    assert not torch.equal(shift(x), shift(x))  # each call its own offsets
+    with shared_shifts():
+        first = shift(x)
+        assert torch.equal(shift(x), first)
+        assert not torch.equal(other(x), first)  # another module draws its own
+        assert shift(x[:4]).shape[0] == 4  # another batch size: its own draw
+    assert not torch.equal(shift(x), first)
