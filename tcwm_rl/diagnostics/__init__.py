@@ -1,5 +1,5 @@
 """Measures of a world model's health (embedding collapse, what a latent encodes, where a
-latent slice acts)."""
+latent slice acts, how its rollouts drift and move with actions)."""
 
 from tcwm_rl.diagnostics.collapse import latent_spread, linear_probe_r2
 from tcwm_rl.diagnostics.neighbours import StateField, neighbour_state_errors
@@ -9,10 +9,22 @@ from tcwm_rl.diagnostics.perturbation import (
     reconstruction_sensitivity,
     swap_slice,
 )
+from tcwm_rl.diagnostics.rollouts import (
+    ActionSensitivity,
+    RolloutError,
+    action_sensitivity,
+    goal_distance_quality,
+    rollout_error,
+)
 from tcwm_rl.objectives.statistics import effective_rank
 
 __all__ = [
+    "ActionSensitivity",
     "ContextSplit",
+    "RolloutError",
+    "action_sensitivity",
+    "goal_distance_quality",
+    "rollout_error",
     "StateField",
     "decoded_change",
     "effective_rank",

@@ -1,0 +1,85 @@
+"""The dynamics diagnostics on models with a known answer: an exact model of a linear system
+has no rollout error and moves with its action; one that ignores actions drifts and does not;
+latent distance that is the state's orders goals perfectly."""
+
+import pytest
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from tcwm_rl.diagnostics import action_sensitivity, goal_distance_quality, rollout_error
+from tcwm_rl.models import LatentWorldModel
+
+Z, A, N, T = 4, 2, 6, 20
+
+
+class LinearDynamics(nn.Module):
+    """z' = M z + B a (per position of a window too); ``use_action=False`` drops B a."""
+
+    def __init__(self, m: torch.Tensor, b: torch.Tensor, use_action: bool = True) -> None:
+        super().__init__()
+        self.m, self.b, self.use_action = m, b, use_action
+
+    def forward(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return latent @ self.m.T + (action @ self.b.T if self.use_action else 0.0)
+
+
+def system(seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    m = 0.9 * torch.linalg.qr(torch.randn(Z, Z, generator=g))[0]
+    b = torch.randn(Z, A, generator=g)
+    actions = torch.rand(N, T, A, generator=g) * 2 - 1
+    latents = [torch.randn(N, Z, generator=g)]
+    for t in range(T - 1):
+        latents.append(latents[-1] @ m.T + actions[:, t] @ b.T)
+    return m, b, torch.stack(latents, 1), actions
+
+
+def model(m, b, use_action=True, history=1):
+    encoder = TensorDictModule(nn.Identity(), in_keys=["observation"], out_keys=["latent"])
+    dynamics = TensorDictModule(
+        LinearDynamics(m, b, use_action),
+        in_keys=["latent", "action"],
+        out_keys=[("next", "latent")],
+    )
+    return LatentWorldModel(encoder, dynamics, history=history)
+
+
+@pytest.mark.parametrize("history", [1, 3])
+def test_an_exact_model_has_no_rollout_error_and_moves_with_its_action(history):
+    m, b, latents, actions = system()
+    wm = model(m, b, history=history)
+    error = rollout_error(wm, latents, actions, horizon=5)
+    assert error.horizons == [1, 2, 3, 4, 5] and error.starts > N
+    assert max(error.mse) < 1e-8 and abs(error.slope) < 1e-8
+    assert action_sensitivity(wm, latents, actions).ratio > 0.1
+
+
+def test_a_model_that_ignores_actions_drifts_and_does_not_move():
+    m, b, latents, actions = system()
+    blind = model(m, b, use_action=False)
+    error = rollout_error(blind, latents, actions, horizon=5)
+    assert error.normalized[0] > 0.01 and error.slope > 0
+    assert error.normalized == sorted(error.normalized)  # grows with the horizon
+    sensitivity = action_sensitivity(blind, latents, actions)
+    assert sensitivity.ratio == 0.0 and sensitivity.real_spread > 0
+
+
+def test_goal_distance_quality_reads_how_latents_order_states():
+    _, _, states, _ = system()
+    assert goal_distance_quality(states * 3 + 1, states) == pytest.approx(1.0)
+    noise = torch.randn(N, T, Z, generator=torch.Generator().manual_seed(1))
+    assert abs(goal_distance_quality(noise, states)) < 0.4
+    with pytest.raises(ValueError, match="no trajectory's state moves"):
+        goal_distance_quality(states, torch.zeros(N, T, 2))
+
+
+def test_shapes_that_do_not_fit_are_named():
+    m, b, latents, actions = system()
+    wm = model(m, b, history=3)
+    with pytest.raises(ValueError, match="at least 8"):
+        rollout_error(wm, latents[:, :7], actions[:, :7], horizon=5)
+    with pytest.raises(ValueError, match=r"latents \[N, T, Z\] and actions \[N, T, A\]"):
+        action_sensitivity(wm, latents, actions[:, :-1])
+    with pytest.raises(ValueError, match="horizon must be >= 1"):
+        rollout_error(wm, latents, actions, horizon=0)
