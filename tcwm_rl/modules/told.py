@@ -176,7 +176,9 @@ class TOLDQPair(nn.Module):
 class TOLDPolicy(nn.Module):
     """TOLD's policy (``TOLD.pi``): ``tanh(mlp(z))`` plus clipped Gaussian noise.
 
-    ``forward(latent [..., Z], deterministic=False) -> (action, mean)``. With noise the action is
+    ``forward(latent [..., Z], deterministic=False, action_mask=None) -> (action, mean)``;
+    ``action_mask`` ``[..., A]`` (a multi-task model's, 0 on a task's unused dims) zeroes those
+    dims of the mean and of the noisy action. With noise the action is
     ``mean + clamp(noise_std * eps, -noise_clip, noise_clip)`` (``eps`` standard normal, one
     ``normal_`` draw as the reference's ``TruncatedNormal.sample``), clamped into
     ``[-1 + 1e-6, 1 - 1e-6]`` with a straight-through gradient (the clamp passes gradients as
@@ -210,13 +212,20 @@ class TOLDPolicy(nn.Module):
         self.noise_std, self.noise_clip = float(noise_std), float(noise_clip)
 
     def forward(
-        self, latent: torch.Tensor, deterministic: bool = False
+        self,
+        latent: torch.Tensor,
+        deterministic: bool = False,
+        action_mask: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         mean = torch.tanh(self.net(latent))
+        if action_mask is not None:  # a multi-task model's unused action dims act 0
+            mean = mean * action_mask
         if deterministic or self.noise_std == 0:
             return mean, mean
         eps = torch.empty_like(mean).normal_() * self.noise_std
         x = mean + eps.clamp(-self.noise_clip, self.noise_clip)
+        if action_mask is not None:
+            x = x * action_mask
         clamped = x.clamp(-1 + 1e-6, 1 - 1e-6)
         return x - x.detach() + clamped.detach(), mean
 

@@ -48,8 +48,9 @@ def test_a_multitask_run_trains_one_task_conditioned_model_and_evaluates_each_ta
 
 def test_told_takes_tasks_too_and_keeps_its_prioritised_replay(tdmpc_tiny, tmp_path):
     cfg = config(
-        tdmpc_tiny, tmp_path, "method=tdmpc", "action_repeat=2", "model.latent_dim=16",
-        "model.enc_dim=32", "model.mlp_dim=32", "batch_size=16",
+        tdmpc_tiny, tmp_path, "method=tdmpc", "action_repeat=8", "model.latent_dim=16",
+        "model.enc_dim=32", "model.mlp_dim=32", "batch_size=16", "steps=250",
+        "train.seed_steps=150", "train.pretrain_updates=5", "train.eval_every=250",
     )  # fmt: skip
     loop = tdmpc.build(cfg)
     wm = loop.updater.loss.world_model
@@ -58,6 +59,10 @@ def test_told_takes_tasks_too_and_keeps_its_prioritised_replay(tdmpc_tiny, tmp_p
     assert first.in_features == 6 + 8  # reacher's state (the widest) + the task embedding
     assert isinstance(loop.buffer.sampler, PrioritizedTrajectorySampler)  # PER over all tasks
     assert loop.updater.loss.discount == 0.99  # method=tdmpc's one discount
+    latent = torch.zeros(3, 16)
+    pendulum = torch.ones(3, 1, dtype=torch.long)
+    assert (wm.policy_action(latent, task=pendulum)[:, 1] == 0).all()  # its unused dim
+    assert set(tdmpc.run(cfg)[-1]["tasks"]) == set(TASKS)  # it trains and plans per task
 
 
 @pytest.mark.parametrize(
