@@ -7,4 +7,4 @@ a config in ``tcwm_rl/configs/``. Each module has a ``main`` (the console comman
     tdmpc.run(compose_config("tdmpc", overrides=["steps=2000"]))
 """
 
-RECIPES = ("tdmpc", "lewm", "tcwm", "collect", "evaluate")
+RECIPES = ("tdmpc", "lewm", "tcwm", "collect", "evaluate", "diagnose")

@@ -1,0 +1,179 @@
+"""One report of a world model's planning-relevant diagnostics on encoded trajectories: the
+numbers (``diagnose``), each with a one-line reading, written as Markdown + JSON with the
+rollout-error figure (``write_report``). ``tcwm-diagnose`` (``recipes/diagnose.py``) feeds it a
+run's model and data; a user's own ``LatentWorldModel`` goes through ``diagnose`` directly."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+
+from tcwm_rl.diagnostics.collapse import latent_spread
+from tcwm_rl.diagnostics.rollouts import action_sensitivity, goal_distance_quality, rollout_error
+from tcwm_rl.models.world_model import LatentWorldModel
+from tcwm_rl.objectives.statistics import effective_rank
+from tcwm_rl.utils import write_json_atomic
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One diagnostic's number, or why it was skipped.
+
+    Attributes:
+        name: the diagnostic.
+        value: its number; None when skipped.
+        reading: how to read it, or why it was skipped.
+    """
+
+    name: str
+    value: float | None
+    reading: str
+
+
+@dataclass(frozen=True)
+class Report:
+    """The findings, the rollout error per horizon (for the figure) and the data's size."""
+
+    findings: list[Finding]
+    rollout: dict
+    trajectories: int
+    steps: int
+
+
+def diagnose(
+    world_model: LatentWorldModel,
+    latents: torch.Tensor,
+    actions: torch.Tensor,
+    horizon: int,
+    states: torch.Tensor | None = None,
+) -> Report:
+    """Every diagnostic that applies to encoded trajectories.
+
+    Args:
+        world_model: the model.
+        latents: the encoded trajectories ``[N, T, Z]`` (held-out data where there is some).
+        actions: their actions ``[N, T, A]``, as the model takes them (normalised if it was
+            trained so).
+        horizon: the longest open-loop horizon.
+        states: their true states ``[N, T, S]`` for the goal-distance check; None: skipped.
+
+    Returns:
+        The report.
+    """
+    findings = []
+    error = rollout_error(world_model, latents, actions, horizon)
+    findings += [
+        Finding(
+            "rollout error, 1 step (normalised)",
+            error.normalized[0],
+            "squared latent error over a random pair's: 0 exact, 1 no better than a random "
+            "latent of the data",
+        ),
+        Finding(
+            f"rollout error, {horizon} steps (normalised)",
+            error.normalized[-1],
+            "the same at the longest horizon: how far open-loop plans drift",
+        ),
+        Finding(
+            "rollout error growth per step",
+            error.slope,
+            "least-squares slope over horizons 1..H: near 0 stable, large compounding",
+        ),
+    ]
+    sensitivity = action_sensitivity(world_model, latents, actions)
+    findings.append(
+        Finding(
+            "action sensitivity",
+            sensitivity.ratio,
+            "next-latent movement when the action is swapped, over the real next latents' "
+            "spread: ~0 the model ignores actions",
+        )
+    )
+    flat = latents.reshape(-1, latents.shape[-1])
+    rank = float(effective_rank(flat))
+    findings += [
+        Finding(
+            "latent spread",
+            float(latent_spread(flat)),
+            "mean per-dim std across the data's latents: ~0 collapsed to a point",
+        ),
+        Finding(
+            "effective rank",
+            rank,
+            f"of the centred latents (their singular values), out of {flat.shape[-1]} dims: 1 "
+            "collapsed to a line",
+        ),
+    ]
+    if states is None:
+        findings.append(Finding("goal-distance quality", None, "skipped: no true states given"))
+    else:
+        findings.append(
+            Finding(
+                "goal-distance quality",
+                goal_distance_quality(latents, states),
+                "Spearman of latent vs true distance to the trajectory's last state: 1 a goal "
+                "cost orders states as true distance does, ~0 unrelated",
+            )
+        )
+    rollout = {"horizons": error.horizons, "normalized": error.normalized, "mse": error.mse}
+    return Report(findings, rollout, latents.shape[0], latents.shape[1])
+
+
+def write_report(report: Report, out: Path, title: str, config: str) -> Path:
+    """Write ``report.md`` (summary table, figure, config), ``report.json`` and
+    ``rollout_error.png`` into ``out``.
+
+    Args:
+        report: the findings.
+        out: the folder (created).
+        title: the report's heading (the run, its model and data).
+        config: the exact config, as YAML.
+
+    Returns:
+        The Markdown file.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.plot(report.rollout["horizons"], report.rollout["normalized"], marker="o")
+    ax.set_xlabel("open-loop horizon (model steps)")
+    ax.set_ylabel("latent error / random pair")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "rollout_error.png", dpi=100)
+    plt.close(fig)
+    rows = [
+        f"| {f.name} | {'-' if f.value is None else f'{f.value:.4g}'} | {f.reading} |"
+        for f in report.findings
+    ]
+    text = "\n".join(
+        [
+            f"# {title}",
+            "",
+            f"{report.trajectories} trajectories of {report.steps} model steps.",
+            "",
+            "| diagnostic | value | reading |",
+            "|---|---|---|",
+            *rows,
+            "",
+            "![rollout error](rollout_error.png)",
+            "",
+            "## Config",
+            "",
+            "```yaml",
+            config.rstrip(),
+            "```",
+            "",
+        ]
+    )
+    path = out / "report.md"
+    path.write_text(text)
+    write_json_atomic(out / "report.json", {**asdict(report), "title": title})
+    return path

@@ -1,0 +1,209 @@
+"""Planning-reliability diagnostics of a trained run: its world model on real trajectories
+(open-loop rollout error over horizons, action sensitivity, collapse, goal-distance quality),
+one report.
+
+    tcwm-diagnose run=runs/lewm/tworoom-cpu-s1
+    tcwm-diagnose run=runs/tdmpc/dmc_cartpole-swingup-state-s1 horizon=5 episodes=16
+
+``run=`` is a run folder of any recipe: a goal recipe's (``tcwm-lewm``, ``tcwm-tcwm``) is
+diagnosed on its dataset's held-out episodes (its true ``proprio`` for the goal-distance
+check), a ``tcwm-tdmpc`` run on the newest complete episodes of its checkpoint's replay
+buffer. ``episodes=`` caps the trajectories, ``horizon=`` sets the longest open-loop horizon
+(default: the run's planning horizon), ``out=`` the report's folder (default
+``<run>/diagnostics``): ``report.md``, ``report.json``, ``rollout_error.png``.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDictBase
+
+from tcwm_rl.data import DEFAULT_TRAJ_KEY
+from tcwm_rl.diagnostics.report import diagnose, write_report
+from tcwm_rl.models import LatentWorldModel
+from tcwm_rl.recipes.config import ConfigError, check_output_folder
+from tcwm_rl.recipes.goal import GOAL_RECIPES
+from tcwm_rl.utils import CheckpointError, find_checkpoint
+
+ENCODE_CHUNK = 256  # frames encoded per call
+
+
+@dataclass
+class Trajectories:
+    """A run's model and the data it is diagnosed on.
+
+    Attributes:
+        world_model: the run's model, its checkpoint's weights loaded.
+        latents: the encoded trajectories ``[N, T, Z]``.
+        actions: their actions ``[N, T, A]``, as the model takes them.
+        states: their true states ``[N, T, S]`` (goal recipes' ``proprio``), or None.
+        horizon: the run's planning horizon.
+        config: the run's config.
+        source: where the trajectories come from, in words.
+    """
+
+    world_model: LatentWorldModel
+    latents: torch.Tensor
+    actions: torch.Tensor
+    states: torch.Tensor | None
+    horizon: int
+    config: DictConfig
+    source: str
+
+
+@torch.no_grad()
+def encode(world_model: LatentWorldModel, observations: torch.Tensor) -> torch.Tensor:
+    """``encode_obs`` of ``[N, T, ...]`` observations in chunks -> ``[N, T, Z]``."""
+    flat = observations.reshape(-1, *observations.shape[2:])
+    latents = [world_model.encode_obs(part) for part in flat.split(ENCODE_CHUNK)]
+    return torch.cat(latents).reshape(*observations.shape[:2], -1)
+
+
+def _common_length(episodes: list[TensorDictBase], needed: int, what: str) -> list[TensorDictBase]:
+    """The episodes of at least ``needed`` steps, cut to the shortest of them."""
+    long = [e for e in episodes if e.shape[0] >= needed]
+    if len(long) < 2:
+        raise ConfigError(
+            f"diagnose: {what} has {len(long)} trajectories of {needed} or more steps (the "
+            f"model's history plus the horizon); it needs 2. Lower horizon= or collect longer "
+            "episodes."
+        )
+    length = min(e.shape[0] for e in long)
+    return [e[:length] for e in long]
+
+
+def goal_run(run_dir: Path, episodes: int, horizon: int | None) -> Trajectories:
+    """A goal recipe's model on its dataset's held-out episodes (all, if none is held out)."""
+    from tcwm_rl.recipes.evaluate import load_action_normalizer, load_run_config, load_world_model
+    from tcwm_rl.recipes.goal import prepare_dataset
+
+    cfg = load_run_config(run_dir, [])
+    dataset = prepare_dataset(cfg, collect=False)
+    world_model = load_world_model(cfg, run_dir, dataset).eval()
+    normalizer = load_action_normalizer(cfg, run_dir)
+    _, held = dataset.split(cfg.dataset.holdout)
+    ids = held if len(held) >= 2 else dataset.episode_ids()
+    horizon = horizon or int(cfg.planner.horizon)
+    chosen = [dataset.episode(int(i)) for i in ids[:episodes]]
+    chosen = _common_length(chosen, world_model.history + horizon, f"{run_dir}'s dataset")
+    steps = torch.stack(chosen)
+    actions = steps["action"].float()
+    if normalizer is not None:
+        actions = normalizer.normalize(actions)
+    states = steps["proprio"].float() if "proprio" in steps else None
+    source = f"{len(chosen)} {'held-out ' if len(held) >= 2 else ''}dataset episodes"
+    latents = encode(world_model, steps["pixels"])
+    return Trajectories(world_model, latents, actions, states, horizon, cfg, source)
+
+
+def tdmpc_run(run_dir: Path, episodes: int, horizon: int | None) -> Trajectories:
+    """A TD-MPC run's model on the newest complete episodes of its replay buffer."""
+    from tcwm_rl.recipes import tdmpc
+
+    cfg = OmegaConf.load(run_dir / "config.yaml")
+    overrides = {"output_dir": str(run_dir), "eval_only": True, "resume": False}
+    cfg = OmegaConf.merge(cfg, {**overrides, "progress": False, "train": {"video_episodes": 0}})
+    loop = tdmpc.build(cfg)
+    loop.checkpoints.load({"updater", "replay_buffer"})
+    world_model = loop.updater.loss.world_model.eval()
+    rows = loop.buffer.storage[: len(loop.buffer)]
+    ids = rows.get(DEFAULT_TRAJ_KEY)
+    done = rows.get(("next", "done")).reshape(-1)
+    ends = torch.nonzero(done).squeeze(-1).tolist()  # the last step of each complete episode
+    chosen = [rows[: end + 1][ids[: end + 1] == ids[end]] for end in ends[-episodes:]]
+    horizon = horizon or int(cfg.planner.horizon)
+    chosen = _common_length(chosen, world_model.history + horizon, f"{run_dir}'s replay buffer")
+    steps = torch.stack(chosen)
+    keys = tdmpc.observation_keys(cfg)
+    if len(keys) != 1 or world_model.task_conditioned:
+        raise ConfigError(
+            f"diagnose: a TD-MPC run of one observation key and one task, got obs={cfg.obs}"
+            f"{' (multi-task)' if world_model.task_conditioned else ''}."
+        )
+    latents = encode(world_model, steps[keys[0]])
+    source = f"the newest {len(chosen)} complete episodes of the replay buffer"
+    return Trajectories(world_model, latents, steps["action"].float(), None, horizon, cfg, source)
+
+
+def load(run_dir: Path, episodes: int = 32, horizon: int | None = None) -> Trajectories:
+    """The run's model and trajectories, by its recipe.
+
+    Args:
+        run_dir: a run folder (config.yaml and a checkpoint).
+        episodes: the most trajectories.
+        horizon: the longest open-loop horizon; None: the run's planning horizon.
+
+    Returns:
+        The model and data.
+
+    Raises:
+        ConfigError: if ``run_dir`` has no config.yaml, or its data is too short.
+        CheckpointError: if it has no checkpoint.
+    """
+    path = run_dir / "config.yaml"
+    if not path.is_file():
+        raise ConfigError(
+            f"diagnose: {path} does not exist; run= must be a recipe's output folder."
+        )
+    find_checkpoint(run_dir)  # CheckpointError naming the folder when there is none
+    recipe = OmegaConf.load(path).get("recipe")
+    if recipe in GOAL_RECIPES:
+        return goal_run(run_dir, episodes, horizon)
+    return tdmpc_run(run_dir, episodes, horizon)
+
+
+def run(
+    run_dir: Path, out: Path | None = None, episodes: int = 32, horizon: int | None = None
+) -> Path:
+    """Diagnose ``run_dir`` and write the report.
+
+    Args:
+        run_dir: the run folder.
+        out: the report's folder; None: ``<run_dir>/diagnostics``.
+        episodes: the most trajectories.
+        horizon: the longest open-loop horizon; None: the run's planning horizon.
+
+    Returns:
+        The report's Markdown file.
+    """
+    out = out or run_dir / "diagnostics"
+    check_output_folder(out, "out")
+    torch.manual_seed(0)
+    data = load(run_dir, episodes, horizon)
+    report = diagnose(data.world_model, data.latents, data.actions, data.horizon, data.states)
+    title = f"Diagnostics of {run_dir.name} ({data.source})"
+    return write_report(report, out, title, OmegaConf.to_yaml(data.config))
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``tcwm-diagnose run=DIR [out=DIR] [episodes=N] [horizon=H]``."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if any(a in ("-h", "--help") for a in argv):
+        print(__doc__)
+        return
+    args = dict(a.partition("=")[::2] for a in argv)
+    unknown = sorted(set(args) - {"run", "out", "episodes", "horizon"})
+    try:
+        if unknown or "run" not in args:
+            raise ConfigError(
+                f"diagnose: takes run=DIR [out=DIR] [episodes=N] [horizon=H], got {argv}."
+            )
+        path = run(
+            Path(args["run"]),
+            Path(args["out"]) if "out" in args else None,
+            int(args.get("episodes", 32)),
+            int(args["horizon"]) if "horizon" in args else None,
+        )
+    except (ConfigError, CheckpointError, ValueError) as err:
+        sys.stderr.write(f"tcwm-diagnose: {err}\n")
+        raise SystemExit(2) from None
+    print(path.read_text())
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,77 @@
+"""``tcwm-diagnose run=DIR``: one report of a run's world model on real trajectories, for a goal
+recipe's run (its dataset's episodes, true proprio for the goal check) and a TD-MPC run (its
+replay buffer's episodes); named errors for a folder that is not a run or has no checkpoint."""
+
+import json
+
+import pytest
+import torch
+
+from tcwm_rl.diagnostics.report import diagnose as diagnose_trajectories
+from tcwm_rl.diagnostics.report import write_report
+from tcwm_rl.recipes import diagnose, lewm, tdmpc
+from tcwm_rl.recipes.config import compose_config
+
+NAMES = [
+    "rollout error, 1 step (normalised)",
+    "rollout error growth per step",
+    "action sensitivity",
+    "latent spread",
+    "effective rank",
+    "goal-distance quality",
+]
+
+
+def findings(out):
+    report = json.loads((out / "report.json").read_text())
+    return {f["name"]: f["value"] for f in report["findings"]}, report
+
+
+def test_a_lewm_run_gets_the_whole_report_with_its_goal_check(lewm_cfg, tmp_path):
+    cfg = lewm_cfg("train.steps=10")
+    lewm.run(cfg)
+    run = tmp_path / "run"
+    diagnose.main([f"run={run}", "horizon=3"])
+    values, report = findings(run / "diagnostics")
+    assert set(NAMES) <= set(values) and report["rollout"]["horizons"] == [1, 2, 3]
+    assert all(v is not None and torch.isfinite(torch.tensor(v)) for v in values.values())
+    assert (run / "diagnostics" / "rollout_error.png").is_file()
+    text = (run / "diagnostics" / "report.md").read_text()
+    assert "| action sensitivity |" in text and "recipe: lewm" in text
+
+
+def test_a_tdmpc_run_is_read_from_its_replay_buffer(tdmpc_tiny, tmp_path):
+    run = tmp_path / "run"
+    overrides = [*tdmpc_tiny, "steps=400", f"output_dir={run}"]
+    tdmpc.run(compose_config(tdmpc.CONFIG_DIR, overrides=overrides))
+    out = tmp_path / "report"
+    diagnose.main([f"run={run}", f"out={out}", "episodes=3"])
+    values, report = findings(out)
+    assert report["trajectories"] == 3 and report["steps"] == 100  # Pendulum's episodes
+    assert values["goal-distance quality"] is None  # no true states: skipped, said so
+    assert values["action sensitivity"] > 0
+
+
+def test_an_exact_model_reports_no_rollout_error(tmp_path):
+    from tests.diagnostics.test_rollouts import model, system
+
+    m, b, latents, actions = system()
+    report = diagnose_trajectories(model(m, b), latents, actions, horizon=4, states=latents)
+    values = {f.name: f.value for f in report.findings}
+    assert values["rollout error, 1 step (normalised)"] < 1e-8
+    assert values["goal-distance quality"] == pytest.approx(1.0)
+    write_report(report, tmp_path, "exact", "a: 1")
+    assert "| rollout error, 4 steps (normalised) |" in (tmp_path / "report.md").read_text()
+
+
+def test_folders_that_are_not_diagnosable_are_named(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        diagnose.main([f"run={tmp_path}"])
+    assert "config.yaml does not exist" in capsys.readouterr().err
+    (tmp_path / "config.yaml").write_text("recipe: lewm\n")
+    with pytest.raises(SystemExit):
+        diagnose.main([f"run={tmp_path}"])
+    assert "checkpoint" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        diagnose.main([f"run={tmp_path}", "horizons=3"])
+    assert "takes run=DIR" in capsys.readouterr().err
