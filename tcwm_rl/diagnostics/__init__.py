@@ -1,7 +1,9 @@
 """Measures of a world model's health (embedding collapse, what a latent encodes, where a
-latent slice acts, how its rollouts drift and move with actions)."""
+latent slice acts, how its rollouts drift and move with actions, what it predicts for actions
+executed off the data)."""
 
 from tcwm_rl.diagnostics.collapse import latent_spread, linear_probe_r2
+from tcwm_rl.diagnostics.interventions import InterventionError, intervention_error
 from tcwm_rl.diagnostics.neighbours import StateField, neighbour_state_errors
 from tcwm_rl.diagnostics.perturbation import (
     ContextSplit,
@@ -21,9 +23,11 @@ from tcwm_rl.objectives.statistics import effective_rank
 __all__ = [
     "ActionSensitivity",
     "ContextSplit",
+    "InterventionError",
     "RolloutError",
     "action_sensitivity",
     "goal_distance_quality",
+    "intervention_error",
     "rollout_error",
     "StateField",
     "decoded_change",

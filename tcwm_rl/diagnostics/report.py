@@ -11,6 +11,7 @@ from pathlib import Path
 import torch
 
 from tcwm_rl.diagnostics.collapse import latent_spread
+from tcwm_rl.diagnostics.interventions import InterventionError
 from tcwm_rl.diagnostics.rollouts import action_sensitivity, goal_distance_quality, rollout_error
 from tcwm_rl.models.world_model import LatentWorldModel
 from tcwm_rl.objectives.statistics import effective_rank
@@ -48,6 +49,7 @@ def diagnose(
     actions: torch.Tensor,
     horizon: int,
     states: torch.Tensor | None = None,
+    interventions: InterventionError | str = "skipped: no env that resets to a given state",
 ) -> Report:
     """Every diagnostic that applies to encoded trajectories.
 
@@ -58,6 +60,8 @@ def diagnose(
             trained so).
         horizon: the longest open-loop horizon.
         states: their true states ``[N, T, S]`` for the goal-distance check; None: skipped.
+        interventions: the counterfactual probes' errors (``intervention_error``), or why
+            there are none.
 
     Returns:
         The report.
@@ -117,6 +121,28 @@ def diagnose(
                 "cost orders states as true distance does, ~0 unrelated",
             )
         )
+    if isinstance(interventions, str):
+        findings.append(Finding("intervention error ratio", None, interventions))
+    else:
+        findings += [
+            Finding(
+                "intervention error, logged actions (normalised)",
+                interventions.logged,
+                f"one-step error against the real env's outcome from {interventions.probes} "
+                "reset states, under the data's own actions",
+            ),
+            Finding(
+                "intervention error, intervened actions (normalised)",
+                interventions.intervened,
+                "the same under uniformly random actions the data rarely holds",
+            ),
+            Finding(
+                "intervention error ratio",
+                interventions.ratio,
+                "intervened over logged: ~1 the model knows actions' effects off the data's "
+                "policy, >> 1 only the behaviour policy's",
+            ),
+        ]
     rollout = {"horizons": error.horizons, "normalized": error.normalized, "mse": error.mse}
     return Report(findings, rollout, latents.shape[0], latents.shape[1])
 

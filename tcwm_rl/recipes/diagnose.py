@@ -1,6 +1,6 @@
 """Planning-reliability diagnostics of a trained run: its world model on real trajectories
-(open-loop rollout error over horizons, action sensitivity, collapse, goal-distance quality),
-one report.
+(open-loop rollout error over horizons, action sensitivity, collapse, goal-distance quality,
+counterfactual interventions in goal envs reset to dataset states), one report.
 
     tcwm-diagnose run=runs/lewm/tworoom-cpu-s1
     tcwm-diagnose run=runs/tdmpc/dmc_cartpole-swingup-state-s1 horizon=5 episodes=16
@@ -24,7 +24,10 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 
 from tcwm_rl.data import DEFAULT_TRAJ_KEY
+from tcwm_rl.diagnostics.interventions import InterventionError, intervention_error
 from tcwm_rl.diagnostics.report import diagnose, write_report
+from tcwm_rl.diagnostics.rollouts import random_pair_distance
+from tcwm_rl.envs import make_goal_gym_env
 from tcwm_rl.models import LatentWorldModel
 from tcwm_rl.recipes.config import ConfigError, check_output_folder
 from tcwm_rl.recipes.goal import GOAL_RECIPES
@@ -45,6 +48,7 @@ class Trajectories:
         horizon: the run's planning horizon.
         config: the run's config.
         source: where the trajectories come from, in words.
+        interventions: the counterfactual probes' errors, or why there are none.
     """
 
     world_model: LatentWorldModel
@@ -54,6 +58,7 @@ class Trajectories:
     horizon: int
     config: DictConfig
     source: str
+    interventions: InterventionError | str = "skipped: no env that resets to a given state"
 
 
 @torch.no_grad()
@@ -98,7 +103,65 @@ def goal_run(run_dir: Path, episodes: int, horizon: int | None) -> Trajectories:
     states = steps["proprio"].float() if "proprio" in steps else None
     source = f"{len(chosen)} {'held-out ' if len(held) >= 2 else ''}dataset episodes"
     latents = encode(world_model, steps["pixels"])
-    return Trajectories(world_model, latents, actions, states, horizon, cfg, source)
+    probes = interventions(cfg, dataset, world_model, steps, latents, actions, normalizer)
+    return Trajectories(world_model, latents, actions, states, horizon, cfg, source, probes)
+
+
+def execute(env, state: torch.Tensor, block: torch.Tensor, frame_skip: int) -> torch.Tensor:
+    """The frame ``[3, H, W]`` after the env, reset to ``state``, runs the action ``block``
+    (``frame_skip`` env actions)."""
+    obs, _ = env.reset(options={"state": state.numpy(), "goal_state": state.numpy()})
+    for action in block.reshape(frame_skip, -1).numpy():
+        obs, *_ = env.step(action)
+    return torch.from_numpy(obs["pixels"]).permute(2, 0, 1)
+
+
+def interventions(
+    cfg: DictConfig,
+    dataset,
+    world_model: LatentWorldModel,
+    steps: TensorDictBase,
+    latents: torch.Tensor,
+    actions: torch.Tensor,
+    normalizer,
+    probes: int = 64,
+) -> InterventionError | str:
+    """Counterfactual probes of a goal run: from ``probes`` dataset states (each with its real
+    past window), the logged action block and a uniformly random one executed in the env
+    reset to the state, their encoded outcomes against the model's predictions."""
+    from tcwm_rl.recipes.goal import env_options
+
+    if "state" not in steps:
+        return "skipped: the dataset stores no env state to reset to"
+    env = make_goal_gym_env(cfg.env, image_size=cfg.model.image_size, **env_options(cfg))
+    meta, history = dataset.meta, world_model.history
+    generator = torch.Generator().manual_seed(0)
+    n, t_len = steps.shape
+    rows = torch.randint(n, (probes,), generator=generator)
+    cols = torch.randint(history - 1, t_len - 1, (probes,), generator=generator)
+    raw_logged = steps["action"][rows, cols].float()
+    low, high = float(meta.action_low), float(meta.action_high)
+    raw_random = low + (high - low) * torch.rand(raw_logged.shape, generator=generator)
+    outcomes = []
+    for raw in (raw_logged, raw_random):
+        frames = [
+            execute(env, steps["state"][r, c], a, meta.frame_skip)
+            for r, c, a in zip(rows, cols, raw, strict=True)
+        ]
+        outcomes.append(encode(world_model, torch.stack(frames)[:, None])[:, 0])
+    env.close()
+    model_actions = [
+        normalizer.normalize(a) if normalizer is not None else a for a in (raw_logged, raw_random)
+    ]
+    window = cols[:, None] + torch.arange(-(history - 1), 1)
+    return intervention_error(
+        world_model,
+        latents[rows[:, None], window],
+        actions[rows[:, None], window[:, :-1]],
+        *model_actions,
+        *outcomes,
+        random_pair_distance(latents),
+    )
 
 
 def tdmpc_run(run_dir: Path, episodes: int, horizon: int | None) -> Trajectories:
@@ -175,7 +238,9 @@ def run(
     check_output_folder(out, "out")
     torch.manual_seed(0)
     data = load(run_dir, episodes, horizon)
-    report = diagnose(data.world_model, data.latents, data.actions, data.horizon, data.states)
+    report = diagnose(
+        data.world_model, data.latents, data.actions, data.horizon, data.states, data.interventions
+    )
     title = f"Diagnostics of {run_dir.name} ({data.source})"
     return write_report(report, out, title, OmegaConf.to_yaml(data.config))
 
