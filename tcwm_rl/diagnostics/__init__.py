@@ -16,6 +16,7 @@ from tcwm_rl.diagnostics.rollouts import (
     RolloutError,
     action_sensitivity,
     goal_distance_quality,
+    proprio_rollout_error,
     rollout_error,
 )
 from tcwm_rl.objectives.statistics import effective_rank
@@ -35,6 +36,7 @@ __all__ = [
     "latent_spread",
     "linear_probe_r2",
     "neighbour_state_errors",
+    "proprio_rollout_error",
     "reconstruction_sensitivity",
     "swap_slice",
 ]

@@ -12,7 +12,12 @@ import torch
 
 from tcwm_rl.diagnostics.collapse import latent_spread
 from tcwm_rl.diagnostics.interventions import InterventionError
-from tcwm_rl.diagnostics.rollouts import action_sensitivity, goal_distance_quality, rollout_error
+from tcwm_rl.diagnostics.rollouts import (
+    action_sensitivity,
+    goal_distance_quality,
+    proprio_rollout_error,
+    rollout_error,
+)
 from tcwm_rl.models.world_model import LatentWorldModel
 from tcwm_rl.objectives.statistics import effective_rank
 from tcwm_rl.utils import write_json_atomic
@@ -50,6 +55,7 @@ def diagnose(
     horizon: int,
     states: torch.Tensor | None = None,
     interventions: InterventionError | str = "skipped: no env that resets to a given state",
+    proprio: torch.Tensor | None = None,
 ) -> Report:
     """Every diagnostic that applies to encoded trajectories.
 
@@ -62,6 +68,8 @@ def diagnose(
         states: their true states ``[N, T, S]`` for the goal-distance check; None: skipped.
         interventions: the counterfactual probes' errors (``intervention_error``), or why
             there are none.
+        proprio: the real proprio ``[N, T, P]`` a ``proprio_head`` (TC-WM) is read against;
+            None or a model without the head: skipped.
 
     Returns:
         The report.
@@ -86,6 +94,20 @@ def diagnose(
             "least-squares slope over horizons 1..H: near 0 stable, large compounding",
         ),
     ]
+    name = f"proprio head error, {horizon} steps (normalised)"
+    if world_model.proprio_head is None or proprio is None:
+        why = "the model has no proprio head (TC-WM's)" if proprio is not None else "no proprio"
+        findings.append(Finding(name, None, f"skipped: {why}"))
+    else:
+        errors = proprio_rollout_error(world_model, latents, actions, proprio, horizon)
+        findings.append(
+            Finding(
+                name,
+                errors[-1],
+                "the proprio head on open-loop rollouts against the real proprio, over its "
+                "variance: 0 exact, 1 no better than the mean proprio",
+            )
+        )
     sensitivity = action_sensitivity(world_model, latents, actions)
     findings.append(
         Finding(

@@ -1,5 +1,6 @@
 """What a planner needs of a world model's dynamics, measured on real trajectories: how open-loop
-rollouts drift from the encoded real future (``rollout_error``), whether the predicted next
+rollouts drift from the encoded real future (``rollout_error``; TC-WM's proprio head on them:
+``proprio_rollout_error``), whether the predicted next
 latent moves with the action (``action_sensitivity``), and whether latent distance to a goal
 orders states as their true distance does (``goal_distance_quality``).
 
@@ -99,6 +100,29 @@ def _past(
     }
 
 
+def _open_loop(
+    world_model: LatentWorldModel,
+    latents: torch.Tensor,
+    actions: torch.Tensor,
+    horizon: int,
+    max_starts: int,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The open-loop rollouts of ``rollout_error``: imagined latents ``[S, H, Z]`` and, for
+    each, its trajectory ``[S]`` and the steps it imagines ``[S, H]``."""
+    if horizon < 1:
+        raise ValueError(f"rollout_error: horizon must be >= 1, got {horizon}.")
+    history = world_model.history
+    _check(latents, actions, history + horizon)
+    first, last = history - 1, latents.shape[1] - 1 - horizon
+    starts = torch.linspace(first, last, min(max_starts, last - first + 1)).round().long().unique()
+    rows = torch.arange(latents.shape[0]).repeat_interleave(len(starts))
+    cols = starts.repeat(latents.shape[0])
+    steps = cols[:, None] + torch.arange(horizon)  # [S, H]
+    past = _past(latents, actions, rows, cols, history)
+    imagined = world_model.rollout(latents[rows, cols], actions[rows[:, None], steps], **past)
+    return imagined[:, 1:], rows, steps + 1
+
+
 @torch.no_grad()
 def rollout_error(
     world_model: LatentWorldModel,
@@ -128,26 +152,50 @@ def rollout_error(
     Raises:
         ValueError: for shapes that do not fit, or trajectories shorter than history + horizon.
     """
-    if horizon < 1:
-        raise ValueError(f"rollout_error: horizon must be >= 1, got {horizon}.")
-    history = world_model.history
-    _check(latents, actions, history + horizon)
-    first, last = history - 1, latents.shape[1] - 1 - horizon
-    starts = torch.linspace(first, last, min(max_starts, last - first + 1)).round().long().unique()
-    rows = torch.arange(latents.shape[0]).repeat_interleave(len(starts))
-    cols = starts.repeat(latents.shape[0])
-    steps = cols[:, None] + torch.arange(horizon)  # [S, H]
-    past = _past(latents, actions, rows, cols, history)
-    imagined = world_model.rollout(latents[rows, cols], actions[rows[:, None], steps], **past)
-    imagined = imagined[:, 1:]  # [S, H, Z]
-    real = latents[rows[:, None], steps + 1]
+    imagined, rows, steps = _open_loop(world_model, latents, actions, horizon, max_starts)
+    real = latents[rows[:, None], steps]
     mse = (imagined.float() - real.float()).pow(2).sum(-1).mean(0)  # [H]
-    scale = random_pair_distance(latents)
-    normalized = mse / max(scale, 1e-12)
+    normalized = mse / max(random_pair_distance(latents), 1e-12)
     k = torch.arange(1, horizon + 1, dtype=torch.float32)
     centred = k - k.mean()
     slope = float((centred * normalized).sum() / centred.pow(2).sum()) if horizon > 1 else 0.0
     return RolloutError(k.int().tolist(), mse.tolist(), normalized.tolist(), slope, len(rows))
+
+
+@torch.no_grad()
+def proprio_rollout_error(
+    world_model: LatentWorldModel,
+    latents: torch.Tensor,
+    actions: torch.Tensor,
+    proprio: torch.Tensor,
+    horizon: int,
+    max_starts: int = 64,
+) -> list[float]:
+    """TC-WM's proprio head read on ``rollout_error``'s open-loop rollouts, against the real
+    proprio, at horizons ``1..horizon``: the mean squared error over the proprio's variance
+    (0 exact, 1 no better than the data's mean proprio).
+
+    Args:
+        world_model: a model with a ``proprio_head``.
+        latents: the encoded trajectories ``[N, T, Z]``.
+        actions: their actions ``[N, T, A]``.
+        proprio: their real proprio ``[N, T, P]``.
+        horizon: the longest horizon.
+        max_starts: the most start steps per trajectory.
+
+    Returns:
+        The normalised error per horizon.
+
+    Raises:
+        ValueError: if the model has no proprio head, or for shapes that do not fit.
+    """
+    if world_model.proprio_head is None:
+        raise ValueError("proprio_rollout_error: the world model has no proprio_head (TC-WM's).")
+    imagined, rows, steps = _open_loop(world_model, latents, actions, horizon, max_starts)
+    predicted = world_model.proprio_head.module(imagined)  # [S, H, P]
+    real = proprio[rows[:, None], steps].float()
+    variance = proprio.reshape(-1, proprio.shape[-1]).float().var(0).mean().clamp_min(1e-12)
+    return ((predicted.float() - real).pow(2).mean(-1).mean(0) / variance).tolist()
 
 
 @torch.no_grad()

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 
 from tcwm_rl.data import DEFAULT_TRAJ_KEY
 from tcwm_rl.diagnostics.interventions import InterventionError, intervention_error
@@ -62,11 +62,16 @@ class Trajectories:
 
 
 @torch.no_grad()
-def encode(world_model: LatentWorldModel, observations: torch.Tensor) -> torch.Tensor:
-    """``encode_obs`` of ``[N, T, ...]`` observations in chunks -> ``[N, T, Z]``."""
-    flat = observations.reshape(-1, *observations.shape[2:])
-    latents = [world_model.encode_obs(part) for part in flat.split(ENCODE_CHUNK)]
-    return torch.cat(latents).reshape(*observations.shape[:2], -1)
+def encode(world_model: LatentWorldModel, steps: TensorDictBase) -> torch.Tensor:
+    """``encode_obs`` of the encoder's keys of ``[N, T]`` steps, in chunks -> ``[N, T, Z]``
+    (TC-WM's encoder reads ``pixels`` and ``proprio``, LeWM's ``pixels``, TD-MPC's its
+    observation)."""
+    flat = steps.select(*world_model.encoder.in_keys).reshape(-1)
+    latents = [
+        world_model.encode_obs(*(part.get(k) for k in world_model.encoder.in_keys))
+        for part in flat.split(ENCODE_CHUNK)
+    ]
+    return torch.cat(latents).reshape(*steps.shape[:2], -1)
 
 
 def _common_length(episodes: list[TensorDictBase], needed: int, what: str) -> list[TensorDictBase]:
@@ -102,18 +107,19 @@ def goal_run(run_dir: Path, episodes: int, horizon: int | None) -> Trajectories:
         actions = normalizer.normalize(actions)
     states = steps["proprio"].float() if "proprio" in steps else None
     source = f"{len(chosen)} {'held-out ' if len(held) >= 2 else ''}dataset episodes"
-    latents = encode(world_model, steps["pixels"])
+    latents = encode(world_model, steps)
     probes = interventions(cfg, dataset, world_model, steps, latents, actions, normalizer)
     return Trajectories(world_model, latents, actions, states, horizon, cfg, source, probes)
 
 
-def execute(env, state: torch.Tensor, block: torch.Tensor, frame_skip: int) -> torch.Tensor:
-    """The frame ``[3, H, W]`` after the env, reset to ``state``, runs the action ``block``
-    (``frame_skip`` env actions)."""
+def execute(env, state: torch.Tensor, block: torch.Tensor, frame_skip: int) -> TensorDict:
+    """The observation (``pixels`` ``[3, H, W]``, ``proprio``) after the env, reset to
+    ``state``, runs the action ``block`` (``frame_skip`` env actions)."""
     obs, _ = env.reset(options={"state": state.numpy(), "goal_state": state.numpy()})
     for action in block.reshape(frame_skip, -1).numpy():
         obs, *_ = env.step(action)
-    return torch.from_numpy(obs["pixels"]).permute(2, 0, 1)
+    pixels = torch.from_numpy(obs["pixels"]).permute(2, 0, 1)
+    return TensorDict({"pixels": pixels, "proprio": torch.as_tensor(obs["proprio"]).float()})
 
 
 def interventions(
@@ -144,11 +150,11 @@ def interventions(
     raw_random = low + (high - low) * torch.rand(raw_logged.shape, generator=generator)
     outcomes = []
     for raw in (raw_logged, raw_random):
-        frames = [
+        seen = [
             execute(env, steps["state"][r, c], a, meta.frame_skip)
             for r, c, a in zip(rows, cols, raw, strict=True)
         ]
-        outcomes.append(encode(world_model, torch.stack(frames)[:, None])[:, 0])
+        outcomes.append(encode(world_model, torch.stack(seen)[:, None])[:, 0])
     env.close()
     model_actions = [
         normalizer.normalize(a) if normalizer is not None else a for a in (raw_logged, raw_random)
@@ -188,7 +194,7 @@ def tdmpc_run(run_dir: Path, episodes: int, horizon: int | None) -> Trajectories
             f"diagnose: a TD-MPC run of one observation key and one task, got obs={cfg.obs}"
             f"{' (multi-task)' if world_model.task_conditioned else ''}."
         )
-    latents = encode(world_model, steps[keys[0]])
+    latents = encode(world_model, steps)
     source = f"the newest {len(chosen)} complete episodes of the replay buffer"
     return Trajectories(world_model, latents, steps["action"].float(), None, horizon, cfg, source)
 
@@ -239,7 +245,13 @@ def run(
     torch.manual_seed(0)
     data = load(run_dir, episodes, horizon)
     report = diagnose(
-        data.world_model, data.latents, data.actions, data.horizon, data.states, data.interventions
+        data.world_model,
+        data.latents,
+        data.actions,
+        data.horizon,
+        data.states,
+        data.interventions,
+        proprio=data.states,  # goal runs' states are their proprio
     )
     title = f"Diagnostics of {run_dir.name} ({data.source})"
     return write_report(report, out, title, OmegaConf.to_yaml(data.config))

@@ -83,3 +83,20 @@ def test_shapes_that_do_not_fit_are_named():
         action_sensitivity(wm, latents, actions[:, :-1])
     with pytest.raises(ValueError, match="horizon must be >= 1"):
         rollout_error(wm, latents, actions, horizon=0)
+
+
+def test_a_proprio_head_read_on_exact_rollouts_has_no_error():
+    from tcwm_rl.diagnostics import proprio_rollout_error
+
+    m, b, latents, actions = system()
+    head = nn.Linear(Z, 2, bias=False)
+    proprio = head(latents).detach()  # the real proprio: a linear read-out of the state
+    wm = model(m, b)
+    with pytest.raises(ValueError, match="no proprio_head"):
+        proprio_rollout_error(wm, latents, actions, proprio, horizon=3)
+    wm.proprio_head = TensorDictModule(head, in_keys=["latent"], out_keys=["proprio_prediction"])
+    assert max(proprio_rollout_error(wm, latents, actions, proprio, horizon=3)) < 1e-10
+    blind = model(m, b, use_action=False)
+    blind.proprio_head = wm.proprio_head
+    errors = proprio_rollout_error(blind, latents, actions, proprio, horizon=3)
+    assert errors[0] > 1e-3 and errors == sorted(errors)

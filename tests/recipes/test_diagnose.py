@@ -9,7 +9,7 @@ import torch
 
 from tcwm_rl.diagnostics.report import diagnose as diagnose_trajectories
 from tcwm_rl.diagnostics.report import write_report
-from tcwm_rl.recipes import diagnose, lewm, tdmpc
+from tcwm_rl.recipes import diagnose, lewm, tcwm, tdmpc
 from tcwm_rl.recipes.config import compose_config
 
 NAMES = [
@@ -34,10 +34,23 @@ def test_a_lewm_run_gets_the_whole_report_with_its_goal_check(lewm_cfg, tmp_path
     diagnose.main([f"run={run}", "horizon=3"])
     values, report = findings(run / "diagnostics")
     assert set(NAMES) <= set(values) and report["rollout"]["horizons"] == [1, 2, 3]
+    proprio = values.pop("proprio head error, 3 steps (normalised)")
+    assert proprio is None  # LeWM has no proprio head: skipped, said so
     assert all(v is not None and torch.isfinite(torch.tensor(v)) for v in values.values())
+    assert values["intervention error ratio"] > 0  # TwoRoom resets to the dataset's states
     assert (run / "diagnostics" / "rollout_error.png").is_file()
     text = (run / "diagnostics" / "report.md").read_text()
     assert "| action sensitivity |" in text and "recipe: lewm" in text
+
+
+def test_a_tcwm_run_reads_its_proprio_head_and_its_two_input_encoder(tcwm_tiny, tmp_path):
+    run = tmp_path / "run"
+    overrides = [*tcwm_tiny, f"dataset.path={tmp_path / 'data'}", f"output_dir={run}"]
+    tcwm.run(compose_config(tcwm.CONFIG_DIR, overrides=overrides))
+    diagnose.main([f"run={run}", "horizon=2"])
+    values, _ = findings(run / "diagnostics")
+    assert values["proprio head error, 2 steps (normalised)"] > 0
+    assert values["intervention error, intervened actions (normalised)"] > 0
 
 
 def test_a_tdmpc_run_is_read_from_its_replay_buffer(tdmpc_tiny, tmp_path):
