@@ -16,6 +16,7 @@ from tcwm_rl.diagnostics.rollouts import (
     RolloutError,
     action_sensitivity,
     goal_distance_quality,
+    history_error,
     proprio_rollout_error,
     rollout_error,
 )
@@ -28,6 +29,7 @@ __all__ = [
     "RolloutError",
     "action_sensitivity",
     "goal_distance_quality",
+    "history_error",
     "intervention_error",
     "rollout_error",
     "StateField",

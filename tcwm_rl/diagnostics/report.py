@@ -15,10 +15,12 @@ from tcwm_rl.diagnostics.interventions import InterventionError
 from tcwm_rl.diagnostics.rollouts import (
     action_sensitivity,
     goal_distance_quality,
+    history_error,
     proprio_rollout_error,
     rollout_error,
 )
 from tcwm_rl.models.world_model import LatentWorldModel
+from tcwm_rl.objectives.sigreg import SIGReg
 from tcwm_rl.objectives.statistics import effective_rank
 from tcwm_rl.utils import write_json_atomic
 
@@ -132,6 +134,31 @@ def diagnose(
             "collapsed to a line",
         ),
     ]
+    findings += [
+        Finding(
+            "smallest per-dim std",
+            float(flat.float().std(0).min()),
+            "the least-used latent dim's std across the data: ~0 a dead dim",
+        ),
+        Finding(
+            "SIGReg statistic",
+            float(SIGReg()(flat.float())),
+            "sliced Epps-Pulley distance of the latents from N(0, I), LeWM's regulariser: 0 "
+            "Gaussian (SimNorm latents, TD-MPC's, are not meant to be)",
+        ),
+    ]
+    if world_model.history == 1:
+        findings.append(Finding("memory", None, "skipped: a Markov model (history 1)"))
+    else:
+        errors = history_error(world_model, latents, actions)
+        findings.append(
+            Finding(
+                "memory",
+                errors[0] / max(errors[-1], 1e-12),
+                f"one-step error from the current frame alone over from its {len(errors)}-frame "
+                f"window ({errors[0]:.3g} / {errors[-1]:.3g}): > 1 the model uses its past",
+            )
+        )
     if states is None:
         findings.append(Finding("goal-distance quality", None, "skipped: no true states given"))
     else:

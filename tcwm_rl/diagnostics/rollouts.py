@@ -199,6 +199,43 @@ def proprio_rollout_error(
 
 
 @torch.no_grad()
+def history_error(
+    world_model: LatentWorldModel, latents: torch.Tensor, actions: torch.Tensor
+) -> list[float]:
+    """A window-aware model's one-step error as its history shrinks: entry ``i`` predicts
+    from ``i + 1`` real frames (the current one and ``i`` before it), for ``i`` up to the
+    trained ``history - 1``, on the same steps; normalised as ``rollout_error``'s.
+
+    Read as memory: an error that grows as the window shrinks means the model uses its past
+    (what an ambiguous current frame, e.g. a moving object's unseen velocity, needs).
+
+    Args:
+        world_model: the model (``history`` >= 1).
+        latents: the encoded trajectories ``[N, T, Z]``.
+        actions: their actions ``[N, T, A]``.
+
+    Returns:
+        The normalised error per window length ``1..history``.
+
+    Raises:
+        ValueError: for shapes that do not fit, or trajectories shorter than history + 1.
+    """
+    history = world_model.history
+    _check(latents, actions, history + 1)
+    n, t_len = latents.shape[:2]
+    cols = torch.arange(history - 1, t_len - 1).repeat(n)
+    rows = torch.arange(n).repeat_interleave(t_len - history)
+    real = latents[rows, cols + 1].float()
+    scale = max(random_pair_distance(latents), 1e-12)
+    errors = []
+    for window in range(1, history + 1):
+        past = _past(latents, actions, rows, cols, window)
+        imagined = world_model.rollout(latents[rows, cols], actions[rows, cols][:, None], **past)
+        errors.append(float((imagined[:, -1].float() - real).pow(2).sum(-1).mean()) / scale)
+    return errors
+
+
+@torch.no_grad()
 def action_sensitivity(
     world_model: LatentWorldModel,
     latents: torch.Tensor,

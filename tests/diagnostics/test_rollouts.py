@@ -100,3 +100,36 @@ def test_a_proprio_head_read_on_exact_rollouts_has_no_error():
     blind.proprio_head = wm.proprio_head
     errors = proprio_rollout_error(blind, latents, actions, proprio, horizon=3)
     assert errors[0] > 1e-3 and errors == sorted(errors)
+
+
+class SecondOrder(nn.Module):
+    """z' = 2 z - z_prev + B a at each window position: the state's velocity lives in the past
+    frame, so the current frame alone is ambiguous (the first position takes z_prev = z)."""
+
+    def __init__(self, b: torch.Tensor) -> None:
+        super().__init__()
+        self.b = b
+
+    def forward(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        prev = torch.cat([latent[..., :1, :], latent[..., :-1, :]], dim=-2)
+        return 2 * latent - prev + action @ self.b.T
+
+
+def test_memory_shows_when_the_current_frame_alone_is_ambiguous():
+    from tcwm_rl.diagnostics import history_error
+
+    g = torch.Generator().manual_seed(4)
+    b = 0.1 * torch.randn(Z, A, generator=g)
+    actions = torch.rand(N, 12, A, generator=g) * 2 - 1
+    latents = [torch.randn(N, Z, generator=g)]
+    latents.append(latents[0] + 0.3 * torch.randn(N, Z, generator=g))  # a velocity per trajectory
+    for t in range(1, 11):
+        latents.append(2 * latents[-1] - latents[-2] + actions[:, t] @ b.T)
+    latents = torch.stack(latents, 1)
+    encoder = TensorDictModule(nn.Identity(), in_keys=["observation"], out_keys=["latent"])
+    dynamics = TensorDictModule(
+        SecondOrder(b), in_keys=["latent", "action"], out_keys=[("next", "latent")]
+    )
+    wm = LatentWorldModel(encoder, dynamics, history=3)
+    alone, *_, full = history_error(wm, latents, actions)
+    assert full < 1e-10 < 1e-3 < alone  # exact with its window, wrong from one frame
