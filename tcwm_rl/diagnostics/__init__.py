@@ -3,6 +3,7 @@ latent slice acts, how its rollouts drift and move with actions, what it predict
 executed off the data)."""
 
 from tcwm_rl.diagnostics.collapse import latent_spread, linear_probe_r2
+from tcwm_rl.diagnostics.exploitation import ExploitationGap, exploitation_gap
 from tcwm_rl.diagnostics.interventions import InterventionError, intervention_error
 from tcwm_rl.diagnostics.neighbours import StateField, neighbour_state_errors
 from tcwm_rl.diagnostics.perturbation import (
@@ -25,6 +26,7 @@ from tcwm_rl.objectives.statistics import effective_rank
 __all__ = [
     "ActionSensitivity",
     "ContextSplit",
+    "ExploitationGap",
     "InterventionError",
     "RolloutError",
     "action_sensitivity",
@@ -35,6 +37,7 @@ __all__ = [
     "StateField",
     "decoded_change",
     "effective_rank",
+    "exploitation_gap",
     "latent_spread",
     "linear_probe_r2",
     "neighbour_state_errors",

@@ -11,6 +11,7 @@ from pathlib import Path
 import torch
 
 from tcwm_rl.diagnostics.collapse import latent_spread
+from tcwm_rl.diagnostics.exploitation import ExploitationGap
 from tcwm_rl.diagnostics.interventions import InterventionError
 from tcwm_rl.diagnostics.rollouts import (
     action_sensitivity,
@@ -58,6 +59,7 @@ def diagnose(
     states: torch.Tensor | None = None,
     interventions: InterventionError | str = "skipped: no env that resets to a given state",
     proprio: torch.Tensor | None = None,
+    exploitation: ExploitationGap | str = "skipped: no planner run in the real env",
 ) -> Report:
     """Every diagnostic that applies to encoded trajectories.
 
@@ -72,6 +74,8 @@ def diagnose(
             there are none.
         proprio: the real proprio ``[N, T, P]`` a ``proprio_head`` (TC-WM) is read against;
             None or a model without the head: skipped.
+        exploitation: the planner's cost gap against random plans' (``exploitation_gap``),
+            or why there is none.
 
     Returns:
         The report.
@@ -190,6 +194,26 @@ def diagnose(
                 interventions.ratio,
                 "intervened over logged: ~1 the model knows actions' effects off the data's "
                 "policy, >> 1 only the behaviour policy's",
+            ),
+        ]
+    if isinstance(exploitation, str):
+        findings.append(Finding("exploitation gap, planner's plans", None, exploitation))
+    else:
+        low, high = exploitation.planned_ci
+        r_low, r_high = exploitation.random_ci
+        findings += [
+            Finding(
+                "exploitation gap, planner's plans",
+                exploitation.planned,
+                f"realised minus predicted cost of the plans picked on {exploitation.tasks} "
+                f"tasks (95% CI {low:.3g} to {high:.3g}): above random plans' the planner "
+                "exploits model error",
+            ),
+            Finding(
+                "exploitation gap, random plans",
+                exploitation.random,
+                f"the same for random plans from the same starts (95% CI {r_low:.3g} to "
+                f"{r_high:.3g})",
             ),
         ]
     rollout = {"horizons": error.horizons, "normalized": error.normalized, "mse": error.mse}

@@ -1,6 +1,7 @@
 """Planning-reliability diagnostics of a trained run: its world model on real trajectories
-(open-loop rollout error over horizons, action sensitivity, collapse, goal-distance quality,
-counterfactual interventions in goal envs reset to dataset states), one report.
+(open-loop rollout error over horizons, action sensitivity, collapse, memory, goal-distance
+quality; in goal envs reset to dataset states, counterfactual interventions and the planner's
+exploitation gap), one report.
 
     tcwm-diagnose run=runs/lewm/tworoom-cpu-s1
     tcwm-diagnose run=runs/tdmpc/dmc_cartpole-swingup-state-s1 horizon=5 episodes=16
@@ -19,11 +20,13 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 
 from tcwm_rl.data import DEFAULT_TRAJ_KEY
+from tcwm_rl.diagnostics.exploitation import ExploitationGap, exploitation_gap
 from tcwm_rl.diagnostics.interventions import InterventionError, intervention_error
 from tcwm_rl.diagnostics.report import diagnose, write_report
 from tcwm_rl.diagnostics.rollouts import random_pair_distance
@@ -49,6 +52,7 @@ class Trajectories:
         config: the run's config.
         source: where the trajectories come from, in words.
         interventions: the counterfactual probes' errors, or why there are none.
+        exploitation: the planner's realised-minus-predicted cost gap, or why there is none.
     """
 
     world_model: LatentWorldModel
@@ -59,6 +63,7 @@ class Trajectories:
     config: DictConfig
     source: str
     interventions: InterventionError | str = "skipped: no env that resets to a given state"
+    exploitation: ExploitationGap | str = "skipped: no goal tasks in an env that resets to them"
 
 
 @torch.no_grad()
@@ -109,17 +114,29 @@ def goal_run(run_dir: Path, episodes: int, horizon: int | None) -> Trajectories:
     source = f"{len(chosen)} {'held-out ' if len(held) >= 2 else ''}dataset episodes"
     latents = encode(world_model, steps)
     probes = interventions(cfg, dataset, world_model, steps, latents, actions, normalizer)
-    return Trajectories(world_model, latents, actions, states, horizon, cfg, source, probes)
+    gap = exploitation(cfg, dataset, world_model, normalizer)
+    return Trajectories(world_model, latents, actions, states, horizon, cfg, source, probes, gap)
 
 
-def execute(env, state: torch.Tensor, block: torch.Tensor, frame_skip: int) -> TensorDict:
-    """The observation (``pixels`` ``[3, H, W]``, ``proprio``) after the env, reset to
-    ``state``, runs the action ``block`` (``frame_skip`` env actions)."""
-    obs, _ = env.reset(options={"state": state.numpy(), "goal_state": state.numpy()})
-    for action in block.reshape(frame_skip, -1).numpy():
-        obs, *_ = env.step(action)
-    pixels = torch.from_numpy(obs["pixels"]).permute(2, 0, 1)
-    return TensorDict({"pixels": pixels, "proprio": torch.as_tensor(obs["proprio"]).float()})
+def observation(obs: dict, prefix: str = "") -> TensorDict:
+    """A goal env's observation (``pixels`` ``[H, W, 3]``, ``proprio``; ``prefix="goal_"``: its
+    goal's) as the encoder's ``pixels`` ``[3, H, W]`` and ``proprio``."""
+    pixels = torch.from_numpy(obs[f"{prefix}pixels"]).permute(2, 0, 1)
+    return TensorDict(
+        {"pixels": pixels, "proprio": torch.as_tensor(obs[f"{prefix}proprio"]).float()}
+    )
+
+
+def run_plan(env, state, goal_state, blocks: torch.Tensor, frame_skip: int) -> list[TensorDict]:
+    """Reset the env to ``state`` (and its goal) and run each action block of ``blocks``
+    ``[H, frame_skip * A]``; the observation at the start and after each block."""
+    obs, _ = env.reset(options={"state": np.asarray(state), "goal_state": np.asarray(goal_state)})
+    seen = [observation(obs)]
+    for block in blocks:
+        for action in block.reshape(frame_skip, -1).numpy():
+            obs, *_ = env.step(action)
+        seen.append(observation(obs))
+    return seen
 
 
 def interventions(
@@ -151,7 +168,7 @@ def interventions(
     outcomes = []
     for raw in (raw_logged, raw_random):
         seen = [
-            execute(env, steps["state"][r, c], a, meta.frame_skip)
+            run_plan(env, steps["state"][r, c], steps["state"][r, c], a[None], meta.frame_skip)[-1]
             for r, c, a in zip(rows, cols, raw, strict=True)
         ]
         outcomes.append(encode(world_model, torch.stack(seen)[:, None])[:, 0])
@@ -168,6 +185,60 @@ def interventions(
         *outcomes,
         random_pair_distance(latents),
     )
+
+
+def exploitation(
+    cfg: DictConfig, dataset, world_model: LatentWorldModel, normalizer, count: int = 16
+) -> ExploitationGap | str:
+    """The planner's plans against random plans on ``count`` of the run's goal tasks (LeWM's
+    protocol's): each plan's predicted cost against the cost of executing it in the env."""
+    from tcwm_rl.recipes.goal import block_dim, build_goal_planner, env_options, goal_tasks
+
+    tasks = goal_tasks(cfg, dataset)[:count]
+    if len(tasks) < 2:
+        return "skipped: fewer than 2 goal tasks in the dataset"
+    planner = build_goal_planner(cfg, world_model, block_dim(dataset), normalizer)
+    env = make_goal_gym_env(cfg.env, image_size=cfg.model.image_size, **env_options(cfg))
+    meta, generator = dataset.meta, torch.Generator().manual_seed(1)
+    paths: dict[str, list] = {"planned": [], "random": []}
+    goals = []
+    for task in tasks:
+        obs, _ = env.reset(options={"state": task.start_state, "goal_state": task.goal_state})
+        goals.append(observation(obs, "goal_"))
+        start, goal = observation(obs), goals[-1]
+        td = TensorDict(
+            {**start.to_dict(), **{f"goal_{k}": v for k, v in goal.items()}, "is_init": True}
+        ).unsqueeze(0)
+        planner.reset()
+        planner.plan(td)
+        plan = planner.warm_start_mean[0]  # [H, A], the planner's action space
+        raw_random = float(meta.action_low) + float(
+            meta.action_high - meta.action_low
+        ) * torch.rand(plan.shape, generator=generator)
+        plans = {
+            "planned": (plan, normalizer.denormalize(plan) if normalizer is not None else plan),
+            "random": (
+                normalizer.normalize(raw_random) if normalizer is not None else raw_random,
+                raw_random,
+            ),
+        }
+        for name, (model_plan, raw_plan) in plans.items():
+            seen = run_plan(env, task.start_state, task.goal_state, raw_plan, meta.frame_skip)
+            real = encode(world_model, torch.stack(seen)[None])[0]  # [H + 1, Z]
+            imagined = world_model.rollout(real[:1], model_plan[None])[0]
+            paths[name].append((imagined, real, model_plan))
+    env.close()
+    context = TensorDict(
+        {
+            "goal_latent": encode(world_model, torch.stack(goals)[:, None])[:, 0],
+            "goal_proprio": torch.stack([g["proprio"] for g in goals]),
+        },
+        batch_size=[len(goals)],
+    )
+    stacked = {
+        k: tuple(torch.stack(parts) for parts in zip(*v, strict=True)) for k, v in paths.items()
+    }
+    return exploitation_gap(planner.cost, context, stacked["planned"], stacked["random"])
 
 
 def tdmpc_run(run_dir: Path, episodes: int, horizon: int | None) -> Trajectories:
@@ -252,6 +323,7 @@ def run(
         data.states,
         data.interventions,
         proprio=data.states,  # goal runs' states are their proprio
+        exploitation=data.exploitation,
     )
     title = f"Diagnostics of {run_dir.name} ({data.source})"
     return write_report(report, out, title, OmegaConf.to_yaml(data.config))
