@@ -19,18 +19,21 @@ from __future__ import annotations
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
+import gymnasium
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 
-from tcwm_rl.data import DEFAULT_TRAJ_KEY
+from tcwm_rl.data import DEFAULT_TRAJ_KEY, ActionNormalizer, OfflineDataset
 from tcwm_rl.diagnostics.exploitation import ExploitationGap, exploitation_gap
 from tcwm_rl.diagnostics.interventions import InterventionError, intervention_error
 from tcwm_rl.diagnostics.report import diagnose, write_report
 from tcwm_rl.diagnostics.rollouts import random_pair_distance
 from tcwm_rl.envs import make_goal_gym_env
+from tcwm_rl.envs.multitask import is_multitask
 from tcwm_rl.models import LatentWorldModel
 from tcwm_rl.recipes.config import ConfigError, check_output_folder
 from tcwm_rl.recipes.goal import GOAL_RECIPES
@@ -127,7 +130,9 @@ def observation(obs: dict, prefix: str = "") -> TensorDict:
     )
 
 
-def run_plan(env, state, goal_state, blocks: torch.Tensor, frame_skip: int) -> list[TensorDict]:
+def run_plan(
+    env: gymnasium.Env, state: Any, goal_state: Any, blocks: torch.Tensor, frame_skip: int
+) -> list[TensorDict]:
     """Reset the env to ``state`` (and its goal) and run each action block of ``blocks``
     ``[H, frame_skip * A]``; the observation at the start and after each block."""
     obs, _ = env.reset(options={"state": np.asarray(state), "goal_state": np.asarray(goal_state)})
@@ -141,12 +146,12 @@ def run_plan(env, state, goal_state, blocks: torch.Tensor, frame_skip: int) -> l
 
 def interventions(
     cfg: DictConfig,
-    dataset,
+    dataset: OfflineDataset,
     world_model: LatentWorldModel,
     steps: TensorDictBase,
     latents: torch.Tensor,
     actions: torch.Tensor,
-    normalizer,
+    normalizer: ActionNormalizer | None,
     probes: int = 64,
 ) -> InterventionError | str:
     """Counterfactual probes of a goal run: from ``probes`` dataset states (each with its real
@@ -188,7 +193,11 @@ def interventions(
 
 
 def exploitation(
-    cfg: DictConfig, dataset, world_model: LatentWorldModel, normalizer, count: int = 16
+    cfg: DictConfig,
+    dataset: OfflineDataset,
+    world_model: LatentWorldModel,
+    normalizer: ActionNormalizer | None,
+    count: int = 16,
 ) -> ExploitationGap | str:
     """The planner's plans against random plans on ``count`` of the run's goal tasks (LeWM's
     protocol's): each plan's predicted cost against the cost of executing it in the env."""
@@ -248,6 +257,11 @@ def tdmpc_run(run_dir: Path, episodes: int, horizon: int | None) -> Trajectories
     cfg = OmegaConf.load(run_dir / "config.yaml")
     overrides = {"output_dir": str(run_dir), "eval_only": True, "resume": False}
     cfg = OmegaConf.merge(cfg, {**overrides, "progress": False, "train": {"video_episodes": 0}})
+    if len(tdmpc.observation_keys(cfg)) != 1 or is_multitask(cfg.env):
+        raise ConfigError(
+            f"diagnose: a TD-MPC run of one observation key and one task, got obs={cfg.obs} "
+            f"env={cfg.env}."
+        )
     loop = tdmpc.build(cfg)
     loop.checkpoints.load({"updater", "replay_buffer"})
     world_model = loop.updater.loss.world_model.eval()
@@ -259,12 +273,6 @@ def tdmpc_run(run_dir: Path, episodes: int, horizon: int | None) -> Trajectories
     horizon = horizon or int(cfg.planner.horizon)
     chosen = _common_length(chosen, world_model.history + horizon, f"{run_dir}'s replay buffer")
     steps = torch.stack(chosen)
-    keys = tdmpc.observation_keys(cfg)
-    if len(keys) != 1 or world_model.task_conditioned:
-        raise ConfigError(
-            f"diagnose: a TD-MPC run of one observation key and one task, got obs={cfg.obs}"
-            f"{' (multi-task)' if world_model.task_conditioned else ''}."
-        )
     latents = encode(world_model, steps)
     source = f"the newest {len(chosen)} complete episodes of the replay buffer"
     return Trajectories(world_model, latents, steps["action"].float(), None, horizon, cfg, source)
