@@ -2,6 +2,7 @@
 recipe's run (its dataset's episodes, true proprio for the goal check) and a TD-MPC run (its
 replay buffer's episodes); named errors for a folder that is not a run or has no checkpoint."""
 
+import hashlib
 import json
 
 import pytest
@@ -22,6 +23,15 @@ NAMES = [
 ]
 
 
+def run_files(run):
+    """Every file of the run folder but the report's, with its digest."""
+    return {
+        p: hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in run.rglob("*")
+        if p.is_file() and "diagnostics" not in p.parts
+    }
+
+
 def findings(out):
     report = json.loads((out / "report.json").read_text())
     return {f["name"]: f["value"] for f in report["findings"]}, report
@@ -31,7 +41,9 @@ def test_a_lewm_run_gets_the_whole_report_with_its_goal_check(lewm_cfg, tmp_path
     cfg = lewm_cfg("train.steps=10")
     lewm.run(cfg)
     run = tmp_path / "run"
+    before = run_files(tmp_path)  # the dataset too
     diagnose.main([f"run={run}", "horizon=3"])
+    assert run_files(tmp_path) == before  # the run and its data as they were
     values, report = findings(run / "diagnostics")
     assert set(NAMES) <= set(values) and report["rollout"]["horizons"] == [1, 2, 3]
     proprio = values.pop("proprio head error, 3 steps (normalised)")
@@ -58,7 +70,9 @@ def test_a_tdmpc_run_is_read_from_its_replay_buffer(tdmpc_tiny, tmp_path):
     overrides = [*tdmpc_tiny, "steps=400", f"output_dir={run}"]
     tdmpc.run(compose_config(tdmpc.CONFIG_DIR, overrides=overrides))
     out = tmp_path / "report"
+    before = run_files(run)
     diagnose.main([f"run={run}", f"out={out}", "episodes=3"])
+    assert run_files(run) == before
     values, report = findings(out)
     assert report["trajectories"] == 3 and report["steps"] == 100  # Pendulum's episodes
     assert values["goal-distance quality"] is None  # no true states: skipped, said so
