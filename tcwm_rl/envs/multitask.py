@@ -68,8 +68,9 @@ class MultiTaskEnv(EnvBase):
         device: the device of the outputs.
 
     Raises:
-        MultiTaskError: if there are fewer than two tasks, or the tasks' observations differ
-            in keys, dtype or shape (other than the padded width of a state vector).
+        MultiTaskError: if there are fewer than two tasks, their action repeats differ, or
+            their observations differ in keys, dtype or shape (other than the padded width of
+            a state vector).
     """
 
     def __init__(
@@ -79,6 +80,12 @@ class MultiTaskEnv(EnvBase):
             raise MultiTaskError(
                 f"a multi-task env needs two or more tasks, one name each; got {len(envs)} envs "
                 f"and names {list(names)}."
+            )
+        repeats = {name: int(e.action_repeat) for name, e in zip(names, envs, strict=True)}
+        if len(set(repeats.values())) > 1:
+            raise MultiTaskError(
+                f"multi-task env: the tasks' action repeats differ ({repeats}); one action "
+                "repeat for all tasks, so that env steps = agent steps x action_repeat."
             )
         super().__init__(device=device, batch_size=torch.Size([]))
         self.envs, self.task_names = list(envs), tuple(names)

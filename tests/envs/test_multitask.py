@@ -71,6 +71,9 @@ def test_tasks_with_other_observations_are_a_named_error():
     pixels = make_env("dmc/reacher-easy", obs_type="pixels", image_size=32)
     with pytest.raises(MultiTaskError, match="observations differ in kind"):
         MultiTaskEnv([state, pixels], ["dmc/cartpole-swingup", "dmc/reacher-easy"])
+    repeat4 = make_env("dmc/reacher-easy", action_repeat=4)
+    with pytest.raises(MultiTaskError, match="action repeats differ"):
+        MultiTaskEnv([state, repeat4], ["dmc/cartpole-swingup", "dmc/reacher-easy"])
     small = make_env("dmc/reacher-easy", obs_type="pixels", image_size=16)
     with pytest.raises(MultiTaskError, match="'pixels' observations differ"):
         MultiTaskEnv([pixels, small], ["a", "b"])
