@@ -21,10 +21,12 @@ from tcwm_rl.diagnostics.rollouts import (
     proprio_rollout_error,
     rollout_error,
 )
+from tcwm_rl.diagnostics.uncertainty import Calibration, disagreement_calibration
 from tcwm_rl.objectives.statistics import effective_rank
 
 __all__ = [
     "ActionSensitivity",
+    "Calibration",
     "ContextSplit",
     "ExploitationGap",
     "InterventionError",
@@ -36,6 +38,7 @@ __all__ = [
     "rollout_error",
     "StateField",
     "decoded_change",
+    "disagreement_calibration",
     "effective_rank",
     "exploitation_gap",
     "latent_spread",

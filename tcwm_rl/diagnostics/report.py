@@ -20,7 +20,9 @@ from tcwm_rl.diagnostics.rollouts import (
     proprio_rollout_error,
     rollout_error,
 )
+from tcwm_rl.diagnostics.uncertainty import disagreement_calibration
 from tcwm_rl.models.world_model import LatentWorldModel
+from tcwm_rl.modules.ensemble import DynamicsEnsemble
 from tcwm_rl.objectives.sigreg import SIGReg
 from tcwm_rl.objectives.statistics import effective_rank
 from tcwm_rl.utils import write_json_atomic
@@ -43,12 +45,14 @@ class Finding:
 
 @dataclass(frozen=True)
 class Report:
-    """The findings, the rollout error per horizon (for the figure) and the data's size."""
+    """The findings, the rollout error per horizon and the ensemble's reliability bins (for
+    the figures; None without an ensemble) and the data's size."""
 
     findings: list[Finding]
     rollout: dict
     trajectories: int
     steps: int
+    calibration_bins: list[tuple[float, float]] | None = None
 
 
 def diagnose(
@@ -216,13 +220,35 @@ def diagnose(
                 f"{r_high:.3g})",
             ),
         ]
+    bins = None
+    if not isinstance(world_model.dynamics.module, DynamicsEnsemble):
+        findings.append(
+            Finding(
+                "uncertainty calibration",
+                None,
+                "skipped: the dynamics is no ensemble (train with model.dynamics_ensemble=K)",
+            )
+        )
+    else:
+        calibration = disagreement_calibration(world_model, latents, actions)
+        bins = calibration.bins
+        findings.append(
+            Finding(
+                "uncertainty calibration",
+                calibration.spearman,
+                f"Spearman of the members' disagreement and the mean's one-step error over "
+                f"{calibration.steps} steps (Pearson {calibration.pearson:.3g}): 1 the "
+                "disagreement marks the wrong predictions, ~0 it says nothing",
+            )
+        )
     rollout = {"horizons": error.horizons, "normalized": error.normalized, "mse": error.mse}
-    return Report(findings, rollout, latents.shape[0], latents.shape[1])
+    return Report(findings, rollout, latents.shape[0], latents.shape[1], bins)
 
 
 def write_report(report: Report, out: Path, title: str, config: str) -> Path:
-    """Write ``report.md`` (summary table, figure, config), ``report.json`` and
-    ``rollout_error.png`` into ``out``.
+    """Write ``report.md`` (summary table, figures, config), ``report.json``,
+    ``rollout_error.png`` and, for an ensemble, ``calibration.png`` (its reliability plot)
+    into ``out``.
 
     Args:
         report: the findings.
@@ -248,6 +274,17 @@ def write_report(report: Report, out: Path, title: str, config: str) -> Path:
     fig.tight_layout()
     fig.savefig(out / "rollout_error.png", dpi=100)
     plt.close(fig)
+    figures = ["![rollout error](rollout_error.png)"]
+    if report.calibration_bins is not None:
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        ax.plot(*zip(*report.calibration_bins, strict=True), marker="o")
+        ax.set_xlabel("members' disagreement (bin mean)")
+        ax.set_ylabel("one-step error (bin mean)")
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out / "calibration.png", dpi=100)
+        plt.close(fig)
+        figures.append("![uncertainty calibration](calibration.png)")
     rows = [
         f"| {f.name} | {'-' if f.value is None else f'{f.value:.4g}'} | {f.reading} |"
         for f in report.findings
@@ -262,7 +299,7 @@ def write_report(report: Report, out: Path, title: str, config: str) -> Path:
             "|---|---|---|",
             *rows,
             "",
-            "![rollout error](rollout_error.png)",
+            *figures,
             "",
             "## Config",
             "",

@@ -60,7 +60,9 @@ class ActionSensitivity:
     pairs: int
 
 
-def _check(latents: torch.Tensor, actions: torch.Tensor, steps: int) -> None:
+def check_trajectories(latents: torch.Tensor, actions: torch.Tensor, steps: int) -> None:
+    """Raise a ValueError unless ``latents [N, T, Z]`` and ``actions [N, T, A]`` agree and
+    ``T >= steps``."""
     if latents.dim() != 3 or actions.dim() != 3 or latents.shape[:2] != actions.shape[:2]:
         raise ValueError(
             f"diagnostics: latents [N, T, Z] and actions [N, T, A] of the same N, T; got "
@@ -112,7 +114,7 @@ def _open_loop(
     if horizon < 1:
         raise ValueError(f"rollout_error: horizon must be >= 1, got {horizon}.")
     history = world_model.history
-    _check(latents, actions, history + horizon)
+    check_trajectories(latents, actions, history + horizon)
     first, last = history - 1, latents.shape[1] - 1 - horizon
     starts = torch.linspace(first, last, min(max_starts, last - first + 1)).round().long().unique()
     rows = torch.arange(latents.shape[0]).repeat_interleave(len(starts))
@@ -221,7 +223,7 @@ def history_error(
         ValueError: for shapes that do not fit, or trajectories shorter than history + 1.
     """
     history = world_model.history
-    _check(latents, actions, history + 1)
+    check_trajectories(latents, actions, history + 1)
     n, t_len = latents.shape[:2]
     cols = torch.arange(history - 1, t_len - 1).repeat(n)
     rows = torch.arange(n).repeat_interleave(t_len - history)
@@ -263,7 +265,7 @@ def action_sensitivity(
         ValueError: for shapes that do not fit, or trajectories shorter than history + 1.
     """
     history = world_model.history
-    _check(latents, actions, history + 1)
+    check_trajectories(latents, actions, history + 1)
     n, t_len = latents.shape[:2]
     generator = torch.Generator().manual_seed(seed)
     rows = torch.randint(n, (pairs,), generator=generator)
@@ -281,9 +283,12 @@ def action_sensitivity(
     return ActionSensitivity(moved / max(spread, 1e-12), moved, spread, pairs)
 
 
-def _ranks(x: torch.Tensor) -> torch.Tensor:
-    """Ranks along the last dim (ties broken by order)."""
-    return x.argsort(-1).argsort(-1).float()
+def rank_correlation(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Spearman correlation of ``x`` and ``y`` along their last dim (ties broken by order);
+    ``[...]`` for ``[..., n]`` inputs."""
+    a, b = (v.argsort(-1).argsort(-1).float() for v in (x, y))
+    a, b = a - a.mean(-1, keepdim=True), b - b.mean(-1, keepdim=True)
+    return (a * b).sum(-1) / (a.norm(dim=-1) * b.norm(dim=-1)).clamp_min(1e-12)
 
 
 def goal_distance_quality(latents: torch.Tensor, states: torch.Tensor) -> float:
@@ -313,7 +318,4 @@ def goal_distance_quality(latents: torch.Tensor, states: torch.Tensor) -> float:
     moving = state_d.std(-1) > 0
     if not moving.any():
         raise ValueError("goal_distance_quality: no trajectory's state moves toward its goal.")
-    a, b = _ranks(latent_d[moving]), _ranks(state_d[moving])
-    a, b = a - a.mean(-1, keepdim=True), b - b.mean(-1, keepdim=True)
-    rho = (a * b).sum(-1) / (a.norm(dim=-1) * b.norm(dim=-1)).clamp_min(1e-12)
-    return float(rho.mean())
+    return float(rank_correlation(latent_d[moving], state_d[moving]).mean())

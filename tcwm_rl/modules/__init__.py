@@ -2,7 +2,12 @@
 TensorDictModules with explicit keys)."""
 
 from tcwm_rl.modules.encoders import ConvEncoder, RandomShift, StateEncoder, shared_shifts
-from tcwm_rl.modules.ensemble import EnsembleLayerNorm, EnsembleLinear, QEnsemble
+from tcwm_rl.modules.ensemble import (
+    DynamicsEnsemble,
+    EnsembleLayerNorm,
+    EnsembleLinear,
+    QEnsemble,
+)
 from tcwm_rl.modules.frozen import FrozenEncoder, frozen_encoder_module
 from tcwm_rl.modules.init import trunc_normal_init_, zero_last_layer_
 from tcwm_rl.modules.mlp import (
@@ -29,6 +34,7 @@ __all__ = [
     "ActionConditionedPredictor",
     "AdaLNZeroBlock",
     "ConvEncoder",
+    "DynamicsEnsemble",
     "EnsembleLayerNorm",
     "EnsembleLinear",
     "FrozenEncoder",

@@ -192,3 +192,39 @@ def pair_logits(q_net: nn.Module, latent: torch.Tensor, action: torch.Tensor) ->
     if isinstance(q_net, QEnsemble):
         return q_net(latent, action, q_net.draw_pair(latent.device))
     return q_net(latent, action)
+
+
+class DynamicsEnsemble(nn.Module):
+    """``K`` dynamics modules of one layout as one (``model.dynamics_ensemble=K``).
+
+    ``forward(*inputs)`` (any dynamics' signature: ``(latent, action)``, or windows of them)
+    gives the members' mean prediction when evaluating and planning; in training mode each
+    sample (the inputs' first dim) takes the prediction of a member drawn for it at this
+    call, so each member learns from its own random share of every batch and the members stay
+    apart where the data does not pin them down: their disagreement (``members``) is the
+    epistemic signal (``diagnostics.disagreement_calibration``).
+
+    Args:
+        members: the member modules (two or more, one layout, each its own initialisation).
+
+    Raises:
+        ValueError: for fewer than two members.
+    """
+
+    def __init__(self, members: list[nn.Module]) -> None:
+        super().__init__()
+        if len(members) < 2:
+            raise ValueError(f"DynamicsEnsemble needs two or more members, got {len(members)}.")
+        self.members_ = nn.ModuleList(members)
+
+    def members(self, *inputs: torch.Tensor) -> torch.Tensor:
+        """Every member's prediction, stacked ``[K, ...]``."""
+        return torch.stack([member(*inputs) for member in self.members_])
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        predictions = self.members(*inputs)
+        if not self.training:
+            return predictions.mean(0)
+        batch = predictions.shape[1]
+        pick = torch.randint(len(self.members_), (batch,), device=predictions.device)
+        return predictions[pick, torch.arange(batch, device=predictions.device)]

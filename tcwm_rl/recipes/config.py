@@ -22,11 +22,13 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import ConfigCompositionException, MissingConfigException, OverrideParseException
 from hydra.utils import instantiate
 from omegaconf import DictConfig, ListConfig, OmegaConf
+from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.record.loggers import Logger
 
 from tcwm_rl.data import DatasetError
 from tcwm_rl.loops import NonFiniteLossError, make_logger
+from tcwm_rl.modules import DynamicsEnsemble
 from tcwm_rl.recipes import tdmpc_settings  # noqa: F401  (registers the tdmpc_* resolvers)
 from tcwm_rl.recipes.validation import ConfigError, validate_config
 from tcwm_rl.utils import CheckpointError, find_checkpoint
@@ -359,23 +361,29 @@ def hydra_app(
 
 
 def build_parts(
-    parts_cfg: DictConfig | None, args: Mapping[str, Mapping[str, Any]]
+    parts_cfg: DictConfig | None,
+    args: Mapping[str, Mapping[str, Any]],
+    ensembles: Mapping[str, int] | None = None,
 ) -> dict[str, Any]:
     """Build the parts named in a config's ``model.parts``.
 
     Each node (``{_target_: ..., key: value}``) is called with its keys plus ``args[name]``
-    (what the recipe knows: sizes, dims).
+    (what the recipe knows: sizes, dims); a part with ``ensembles[name]`` = K > 1 is built K
+    times, each with its own initialisation, as one ``DynamicsEnsemble``
+    (``model.dynamics_ensemble``).
 
     Args:
         parts_cfg: ``cfg.model.parts``; None (a config from before parts were named) builds none,
             so the model builder uses its defaults.
         args: part name -> keyword arguments the recipe passes to it.
+        ensembles: part name -> its members (1: the part itself).
 
     Returns:
         Part name -> the built part.
 
     Raises:
-        ConfigError: if a part is one the recipe does not have, naming the ones it has.
+        ConfigError: if a part is one the recipe does not have, naming the ones it has, or an
+            ensemble's part is a TensorDictModule (its members must be plain modules).
     """
     parts = {}
     for name, node in (parts_cfg or {}).items():
@@ -384,7 +392,16 @@ def build_parts(
                 f"model.parts.{name}: this recipe has no such part; its parts are "
                 f"{', '.join(args)}."
             )
-        parts[name] = instantiate(node, _partial_=True)(**args[name])
+        members = [
+            instantiate(node, _partial_=True)(**args[name])
+            for _ in range(max(1, (ensembles or {}).get(name, 1)))
+        ]
+        if len(members) > 1 and any(isinstance(m, TensorDictModuleBase) for m in members):
+            raise ConfigError(
+                f"model.dynamics_ensemble={len(members)}: model.parts.{name} builds a "
+                "TensorDictModule; an ensemble takes a part that returns a plain nn.Module."
+            )
+        parts[name] = members[0] if len(members) == 1 else DynamicsEnsemble(members)
     return parts
 
 

@@ -224,7 +224,8 @@ def lewm_model_size(cfg: DictConfig) -> LeWMModelSize:
     Returns:
         The widths.
     """
-    return LeWMModelSize(**{k: v for k, v in cfg.model.items() if k not in ("name", "parts")})
+    skip = ("name", "parts", "dynamics_ensemble")
+    return LeWMModelSize(**{k: v for k, v in cfg.model.items() if k not in skip})
 
 
 def tcwm_model_size(cfg: DictConfig) -> TCWMModelSize:
@@ -236,7 +237,7 @@ def tcwm_model_size(cfg: DictConfig) -> TCWMModelSize:
     Returns:
         The widths.
     """
-    skip = ("name", "image_size", "parts")
+    skip = ("name", "image_size", "parts", "dynamics_ensemble")
     return TCWMModelSize(**{k: v for k, v in cfg.model.items() if k not in skip})
 
 
@@ -269,7 +270,8 @@ def build_world_model(
     if recipe == "lewm":
         size = lewm_model_size(cfg)
         args = {"encoder": {"size": size}, "predictor": {"action_dim": action_dim, "size": size}}
-        parts = {**build_parts(cfg.model.get("parts"), args), **parts}
+        ensemble = {"predictor": cfg.model.get("dynamics_ensemble", 1)}
+        parts = {**build_parts(cfg.model.get("parts"), args, ensemble), **parts}
         return make_lewm_world_model(action_dim, size, **parts)
     if recipe == "tcwm":
         size = tcwm_model_size(cfg)
@@ -282,7 +284,8 @@ def build_world_model(
             "decoder": {"embed_dim": embed_dim, "size": size},
             "proprio_head": {"proprio_dim": proprio_dim, "size": size},
         }
-        parts = {**build_parts(cfg.model.get("parts"), args), **parts}
+        ensemble = {"predictor": cfg.model.get("dynamics_ensemble", 1)}
+        parts = {**build_parts(cfg.model.get("parts"), args, ensemble), **parts}
         return make_tcwm_world_model(frozen, embed_dim, proprio_dim, action_dim, size, **parts)
     raise ValueError(f"recipe must be one of {GOAL_RECIPES}, got {recipe!r}.")
 

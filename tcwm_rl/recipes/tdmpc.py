@@ -130,7 +130,8 @@ def tdmpc_model_size(cfg: DictConfig) -> TDMPCModelSize:
     Returns:
         The widths.
     """
-    return TDMPCModelSize(**{k: v for k, v in cfg.model.items() if k not in ("name", "parts")})
+    skip = ("name", "parts", "dynamics_ensemble")
+    return TDMPCModelSize(**{k: v for k, v in cfg.model.items() if k not in skip})
 
 
 def observation_keys(cfg: DictConfig) -> list[str]:
@@ -244,7 +245,8 @@ def build_updater(
         if name in names:
             args[name] = {"obs_shape": _shape_arg(obs_shape), "size": size}
     part_nodes = parts_with_decoder(cfg, reconstruction)
-    parts = {**build_parts(part_nodes, args), **parts}
+    ensemble = {"dynamics": cfg.model.get("dynamics_ensemble", 1)}
+    parts = {**build_parts(part_nodes, args, ensemble), **parts}
     task_args = {}
     if tasks is not None:
         task_args = {"num_tasks": tasks.num_tasks, "action_dims": list(tasks.action_dims)}

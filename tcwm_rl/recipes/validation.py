@@ -230,6 +230,7 @@ TDMPC = {
     "planner.nan_cost": number(finite=False),  # inf: a NaN-valued candidate is the worst
     "env": ENV_OR_TASKS,
     "task_dim": COUNT,
+    "model.dynamics_ensemble": COUNT,
     "obs": one_of(*OBS_TYPES),
     "action_repeat": or_auto(COUNT),
     "env_steps": or_null(COUNT),
@@ -312,6 +313,7 @@ TDMPC = {
 
 # -- the goal recipes (LeWM, TC-WM) ------------------------------------------------------------
 GOAL = {
+    "model.dynamics_ensemble": COUNT,
     **RUN,
     **GOAL_PLANNER,
     **CHECKPOINTS,

@@ -90,6 +90,8 @@ def test_a_proprio_head_read_on_exact_rollouts_has_no_error():
 
     m, b, latents, actions = system()
     head = nn.Linear(Z, 2, bias=False)
+    with torch.no_grad():
+        head.weight.copy_(torch.randn(2, Z, generator=torch.Generator().manual_seed(5)))
     proprio = head(latents).detach()  # the real proprio: a linear read-out of the state
     wm = model(m, b)
     with pytest.raises(ValueError, match="no proprio_head"):

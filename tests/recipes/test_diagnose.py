@@ -48,6 +48,7 @@ def test_a_lewm_run_gets_the_whole_report_with_its_goal_check(lewm_cfg, tmp_path
     assert set(NAMES) <= set(values) and report["rollout"]["horizons"] == [1, 2, 3]
     proprio = values.pop("proprio head error, 3 steps (normalised)")
     assert proprio is None  # LeWM has no proprio head: skipped, said so
+    assert values.pop("uncertainty calibration") is None  # no ensemble: skipped
     assert all(v is not None and torch.isfinite(torch.tensor(v)) for v in values.values())
     assert values["intervention error ratio"] > 0  # TwoRoom resets to the dataset's states
     assert (run / "diagnostics" / "rollout_error.png").is_file()
@@ -102,3 +103,30 @@ def test_folders_that_are_not_diagnosable_are_named(tmp_path, capsys):
     with pytest.raises(SystemExit):
         diagnose.main([f"run={tmp_path}", "horizons=3"])
     assert "takes run=DIR" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("recipe", ["tdmpc", "lewm"])
+def test_a_dynamics_ensemble_trains_and_reports_its_calibration(
+    recipe, tdmpc_tiny, lewm_cfg, tmp_path
+):
+    from tcwm_rl.modules import DynamicsEnsemble
+
+    run = tmp_path / "run"
+    if recipe == "tdmpc":
+        overrides = [*tdmpc_tiny, "steps=400", "model.dynamics_ensemble=3", f"output_dir={run}"]
+        cfg = compose_config(tdmpc.CONFIG_DIR, overrides=overrides)
+        dynamics = tdmpc.build(cfg).updater.loss.world_model.dynamics.module
+        tdmpc.run(cfg)
+    else:
+        cfg = lewm_cfg("train.steps=10", "model.dynamics_ensemble=2")
+        lewm.run(cfg)
+        from tcwm_rl.recipes.goal import build_world_model, prepare_dataset
+
+        dynamics = build_world_model(cfg, prepare_dataset(cfg, collect=False)).dynamics.module
+    assert isinstance(dynamics, DynamicsEnsemble)
+    assert len(dynamics.members_) == cfg.model.dynamics_ensemble
+    # the checkpoint's members load into the diagnosed model, whose report reads them
+    diagnose.main([f"run={run}", "horizon=2"])
+    values, _ = findings(run / "diagnostics")
+    assert -1 <= values["uncertainty calibration"] <= 1
+    assert (run / "diagnostics" / "calibration.png").is_file()

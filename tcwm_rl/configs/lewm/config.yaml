@@ -25,6 +25,8 @@ eval_only: false             # the folder with its config.json), evaluated on th
 progress: true
 
 model:
+  dynamics_ensemble: 1       # K > 1: K predictors, each its own init, as one (modules/ensemble.py: DynamicsEnsemble): their
+                             # mean predicts, each trains on its own share of a batch; tcwm-diagnose reads their disagreement
   parts:                     # the world model's parts; each `_target_` is called with its other keys plus size (the
                              # widths of model=, a LeWMModelSize) and, for the predictor, action_dim (one action block);
                              # it returns an nn.Module (wrapped with the part's keys) or a TensorDictModule

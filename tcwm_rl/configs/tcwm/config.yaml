@@ -54,6 +54,8 @@ train:                       # the offline loop's settings (as configs/lewm/conf
   precision: fp32            # fp32 | bf16 (autocast on the device, fp32 weights)
 
 model:
+  dynamics_ensemble: 1       # K > 1: K predictors, each its own init, as one (modules/ensemble.py: DynamicsEnsemble): their
+                             # mean predicts, each trains on its own share of a batch; tcwm-diagnose reads their disagreement
   parts:                     # the world model's parts; each `_target_` is called with its other keys plus size (a
                              # TCWMModelSize) and embed_dim + proprio_dim (projection), action_dim (predictor),
                              # embed_dim (decoder) or proprio_dim (proprio_head); it returns an nn.Module

@@ -40,6 +40,8 @@ eval_only: false            # true: evaluate output_dir's checkpoint (train.eval
 progress: true
 
 model:
+  dynamics_ensemble: 1       # K > 1: K dynamicss, each its own init, as one (modules/ensemble.py: DynamicsEnsemble): their
+                             # mean predicts, each trains on its own share of a batch; tcwm-diagnose reads their disagreement
   parts:                     # the world model's parts; each `_target_` is called with its other keys plus
                              # size (the widths of model=, a TDMPCModelSize) and obs_shape (encoder) or action_dim
                              # (the rest), and returns an nn.Module (wrapped with the part's TensorDict keys) or a
