@@ -64,6 +64,8 @@ def diagnose(
     interventions: InterventionError | str = "skipped: no env that resets to a given state",
     proprio: torch.Tensor | None = None,
     exploitation: ExploitationGap | str = "skipped: no planner run in the real env",
+    penalised: tuple[float, ExploitationGap | str]
+    | str = "skipped: no planner run in the real env",
 ) -> Report:
     """Every diagnostic that applies to encoded trajectories.
 
@@ -80,6 +82,8 @@ def diagnose(
             None or a model without the head: skipped.
         exploitation: the planner's cost gap against random plans' (``exploitation_gap``),
             or why there is none.
+        penalised: ``(weight, gap)`` of the planner with ``uncertainty_penalty=weight``, or
+            why there is none.
 
     Returns:
         The report.
@@ -220,6 +224,21 @@ def diagnose(
                 f"{r_high:.3g})",
             ),
         ]
+    name = "exploitation gap, uncertainty-penalised planner"
+    if isinstance(penalised, str) or isinstance(penalised[1], str):
+        why = penalised if isinstance(penalised, str) else penalised[1]
+        findings.append(Finding(name, None, why))
+    else:
+        weight, gap = penalised
+        low, high = gap.planned_ci
+        findings.append(
+            Finding(
+                name,
+                gap.planned,
+                f"the same with uncertainty_penalty={weight:g} (95% CI {low:.3g} to {high:.3g}): "
+                "below the plain planner's the penalty keeps plans where the model is right",
+            )
+        )
     bins = None
     if not isinstance(world_model.dynamics.module, DynamicsEnsemble):
         findings.append(

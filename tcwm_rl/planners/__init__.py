@@ -1,7 +1,7 @@
 """One latent MPC planner, the cost modules it scores trajectories with and the proposals it
 draws candidates from."""
 
-from tcwm_rl.planners.costs import GoalLatentCost, RewardValueCost
+from tcwm_rl.planners.costs import GoalLatentCost, RewardValueCost, UncertaintyPenalty
 from tcwm_rl.planners.mpc import SCHEDULES, LatentMPC, MPCConfig
 from tcwm_rl.planners.policy import PolicyPriorActor
 from tcwm_rl.planners.proposals import GaussianProposal
@@ -17,4 +17,5 @@ __all__ = [
     "PlannerSchedule",
     "PolicyPriorActor",
     "RewardValueCost",
+    "UncertaintyPenalty",
 ]

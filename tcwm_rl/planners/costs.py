@@ -8,6 +8,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from tcwm_rl.models.world_model import TASK_KEY, LatentWorldModel
+from tcwm_rl.modules.ensemble import DynamicsEnsemble
 
 
 class RewardValueCost(TensorDictModuleBase):
@@ -140,4 +141,59 @@ class GoalLatentCost(TensorDictModuleBase):
             goal_proprio = td.get(self.goal_proprio_key)
             cost = cost + self.proprio_weight * (predicted - goal_proprio).pow(2).sum(-1)
         td.set("cost", cost)
+        return td
+
+
+class UncertaintyPenalty(TensorDictModuleBase):
+    """A cost plus ``weight`` x the dynamics ensemble's disagreement along each imagined path
+    (``uncertainty_penalty``): plans through what the model does not know cost more.
+
+    Reads the wrapped cost's keys and ``latent`` ``[..., S, T + 1, Z]``, ``action``
+    ``[..., S, T, A]``; writes ``cost`` ``[..., S]``: the wrapped cost plus ``weight`` x the sum
+    over the path's steps of the members' variance (summed over the latent) of the next latent
+    from each imagined step. A window model's members see the imagined path's last
+    ``history`` steps (not the real past before it).
+
+    Args:
+        cost: the cost to penalise (``GoalLatentCost``, ``RewardValueCost``, ...).
+        world_model: a single-task model whose dynamics is a ``DynamicsEnsemble``.
+        weight: the penalty's weight (>= 0).
+
+    Raises:
+        ValueError: if the dynamics is no ensemble, the model is multi-task, or ``weight`` < 0.
+    """
+
+    out_keys = ["cost"]
+
+    def __init__(self, cost: nn.Module, world_model: LatentWorldModel, weight: float) -> None:
+        super().__init__()
+        ensemble = world_model.dynamics.module
+        if not isinstance(ensemble, DynamicsEnsemble) or world_model.task_conditioned:
+            raise ValueError(
+                "UncertaintyPenalty: the penalty reads a single-task model's dynamics ensemble; "
+                "train with model.dynamics_ensemble=K (K >= 2)."
+            )
+        if not weight >= 0:
+            raise ValueError(f"UncertaintyPenalty: weight must be >= 0, got {weight}.")
+        self.cost, self.ensemble, self.weight = cost, ensemble, float(weight)
+        self.history = world_model.history
+        self.in_keys = list(dict.fromkeys([*cost.in_keys, "latent", "action"]))
+
+    def disagreement(self, latents: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """The members' variance of each step's next latent, summed over the path ``[..., S]``."""
+        total = torch.zeros(actions.shape[:-2], device=actions.device)
+        for t in range(actions.shape[-2]):
+            if self.history == 1:
+                predictions = self.ensemble.members(latents[..., t, :], actions[..., t, :])
+            else:
+                first = max(0, t + 1 - self.history)
+                window = latents[..., first : t + 1, :], actions[..., first : t + 1, :]
+                predictions = self.ensemble.members(*window)[..., -1, :]
+            total = total + predictions.float().var(0).sum(-1)
+        return total
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        td = self.cost(td)
+        penalty = self.disagreement(td.get("latent"), td.get("action"))
+        td.set("cost", td.get("cost") + self.weight * penalty)
         return td

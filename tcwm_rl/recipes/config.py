@@ -29,6 +29,7 @@ from torchrl.record.loggers import Logger
 from tcwm_rl.data import DatasetError
 from tcwm_rl.loops import NonFiniteLossError, make_logger
 from tcwm_rl.modules import DynamicsEnsemble
+from tcwm_rl.planners import UncertaintyPenalty
 from tcwm_rl.recipes import tdmpc_settings  # noqa: F401  (registers the tdmpc_* resolvers)
 from tcwm_rl.recipes.validation import ConfigError, validate_config
 from tcwm_rl.utils import CheckpointError, find_checkpoint
@@ -403,6 +404,32 @@ def build_parts(
             )
         parts[name] = members[0] if len(members) == 1 else DynamicsEnsemble(members)
     return parts
+
+
+def with_uncertainty_penalty(cfg: DictConfig, cost: nn.Module, world_model: nn.Module) -> nn.Module:
+    """``cost``, plus ``cfg.uncertainty_penalty`` x the dynamics ensemble's disagreement along
+    each imagined path when that is > 0 (``planners.UncertaintyPenalty``).
+
+    Args:
+        cfg: a recipe's config.
+        cost: the planner's cost.
+        world_model: the model planned with.
+
+    Returns:
+        The cost, penalised or as it was.
+
+    Raises:
+        ConfigError: if the penalty is asked of a model without a dynamics ensemble.
+    """
+    weight = float(cfg.get("uncertainty_penalty", 0.0))
+    if weight == 0:
+        return cost
+    if not isinstance(world_model.dynamics.module, DynamicsEnsemble):
+        raise ConfigError(
+            f"uncertainty_penalty={weight} reads a dynamics ensemble's disagreement: train the "
+            "run with model.dynamics_ensemble=K (K >= 2), or set uncertainty_penalty=0."
+        )
+    return UncertaintyPenalty(cost, world_model, weight)
 
 
 def build_proposal(cfg: DictConfig) -> nn.Module | None:

@@ -9,7 +9,8 @@ exploitation gap), one report.
 ``run=`` is a run folder of any recipe: a goal recipe's (``tcwm-lewm``, ``tcwm-tcwm``) is
 diagnosed on its dataset's held-out episodes (its true ``proprio`` for the goal-distance
 check), a ``tcwm-tdmpc`` run on the newest complete episodes of its checkpoint's replay
-buffer. ``episodes=`` caps the trajectories, ``horizon=`` sets the longest open-loop horizon
+buffer. A goal run trained with ``model.dynamics_ensemble=K`` also has its planner measured
+with ``uncertainty_penalty=`` ``penalty=`` (default 1). ``episodes=`` caps the trajectories, ``horizon=`` sets the longest open-loop horizon
 (default: the run's planning horizon), ``out=`` the report's folder (default
 ``<run>/diagnostics``): ``report.md``, ``report.json``, ``rollout_error.png``.
 """
@@ -35,6 +36,7 @@ from tcwm_rl.diagnostics.rollouts import random_pair_distance
 from tcwm_rl.envs import make_goal_gym_env
 from tcwm_rl.envs.multitask import is_multitask
 from tcwm_rl.models import LatentWorldModel
+from tcwm_rl.modules import DynamicsEnsemble
 from tcwm_rl.recipes.config import ConfigError, check_output_folder
 from tcwm_rl.recipes.goal import GOAL_RECIPES
 from tcwm_rl.utils import CheckpointError, find_checkpoint
@@ -56,6 +58,7 @@ class Trajectories:
         source: where the trajectories come from, in words.
         interventions: the counterfactual probes' errors, or why there are none.
         exploitation: the planner's realised-minus-predicted cost gap, or why there is none.
+        penalised: (the penalty, the gap of the uncertainty-penalised planner), or why not.
     """
 
     world_model: LatentWorldModel
@@ -67,6 +70,7 @@ class Trajectories:
     source: str
     interventions: InterventionError | str = "skipped: no env that resets to a given state"
     exploitation: ExploitationGap | str = "skipped: no goal tasks in an env that resets to them"
+    penalised: tuple[float, ExploitationGap | str] | str = "skipped: no goal tasks"
 
 
 @torch.no_grad()
@@ -95,8 +99,11 @@ def _common_length(episodes: list[TensorDictBase], needed: int, what: str) -> li
     return [e[:length] for e in long]
 
 
-def goal_run(run_dir: Path, episodes: int, horizon: int | None) -> Trajectories:
-    """A goal recipe's model on its dataset's held-out episodes (all, if none is held out)."""
+def goal_run(
+    run_dir: Path, episodes: int, horizon: int | None, penalty: float = 1.0
+) -> Trajectories:
+    """A goal recipe's model on its dataset's held-out episodes (all, if none is held out);
+    an ensemble's planner also with ``uncertainty_penalty=penalty``."""
     from tcwm_rl.recipes.evaluate import load_action_normalizer, load_run_config, load_world_model
     from tcwm_rl.recipes.goal import prepare_dataset
 
@@ -118,7 +125,12 @@ def goal_run(run_dir: Path, episodes: int, horizon: int | None) -> Trajectories:
     latents = encode(world_model, steps)
     probes = interventions(cfg, dataset, world_model, steps, latents, actions, normalizer)
     gap = exploitation(cfg, dataset, world_model, normalizer)
-    return Trajectories(world_model, latents, actions, states, horizon, cfg, source, probes, gap)
+    penalised: tuple[float, ExploitationGap | str] | str = "skipped: the dynamics is no ensemble"
+    if isinstance(world_model.dynamics.module, DynamicsEnsemble):
+        penalised = (penalty, exploitation(cfg, dataset, world_model, normalizer, penalty))
+    return Trajectories(
+        world_model, latents, actions, states, horizon, cfg, source, probes, gap, penalised
+    )
 
 
 def observation(obs: dict, prefix: str = "") -> TensorDict:
@@ -197,16 +209,27 @@ def exploitation(
     dataset: OfflineDataset,
     world_model: LatentWorldModel,
     normalizer: ActionNormalizer | None,
+    penalty: float | None = None,
     count: int = 16,
 ) -> ExploitationGap | str:
     """The planner's plans against random plans on ``count`` of the run's goal tasks (LeWM's
-    protocol's): each plan's predicted cost against the cost of executing it in the env."""
-    from tcwm_rl.recipes.goal import block_dim, build_goal_planner, env_options, goal_tasks
+    protocol's): each plan's predicted goal cost against the goal cost of executing it in the
+    env. ``penalty``: the planner's ``uncertainty_penalty`` (None: the run's own); the gap
+    is always of the plain goal cost."""
+    from tcwm_rl.recipes.goal import (
+        block_dim,
+        build_goal_cost,
+        build_goal_planner,
+        env_options,
+        goal_tasks,
+    )
 
     tasks = goal_tasks(cfg, dataset)[:count]
     if len(tasks) < 2:
         return "skipped: fewer than 2 goal tasks in the dataset"
-    planner = build_goal_planner(cfg, world_model, block_dim(dataset), normalizer)
+    planning = cfg if penalty is None else OmegaConf.merge(cfg, {"uncertainty_penalty": penalty})
+    planner = build_goal_planner(planning, world_model, block_dim(dataset), normalizer)
+    goal_cost = build_goal_cost(OmegaConf.merge(cfg, {"uncertainty_penalty": 0.0}), world_model)
     env = make_goal_gym_env(cfg.env, image_size=cfg.model.image_size, **env_options(cfg))
     meta, generator = dataset.meta, torch.Generator().manual_seed(1)
     paths: dict[str, list] = {"planned": [], "random": []}
@@ -247,7 +270,7 @@ def exploitation(
     stacked = {
         k: tuple(torch.stack(parts) for parts in zip(*v, strict=True)) for k, v in paths.items()
     }
-    return exploitation_gap(planner.cost, context, stacked["planned"], stacked["random"])
+    return exploitation_gap(goal_cost, context, stacked["planned"], stacked["random"])
 
 
 def tdmpc_run(run_dir: Path, episodes: int, horizon: int | None) -> Trajectories:
@@ -278,13 +301,16 @@ def tdmpc_run(run_dir: Path, episodes: int, horizon: int | None) -> Trajectories
     return Trajectories(world_model, latents, steps["action"].float(), None, horizon, cfg, source)
 
 
-def load(run_dir: Path, episodes: int = 32, horizon: int | None = None) -> Trajectories:
+def load(
+    run_dir: Path, episodes: int = 32, horizon: int | None = None, penalty: float = 1.0
+) -> Trajectories:
     """The run's model and trajectories, by its recipe.
 
     Args:
         run_dir: a run folder (config.yaml and a checkpoint).
         episodes: the most trajectories.
         horizon: the longest open-loop horizon; None: the run's planning horizon.
+        penalty: the ``uncertainty_penalty`` an ensemble's planner is also measured with.
 
     Returns:
         The model and data.
@@ -301,12 +327,16 @@ def load(run_dir: Path, episodes: int = 32, horizon: int | None = None) -> Traje
     find_checkpoint(run_dir)  # CheckpointError naming the folder when there is none
     recipe = OmegaConf.load(path).get("recipe")
     if recipe in GOAL_RECIPES:
-        return goal_run(run_dir, episodes, horizon)
+        return goal_run(run_dir, episodes, horizon, penalty)
     return tdmpc_run(run_dir, episodes, horizon)
 
 
 def run(
-    run_dir: Path, out: Path | None = None, episodes: int = 32, horizon: int | None = None
+    run_dir: Path,
+    out: Path | None = None,
+    episodes: int = 32,
+    horizon: int | None = None,
+    penalty: float = 1.0,
 ) -> Path:
     """Diagnose ``run_dir`` and write the report.
 
@@ -315,6 +345,7 @@ def run(
         out: the report's folder; None: ``<run_dir>/diagnostics``.
         episodes: the most trajectories.
         horizon: the longest open-loop horizon; None: the run's planning horizon.
+        penalty: the ``uncertainty_penalty`` an ensemble's planner is also measured with.
 
     Returns:
         The report's Markdown file.
@@ -322,7 +353,7 @@ def run(
     out = out or run_dir / "diagnostics"
     check_output_folder(out, "out")
     torch.manual_seed(0)
-    data = load(run_dir, episodes, horizon)
+    data = load(run_dir, episodes, horizon, penalty)
     report = diagnose(
         data.world_model,
         data.latents,
@@ -332,29 +363,32 @@ def run(
         data.interventions,
         proprio=data.states,  # goal runs' states are their proprio
         exploitation=data.exploitation,
+        penalised=data.penalised,
     )
     title = f"Diagnostics of {run_dir.name} ({data.source})"
     return write_report(report, out, title, OmegaConf.to_yaml(data.config))
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``tcwm-diagnose run=DIR [out=DIR] [episodes=N] [horizon=H]``."""
+    """``tcwm-diagnose run=DIR [out=DIR] [episodes=N] [horizon=H] [penalty=BETA]``."""
     argv = sys.argv[1:] if argv is None else list(argv)
     if any(a in ("-h", "--help") for a in argv):
         print(__doc__)
         return
     args = dict(a.partition("=")[::2] for a in argv)
-    unknown = sorted(set(args) - {"run", "out", "episodes", "horizon"})
+    unknown = sorted(set(args) - {"run", "out", "episodes", "horizon", "penalty"})
     try:
         if unknown or "run" not in args:
             raise ConfigError(
-                f"diagnose: takes run=DIR [out=DIR] [episodes=N] [horizon=H], got {argv}."
+                "diagnose: takes run=DIR [out=DIR] [episodes=N] [horizon=H] [penalty=BETA], "
+                f"got {argv}."
             )
         path = run(
             Path(args["run"]),
             Path(args["out"]) if "out" in args else None,
             int(args.get("episodes", 32)),
             int(args["horizon"]) if "horizon" in args else None,
+            float(args.get("penalty", 1.0)),
         )
     except (ConfigError, CheckpointError, ValueError) as err:
         sys.stderr.write(f"tcwm-diagnose: {err}\n")

@@ -53,6 +53,7 @@ from tcwm_rl.recipes.config import (
     check_run_folder,
     resolve_device,
     run_logger,
+    with_uncertainty_penalty,
 )
 from tcwm_rl.recipes.validation import EPOCH_UNITS, TASK_SOURCES, validate_config
 from tcwm_rl.utils import write_json_atomic
@@ -295,7 +296,7 @@ def build_goal_cost(cfg: DictConfig, world_model: LatentWorldModel) -> nn.Module
 
     ``GoalLatentCost`` by default, for configs from before the key; called with the node's keys
     plus the world model's proprio head when ``cost.proprio_weight`` > 0 (TC-WM's
-    predicted-proprio term).
+    predicted-proprio term); penalised by ``uncertainty_penalty`` (``with_uncertainty_penalty``).
 
     Args:
         cfg: the recipe's config.
@@ -308,8 +309,10 @@ def build_goal_cost(cfg: DictConfig, world_model: LatentWorldModel) -> nn.Module
     node.setdefault("_target_", "tcwm_rl.planners.GoalLatentCost")
     make = instantiate(node, _partial_=True)
     if float(node.get("proprio_weight", 0.0)) > 0:
-        return make(proprio_head=world_model.proprio_head.module)
-    return make()
+        cost = make(proprio_head=world_model.proprio_head.module)
+    else:
+        cost = make()
+    return with_uncertainty_penalty(cfg, cost, world_model)
 
 
 def build_goal_planner(

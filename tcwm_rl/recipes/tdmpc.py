@@ -53,6 +53,7 @@ from tcwm_rl.recipes.config import (
     hydra_app,
     resolve_device,
     run_logger,
+    with_uncertainty_penalty,
 )
 from tcwm_rl.recipes.tdmpc_settings import (
     CPU_PIXEL_CONSISTENCY_COEF,
@@ -178,7 +179,8 @@ def _shape_arg(obs_shape: Sequence[int] | Mapping[str, Sequence[int]]) -> list |
 
 
 def build_cost(cfg: DictConfig, world_model: LatentWorldModel, discount: float) -> nn.Module:
-    """The planner's cost of ``cfg.cost`` (TD-MPC2's ``RewardValueCost`` by default).
+    """The planner's cost of ``cfg.cost`` (TD-MPC2's ``RewardValueCost`` by default), penalised
+    by ``uncertainty_penalty`` (``with_uncertainty_penalty``).
 
     Args:
         cfg: a ``tdmpc`` config.
@@ -189,7 +191,8 @@ def build_cost(cfg: DictConfig, world_model: LatentWorldModel, discount: float) 
         The cost.
     """
     node = cfg.get("cost") or {"_target_": "tcwm_rl.planners.RewardValueCost"}
-    return instantiate(node, _partial_=True)(world_model=world_model, discount=discount)
+    cost = instantiate(node, _partial_=True)(world_model=world_model, discount=discount)
+    return with_uncertainty_penalty(cfg, cost, world_model)
 
 
 def build_updater(

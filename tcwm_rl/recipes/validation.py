@@ -231,6 +231,7 @@ TDMPC = {
     "env": ENV_OR_TASKS,
     "task_dim": COUNT,
     "model.dynamics_ensemble": COUNT,
+    "uncertainty_penalty": number(0),
     "obs": one_of(*OBS_TYPES),
     "action_repeat": or_auto(COUNT),
     "env_steps": or_null(COUNT),
@@ -314,6 +315,7 @@ TDMPC = {
 # -- the goal recipes (LeWM, TC-WM) ------------------------------------------------------------
 GOAL = {
     "model.dynamics_ensemble": COUNT,
+    "uncertainty_penalty": number(0),
     **RUN,
     **GOAL_PLANNER,
     **CHECKPOINTS,

@@ -66,3 +66,34 @@ def test_a_model_without_an_ensemble_is_named():
     m, b, latents, actions = system()
     with pytest.raises(ValueError, match="model.dynamics_ensemble=K"):
         disagreement_calibration(model(m, b), latents, actions)
+
+
+def test_the_penalty_adds_the_members_disagreement_along_each_path():
+    from tensordict import TensorDict
+
+    from tcwm_rl.planners import GoalLatentCost, UncertaintyPenalty
+
+    m, b, latents, actions = system()
+    v = torch.ones(latents.shape[-1])
+    paths = TensorDict(
+        {
+            "latent": latents[:, None, :4],  # [N, S=1, T + 1, Z]
+            "action": actions[:, None, :3],
+            "goal_latent": torch.zeros(latents.shape[0], 1, latents.shape[-1]),
+        },
+        batch_size=[latents.shape[0], 1],
+    )
+    plain = GoalLatentCost()(paths.clone()).get("cost")
+    same = ensemble_model([Biased(m, b, 1.0, v)] * 2)
+    spread = ensemble_model([Biased(m, b, 0.5, v), Biased(m, b, 1.5, v)])
+    unchanged = UncertaintyPenalty(GoalLatentCost(), same, 2.0)(paths.clone()).get("cost")
+    torch.testing.assert_close(unchanged, plain)
+    penalty = UncertaintyPenalty(GoalLatentCost(), spread, 2.0)
+    penalised = penalty(paths.clone()).get("cost")
+    expected = 2.0 * penalty.disagreement(paths["latent"], paths["action"])
+    torch.testing.assert_close(penalised - plain, expected)
+    assert (expected > 0).all()
+    from tests.diagnostics.test_rollouts import model
+
+    with pytest.raises(ValueError, match="dynamics_ensemble"):
+        UncertaintyPenalty(GoalLatentCost(), model(m, b), 1.0)

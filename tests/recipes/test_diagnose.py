@@ -11,7 +11,7 @@ import torch
 from tcwm_rl.diagnostics.report import diagnose as diagnose_trajectories
 from tcwm_rl.diagnostics.report import write_report
 from tcwm_rl.recipes import diagnose, lewm, tcwm, tdmpc
-from tcwm_rl.recipes.config import compose_config
+from tcwm_rl.recipes.config import ConfigError, compose_config
 
 NAMES = [
     "rollout error, 1 step (normalised)",
@@ -49,6 +49,7 @@ def test_a_lewm_run_gets_the_whole_report_with_its_goal_check(lewm_cfg, tmp_path
     proprio = values.pop("proprio head error, 3 steps (normalised)")
     assert proprio is None  # LeWM has no proprio head: skipped, said so
     assert values.pop("uncertainty calibration") is None  # no ensemble: skipped
+    assert values.pop("exploitation gap, uncertainty-penalised planner") is None
     assert all(v is not None and torch.isfinite(torch.tensor(v)) for v in values.values())
     assert values["intervention error ratio"] > 0  # TwoRoom resets to the dataset's states
     assert (run / "diagnostics" / "rollout_error.png").is_file()
@@ -130,3 +131,8 @@ def test_a_dynamics_ensemble_trains_and_reports_its_calibration(
     values, _ = findings(run / "diagnostics")
     assert -1 <= values["uncertainty calibration"] <= 1
     assert (run / "diagnostics" / "calibration.png").is_file()
+    penalised = values["exploitation gap, uncertainty-penalised planner"]
+    assert (penalised is None) == (recipe == "tdmpc")  # goal runs plan in a resettable env
+    with pytest.raises(ConfigError, match="model.dynamics_ensemble=K"):
+        overrides = [*tdmpc_tiny, "uncertainty_penalty=1.0", f"output_dir={tmp_path / 'x'}"]
+        tdmpc.build(compose_config(tdmpc.CONFIG_DIR, overrides=overrides))

@@ -33,6 +33,8 @@ model:
     encoder: {_target_: tcwm_rl.models.lewm.lewm_encoder}          # pixels -> latent
     predictor: {_target_: tcwm_rl.models.lewm.window_predictor}    # windows of latent, action -> next latent
 
+uncertainty_penalty: 0.0     # > 0: the planner's cost + this x the dynamics ensemble's disagreement along each
+                             # imagined path (needs model.dynamics_ensemble >= 2; planners/costs.py: UncertaintyPenalty)
 cost:                        # the planner's goal cost: called with its keys (every_step comes with model=)
   _target_: tcwm_rl.planners.GoalLatentCost
 

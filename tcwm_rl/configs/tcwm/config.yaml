@@ -64,6 +64,8 @@ model:
     decoder: {_target_: tcwm_rl.models.tcwm.tcwm_decoder}          # latent -> embedding_reconstruction
     proprio_head: {_target_: tcwm_rl.models.tcwm.tcwm_proprio_head} # latent -> proprio_prediction
 
+uncertainty_penalty: 0.0     # > 0: the planner's cost + this x the dynamics ensemble's disagreement along each
+                             # imagined path (needs model.dynamics_ensemble >= 2; planners/costs.py: UncertaintyPenalty)
 cost:                        # the planner's goal cost: called with its keys, plus the proprio head when weighted
   _target_: tcwm_rl.planners.GoalLatentCost
   proprio_weight: 0.0        # > 0 adds ||proprio_head(z_T) - goal_proprio||^2 to the goal cost

@@ -52,6 +52,8 @@ model:
     value: {_target_: tcwm_rl.models.tdmpc.tdmpc_value}
     policy: {_target_: tcwm_rl.models.tdmpc.tdmpc_policy}
 
+uncertainty_penalty: 0.0     # > 0: the planner's cost + this x the dynamics ensemble's disagreement along each
+                             # imagined path (needs model.dynamics_ensemble >= 2; planners/costs.py: UncertaintyPenalty)
 cost:                        # the planner's cost: called with world_model and discount
   _target_: tcwm_rl.planners.RewardValueCost
   q_reduction: avg           # the terminal Q of two drawn Q-nets: avg (TD-MPC2) | min (TD-MPC)
