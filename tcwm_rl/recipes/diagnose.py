@@ -5,10 +5,13 @@ exploitation gap), one report.
 
     tcwm-diagnose run=runs/lewm/tworoom-cpu-s1
     tcwm-diagnose run=runs/tdmpc/dmc_cartpole-swingup-state-s1 horizon=5 episodes=16
+    tcwm-diagnose run=runs/lewm/tworoom-cpu-s1 dataset=runs/datasets/tworoom-random  # shifted data
 
 ``run=`` is a run folder of any recipe: a goal recipe's (``tcwm-lewm``, ``tcwm-tcwm``) is
 diagnosed on its dataset's held-out episodes (its true ``proprio`` for the goal-distance
-check), a ``tcwm-tdmpc`` run on the newest complete episodes of its checkpoint's replay
+check), or with ``dataset=`` on every episode of another dataset of its env (shifted data:
+another behaviour policy's; a dataset of another env, image size or frame skip is a named
+error), a ``tcwm-tdmpc`` run on the newest complete episodes of its checkpoint's replay
 buffer. A goal run trained with ``model.dynamics_ensemble=K`` also has its planner measured
 with ``uncertainty_penalty=`` ``penalty=`` (default 1). ``episodes=`` caps the trajectories, ``horizon=`` sets the longest open-loop horizon
 (default: the run's planning horizon), ``out=`` the report's folder (default
@@ -28,7 +31,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 
-from tcwm_rl.data import DEFAULT_TRAJ_KEY, ActionNormalizer, OfflineDataset
+from tcwm_rl.data import DEFAULT_TRAJ_KEY, ActionNormalizer, DatasetError, OfflineDataset
 from tcwm_rl.diagnostics.exploitation import ExploitationGap, exploitation_gap
 from tcwm_rl.diagnostics.interventions import InterventionError, intervention_error
 from tcwm_rl.diagnostics.report import diagnose, write_report
@@ -100,18 +103,26 @@ def _common_length(episodes: list[TensorDictBase], needed: int, what: str) -> li
 
 
 def goal_run(
-    run_dir: Path, episodes: int, horizon: int | None, penalty: float = 1.0
+    run_dir: Path,
+    episodes: int,
+    horizon: int | None,
+    penalty: float = 1.0,
+    dataset_dir: Path | None = None,
 ) -> Trajectories:
-    """A goal recipe's model on its dataset's held-out episodes (all, if none is held out);
-    an ensemble's planner also with ``uncertainty_penalty=penalty``."""
+    """A goal recipe's model on its dataset's held-out episodes (all, if none is held out), or
+    on every episode of another dataset of its env (``dataset_dir``: shifted data, e.g. another
+    behaviour policy's); an ensemble's planner also with ``uncertainty_penalty=penalty``."""
     from tcwm_rl.recipes.evaluate import load_action_normalizer, load_run_config, load_world_model
-    from tcwm_rl.recipes.goal import prepare_dataset
+    from tcwm_rl.recipes.goal import load_checked_dataset, prepare_dataset
 
     cfg = load_run_config(run_dir, [])
-    dataset = prepare_dataset(cfg, collect=False)
-    world_model = load_world_model(cfg, run_dir, dataset).eval()
+    trained_on = prepare_dataset(cfg, collect=False)
+    world_model = load_world_model(cfg, run_dir, trained_on).eval()
     normalizer = load_action_normalizer(cfg, run_dir)
-    _, held = dataset.split(cfg.dataset.holdout)
+    dataset, held = trained_on, trained_on.split(cfg.dataset.holdout)[1]
+    if dataset_dir is not None:  # DatasetError naming what differs from the run's env
+        dataset = load_checked_dataset(cfg, dataset_dir)
+        held = dataset.episode_ids()
     ids = held if len(held) >= 2 else dataset.episode_ids()
     horizon = horizon or int(cfg.planner.horizon)
     chosen = [dataset.episode(int(i)) for i in ids[:episodes]]
@@ -121,7 +132,8 @@ def goal_run(
     if normalizer is not None:
         actions = normalizer.normalize(actions)
     states = steps["proprio"].float() if "proprio" in steps else None
-    source = f"{len(chosen)} {'held-out ' if len(held) >= 2 else ''}dataset episodes"
+    kind = "held-out " if len(held) >= 2 and dataset_dir is None else ""
+    source = f"{len(chosen)} {kind}episodes of {dataset_dir or 'its dataset'}"
     latents = encode(world_model, steps)
     probes = interventions(cfg, dataset, world_model, steps, latents, actions, normalizer)
     gap = exploitation(cfg, dataset, world_model, normalizer)
@@ -302,7 +314,11 @@ def tdmpc_run(run_dir: Path, episodes: int, horizon: int | None) -> Trajectories
 
 
 def load(
-    run_dir: Path, episodes: int = 32, horizon: int | None = None, penalty: float = 1.0
+    run_dir: Path,
+    episodes: int = 32,
+    horizon: int | None = None,
+    penalty: float = 1.0,
+    dataset_dir: Path | None = None,
 ) -> Trajectories:
     """The run's model and trajectories, by its recipe.
 
@@ -311,6 +327,7 @@ def load(
         episodes: the most trajectories.
         horizon: the longest open-loop horizon; None: the run's planning horizon.
         penalty: the ``uncertainty_penalty`` an ensemble's planner is also measured with.
+        dataset_dir: a goal run: another dataset of its env to diagnose on; None: its own.
 
     Returns:
         The model and data.
@@ -327,7 +344,12 @@ def load(
     find_checkpoint(run_dir)  # CheckpointError naming the folder when there is none
     recipe = OmegaConf.load(path).get("recipe")
     if recipe in GOAL_RECIPES:
-        return goal_run(run_dir, episodes, horizon, penalty)
+        return goal_run(run_dir, episodes, horizon, penalty, dataset_dir)
+    if dataset_dir is not None:
+        raise ConfigError(
+            "diagnose: dataset= takes another dataset of a goal run's env (tcwm-lewm, tcwm-tcwm); "
+            "a TD-MPC run is diagnosed on its replay buffer."
+        )
     return tdmpc_run(run_dir, episodes, horizon)
 
 
@@ -337,6 +359,7 @@ def run(
     episodes: int = 32,
     horizon: int | None = None,
     penalty: float = 1.0,
+    dataset_dir: Path | None = None,
 ) -> Path:
     """Diagnose ``run_dir`` and write the report.
 
@@ -346,6 +369,7 @@ def run(
         episodes: the most trajectories.
         horizon: the longest open-loop horizon; None: the run's planning horizon.
         penalty: the ``uncertainty_penalty`` an ensemble's planner is also measured with.
+        dataset_dir: a goal run: another dataset of its env to diagnose on; None: its own.
 
     Returns:
         The report's Markdown file.
@@ -353,7 +377,7 @@ def run(
     out = out or run_dir / "diagnostics"
     check_output_folder(out, "out")
     torch.manual_seed(0)
-    data = load(run_dir, episodes, horizon, penalty)
+    data = load(run_dir, episodes, horizon, penalty, dataset_dir)
     report = diagnose(
         data.world_model,
         data.latents,
@@ -370,18 +394,19 @@ def run(
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``tcwm-diagnose run=DIR [out=DIR] [episodes=N] [horizon=H] [penalty=BETA]``."""
+    """``tcwm-diagnose run=DIR [dataset=DIR] [out=DIR] [episodes=N] [horizon=H] [penalty=BETA]``."""
     argv = sys.argv[1:] if argv is None else list(argv)
     if any(a in ("-h", "--help") for a in argv):
         print(__doc__)
         return
     args = dict(a.partition("=")[::2] for a in argv)
-    unknown = sorted(set(args) - {"run", "out", "episodes", "horizon", "penalty"})
+    known = {"run", "dataset", "out", "episodes", "horizon", "penalty"}
+    unknown = sorted(set(args) - known)
     try:
         if unknown or "run" not in args:
             raise ConfigError(
-                "diagnose: takes run=DIR [out=DIR] [episodes=N] [horizon=H] [penalty=BETA], "
-                f"got {argv}."
+                "diagnose: takes run=DIR [dataset=DIR] [out=DIR] [episodes=N] [horizon=H] "
+                f"[penalty=BETA], got {argv}."
             )
         path = run(
             Path(args["run"]),
@@ -389,8 +414,9 @@ def main(argv: list[str] | None = None) -> None:
             int(args.get("episodes", 32)),
             int(args["horizon"]) if "horizon" in args else None,
             float(args.get("penalty", 1.0)),
+            Path(args["dataset"]) if "dataset" in args else None,
         )
-    except (ConfigError, CheckpointError, ValueError) as err:
+    except (ConfigError, CheckpointError, DatasetError, ValueError) as err:
         sys.stderr.write(f"tcwm-diagnose: {err}\n")
         raise SystemExit(2) from None
     print(path.read_text())

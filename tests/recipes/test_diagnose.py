@@ -136,3 +136,20 @@ def test_a_dynamics_ensemble_trains_and_reports_its_calibration(
     with pytest.raises(ConfigError, match="model.dynamics_ensemble=K"):
         overrides = [*tdmpc_tiny, "uncertainty_penalty=1.0", f"output_dir={tmp_path / 'x'}"]
         tdmpc.build(compose_config(tdmpc.CONFIG_DIR, overrides=overrides))
+
+
+def test_shifted_data_is_another_dataset_of_the_runs_env(lewm_cfg, tmp_path, capsys):
+    from tcwm_rl.recipes.goal import prepare_dataset
+
+    lewm.run(lewm_cfg("train.steps=10"))
+    shifted = tmp_path / "random-policy"
+    prepare_dataset(lewm_cfg(f"dataset.path={shifted}", "dataset.policy=random", "seed=7"))
+    run = tmp_path / "run"
+    diagnose.main([f"run={run}", f"dataset={shifted}", f"out={tmp_path / 'shifted'}"])
+    report = json.loads((tmp_path / "shifted" / "report.json").read_text())
+    assert "random-policy" in report["title"] and report["trajectories"] == 10
+    other = tmp_path / "small"
+    prepare_dataset(lewm_cfg(f"dataset.path={other}", "model.image_size=16"))
+    with pytest.raises(SystemExit):
+        diagnose.main([f"run={run}", f"dataset={other}"])
+    assert "image_size" in capsys.readouterr().err
