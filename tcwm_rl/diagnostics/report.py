@@ -43,6 +43,28 @@ class Finding:
     reading: str
 
 
+NO_ENV = "skipped: no env that resets to a given state"
+
+
+@dataclass(frozen=True)
+class EnvChecks:
+    """The diagnostics run in the real env (a goal env reset to dataset states), each its
+    result or why it was skipped.
+
+    Attributes:
+        interventions: the counterfactual probes' errors (``intervention_error``).
+        exploitation: the planner's cost gap against random plans' (``exploitation_gap``).
+        penalised: ``(weight, gap)`` of the planner with ``uncertainty_penalty=weight``.
+        memory_success: the planner's goal success from the current frame alone and from the
+            model's whole window.
+    """
+
+    interventions: InterventionError | str = NO_ENV
+    exploitation: ExploitationGap | str = NO_ENV
+    penalised: tuple[float, ExploitationGap | str] | str = NO_ENV
+    memory_success: tuple[float, float] | str = NO_ENV
+
+
 @dataclass(frozen=True)
 class Report:
     """The findings, the rollout error per horizon and the ensemble's reliability bins (for
@@ -61,11 +83,8 @@ def diagnose(
     actions: torch.Tensor,
     horizon: int,
     states: torch.Tensor | None = None,
-    interventions: InterventionError | str = "skipped: no env that resets to a given state",
     proprio: torch.Tensor | None = None,
-    exploitation: ExploitationGap | str = "skipped: no planner run in the real env",
-    penalised: tuple[float, ExploitationGap | str]
-    | str = "skipped: no planner run in the real env",
+    env_checks: EnvChecks | None = None,
 ) -> Report:
     """Every diagnostic that applies to encoded trajectories.
 
@@ -76,18 +95,16 @@ def diagnose(
             trained so).
         horizon: the longest open-loop horizon.
         states: their true states ``[N, T, S]`` for the goal-distance check; None: skipped.
-        interventions: the counterfactual probes' errors (``intervention_error``), or why
-            there are none.
         proprio: the real proprio ``[N, T, P]`` a ``proprio_head`` (TC-WM) is read against;
             None or a model without the head: skipped.
-        exploitation: the planner's cost gap against random plans' (``exploitation_gap``),
-            or why there is none.
-        penalised: ``(weight, gap)`` of the planner with ``uncertainty_penalty=weight``, or
-            why there is none.
+        env_checks: the diagnostics run in the real env (``EnvChecks``); None: all skipped.
 
     Returns:
         The report.
     """
+    checks = env_checks or EnvChecks()
+    interventions, exploitation = checks.interventions, checks.exploitation
+    penalised, memory_success = checks.penalised, checks.memory_success
     findings = []
     error = rollout_error(world_model, latents, actions, horizon)
     findings += [
@@ -169,6 +186,18 @@ def diagnose(
                 errors[0] / max(errors[-1], 1e-12),
                 f"one-step error from the current frame alone over from its {len(errors)}-frame "
                 f"window ({errors[0]:.3g} / {errors[-1]:.3g}): > 1 the model uses its past",
+            )
+        )
+    if isinstance(memory_success, str):
+        findings.append(Finding("memory, planning success", None, memory_success))
+    else:
+        alone, full = memory_success
+        findings.append(
+            Finding(
+                "memory, planning success",
+                full - alone,
+                f"goal success from the whole window ({full:.0%}) minus from the current frame "
+                f"alone ({alone:.0%}): > 0 planning needs the model's memory",
             )
         )
     if states is None:

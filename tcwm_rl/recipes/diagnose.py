@@ -21,7 +21,7 @@ with ``uncertainty_penalty=`` ``penalty=`` (default 1). ``episodes=`` caps the t
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +34,7 @@ from tensordict import TensorDict, TensorDictBase
 from tcwm_rl.data import DEFAULT_TRAJ_KEY, ActionNormalizer, DatasetError, OfflineDataset
 from tcwm_rl.diagnostics.exploitation import ExploitationGap, exploitation_gap
 from tcwm_rl.diagnostics.interventions import InterventionError, intervention_error
-from tcwm_rl.diagnostics.report import diagnose, write_report
+from tcwm_rl.diagnostics.report import EnvChecks, diagnose, write_report
 from tcwm_rl.diagnostics.rollouts import random_pair_distance
 from tcwm_rl.envs import make_goal_gym_env
 from tcwm_rl.envs.multitask import is_multitask
@@ -59,9 +59,7 @@ class Trajectories:
         horizon: the run's planning horizon.
         config: the run's config.
         source: where the trajectories come from, in words.
-        interventions: the counterfactual probes' errors, or why there are none.
-        exploitation: the planner's realised-minus-predicted cost gap, or why there is none.
-        penalised: (the penalty, the gap of the uncertainty-penalised planner), or why not.
+        env_checks: the diagnostics run in the real env (goal runs), or why each is skipped.
     """
 
     world_model: LatentWorldModel
@@ -71,9 +69,7 @@ class Trajectories:
     horizon: int
     config: DictConfig
     source: str
-    interventions: InterventionError | str = "skipped: no env that resets to a given state"
-    exploitation: ExploitationGap | str = "skipped: no goal tasks in an env that resets to them"
-    penalised: tuple[float, ExploitationGap | str] | str = "skipped: no goal tasks"
+    env_checks: EnvChecks = field(default_factory=EnvChecks)
 
 
 @torch.no_grad()
@@ -108,10 +104,12 @@ def goal_run(
     horizon: int | None,
     penalty: float = 1.0,
     dataset_dir: Path | None = None,
+    out: Path | None = None,
 ) -> Trajectories:
     """A goal recipe's model on its dataset's held-out episodes (all, if none is held out), or
     on every episode of another dataset of its env (``dataset_dir``: shifted data, e.g. another
-    behaviour policy's); an ensemble's planner also with ``uncertainty_penalty=penalty``."""
+    behaviour policy's); an ensemble's planner also with ``uncertainty_penalty=penalty``; the
+    memory check's goal evaluations write under ``out`` (None: not run)."""
     from tcwm_rl.recipes.evaluate import load_action_normalizer, load_run_config, load_world_model
     from tcwm_rl.recipes.goal import load_checked_dataset, prepare_dataset
 
@@ -140,9 +138,11 @@ def goal_run(
     penalised: tuple[float, ExploitationGap | str] | str = "skipped: the dynamics is no ensemble"
     if isinstance(world_model.dynamics.module, DynamicsEnsemble):
         penalised = (penalty, exploitation(cfg, dataset, world_model, normalizer, penalty))
-    return Trajectories(
-        world_model, latents, actions, states, horizon, cfg, source, probes, gap, penalised
-    )
+    memory = "skipped: no output folder"
+    if out is not None:
+        memory = memory_success(cfg, dataset, world_model, normalizer, out / "memory")
+    checks = EnvChecks(probes, gap, penalised, memory)
+    return Trajectories(world_model, latents, actions, states, horizon, cfg, source, checks)
 
 
 def observation(obs: dict, prefix: str = "") -> TensorDict:
@@ -285,6 +285,34 @@ def exploitation(
     return exploitation_gap(goal_cost, context, stacked["planned"], stacked["random"])
 
 
+def memory_success(
+    cfg: DictConfig,
+    dataset: OfflineDataset,
+    world_model: LatentWorldModel,
+    normalizer: ActionNormalizer | None,
+    out: Path,
+    episodes: int = 16,
+) -> tuple[float, float] | str:
+    """The goal protocol's success from the current frame alone (``eval.history=1``) and from
+    the model's whole window, ``episodes`` tasks each (their outputs under ``out``)."""
+    from tcwm_rl.recipes.goal import evaluate_planner
+
+    if world_model.history == 1:
+        return "skipped: a Markov model (history 1)"
+    rates = []
+    for history in (1, world_model.history):
+        changed = {"eval": {"history": history, "episodes": episodes, "videos": 0}}
+        report = evaluate_planner(
+            OmegaConf.merge(cfg, changed),
+            world_model,
+            dataset,
+            out / f"history-{history}",
+            action_normalizer=normalizer,
+        )
+        rates.append(float(report["planner"]["success_rate"]))
+    return rates[0], rates[1]
+
+
 def tdmpc_run(run_dir: Path, episodes: int, horizon: int | None) -> Trajectories:
     """A TD-MPC run's model on the newest complete episodes of its replay buffer."""
     from tcwm_rl.recipes import tdmpc
@@ -319,6 +347,7 @@ def load(
     horizon: int | None = None,
     penalty: float = 1.0,
     dataset_dir: Path | None = None,
+    out: Path | None = None,
 ) -> Trajectories:
     """The run's model and trajectories, by its recipe.
 
@@ -328,6 +357,7 @@ def load(
         horizon: the longest open-loop horizon; None: the run's planning horizon.
         penalty: the ``uncertainty_penalty`` an ensemble's planner is also measured with.
         dataset_dir: a goal run: another dataset of its env to diagnose on; None: its own.
+        out: the report's folder (a goal run's memory check writes its evaluations there).
 
     Returns:
         The model and data.
@@ -344,7 +374,7 @@ def load(
     find_checkpoint(run_dir)  # CheckpointError naming the folder when there is none
     recipe = OmegaConf.load(path).get("recipe")
     if recipe in GOAL_RECIPES:
-        return goal_run(run_dir, episodes, horizon, penalty, dataset_dir)
+        return goal_run(run_dir, episodes, horizon, penalty, dataset_dir, out)
     if dataset_dir is not None:
         raise ConfigError(
             "diagnose: dataset= takes another dataset of a goal run's env (tcwm-lewm, tcwm-tcwm); "
@@ -377,17 +407,15 @@ def run(
     out = out or run_dir / "diagnostics"
     check_output_folder(out, "out")
     torch.manual_seed(0)
-    data = load(run_dir, episodes, horizon, penalty, dataset_dir)
+    data = load(run_dir, episodes, horizon, penalty, dataset_dir, out)
     report = diagnose(
         data.world_model,
         data.latents,
         data.actions,
         data.horizon,
         data.states,
-        data.interventions,
         proprio=data.states,  # goal runs' states are their proprio
-        exploitation=data.exploitation,
-        penalised=data.penalised,
+        env_checks=data.env_checks,
     )
     title = f"Diagnostics of {run_dir.name} ({data.source})"
     return write_report(report, out, title, OmegaConf.to_yaml(data.config))

@@ -50,6 +50,8 @@ def test_a_lewm_run_gets_the_whole_report_with_its_goal_check(lewm_cfg, tmp_path
     assert proprio is None  # LeWM has no proprio head: skipped, said so
     assert values.pop("uncertainty calibration") is None  # no ensemble: skipped
     assert values.pop("exploitation gap, uncertainty-penalised planner") is None
+    memory = values["memory, planning success"]  # from 1 frame and from LeWM's 3, in points
+    assert -1 <= memory <= 1 and (run / "diagnostics" / "memory" / "history-1").is_dir()
     assert all(v is not None and torch.isfinite(torch.tensor(v)) for v in values.values())
     assert values["intervention error ratio"] > 0  # TwoRoom resets to the dataset's states
     assert (run / "diagnostics" / "rollout_error.png").is_file()
