@@ -58,9 +58,12 @@ REFERENCE: dict[tuple[str, str], dict] = {
 def run_return(run_dir: Path, unit: str, step: int) -> dict:
     """The run's seed and its evaluation at ``step`` of ``unit`` (or how far it got)."""
     cfg = OmegaConf.load(run_dir / "config.yaml")
-    loop = Checkpoint.read_component(find_checkpoint(run_dir), "loop")
+    checkpoint = find_checkpoint(run_dir)
+    loop = Checkpoint.read_component(checkpoint, "loop")
     rows = [r for r in loop["evals"] if r[unit] == step]
-    reached = loop["agent_steps"] * (cfg.action_repeat if unit == "env_steps" else 1)
+    # the checkpoint's resolved action repeat (the config may say ``auto``)
+    repeat = Checkpoint.manifest(checkpoint)["metadata"]["meta"]["action_repeat"]
+    reached = loop["agent_steps"] * (int(repeat) if unit == "env_steps" else 1)
     return {
         "run": run_dir.name,
         "seed": int(cfg.seed),
