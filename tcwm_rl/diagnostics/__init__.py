@@ -5,7 +5,7 @@ executed off the data)."""
 from tcwm_rl.diagnostics.collapse import latent_spread, linear_probe_r2
 from tcwm_rl.diagnostics.exploitation import ExploitationGap, exploitation_gap
 from tcwm_rl.diagnostics.interventions import InterventionError, intervention_error
-from tcwm_rl.diagnostics.neighbours import StateField, neighbour_state_errors
+from tcwm_rl.diagnostics.neighbours import StateField, neighbour_retrieval, neighbour_state_errors
 from tcwm_rl.diagnostics.perturbation import (
     ContextSplit,
     decoded_change,
@@ -43,6 +43,7 @@ __all__ = [
     "exploitation_gap",
     "latent_spread",
     "linear_probe_r2",
+    "neighbour_retrieval",
     "neighbour_state_errors",
     "proprio_rollout_error",
     "reconstruction_sensitivity",

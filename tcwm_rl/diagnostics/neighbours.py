@@ -99,3 +99,25 @@ def neighbour_state_errors(
         }
         for name, field in fields.items()
     }
+
+
+def neighbour_retrieval(latents: torch.Tensor, states: torch.Tensor) -> float:
+    """The median true-state error of each frame's nearest latent among the other half of the
+    trajectories (even against odd ones), over the same error of a random frame there.
+
+    Args:
+        latents: the encoded trajectories ``[N, T, Z]``, N >= 2.
+        states: their true states ``[N, T, S]``.
+
+    Returns:
+        The ratio: ~0 the latent tells the states apart across episodes, ~1 it does not.
+    """
+    fields = {"state": StateField(tuple(range(states.shape[-1])))}
+    errors = neighbour_state_errors(
+        latents[0::2].flatten(0, 1),
+        latents[1::2].flatten(0, 1),
+        states[0::2].flatten(0, 1),
+        states[1::2].flatten(0, 1),
+        fields,
+    )["state"]
+    return errors["neighbour"] / max(errors["chance"], 1e-12)

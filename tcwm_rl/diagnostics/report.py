@@ -13,6 +13,7 @@ import torch
 from tcwm_rl.diagnostics.collapse import latent_spread
 from tcwm_rl.diagnostics.exploitation import ExploitationGap
 from tcwm_rl.diagnostics.interventions import InterventionError
+from tcwm_rl.diagnostics.neighbours import neighbour_retrieval
 from tcwm_rl.diagnostics.rollouts import (
     action_sensitivity,
     goal_distance_quality,
@@ -94,7 +95,8 @@ def diagnose(
         actions: their actions ``[N, T, A]``, as the model takes them (normalised if it was
             trained so).
         horizon: the longest open-loop horizon.
-        states: their true states ``[N, T, S]`` for the goal-distance check; None: skipped.
+        states: their true states ``[N, T, S]`` for the goal-distance and neighbour checks;
+            None: skipped.
         proprio: the real proprio ``[N, T, P]`` a ``proprio_head`` (TC-WM) is read against;
             None or a model without the head: skipped.
         env_checks: the diagnostics run in the real env (``EnvChecks``); None: all skipped.
@@ -201,16 +203,25 @@ def diagnose(
             )
         )
     if states is None:
-        findings.append(Finding("goal-distance quality", None, "skipped: no true states given"))
+        findings += [
+            Finding(name, None, "skipped: no true states given")
+            for name in ("goal-distance quality", "neighbour retrieval")
+        ]
     else:
-        findings.append(
+        findings += [
             Finding(
                 "goal-distance quality",
                 goal_distance_quality(latents, states),
                 "Spearman of latent vs true distance to the trajectory's last state: 1 a goal "
                 "cost orders states as true distance does, ~0 unrelated",
-            )
-        )
+            ),
+            Finding(
+                "neighbour retrieval",
+                neighbour_retrieval(latents, states),
+                "true-state error of each frame's nearest latent in the other episodes over a "
+                "random frame's: ~0 the latent retrieves the same state, 1 no better than chance",
+            ),
+        ]
     if isinstance(interventions, str):
         findings.append(Finding("intervention error ratio", None, interventions))
     else:
@@ -293,7 +304,9 @@ def diagnose(
     return Report(findings, rollout, latents.shape[0], latents.shape[1], bins)
 
 
-def write_report(report: Report, out: Path, title: str, config: str) -> Path:
+def write_report(
+    report: Report, out: Path, title: str, config: str, cost: dict[str, float] | None = None
+) -> Path:
     """Write ``report.md`` (summary table, figures, config), ``report.json``,
     ``rollout_error.png`` and, for an ensemble, ``calibration.png`` (its reliability plot)
     into ``out``.
@@ -303,6 +316,8 @@ def write_report(report: Report, out: Path, title: str, config: str) -> Path:
         out: the folder (created).
         title: the report's heading (the run, its model and data).
         config: the exact config, as YAML.
+        cost: what the diagnosis took (``wall_s``, ``peak_rss_mb``), said under the title and
+            kept in the JSON; None: not said.
 
     Returns:
         The Markdown file.
@@ -333,6 +348,11 @@ def write_report(report: Report, out: Path, title: str, config: str) -> Path:
         fig.savefig(out / "calibration.png", dpi=100)
         plt.close(fig)
         figures.append("![uncertainty calibration](calibration.png)")
+    took = ""
+    if cost is not None:
+        took = (
+            f" Diagnosed in {cost['wall_s'] / 60:.1f} min, peak RSS {cost['peak_rss_mb']:.0f} MB."
+        )
     rows = [
         f"| {f.name} | {'-' if f.value is None else f'{f.value:.4g}'} | {f.reading} |"
         for f in report.findings
@@ -341,7 +361,7 @@ def write_report(report: Report, out: Path, title: str, config: str) -> Path:
         [
             f"# {title}",
             "",
-            f"{report.trajectories} trajectories of {report.steps} model steps.",
+            f"{report.trajectories} trajectories of {report.steps} model steps." + took,
             "",
             "| diagnostic | value | reading |",
             "|---|---|---|",
@@ -359,5 +379,5 @@ def write_report(report: Report, out: Path, title: str, config: str) -> Path:
     )
     path = out / "report.md"
     path.write_text(text)
-    write_json_atomic(out / "report.json", {**asdict(report), "title": title})
+    write_json_atomic(out / "report.json", {**asdict(report), "title": title, **(cost or {})})
     return path

@@ -13,14 +13,18 @@ check), or with ``dataset=`` on every episode of another dataset of its env (shi
 another behaviour policy's; a dataset of another env, image size or frame skip is a named
 error), a ``tcwm-tdmpc`` run on the newest complete episodes of its checkpoint's replay
 buffer. A goal run trained with ``model.dynamics_ensemble=K`` also has its planner measured
-with ``uncertainty_penalty=`` ``penalty=`` (default 1). ``episodes=`` caps the trajectories, ``horizon=`` sets the longest open-loop horizon
-(default: the run's planning horizon), ``out=`` the report's folder (default
-``<run>/diagnostics``): ``report.md``, ``report.json``, ``rollout_error.png``.
+with ``uncertainty_penalty=`` ``penalty=`` (default 1). ``episodes=`` caps the trajectories
+(default 32), ``horizon=`` sets the longest open-loop horizon (default: the run's planning
+horizon), ``tasks=`` the goal tasks of the exploitation gap (default 50), ``out=`` the
+report's folder (default ``<run>/diagnostics``): ``report.md``, ``report.json``,
+``rollout_error.png`` (and ``calibration.png`` for an ensemble).
 """
 
 from __future__ import annotations
 
+import resource
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -98,6 +102,34 @@ def _common_length(episodes: list[TensorDictBase], needed: int, what: str) -> li
     return [e[:length] for e in long]
 
 
+@dataclass
+class GoalRun:
+    """A goal recipe's run loaded for diagnosis.
+
+    Attributes:
+        config: the run's config.
+        dataset: the dataset it trained on.
+        world_model: its model, the newest checkpoint's weights loaded, in eval mode.
+        normalizer: the action statistics it plans with (None: raw actions).
+    """
+
+    config: DictConfig
+    dataset: OfflineDataset
+    world_model: LatentWorldModel
+    normalizer: ActionNormalizer | None
+
+
+def load_goal_run(run_dir: Path) -> GoalRun:
+    """A ``tcwm-lewm`` / ``tcwm-tcwm`` run folder's config, dataset, model and action statistics."""
+    from tcwm_rl.recipes.evaluate import load_action_normalizer, load_run_config, load_world_model
+    from tcwm_rl.recipes.goal import prepare_dataset
+
+    cfg = load_run_config(run_dir, [])
+    dataset = prepare_dataset(cfg, collect=False)
+    world_model = load_world_model(cfg, run_dir, dataset).eval()
+    return GoalRun(cfg, dataset, world_model, load_action_normalizer(cfg, run_dir))
+
+
 def goal_run(
     run_dir: Path,
     episodes: int,
@@ -105,19 +137,18 @@ def goal_run(
     penalty: float = 1.0,
     dataset_dir: Path | None = None,
     out: Path | None = None,
+    tasks: int = 50,
 ) -> Trajectories:
     """A goal recipe's model on its dataset's held-out episodes (all, if none is held out), or
     on every episode of another dataset of its env (``dataset_dir``: shifted data, e.g. another
-    behaviour policy's); an ensemble's planner also with ``uncertainty_penalty=penalty``; the
-    memory check's goal evaluations write under ``out`` (None: not run)."""
-    from tcwm_rl.recipes.evaluate import load_action_normalizer, load_run_config, load_world_model
-    from tcwm_rl.recipes.goal import load_checked_dataset, prepare_dataset
+    behaviour policy's); the planner's exploitation gap on ``tasks`` goal tasks, an
+    ensemble's also with ``uncertainty_penalty=penalty``; the memory check's goal evaluations
+    write under ``out`` (None: not run)."""
+    from tcwm_rl.recipes.goal import load_checked_dataset
 
-    cfg = load_run_config(run_dir, [])
-    trained_on = prepare_dataset(cfg, collect=False)
-    world_model = load_world_model(cfg, run_dir, trained_on).eval()
-    normalizer = load_action_normalizer(cfg, run_dir)
-    dataset, held = trained_on, trained_on.split(cfg.dataset.holdout)[1]
+    loaded = load_goal_run(run_dir)
+    cfg, world_model, normalizer = loaded.config, loaded.world_model, loaded.normalizer
+    dataset, held = loaded.dataset, loaded.dataset.split(cfg.dataset.holdout)[1]
     if dataset_dir is not None:  # DatasetError naming what differs from the run's env
         dataset = load_checked_dataset(cfg, dataset_dir)
         held = dataset.episode_ids()
@@ -134,10 +165,10 @@ def goal_run(
     source = f"{len(chosen)} {kind}episodes of {dataset_dir or 'its dataset'}"
     latents = encode(world_model, steps)
     probes = interventions(cfg, dataset, world_model, steps, latents, actions, normalizer)
-    gap = exploitation(cfg, dataset, world_model, normalizer)
+    gap = exploitation(cfg, dataset, world_model, normalizer, count=tasks)
     penalised: tuple[float, ExploitationGap | str] | str = "skipped: the dynamics is no ensemble"
     if isinstance(world_model.dynamics.module, DynamicsEnsemble):
-        penalised = (penalty, exploitation(cfg, dataset, world_model, normalizer, penalty))
+        penalised = (penalty, exploitation(cfg, dataset, world_model, normalizer, penalty, tasks))
     memory = "skipped: no output folder"
     if out is not None:
         memory = memory_success(cfg, dataset, world_model, normalizer, out / "memory")
@@ -222,7 +253,7 @@ def exploitation(
     world_model: LatentWorldModel,
     normalizer: ActionNormalizer | None,
     penalty: float | None = None,
-    count: int = 16,
+    count: int = 50,
 ) -> ExploitationGap | str:
     """The planner's plans against random plans on ``count`` of the run's goal tasks (LeWM's
     protocol's): each plan's predicted goal cost against the goal cost of executing it in the
@@ -348,8 +379,9 @@ def load(
     penalty: float = 1.0,
     dataset_dir: Path | None = None,
     out: Path | None = None,
+    tasks: int = 50,
 ) -> Trajectories:
-    """The run's model and trajectories, by its recipe.
+    """The run's model and trajectories, by its recipe (torch at the run's ``num_threads``).
 
     Args:
         run_dir: a run folder (config.yaml and a checkpoint).
@@ -358,6 +390,7 @@ def load(
         penalty: the ``uncertainty_penalty`` an ensemble's planner is also measured with.
         dataset_dir: a goal run: another dataset of its env to diagnose on; None: its own.
         out: the report's folder (a goal run's memory check writes its evaluations there).
+        tasks: a goal run: the goal tasks its planner's exploitation gap is measured on.
 
     Returns:
         The model and data.
@@ -372,9 +405,11 @@ def load(
             f"diagnose: {path} does not exist; run= must be a recipe's output folder."
         )
     find_checkpoint(run_dir)  # CheckpointError naming the folder when there is none
-    recipe = OmegaConf.load(path).get("recipe")
+    run_cfg = OmegaConf.load(path)
+    recipe = run_cfg.get("recipe")
+    torch.set_num_threads(int(run_cfg.get("num_threads") or torch.get_num_threads()))  # the run's
     if recipe in GOAL_RECIPES:
-        return goal_run(run_dir, episodes, horizon, penalty, dataset_dir, out)
+        return goal_run(run_dir, episodes, horizon, penalty, dataset_dir, out, tasks)
     if dataset_dir is not None:
         raise ConfigError(
             "diagnose: dataset= takes another dataset of a goal run's env (tcwm-lewm, tcwm-tcwm); "
@@ -390,6 +425,7 @@ def run(
     horizon: int | None = None,
     penalty: float = 1.0,
     dataset_dir: Path | None = None,
+    tasks: int = 50,
 ) -> Path:
     """Diagnose ``run_dir`` and write the report.
 
@@ -400,14 +436,16 @@ def run(
         horizon: the longest open-loop horizon; None: the run's planning horizon.
         penalty: the ``uncertainty_penalty`` an ensemble's planner is also measured with.
         dataset_dir: a goal run: another dataset of its env to diagnose on; None: its own.
+        tasks: a goal run: the goal tasks its planner's exploitation gap is measured on.
 
     Returns:
         The report's Markdown file.
     """
     out = out or run_dir / "diagnostics"
     check_output_folder(out, "out")
+    start = time.perf_counter()
     torch.manual_seed(0)
-    data = load(run_dir, episodes, horizon, penalty, dataset_dir, out)
+    data = load(run_dir, episodes, horizon, penalty, dataset_dir, out, tasks)
     report = diagnose(
         data.world_model,
         data.latents,
@@ -418,23 +456,26 @@ def run(
         env_checks=data.env_checks,
     )
     title = f"Diagnostics of {run_dir.name} ({data.source})"
-    return write_report(report, out, title, OmegaConf.to_yaml(data.config))
+    peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+    cost = {"wall_s": round(time.perf_counter() - start, 1), "peak_rss_mb": round(peak_kib / 1024)}
+    return write_report(report, out, title, OmegaConf.to_yaml(data.config), cost)
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``tcwm-diagnose run=DIR [dataset=DIR] [out=DIR] [episodes=N] [horizon=H] [penalty=BETA]``."""
+    """``tcwm-diagnose run=DIR [dataset=DIR] [out=DIR] [episodes=N] [horizon=H] [penalty=BETA]
+    [tasks=N]``."""
     argv = sys.argv[1:] if argv is None else list(argv)
     if any(a in ("-h", "--help") for a in argv):
         print(__doc__)
         return
     args = dict(a.partition("=")[::2] for a in argv)
-    known = {"run", "dataset", "out", "episodes", "horizon", "penalty"}
+    known = {"run", "dataset", "out", "episodes", "horizon", "penalty", "tasks"}
     unknown = sorted(set(args) - known)
     try:
         if unknown or "run" not in args:
             raise ConfigError(
                 "diagnose: takes run=DIR [dataset=DIR] [out=DIR] [episodes=N] [horizon=H] "
-                f"[penalty=BETA], got {argv}."
+                f"[penalty=BETA] [tasks=N], got {argv}."
             )
         path = run(
             Path(args["run"]),
@@ -443,6 +484,7 @@ def main(argv: list[str] | None = None) -> None:
             int(args["horizon"]) if "horizon" in args else None,
             float(args.get("penalty", 1.0)),
             Path(args["dataset"]) if "dataset" in args else None,
+            int(args.get("tasks", 50)),
         )
     except (ConfigError, CheckpointError, DatasetError, ValueError) as err:
         sys.stderr.write(f"tcwm-diagnose: {err}\n")

@@ -47,3 +47,13 @@ def test_mismatched_rows_and_bad_fields_are_refused():
         )
     with pytest.raises(ValueError, match="one column for an angle"):
         StateField((0, 1), angle=True)
+
+
+def test_neighbour_retrieval_is_near_0_for_the_state_itself_and_1_for_a_constant_latent():
+    from tcwm_rl.diagnostics import neighbour_retrieval
+
+    g = torch.Generator().manual_seed(0)
+    trajectories = torch.rand(8, 50, 3, generator=g)  # [N, T, S] states across 8 episodes
+    assert neighbour_retrieval(trajectories, trajectories) < 0.3
+    constant = torch.zeros(8, 50, 4)  # every frame's nearest latent is an arbitrary one
+    assert neighbour_retrieval(constant, trajectories) == pytest.approx(1.0, abs=0.25)

@@ -20,6 +20,7 @@ NAMES = [
     "latent spread",
     "effective rank",
     "goal-distance quality",
+    "neighbour retrieval",
 ]
 
 
@@ -46,6 +47,7 @@ def test_a_lewm_run_gets_the_whole_report_with_its_goal_check(lewm_cfg, tmp_path
     assert run_files(tmp_path) == before  # the run and its data as they were
     values, report = findings(run / "diagnostics")
     assert set(NAMES) <= set(values) and report["rollout"]["horizons"] == [1, 2, 3]
+    assert report["wall_s"] > 0 and report["peak_rss_mb"] > 0  # what the diagnosis took
     proprio = values.pop("proprio head error, 3 steps (normalised)")
     assert proprio is None  # LeWM has no proprio head: skipped, said so
     assert values.pop("uncertainty calibration") is None  # no ensemble: skipped
@@ -80,6 +82,7 @@ def test_a_tdmpc_run_is_read_from_its_replay_buffer(tdmpc_tiny, tmp_path):
     values, report = findings(out)
     assert report["trajectories"] == 3 and report["steps"] == 100  # Pendulum's episodes
     assert values["goal-distance quality"] is None  # no true states: skipped, said so
+    assert values["neighbour retrieval"] is None
     assert values["action sensitivity"] > 0
 
 

@@ -1,0 +1,40 @@
+"""benchmarks/uncertainty_penalty.py measures a goal run's ensemble planner at each penalty (0
+the plain one) on the same tasks, and refuses a run without an ensemble."""
+
+import hashlib
+import json
+
+import pytest
+
+from tcwm_rl.recipes import lewm
+
+
+def _files(folder):
+    return {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in folder.rglob("*") if p.is_file()}
+
+
+def test_penalty_rows_on_the_same_tasks_and_an_untouched_run(lewm_cfg, tmp_path):
+    from benchmarks import uncertainty_penalty
+
+    lewm.run(lewm_cfg("train.steps=10", "model.dynamics_ensemble=2"))
+    run, results = tmp_path / "run", tmp_path / "penalty.json"
+    before = _files(run)
+    argv = [str(run), "--penalties", "5", "--tasks", "3", "--episodes", "2"]
+    uncertainty_penalty.main([*argv, "--results", str(results), "--out", str(tmp_path / "out")])
+    rows = json.loads(results.read_text())["runs"]
+    assert [r["penalty"] for r in rows] == [0.0, 5.0]
+    assert all(r["tasks"] == 3 and r["episodes"] == 2 and r["ensemble"] == 2 for r in rows)
+    assert rows[0]["random_gap"] == pytest.approx(rows[1]["random_gap"])  # the same starts
+    assert rows[0]["gap"] != pytest.approx(rows[1]["gap"])  # the penalty picks other plans
+    assert all(r["gap_ci"][0] <= r["gap"] <= r["gap_ci"][1] for r in rows)
+    assert "| run | recipe |" in results.with_suffix(".md").read_text()
+    assert _files(run) == before
+
+
+def test_a_run_without_an_ensemble_is_refused(lewm_cfg, tmp_path, capsys):
+    from benchmarks import uncertainty_penalty
+
+    lewm.run(lewm_cfg("train.steps=10"))
+    with pytest.raises(SystemExit):
+        uncertainty_penalty.main([str(tmp_path / "run"), "--results", str(tmp_path / "r.json")])
+    assert "model.dynamics_ensemble=K" in capsys.readouterr().err
