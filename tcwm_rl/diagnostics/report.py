@@ -148,6 +148,14 @@ def diagnose(
             sensitivity.ratio,
             "next-latent movement when the action is swapped, over the real next latents' "
             "spread: ~0 the model ignores actions",
+        ),
+    )
+    findings.append(
+        Finding(
+            "action sensitivity, over a real step",
+            sensitivity.per_step,
+            "the same movement over how far a real latent moves in one step: ~0 the model "
+            "ignores actions, ~2 actions alone drive each step (a velocity-commanded point)",
         )
     )
     flat = latents.reshape(-1, latents.shape[-1])

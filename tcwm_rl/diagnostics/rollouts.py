@@ -52,12 +52,18 @@ class ActionSensitivity:
             under its logged action and under an action drawn from elsewhere in the data.
         real_spread: the mean squared distance between two random real next latents.
         pairs: the swaps averaged.
+        real_step: the mean squared distance a real latent moves in one step, at the same steps.
+        per_step: ``moved`` over ``real_step``: the swap's effect against a whole real step's
+            (~0 ignores actions; in an env whose steps are driven by the action alone, such as
+            a point mass moved by its velocity command, near 2 for two independent actions).
     """
 
     ratio: float
     moved: float
     real_spread: float
     pairs: int
+    real_step: float
+    per_step: float
 
 
 def check_trajectories(latents: torch.Tensor, actions: torch.Tensor, steps: int) -> None:
@@ -259,7 +265,7 @@ def action_sensitivity(
         seed: seeds the draws.
 
     Returns:
-        The swap's movement over the real next latents' spread.
+        The swap's movement over the real next latents' spread and over a real step.
 
     Raises:
         ValueError: for shapes that do not fit, or trajectories shorter than history + 1.
@@ -280,7 +286,9 @@ def action_sensitivity(
     swapped = world_model.rollout(start, actions[other][:, None], **past)[:, -1]
     moved = float((logged.float() - swapped.float()).pow(2).sum(-1).mean())
     spread = random_pair_distance(latents[:, history:], seed=seed)
-    return ActionSensitivity(moved / max(spread, 1e-12), moved, spread, pairs)
+    step = float((latents[rows, cols + 1].float() - start.float()).pow(2).sum(-1).mean())
+    ratio, per_step = moved / max(spread, 1e-12), moved / max(step, 1e-12)
+    return ActionSensitivity(ratio, moved, spread, pairs, step, per_step)
 
 
 def rank_correlation(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:

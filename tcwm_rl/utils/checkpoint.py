@@ -176,15 +176,21 @@ def _damage(path: Path) -> str | None:
     return None
 
 
+# Meta fields added after checkpoints without them were written, and the value such a checkpoint
+# is read with: the tdmpc recipe ran TD-MPC2 alone before its method group existed.
+ABSENT_META = {"method": "tdmpc2"}
+
+
 def _mismatch(path: Path, metadata: dict[str, Any], expected_meta: dict[str, Any]) -> str | None:
-    """Why the checkpoint ``path`` with ``metadata`` is not one this run reads, or None."""
+    """Why the checkpoint ``path`` with ``metadata`` is not one this run reads, or None (a field
+    the checkpoint lacks read as its ``ABSENT_META`` value)."""
     if metadata.get("format") != CHECKPOINT_FORMAT:
         return (
             f"resume: checkpoint '{path}' has format {metadata.get('format')!r}; this version "
             f"reads format {CHECKPOINT_FORMAT}."
         )
     for field, expected in expected_meta.items():
-        found = metadata.get("meta", {}).get(field)
+        found = metadata.get("meta", {}).get(field, ABSENT_META.get(field))
         if found != expected:
             return (
                 f"resume: checkpoint '{path}' was written with {field}={found!r} but this run "

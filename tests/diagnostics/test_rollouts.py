@@ -63,6 +63,21 @@ def test_a_model_that_ignores_actions_drifts_and_does_not_move():
     assert error.normalized == sorted(error.normalized)  # grows with the horizon
     sensitivity = action_sensitivity(blind, latents, actions)
     assert sensitivity.ratio == 0.0 and sensitivity.real_spread > 0
+    assert sensitivity.per_step == 0.0 and sensitivity.real_step > 0
+
+
+def test_in_an_action_driven_system_a_swap_moves_as_far_as_two_real_steps():
+    """z' = z + B a: a step is its action alone, so swapping in an independent action moves the
+    prediction by E|B (a - a')|^2 = 2 E|B a|^2, twice a real step."""
+    m, b, _, _ = system()
+    g = torch.Generator().manual_seed(1)
+    actions = torch.rand(N, T, A, generator=g) * 2 - 1
+    steps = torch.cat([torch.zeros(N, 1, Z), (actions @ b.T)[:, :-1]], 1)  # z_t+1 - z_t = B a_t
+    latents = steps.cumsum(1) + torch.randn(N, 1, Z, generator=g)
+    exact = model(torch.eye(Z), b)
+    assert max(rollout_error(exact, latents, actions, horizon=3).mse) < 1e-8
+    sensitivity = action_sensitivity(exact, latents, actions, pairs=4096)
+    assert sensitivity.per_step == pytest.approx(2.0, rel=0.15)
 
 
 def test_goal_distance_quality_reads_how_latents_order_states():

@@ -271,3 +271,12 @@ def test_loaded_optimizer_state_takes_its_parameters_layout():
     assert torch.allclose(two_steps(True, load_optimizer_state), reference, atol=1e-6)
     plain = two_steps(True, torch.optim.Optimizer.load_state_dict)
     assert not torch.allclose(plain, reference, atol=1e-3)  # the bug this guards against
+
+
+def test_a_checkpoint_from_before_the_method_group_reads_as_tdmpc2(tmp_path, loop_of, fill):
+    loop = loop_of(seed=0)  # META has no "method": a checkpoint written before method= existed
+    fill(loop.buffer)
+    loop.save()
+    assert load_checkpoint(tmp_path, {**META, "method": "tdmpc2"})["loop"]["agent_steps"] == 0
+    with pytest.raises(CheckpointError, match="method='tdmpc2' but this run has method='tdmpc'"):
+        load_checkpoint(tmp_path, {**META, "method": "tdmpc"})
