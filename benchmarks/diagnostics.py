@@ -6,9 +6,11 @@ overconfident, read off the numbers.
     python -m benchmarks.diagnostics runs/lewm/tworoom-ens4-s1 runs/tcwm/tworoom-ens4-s1 \
         runs/tdmpc/dmc_cartpole-swingup-state-s1 --extra tasks=50
 
-Each report goes into its run's ``diagnostics/`` folder (``tcwm-diagnose``'s default) and keeps
-the run's torch threads (its ``num_threads``). Rows merge into
-``benchmarks/results/diagnostics.json`` (keyed by run folder name), with a Markdown table.
+Each report goes into its run's ``diagnostics/`` folder (``tcwm-diagnose``'s default; with
+``--dataset DIR``, another dataset of the goal runs' env, into ``diagnostics-<DIR's name>/``)
+and keeps the run's torch threads (its ``num_threads``). Rows merge into
+``benchmarks/results/diagnostics.json`` (keyed by run folder, recipe, env and dataset), with a
+Markdown table.
 """
 
 from __future__ import annotations
@@ -29,19 +31,25 @@ RESULTS = ROOT / "benchmarks" / "results" / "diagnostics.json"
 GAP, RANDOM_GAP = "exploitation gap, planner's plans", "exploitation gap, random plans"
 
 
-def diagnose_run(run_dir: Path, extra: list[str]) -> dict:
-    """``tcwm-diagnose`` on ``run_dir``; its findings, the run's recipe, env and model, and the
+def diagnose_run(run_dir: Path, extra: list[str], dataset: Path | None = None) -> dict:
+    """``tcwm-diagnose`` on ``run_dir`` (on its own data, or on ``dataset``: into
+    ``diagnostics-<dataset name>/``); its findings, the run's recipe, env and model, and the
     wall seconds and peak memory of the diagnosis (its report's)."""
-    cmd = [sys.executable, "-m", "tcwm_rl.recipes.diagnose", f"run={run_dir}", *extra]
-    run_subprocess(cmd)
-    report = json.loads((run_dir / "diagnostics" / "report.json").read_text())
+    out = run_dir / ("diagnostics" if dataset is None else f"diagnostics-{dataset.name}")
+    cmd = [sys.executable, "-m", "tcwm_rl.recipes.diagnose", f"run={run_dir}", f"out={out}"]
+    run_subprocess([*cmd, *extra, *([f"dataset={dataset}"] if dataset is not None else [])])
+    report = json.loads((out / "report.json").read_text())
     cfg = OmegaConf.load(run_dir / "config.yaml")
+    if dataset is not None:
+        data = dataset.name
+    else:
+        data = dataset_dir(cfg).name if "dataset" in cfg else "its replay buffer"
     return {
         "run": run_dir.name,
         "recipe": cfg.recipe if cfg.recipe != "tdmpc" else cfg.method,
         "env": str(cfg.env),
         "ensemble": int(cfg.model.get("dynamics_ensemble", 1)),
-        "dataset": dataset_dir(cfg).name if "dataset" in cfg else "its replay buffer",
+        "dataset": data,
         "extra": extra,
         "trajectories": report["trajectories"],
         "findings": {f["name"]: f["value"] for f in report["findings"]},
@@ -58,7 +66,7 @@ def _number(value: float | None) -> str:
 def table(rows: list[dict]) -> str:
     """One row per finding, one column per run, the wall time and memory last."""
     names = list(dict.fromkeys(n for r in rows for n in r["findings"]))
-    head = " | ".join(f"{r['recipe']} {r['env']} ({r['run']})" for r in rows)
+    head = " | ".join(f"{r['recipe']} {r['env']} ({r['run']}; {r['dataset']})" for r in rows)
     lines = [f"| diagnostic | {head} |", "|---|" + "---|" * len(rows)]
     for name in names:
         cells = " | ".join(_number(r["findings"].get(name)) for r in rows)
@@ -134,14 +142,18 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("runs", nargs="+", type=Path, help="run folders of any recipe")
     parser.add_argument("--extra", nargs="*", default=[], help="tcwm-diagnose's key=value")
+    parser.add_argument(
+        "--dataset", type=Path, default=None, help="goal runs: another dataset of their env"
+    )
     parser.add_argument("--results", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     payload = {}
     for run_dir in args.runs:
-        row = diagnose_run(run_dir, args.extra)
+        row = diagnose_run(run_dir, args.extra, args.dataset)
 
         def same(r: dict, row: dict = row) -> bool:
-            return r["run"] == row["run"] and r["env"] == row["env"]
+            keys = ("run", "recipe", "env", "dataset")
+            return all(r[k] == row[k] for k in keys)
 
         payload = merge_row(args.results, row, same)
     rows = payload["runs"]

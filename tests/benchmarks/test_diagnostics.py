@@ -24,3 +24,11 @@ def test_two_recipes_on_one_dataset_are_compared(lewm_cfg, tcwm_tiny, tmp_path):
     assert rows[1]["findings"]["proprio head error, 2 steps (normalised)"] is not None
     text = results.with_suffix(".md").read_text()
     assert "| action sensitivity |" in text and "**tworoom**, keeps action effects" in text
+    from tcwm_rl.recipes.goal import prepare_dataset
+
+    shifted = tmp_path / "random-policy"
+    prepare_dataset(lewm_cfg(f"dataset.path={shifted}", "dataset.policy=random", "seed=7"))
+    diagnostics.main([str(tmp_path / "run"), "--dataset", str(shifted), "--results", str(results)])
+    rows = json.loads(results.read_text())["runs"]
+    assert [r["dataset"] for r in rows] == ["data", "data", "random-policy"]  # a row more
+    assert (tmp_path / "run" / "diagnostics-random-policy" / "report.md").is_file()
