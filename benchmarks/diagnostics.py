@@ -24,7 +24,8 @@ from omegaconf import OmegaConf
 
 from benchmarks.goal_success import run_subprocess
 from benchmarks.results_file import merge_row, write_table
-from tcwm_rl.recipes.goal import dataset_dir
+from tcwm_rl.recipes.goal import GOAL_RECIPES, dataset_dir
+from tcwm_rl.recipes.tdmpc_settings import method_name
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results" / "diagnostics.json"
@@ -40,13 +41,14 @@ def diagnose_run(run_dir: Path, extra: list[str], dataset: Path | None = None) -
     run_subprocess([*cmd, *extra, *([f"dataset={dataset}"] if dataset is not None else [])])
     report = json.loads((out / "report.json").read_text())
     cfg = OmegaConf.load(run_dir / "config.yaml")
+    recipe = cfg.recipe if cfg.get("recipe") in GOAL_RECIPES else method_name(cfg)
     if dataset is not None:
         data = dataset.name
-    else:
-        data = dataset_dir(cfg).name if "dataset" in cfg else "its replay buffer"
+    else:  # an online run's data is its own
+        data = dataset_dir(cfg).name if "dataset" in cfg else f"{recipe} {run_dir.name}'s buffer"
     return {
         "run": run_dir.name,
-        "recipe": cfg.recipe if cfg.recipe != "tdmpc" else cfg.method,
+        "recipe": recipe,
         "env": str(cfg.env),
         "ensemble": int(cfg.model.get("dynamics_ensemble", 1)),
         "dataset": data,
