@@ -49,6 +49,10 @@ from tcwm_rl.recipes.goal import GOAL_RECIPES
 from tcwm_rl.utils import CheckpointError, find_checkpoint
 
 ENCODE_CHUNK = 256  # frames encoded per call
+NO_SIM_STATE = (
+    "skipped: a TD-MPC run is diagnosed on its replay buffer, which keeps no simulator state "
+    "to reset the env to"
+)
 
 
 @dataclass
@@ -369,7 +373,10 @@ def tdmpc_run(run_dir: Path, episodes: int, horizon: int | None) -> Trajectories
     steps = torch.stack(chosen)
     latents = encode(world_model, steps)
     source = f"the newest {len(chosen)} complete episodes of the replay buffer"
-    return Trajectories(world_model, latents, steps["action"].float(), None, horizon, cfg, source)
+    checks = EnvChecks(*[NO_SIM_STATE] * 4)
+    return Trajectories(
+        world_model, latents, steps["action"].float(), None, horizon, cfg, source, checks
+    )
 
 
 def load(
