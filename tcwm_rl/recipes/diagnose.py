@@ -34,6 +34,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
+from torchrl.checkpoint import Checkpoint
 
 from tcwm_rl.data import DEFAULT_TRAJ_KEY, ActionNormalizer, DatasetError, OfflineDataset
 from tcwm_rl.diagnostics.exploitation import ExploitationGap, exploitation_gap
@@ -49,10 +50,6 @@ from tcwm_rl.recipes.goal import GOAL_RECIPES
 from tcwm_rl.utils import CheckpointError, find_checkpoint
 
 ENCODE_CHUNK = 256  # frames encoded per call
-NO_SIM_STATE = (
-    "skipped: a TD-MPC run is diagnosed on its replay buffer, which keeps no simulator state "
-    "to reset the env to"
-)
 
 
 @dataclass
@@ -348,9 +345,15 @@ def memory_success(
     return rates[0], rates[1]
 
 
-def tdmpc_run(run_dir: Path, episodes: int, horizon: int | None) -> Trajectories:
-    """A TD-MPC run's model on the newest complete episodes of its replay buffer."""
+def tdmpc_run(
+    run_dir: Path, episodes: int, horizon: int | None, penalty: float = 1.0, tasks: int = 50
+) -> Trajectories:
+    """A TD-MPC run's model on the newest complete episodes of its replay buffer; in a
+    dm_control env also interventions and the planner's exploitation gap on ``tasks`` states
+    its planner visits (``recipes/diagnose_online.py``), an ensemble's also with
+    ``uncertainty_penalty=penalty``."""
     from tcwm_rl.recipes import tdmpc
+    from tcwm_rl.recipes.diagnose_online import online_env_checks
 
     cfg = OmegaConf.load(run_dir / "config.yaml")
     overrides = {"output_dir": str(run_dir), "eval_only": True, "resume": False}
@@ -373,7 +376,11 @@ def tdmpc_run(run_dir: Path, episodes: int, horizon: int | None) -> Trajectories
     steps = torch.stack(chosen)
     latents = encode(world_model, steps)
     source = f"the newest {len(chosen)} complete episodes of the replay buffer"
-    checks = EnvChecks(*[NO_SIM_STATE] * 4)
+    agent_steps = Checkpoint.read_component(find_checkpoint(run_dir), "loop")["agent_steps"]
+    key = tdmpc.observation_keys(cfg)[0]
+    checks = online_env_checks(cfg, loop, key, int(agent_steps), penalty, tasks)
+    if isinstance(checks, str):
+        checks = EnvChecks(*[checks] * 4)
     return Trajectories(
         world_model, latents, steps["action"].float(), None, horizon, cfg, source, checks
     )
@@ -422,7 +429,7 @@ def load(
             "diagnose: dataset= takes another dataset of a goal run's env (tcwm-lewm, tcwm-tcwm); "
             "a TD-MPC run is diagnosed on its replay buffer."
         )
-    return tdmpc_run(run_dir, episodes, horizon)
+    return tdmpc_run(run_dir, episodes, horizon, penalty, tasks)
 
 
 def run(

@@ -357,18 +357,11 @@ def build(
             discount = torch.tensor([tdmpc_discount(n) for n in env.episode_lengths])
     updater = build_updater(cfg, obs_shape, action_dim, discount, device, tasks=layout, **parts)
     world_model = updater.loss.world_model
-    search = {k: v for k, v in cfg.planner.items() if k != "mode"}
     planner: LatentMPC | PolicyPriorActor
     if cfg.planner.get("mode", "mpc") == "policy":
         planner, hooks = PolicyPriorActor(world_model), []
     else:
-        planner = LatentMPC(
-            world_model,
-            build_cost(cfg, world_model, discount),
-            action_dim,
-            proposal=build_proposal(cfg),
-            **{**search, "iterations": planner_iterations(cfg, action_dim)},
-        )
+        planner = build_planner(cfg, world_model, action_dim, discount)
         hooks = [functools.partial(planner_schedule(cfg), planner)]
     policy = planner
     if tasks is not None:
@@ -443,6 +436,33 @@ def _check_multitask_config(cfg: DictConfig, what: str) -> None:
             f"{what} embeds the task into a state vector and acts by the planner: obs=state "
             f"planner=mpc, got obs={cfg.obs} planner.mode={cfg.planner.get('mode', 'mpc')}."
         )
+
+
+def build_planner(
+    cfg: DictConfig,
+    world_model: LatentWorldModel,
+    action_dim: int,
+    discount: float | torch.Tensor,
+) -> LatentMPC:
+    """The run's MPC planner: ``cfg.planner``'s search over ``build_cost``'s cost.
+
+    Args:
+        cfg: a ``tdmpc`` config.
+        world_model: the world model planned with.
+        action_dim: the action width.
+        discount: the cost's discount (one per task for a multi-task model).
+
+    Returns:
+        The planner (its schedule, ``planner_schedule``, is the caller's).
+    """
+    search = {k: v for k, v in cfg.planner.items() if k != "mode"}
+    return LatentMPC(
+        world_model,
+        build_cost(cfg, world_model, discount),
+        action_dim,
+        proposal=build_proposal(cfg),
+        **{**search, "iterations": planner_iterations(cfg, action_dim)},
+    )
 
 
 def planner_schedule(cfg: DictConfig) -> PlannerSchedule:

@@ -158,3 +158,41 @@ def test_shifted_data_is_another_dataset_of_the_runs_env(lewm_cfg, tmp_path, cap
     with pytest.raises(SystemExit):
         diagnose.main([f"run={run}", f"dataset={other}"])
     assert "image_size" in capsys.readouterr().err
+
+
+def test_a_dm_control_run_gets_interventions_and_the_exploitation_gap(tdmpc_tiny, tmp_path):
+    """From states its planner visits, the env's physics set to each: the planner's and random
+    actions executed for real against the model's predictions, scored by its own cost."""
+    run = tmp_path / "run"
+    overrides = [*tdmpc_tiny, "env=dmc/cartpole-swingup", "action_repeat=8", "steps=300"]
+    tdmpc.run(compose_config(tdmpc.CONFIG_DIR, overrides=[*overrides, f"output_dir={run}"]))
+    before = run_files(run)
+    diagnose.main([f"run={run}", f"out={tmp_path / 'report'}", "episodes=2", "tasks=4"])
+    assert run_files(run) == before
+    values, report = findings(tmp_path / "report")
+    assert values["intervention error, logged actions (normalised)"] > 0
+    assert values["intervention error ratio"] > 0
+    assert "on 4 tasks" in next(
+        f["reading"] for f in report["findings"] if f["name"] == "exploitation gap, planner's plans"
+    )
+    assert values["exploitation gap, random plans"] is not None
+    assert values["exploitation gap, uncertainty-penalised planner"] is None  # no ensemble
+
+
+def test_resetting_to_a_visited_state_reproduces_its_step():
+    """``reset_to`` a state, then the same action: the same next observation as the first time."""
+    from tcwm_rl.envs import make_env
+    from tcwm_rl.recipes.diagnose_online import outcome, reset_to, sim_physics
+
+    env = make_env("dmc/cartpole-swingup", seed=0, action_repeat=2)
+    env.reset()
+    for _ in range(5):
+        env.rand_step()
+    state = torch.as_tensor(sim_physics(env).get_state().copy())
+    action = torch.full(env.action_spec.shape, 0.5)
+    first = outcome(env, state, action[None], "observation")
+    env.rand_step()  # elsewhere
+    again = outcome(env, state, action[None], "observation")
+    assert torch.allclose(first, again) and sim_physics(make_env("Pendulum-v1")) is None
+    reset_to(env, state)
+    assert torch.allclose(torch.as_tensor(sim_physics(env).get_state()), state.double())
