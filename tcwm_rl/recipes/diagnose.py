@@ -378,7 +378,8 @@ def tdmpc_run(
     source = f"the newest {len(chosen)} complete episodes of the replay buffer"
     agent_steps = Checkpoint.read_component(find_checkpoint(run_dir), "loop")["agent_steps"]
     key = tdmpc.observation_keys(cfg)[0]
-    checks = online_env_checks(cfg, loop, key, int(agent_steps), penalty, tasks)
+    scale = random_pair_distance(latents)
+    checks = online_env_checks(cfg, loop, key, int(agent_steps), scale, penalty, tasks)
     if isinstance(checks, str):
         checks = EnvChecks(*[checks] * 4)
     return Trajectories(

@@ -18,11 +18,12 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 from tcwm_rl.diagnostics.exploitation import ExploitationGap, exploitation_gap
 from tcwm_rl.diagnostics.interventions import InterventionError, intervention_error
 from tcwm_rl.diagnostics.report import EnvChecks
-from tcwm_rl.diagnostics.rollouts import random_pair_distance
 from tcwm_rl.loops import OnlineLoop
 from tcwm_rl.models import LatentWorldModel
 from tcwm_rl.modules import DynamicsEnsemble
 from tcwm_rl.planners import LatentMPC
+
+FIRST_SEED = 20_000  # the visited episodes' seeds count up from it
 
 
 def sim_physics(env: EnvBase) -> Any | None:
@@ -31,8 +32,10 @@ def sim_physics(env: EnvBase) -> Any | None:
     return getattr(getattr(base, "_env", None), "physics", None)
 
 
-def reset_to(env: EnvBase, state: torch.Tensor) -> None:
-    """Start a new episode of ``env`` and set its physics to ``state`` (``physics.get_state()``)."""
+def reset_to(env: EnvBase, seed: int, state: torch.Tensor) -> None:
+    """Start the episode of ``seed`` (the task's own draws at reset, such as reacher's target,
+    as they were) and set ``env``'s physics to ``state`` (``physics.get_state()``)."""
+    env.set_seed(seed)
     env.reset()
     physics = sim_physics(env)
     with physics.reset_context():
@@ -42,40 +45,50 @@ def reset_to(env: EnvBase, state: torch.Tensor) -> None:
 @dataclass
 class Visited:
     """The states the run's planner visited: observations ``[P, O]``, their physics states
-    ``[P, S]`` and the actions it took there ``[P, A]``."""
+    ``[P, S]``, the actions it took there ``[P, A]`` and their episodes' seeds ``[P]``."""
 
     observations: torch.Tensor
     states: torch.Tensor
     actions: torch.Tensor
+    seeds: list[int]
 
 
 @torch.no_grad()
 def visit(env: EnvBase, planner: LatentMPC, key: str, steps: int) -> Visited:
-    """``steps`` steps of ``planner`` acting deterministically in ``env`` (new episodes as
-    they end), each step's observation, physics state and action."""
+    """``steps`` steps of ``planner`` acting deterministically in ``env`` (episodes seeded
+    ``FIRST_SEED``, ``FIRST_SEED + 1``, ... as they end), each step's observation, physics
+    state, action and episode seed."""
     physics = sim_physics(env)
     rows: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
+    seeds: list[int] = []
+    seed = FIRST_SEED
     planner.reset()
+    env.set_seed(seed)
     td = env.reset()
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         while len(rows) < steps:
             state = torch.as_tensor(physics.get_state().copy())
             td = planner(td)
             rows.append((td.get(key).float().clone(), state, td.get("action").clone()))
+            seeds.append(seed)
             td = env.step(td)
             if bool(td.get(("next", "done")).any()):
+                seed += 1
                 planner.reset()
+                env.set_seed(seed)
                 td = env.reset()
             else:
                 td = step_mdp(td)
     observations, states, actions = (torch.stack(parts) for parts in zip(*rows, strict=True))
-    return Visited(observations, states, actions)
+    return Visited(observations, states, actions, seeds)
 
 
-def outcome(env: EnvBase, state: torch.Tensor, actions: torch.Tensor, key: str) -> torch.Tensor:
-    """Reset ``env`` to ``state`` and take ``actions`` ``[H, A]``; the observations after each
-    ``[H, O]``."""
-    reset_to(env, state)
+def outcome(
+    env: EnvBase, seed: int, state: torch.Tensor, actions: torch.Tensor, key: str
+) -> torch.Tensor:
+    """Reset ``env`` to ``state`` of the episode of ``seed`` and take ``actions`` ``[H, A]``;
+    the observations after each ``[H, O]``."""
+    reset_to(env, seed, state)
     seen = []
     for action in actions:
         td = env.step(TensorDict({"action": action}, batch_size=[]))
@@ -94,11 +107,17 @@ def random_actions(
 
 @torch.no_grad()
 def interventions(
-    env: EnvBase, world_model: LatentWorldModel, visited: Visited, key: str, probes: int = 64
+    env: EnvBase,
+    world_model: LatentWorldModel,
+    visited: Visited,
+    key: str,
+    scale: float,
+    probes: int = 64,
 ) -> InterventionError:
     """From ``probes`` visited states, the planner's own action and a uniformly random one
     executed in the env reset to the state, their encoded outcomes against the model's
-    one-step predictions."""
+    one-step predictions, normalised by ``scale`` (the diagnosed data's random-pair distance,
+    as the report's rollout error)."""
     generator = torch.Generator().manual_seed(0)
     rows = torch.randperm(len(visited.states), generator=generator)[:probes]
     logged = visited.actions[rows]
@@ -107,7 +126,7 @@ def interventions(
         world_model.encode_obs(
             torch.stack(
                 [
-                    outcome(env, visited.states[r], a[None], key)[0]
+                    outcome(env, visited.seeds[r], visited.states[r], a[None], key)[0]
                     for r, a in zip(rows, acts, strict=True)
                 ]
             )
@@ -122,7 +141,7 @@ def interventions(
         logged,
         random,
         *outcomes,
-        random_pair_distance(latents[None]),
+        scale,
     )
 
 
@@ -151,7 +170,10 @@ def exploitation(
             ("random", random_actions(env, plan.shape[:1], generator)),
         ):
             seen = torch.cat(
-                [visited.observations[r][None], outcome(env, visited.states[r], actions, key)]
+                [
+                    visited.observations[r][None],
+                    outcome(env, visited.seeds[r], visited.states[r], actions, key),
+                ]
             )
             real = world_model.encode_obs(seen)  # [H + 1, Z]
             imagined = world_model.rollout(real[:1], actions[None])[0]
@@ -162,10 +184,17 @@ def exploitation(
 
 
 def online_env_checks(
-    cfg: DictConfig, loop: OnlineLoop, key: str, agent_steps: int, penalty: float, tasks: int
+    cfg: DictConfig,
+    loop: OnlineLoop,
+    key: str,
+    agent_steps: int,
+    scale: float,
+    penalty: float,
+    tasks: int,
 ) -> EnvChecks | str:
     """The env checks of a TD-MPC run whose env is dm_control's (``loop``'s models loaded at
-    ``agent_steps``), or why they are skipped."""
+    ``agent_steps``; ``scale`` the intervention errors' normaliser), or why they are
+    skipped."""
     from tcwm_rl.recipes import tdmpc
 
     env = loop.eval_env
@@ -185,7 +214,7 @@ def online_env_checks(
     cost = tdmpc.build_cost(
         OmegaConf.merge(cfg, {"uncertainty_penalty": 0.0}), world_model, discount
     )
-    probes = interventions(env, world_model, visited, key)
+    probes = interventions(env, world_model, visited, key, scale)
     gap = exploitation(env, world_model, plain, cost, visited, key, tasks)
     penalised: tuple[float, ExploitationGap] | str = "skipped: the dynamics is no ensemble"
     if isinstance(world_model.dynamics.module, DynamicsEnsemble):

@@ -7,6 +7,7 @@ import json
 
 import pytest
 import torch
+from tensordict import TensorDict
 
 from tcwm_rl.diagnostics.report import diagnose as diagnose_trajectories
 from tcwm_rl.diagnostics.report import write_report
@@ -180,19 +181,21 @@ def test_a_dm_control_run_gets_interventions_and_the_exploitation_gap(tdmpc_tiny
 
 
 def test_resetting_to_a_visited_state_reproduces_its_step():
-    """``reset_to`` a state, then the same action: the same next observation as the first time."""
+    """``reset_to`` a state of a seeded episode, then the same action: the same next observation
+    as the first time, reacher's target (drawn at reset, not in the physics state) included."""
     from tcwm_rl.envs import make_env
-    from tcwm_rl.recipes.diagnose_online import outcome, reset_to, sim_physics
+    from tcwm_rl.recipes.diagnose_online import reset_to, sim_physics
 
-    env = make_env("dmc/cartpole-swingup", seed=0, action_repeat=2)
+    env = make_env("dmc/reacher-easy", seed=0, action_repeat=4)
+    env.set_seed(3)
     env.reset()
     for _ in range(5):
         env.rand_step()
     state = torch.as_tensor(sim_physics(env).get_state().copy())
     action = torch.full(env.action_spec.shape, 0.5)
-    first = outcome(env, state, action[None], "observation")
-    env.rand_step()  # elsewhere
-    again = outcome(env, state, action[None], "observation")
-    assert torch.allclose(first, again) and sim_physics(make_env("Pendulum-v1")) is None
-    reset_to(env, state)
+    first = env.step(TensorDict({"action": action}))["next", "observation"]
+    env.reset()  # another episode: another target
+    reset_to(env, 3, state)
     assert torch.allclose(torch.as_tensor(sim_physics(env).get_state()), state.double())
+    again = env.step(TensorDict({"action": action}))["next", "observation"]
+    assert torch.allclose(first, again) and sim_physics(make_env("Pendulum-v1")) is None
