@@ -68,8 +68,10 @@ def _number(value: float | None) -> str:
 def table(rows: list[dict]) -> str:
     """One row per finding, one column per run, the wall time and memory last."""
     names = list(dict.fromkeys(n for r in rows for n in r["findings"]))
-    head = " | ".join(f"{r['recipe']} {r['env']} ({r['run']}; {r['dataset']})" for r in rows)
+    head = " | ".join(f"{r['recipe']} {r['env']}" for r in rows)
     lines = [f"| diagnostic | {head} |", "|---|" + "---|" * len(rows)]
+    for label, key in (("run folder", "run"), ("data", "dataset"), ("ensemble K", "ensemble")):
+        lines.append(f"| {label} | " + " | ".join(str(r[key]) for r in rows) + " |")
     for name in names:
         cells = " | ".join(_number(r["findings"].get(name)) for r in rows)
         lines.append(f"| {name} | {cells} |")
