@@ -277,17 +277,20 @@ def exploitation(
     env = make_goal_gym_env(cfg.env, image_size=cfg.model.image_size, **env_options(cfg))
     meta, generator = dataset.meta, torch.Generator().manual_seed(1)
     paths: dict[str, list] = {"planned": [], "random": []}
-    goals = []
+    starts, goals = [], []
     for task in tasks:
         obs, _ = env.reset(options={"state": task.start_state, "goal_state": task.goal_state})
+        starts.append(observation(obs))
         goals.append(observation(obs, "goal_"))
-        start, goal = observation(obs), goals[-1]
-        td = TensorDict(
-            {**start.to_dict(), **{f"goal_{k}": v for k, v in goal.items()}, "is_init": True}
-        ).unsqueeze(0)
-        planner.reset()
-        planner.plan(td)
-        plan = planner.warm_start_mean[0]  # [H, A], the planner's action space
+    start, goal = torch.stack(starts), torch.stack(goals)
+    td = TensorDict(
+        {**start.to_dict(), **{f"goal_{k}": v for k, v in goal.items()}},
+        batch_size=[len(tasks)],
+    )
+    td.set("is_init", torch.ones(len(tasks), dtype=torch.bool))
+    planner.reset()
+    planner.plan(td)  # every task in one batch
+    for task, plan in zip(tasks, planner.warm_start_mean, strict=True):  # [H, A] each
         raw_random = float(meta.action_low) + float(
             meta.action_high - meta.action_low
         ) * torch.rand(plan.shape, generator=generator)
@@ -305,11 +308,8 @@ def exploitation(
             paths[name].append((imagined, real, model_plan))
     env.close()
     context = TensorDict(
-        {
-            "goal_latent": encode(world_model, torch.stack(goals)[:, None])[:, 0],
-            "goal_proprio": torch.stack([g["proprio"] for g in goals]),
-        },
-        batch_size=[len(goals)],
+        {"goal_latent": encode(world_model, goal[:, None])[:, 0], "goal_proprio": goal["proprio"]},
+        batch_size=[len(tasks)],
     )
     stacked = {
         k: tuple(torch.stack(parts) for parts in zip(*v, strict=True)) for k, v in paths.items()
