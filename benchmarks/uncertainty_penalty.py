@@ -7,7 +7,8 @@ second is its goal success on ``--episodes`` episodes of the run's protocol. Bot
 
     python -m benchmarks.uncertainty_penalty runs/lewm/tworoom-ens4-s1 --penalties 0.5 1 2
 
-Every BETA plans on the same tasks, from the same seeds. The gap is always that of the plain
+Every BETA plans on the same tasks, from the same seeds (``--without-plain`` adds penalties to
+rows measured before without measuring the plain planner again). The gap is always that of the plain
 goal cost: the penalty changes which plans are picked, never how a plan is scored. The
 evaluations write under ``--out``; nothing of the run changes. Rows merge into
 ``benchmarks/results/uncertainty_penalty.json`` (keyed by run and BETA), with a Markdown table.
@@ -95,6 +96,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--episodes", type=int, default=50, help="episodes of the success")
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_uncertainty")
     parser.add_argument("--results", type=Path, default=RESULTS)
+    parser.add_argument(
+        "--without-plain",
+        action="store_true",
+        help="only the --penalties given (the plain planner's row, penalty 0, merged before)",
+    )
     args = parser.parse_args(argv)
     if any(p < 0 for p in args.penalties):
         parser.error(f"--penalties must be >= 0, got {args.penalties}")
@@ -104,7 +110,7 @@ def main(argv: list[str] | None = None) -> None:
             f"{args.run} has no dynamics ensemble; train it with model.dynamics_ensemble=K (K >= 2)"
         )
     payload = {}
-    for penalty in sorted({0.0, *args.penalties}):
+    for penalty in sorted({*args.penalties} | (set() if args.without_plain else {0.0})):
         row = measure(run, name, penalty, args.tasks, args.episodes, args.out / name)
 
         def same(r: dict, row: dict = row) -> bool:

@@ -29,6 +29,10 @@ def test_penalty_rows_on_the_same_tasks_and_an_untouched_run(lewm_cfg, tmp_path)
     assert all(r["gap_ci"][0] <= r["gap"] <= r["gap_ci"][1] for r in rows)
     assert "| run | recipe |" in results.with_suffix(".md").read_text()
     assert _files(run) == before
+    more = ["--penalties", "9", "--without-plain", "--tasks", "3", "--episodes", "2"]
+    uncertainty_penalty.main([str(run), *more, "--results", str(results), "--out", str(tmp_path)])
+    again = json.loads(results.read_text())["runs"]
+    assert [r["penalty"] for r in again] == [0.0, 5.0, 9.0] and again[:2] == rows  # kept as were
 
 
 def test_a_run_without_an_ensemble_is_refused(lewm_cfg, tmp_path, capsys):
