@@ -3,7 +3,9 @@ planned with ``uncertainty_penalty=BETA`` for each BETA (0 is the plain planner)
 two numbers. The first is the exploitation gap: the realised minus the predicted goal cost of
 the plans it picks, on ``--tasks`` goal tasks, against random plans from the same starts. The
 second is its goal success on ``--episodes`` episodes of the run's protocol. Both come with
-95% intervals.
+95% intervals. Against the plain planner each row also gets its gap's change, task by task
+on the same tasks (a paired interval: it removes what the tasks share, so it resolves a change
+the two gaps' own intervals cannot), and its success's change in points.
 
     python -m benchmarks.uncertainty_penalty runs/lewm/tworoom-ens4-s1 --penalties 0.5 1 2
 
@@ -24,6 +26,7 @@ import torch
 from omegaconf import OmegaConf
 
 from benchmarks.results_file import merge_row, write_table
+from tcwm_rl.diagnostics import paired_change
 from tcwm_rl.modules import DynamicsEnsemble
 from tcwm_rl.recipes.diagnose import GoalRun, exploitation, load_goal_run
 from tcwm_rl.recipes.goal import evaluate_planner
@@ -57,6 +60,7 @@ def measure(run: GoalRun, name: str, penalty: float, tasks: int, episodes: int, 
         "tasks": gap.tasks,
         "gap": gap.planned,
         "gap_ci": list(gap.planned_ci),
+        "gaps": list(gap.planned_gaps),
         "random_gap": gap.random,
         "random_gap_ci": list(gap.random_ci),
         "success": planner["success_rate"],
@@ -68,20 +72,34 @@ def measure(run: GoalRun, name: str, penalty: float, tasks: int, episodes: int, 
     }
 
 
+def against_plain(row: dict, rows: list[dict]) -> tuple[str, str]:
+    """The row's gap minus the plain planner's, task by task on the same tasks (95% CI), and
+    its success minus the plain one's in points; "-" for the plain row or without one."""
+    plain = [r for r in rows if r["run"] == row["run"] and r["penalty"] == 0]
+    if row["penalty"] == 0 or not plain or len(plain[0].get("gaps", [])) != len(row["gaps"]):
+        return "-", "-"
+    change, (low, high) = paired_change(row["gaps"], plain[0]["gaps"])
+    points = 100 * (row["success"] - plain[0]["success"])
+    return f"{change:.3g} ({low:.3g} to {high:.3g})", f"{points:+.0f}"
+
+
 def table(rows: list[dict]) -> str:
     lines = [
         "| run | recipe | env | K | penalty | gap, planner (95% CI) | gap, random plans (95% CI) "
-        "| tasks | success (95% CI) | random success | episodes | plan ms | wall s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| gap minus plain's, paired (95% CI) | tasks | success (95% CI) | success minus "
+        "plain's, points | random success | episodes | plan ms | wall s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
+        change, points = against_plain(r, rows)
         lines.append(
             f"| {r['run']} | {r['recipe']} | {r['env']} | {r['ensemble']} | {r['penalty']:g} | "
             f"{r['gap']:.3g} ({r['gap_ci'][0]:.3g} to {r['gap_ci'][1]:.3g}) | "
             f"{r['random_gap']:.3g} ({r['random_gap_ci'][0]:.3g} to {r['random_gap_ci'][1]:.3g}) "
-            f"| {r['tasks']} | {100 * r['success']:.0f}% ({100 * r['success_ci'][0]:.0f}-"
-            f"{100 * r['success_ci'][1]:.0f}) | {100 * r['random_success']:.0f}% | "
-            f"{r['episodes']} | {r['plan_ms']:.0f} | {r['wall_s']:.0f} |"
+            f"| {change} | {r['tasks']} | {100 * r['success']:.0f}% "
+            f"({100 * r['success_ci'][0]:.0f}-{100 * r['success_ci'][1]:.0f}) | {points} | "
+            f"{100 * r['random_success']:.0f}% | {r['episodes']} | {r['plan_ms']:.0f} | "
+            f"{r['wall_s']:.0f} |"
         )
     return "\n".join(lines)
 

@@ -3,7 +3,7 @@ latent slice acts, how its rollouts drift and move with actions, what it predict
 executed off the data)."""
 
 from tcwm_rl.diagnostics.collapse import latent_spread, linear_probe_r2
-from tcwm_rl.diagnostics.exploitation import ExploitationGap, exploitation_gap
+from tcwm_rl.diagnostics.exploitation import ExploitationGap, exploitation_gap, paired_change
 from tcwm_rl.diagnostics.interventions import InterventionError, intervention_error
 from tcwm_rl.diagnostics.neighbours import StateField, neighbour_retrieval, neighbour_state_errors
 from tcwm_rl.diagnostics.perturbation import (
@@ -45,6 +45,7 @@ __all__ = [
     "linear_probe_r2",
     "neighbour_retrieval",
     "neighbour_state_errors",
+    "paired_change",
     "proprio_rollout_error",
     "reconstruction_sensitivity",
     "swap_slice",

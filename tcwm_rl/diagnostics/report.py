@@ -11,7 +11,7 @@ from pathlib import Path
 import torch
 
 from tcwm_rl.diagnostics.collapse import latent_spread
-from tcwm_rl.diagnostics.exploitation import ExploitationGap
+from tcwm_rl.diagnostics.exploitation import ExploitationGap, paired_change
 from tcwm_rl.diagnostics.interventions import InterventionError
 from tcwm_rl.diagnostics.neighbours import neighbour_retrieval
 from tcwm_rl.diagnostics.rollouts import (
@@ -287,6 +287,16 @@ def diagnose(
                 "below the plain planner's the penalty keeps plans where the model is right",
             )
         )
+        if not isinstance(exploitation, str) and exploitation.tasks == gap.tasks:
+            change, (c_low, c_high) = paired_change(gap.planned_gaps, exploitation.planned_gaps)
+            findings.append(
+                Finding(
+                    "exploitation gap change, penalised minus plain",
+                    change,
+                    f"per task on the same {gap.tasks} tasks (95% CI {c_low:.3g} to "
+                    f"{c_high:.3g}): an interval below 0 is a gap the penalty lowers",
+                )
+            )
     bins = None
     if not isinstance(world_model.dynamics.module, DynamicsEnsemble):
         findings.append(

@@ -27,7 +27,14 @@ def test_penalty_rows_on_the_same_tasks_and_an_untouched_run(lewm_cfg, tmp_path)
     assert rows[0]["random_gap"] == pytest.approx(rows[1]["random_gap"])  # the same starts
     assert rows[0]["gap"] != pytest.approx(rows[1]["gap"])  # the penalty picks other plans
     assert all(r["gap_ci"][0] <= r["gap"] <= r["gap_ci"][1] for r in rows)
-    assert "| run | recipe |" in results.with_suffix(".md").read_text()
+    assert all(len(r["gaps"]) == 3 for r in rows)
+    change, points = uncertainty_penalty.against_plain(rows[1], rows)
+    paired = sum(a - b for a, b in zip(rows[1]["gaps"], rows[0]["gaps"], strict=True)) / 3
+    assert float(change.split()[0]) == pytest.approx(paired, rel=1e-2, abs=1e-3)
+    assert points == f"{100 * (rows[1]['success'] - rows[0]['success']):+.0f}"
+    assert uncertainty_penalty.against_plain(rows[0], rows) == ("-", "-")
+    table = results.with_suffix(".md").read_text()
+    assert "| run | recipe |" in table and "gap minus plain's, paired" in table
     assert _files(run) == before
     more = ["--penalties", "9", "--without-plain", "--tasks", "3", "--episodes", "2"]
     uncertainty_penalty.main([str(run), *more, "--results", str(results), "--out", str(tmp_path)])

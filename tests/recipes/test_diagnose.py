@@ -139,6 +139,12 @@ def test_a_dynamics_ensemble_trains_and_reports_its_calibration(
     assert (run / "diagnostics" / "calibration.png").is_file()
     penalised = values["exploitation gap, uncertainty-penalised planner"]
     assert (penalised is None) == (recipe == "tdmpc")  # goal runs plan in a resettable env
+    change = values.get("exploitation gap change, penalised minus plain")  # task by task
+    if recipe == "lewm":
+        plain = values["exploitation gap, planner's plans"]
+        assert change == pytest.approx(penalised - plain, rel=1e-3, abs=1e-4)
+    else:
+        assert change is None
     with pytest.raises(ConfigError, match="model.dynamics_ensemble=K"):
         overrides = [*tdmpc_tiny, "uncertainty_penalty=1.0", f"output_dir={tmp_path / 'x'}"]
         tdmpc.build(compose_config(tdmpc.CONFIG_DIR, overrides=overrides))
