@@ -5,7 +5,10 @@ run's model and data; a user's own ``LatentWorldModel`` goes through ``diagnose`
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import torch
@@ -58,12 +61,22 @@ class EnvChecks:
         penalised: ``(weight, gap)`` of the planner with ``uncertainty_penalty=weight``.
         memory_success: the planner's goal success from the current frame alone and from the
             model's whole window.
+        seconds: what each check took, by name (``timed``).
     """
 
     interventions: InterventionError | str = NO_ENV
     exploitation: ExploitationGap | str = NO_ENV
     penalised: tuple[float, ExploitationGap | str] | str = NO_ENV
     memory_success: tuple[float, float] | str = NO_ENV
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+@contextmanager
+def timed(seconds: dict[str, float], name: str) -> Iterator[None]:
+    """Record the wall seconds of the block under ``seconds[name]``."""
+    start = time.perf_counter()
+    yield
+    seconds[name] = round(time.perf_counter() - start, 1)
 
 
 @dataclass(frozen=True)
@@ -371,6 +384,9 @@ def write_report(
         took = (
             f" Diagnosed in {cost['wall_s'] / 60:.1f} min, peak RSS {cost['peak_rss_mb']:.0f} MB."
         )
+        if cost.get("stage_s"):
+            stages = ", ".join(f"{k} {v / 60:.1f}" for k, v in cost["stage_s"].items())
+            took += f" Of which, in min: {stages}."
     rows = [
         f"| {f.name} | {'-' if f.value is None else f'{f.value:.4g}'} | {f.reading} |"
         for f in report.findings

@@ -37,9 +37,9 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.checkpoint import Checkpoint
 
 from tcwm_rl.data import DEFAULT_TRAJ_KEY, ActionNormalizer, DatasetError, OfflineDataset
-from tcwm_rl.diagnostics.exploitation import ExploitationGap, exploitation_gap
+from tcwm_rl.diagnostics.exploitation import PLAN_SEED, ExploitationGap, exploitation_gap
 from tcwm_rl.diagnostics.interventions import InterventionError, intervention_error
-from tcwm_rl.diagnostics.report import EnvChecks, diagnose, write_report
+from tcwm_rl.diagnostics.report import EnvChecks, diagnose, timed, write_report
 from tcwm_rl.diagnostics.rollouts import random_pair_distance
 from tcwm_rl.envs import make_goal_gym_env
 from tcwm_rl.envs.multitask import is_multitask
@@ -164,16 +164,21 @@ def goal_run(
     states = steps["proprio"].float() if "proprio" in steps else None
     kind = "held-out " if len(held) >= 2 and dataset_dir is None else ""
     source = f"{len(chosen)} {kind}episodes of {dataset_dir or 'its dataset'}"
-    latents = encode(world_model, steps)
-    probes = interventions(cfg, dataset, world_model, steps, latents, actions, normalizer)
-    gap = exploitation(cfg, dataset, world_model, normalizer, count=tasks)
+    latents, seconds = encode(world_model, steps), {}
+    with timed(seconds, "interventions"):
+        probes = interventions(cfg, dataset, world_model, steps, latents, actions, normalizer)
+    with timed(seconds, "exploitation gap"):
+        gap = exploitation(cfg, dataset, world_model, normalizer, count=tasks)
     penalised: tuple[float, ExploitationGap | str] | str = "skipped: the dynamics is no ensemble"
     if isinstance(world_model.dynamics.module, DynamicsEnsemble):
-        penalised = (penalty, exploitation(cfg, dataset, world_model, normalizer, penalty, tasks))
+        with timed(seconds, "penalised gap"):
+            gap_p = exploitation(cfg, dataset, world_model, normalizer, penalty, tasks)
+        penalised = (penalty, gap_p)
     memory = "skipped: no output folder"
     if out is not None:
-        memory = memory_success(cfg, dataset, world_model, normalizer, out / "memory")
-    checks = EnvChecks(probes, gap, penalised, memory)
+        with timed(seconds, "memory"):
+            memory = memory_success(cfg, dataset, world_model, normalizer, out / "memory")
+    checks = EnvChecks(probes, gap, penalised, memory, seconds)
     return Trajectories(world_model, latents, actions, states, horizon, cfg, source, checks)
 
 
@@ -273,6 +278,7 @@ def exploitation(
         return "skipped: fewer than 2 goal tasks in the dataset"
     planning = cfg if penalty is None else OmegaConf.merge(cfg, {"uncertainty_penalty": penalty})
     planner = build_goal_planner(planning, world_model, block_dim(dataset), normalizer)
+    torch.manual_seed(PLAN_SEED)  # every planner compared plans on the same noise
     goal_cost = build_goal_cost(OmegaConf.merge(cfg, {"uncertainty_penalty": 0.0}), world_model)
     env = make_goal_gym_env(cfg.env, image_size=cfg.model.image_size, **env_options(cfg))
     meta, generator = dataset.meta, torch.Generator().manual_seed(1)
@@ -473,6 +479,8 @@ def run(
     title = f"Diagnostics of {run_dir.name} ({data.source})"
     peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
     cost = {"wall_s": round(time.perf_counter() - start, 1), "peak_rss_mb": round(peak_kib / 1024)}
+    if not isinstance(data.env_checks, str):
+        cost["stage_s"] = data.env_checks.seconds
     return write_report(report, out, title, OmegaConf.to_yaml(data.config), cost)
 
 

@@ -15,9 +15,9 @@ from tensordict import TensorDict
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
-from tcwm_rl.diagnostics.exploitation import ExploitationGap, exploitation_gap
+from tcwm_rl.diagnostics.exploitation import PLAN_SEED, ExploitationGap, exploitation_gap
 from tcwm_rl.diagnostics.interventions import InterventionError, intervention_error
-from tcwm_rl.diagnostics.report import EnvChecks
+from tcwm_rl.diagnostics.report import EnvChecks, timed
 from tcwm_rl.loops import OnlineLoop
 from tcwm_rl.models import LatentWorldModel
 from tcwm_rl.modules import DynamicsEnsemble
@@ -159,6 +159,7 @@ def exploitation(
     executed open loop; their ``cost`` (the run's plain ``RewardValueCost``) on the encoded real
     path against on the model's rollout of the plan."""
     generator = torch.Generator().manual_seed(1)
+    torch.manual_seed(PLAN_SEED)  # every planner compared plans on the same noise
     rows = torch.randperm(len(visited.states), generator=generator)[:count]
     paths: dict[str, list] = {"planned": [], "random": []}
     for r in rows:
@@ -209,17 +210,20 @@ def online_env_checks(
         planner.set_search(**tdmpc.planner_schedule(cfg).settings(agent_steps))
         return planner
 
-    plain = planner_with(0.0)
-    visited = visit(env, plain, key, max(tasks, 64) * 2)
+    plain, seconds = planner_with(0.0), {}
+    with timed(seconds, "visits"):
+        visited = visit(env, plain, key, max(tasks, 64) * 2)
     cost = tdmpc.build_cost(
         OmegaConf.merge(cfg, {"uncertainty_penalty": 0.0}), world_model, discount
     )
-    probes = interventions(env, world_model, visited, key, scale)
-    gap = exploitation(env, world_model, plain, cost, visited, key, tasks)
+    with timed(seconds, "interventions"):
+        probes = interventions(env, world_model, visited, key, scale)
+    with timed(seconds, "exploitation gap"):
+        gap = exploitation(env, world_model, plain, cost, visited, key, tasks)
     penalised: tuple[float, ExploitationGap] | str = "skipped: the dynamics is no ensemble"
     if isinstance(world_model.dynamics.module, DynamicsEnsemble):
-        penalised = (
-            penalty,
-            exploitation(env, world_model, planner_with(penalty), cost, visited, key, tasks),
-        )
-    return EnvChecks(probes, gap, penalised, "skipped: a Markov model plans from the current frame")
+        with timed(seconds, "penalised gap"):
+            gap_p = exploitation(env, world_model, planner_with(penalty), cost, visited, key, tasks)
+        penalised = (penalty, gap_p)
+    memory = "skipped: a Markov model plans from the current frame"
+    return EnvChecks(probes, gap, penalised, memory, seconds)

@@ -49,6 +49,9 @@ def test_a_lewm_run_gets_the_whole_report_with_its_goal_check(lewm_cfg, tmp_path
     values, report = findings(run / "diagnostics")
     assert set(NAMES) <= set(values) and report["rollout"]["horizons"] == [1, 2, 3]
     assert report["wall_s"] > 0 and report["peak_rss_mb"] > 0  # what the diagnosis took
+    stages = report["stage_s"]  # and each env check of it
+    assert {"interventions", "exploitation gap", "memory"} <= set(stages)
+    assert sum(stages.values()) <= report["wall_s"] + 0.1
     proprio = values.pop("proprio head error, 3 steps (normalised)")
     assert proprio is None  # LeWM has no proprio head: skipped, said so
     assert values.pop("uncertainty calibration") is None  # no ensemble: skipped
@@ -148,6 +151,17 @@ def test_a_dynamics_ensemble_trains_and_reports_its_calibration(
     with pytest.raises(ConfigError, match="model.dynamics_ensemble=K"):
         overrides = [*tdmpc_tiny, "uncertainty_penalty=1.0", f"output_dir={tmp_path / 'x'}"]
         tdmpc.build(compose_config(tdmpc.CONFIG_DIR, overrides=overrides))
+
+
+def test_planners_compared_plan_on_the_same_noise(lewm_cfg, tmp_path):
+    """The gap of one planner measured twice is the same, whatever was drawn in between:
+    the plain and the penalised planner differ by the penalty alone."""
+    lewm.run(lewm_cfg("train.steps=10", "model.dynamics_ensemble=2"))
+    run = diagnose.load_goal_run(tmp_path / "run")
+    args = (run.config, run.dataset, run.world_model, run.normalizer, 0.0, 4)
+    first = diagnose.exploitation(*args)
+    torch.rand(1000)
+    assert diagnose.exploitation(*args).planned_gaps == first.planned_gaps
 
 
 def test_shifted_data_is_another_dataset_of_the_runs_env(lewm_cfg, tmp_path, capsys):
