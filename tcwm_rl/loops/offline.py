@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from torch import distributed as dist
 from torch import nn
 from torch.optim.swa_utils import update_bn
 from torchrl.checkpoint import StopOnSignal
@@ -20,6 +21,17 @@ from torchrl.record.loggers import Logger
 from tqdm import tqdm
 
 from tcwm_rl.loops.checkpoint import RunCheckpoint
+from tcwm_rl.loops.distributed import (
+    SINGLE,
+    Ranks,
+    agree_min,
+    any_rank,
+    gather_rng_states,
+    leave_distributed,
+    rank_seed,
+    restore_rank_rng,
+    wrap_loss,
+)
 from tcwm_rl.loops.logging import trim_csv_scalars
 from tcwm_rl.loops.lr_schedule import LR_SCHEDULES, make_lr_scheduler, warmup_length
 from tcwm_rl.loops.lr_schedule import lr_factor as schedule_factor
@@ -237,6 +249,16 @@ class OfflineLoop:
         logger: the run's logger; None: no logging.
         meta: the run's identity stored with the checkpoint; None: empty.
         device: the device batches are moved to.
+        ranks: this process's place under ``torchrun`` (``distributed.start_distributed``);
+            ``SINGLE``: one process.
+
+    Under several ranks (``torchrun``): ``buffer`` holds this rank's share of the episodes
+    (``distributed.shard_episodes``) and samples with its own seed (``rank_seed``); the loss
+    runs under ``DistributedDataParallel`` (gradients averaged, so ``batch_size`` is per rank
+    as under Lightning's DDP); an epoch is the fewest updates of any rank's share; every rank
+    stops at the same update on a signal; only rank 0 writes checkpoints (with every rank's
+    RNG state, so a resumed run samples on as it would have, on any number of ranks) and
+    shows the bar, and the recipe gives only rank 0 a logger.
     """
 
     def __init__(
@@ -249,13 +271,25 @@ class OfflineLoop:
         logger: Logger | None = None,
         meta: dict[str, Any] | None = None,
         device: str | torch.device = "cpu",
+        ranks: Ranks = SINGLE,
     ) -> None:
         if config.needs_epoch_size:
-            config = replace(config, steps_per_epoch=epoch_steps(buffer, config.window_offsets))
+            steps = agree_min(epoch_steps(buffer, config.window_offsets), ranks)
+            config = replace(config, steps_per_epoch=steps)
         self.loss, self.buffer, self.optimizer = loss, buffer, optimizer
         self.config, self.logger, self.meta = config, logger, dict(meta or {})
         self.output_dir, self.device = Path(output_dir), torch.device(device)
-        self.updater = Updater(loss, {"model": optimizer}, grad_clip=config.grad_clip)
+        self.ranks = ranks
+        if ranks.distributed:  # the ranks drew the same until here: each samples on its own
+            torch.manual_seed(rank_seed(torch.initial_seed(), ranks))
+        self.updater = Updater(
+            loss,
+            {"model": optimizer},
+            grad_clip=config.grad_clip,
+            forward=wrap_loss(loss, ranks, self.device),
+        )
+        self._rank_rng: list[torch.Tensor] = []  # each rank's, from the checkpoint loaded
+        self._left_rng: list[torch.Tensor] = []  # ranks > 0's at their end (end_distributed)
         self.scheduler = make_lr_scheduler(
             optimizer, config.lr_schedule, config.total_steps, config.warmup
         )
@@ -321,7 +355,10 @@ class OfflineLoop:
                 return metrics
             trim_csv_scalars(self.logger, self.num_updates)
         bar = tqdm(
-            total=total, initial=self.num_updates, desc="train", disable=not self.config.progress
+            total=total,
+            initial=self.num_updates,
+            desc="train",
+            disable=not (self.config.progress and self.ranks.main),
         )
         with bar, StopOnSignal(on_request=notice_stop) as stop:
             while self.num_updates < total:
@@ -334,11 +371,25 @@ class OfflineLoop:
                     )
                 if self.num_updates % self.config.checkpoint_every == 0:
                     self.save()
-                if stop.requested:
-                    self._stop(stop.signal_name)
+                if any_rank(stop.requested, self.ranks):
+                    self._stop(stop.signal_name or "SIGTERM")
         if self._saved_at != self.num_updates:
             self.save()
         return metrics
+
+    def end_distributed(self) -> bool:
+        """After training: end the process group of several ranks. Rank 0 goes on alone (its
+        later saves write without the others), so what follows training runs once.
+
+        Returns:
+            Whether this process goes on: rank 0 (or the one process) True, the others False.
+        """
+        main = self.ranks.main
+        if self.ranks.distributed:  # rank 0's later saves keep the others' last RNG states
+            self._left_rng = self._rank_rng[1:]
+        leave_distributed(self.ranks)
+        self.ranks = SINGLE
+        return main
 
     def _stop(self, signal_name: str) -> None:
         """Save (unless this update is saved), say where the run stopped and raise
@@ -357,11 +408,16 @@ class OfflineLoop:
                 self.logger.log_scalar(f"train/{key}", value, step=self.num_updates)
 
     def state_dict(self) -> dict[str, Any]:
-        return {"history": self.history, "scheduler": self.scheduler.state_dict()}
+        return {
+            "history": self.history,
+            "scheduler": self.scheduler.state_dict(),
+            "rank_rng": torch.stack(self._rank_rng or [torch.get_rng_state()]),
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.history = list(state["history"])
         self._scheduler_state = state.get("scheduler")
+        self._rank_rng = list(state["rank_rng"]) if "rank_rng" in state else []
 
     def save(self) -> Path:
         """Checkpoint now (also after ``run``: e.g. recomputed BatchNorm statistics).
@@ -369,11 +425,20 @@ class OfflineLoop:
         Returns:
             The checkpoint's folder.
 
+        Under several ranks every rank calls it at the same update (it gathers their RNG
+        states); rank 0 writes, the others wait for it and return the same folder.
+
         Raises:
             NonFiniteStateError: if a weight or moment is NaN or inf (nothing is written).
         """
         self.updater.check_finite()
-        path = self.checkpoints.save(self.num_updates)
+        self._rank_rng = gather_rng_states(self.ranks) + self._left_rng
+        if self.ranks.main:
+            path = self.checkpoints.save(self.num_updates)
+        if self.ranks.distributed:
+            dist.barrier(group=self.ranks.wait_group)
+        if not self.ranks.main:
+            path = find_checkpoint(self.output_dir)
         self._saved_at = self.num_updates
         return path
 
@@ -398,8 +463,11 @@ class OfflineLoop:
         self.scheduler.base_lrs = [group["initial_lr"] for group in groups]
         for group, factor in zip(groups, self.scheduler.lr_lambdas, strict=True):
             group["lr"] = group["initial_lr"] * factor(position)
-        for note in self.updater.resume_notes:
-            sys.stderr.write(f"{note}\n")
+        if self._rank_rng:  # after the checkpoint's own (rank 0's) RNG state
+            restore_rank_rng(self._rank_rng, self.ranks)
+        if self.ranks.main:
+            for note in self.updater.resume_notes:
+                sys.stderr.write(f"{note}\n")
         self._saved_at = self.num_updates
 
 

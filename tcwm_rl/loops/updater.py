@@ -76,6 +76,9 @@ class Updater:
         target_updater: stepped after the optimisers.
         lr_factor: update number (0-based) -> multiplier of the initial lrs; a function of
             the count, so a resumed run continues the schedule exactly.
+        forward: the module called on the batch in place of ``loss`` (e.g.
+            ``DistributedDataParallel`` over it: ``distributed.wrap_loss``); None: ``loss``.
+            The state, the parameter checks and the optimisers stay the loss's own.
 
     Returns of ``step``: the loss output's scalars as floats, plus ``grad_norm`` (of the
     first optimiser's parameters) and, with a schedule, ``lr_factor``.
@@ -92,8 +95,10 @@ class Updater:
         grad_clip: float = 0.0,
         target_updater: TargetNetUpdater | None = None,
         lr_factor: Callable[[int], float] | None = None,
+        forward: nn.Module | None = None,
     ) -> None:
         self.loss, self.optimizers = loss, dict(optimizers)
+        self.forward = loss if forward is None else forward
         self.grad_clip, self.target_updater, self.lr_factor = grad_clip, target_updater, lr_factor
         self.num_updates = 0
         self._params = {
@@ -133,7 +138,7 @@ class Updater:
     def step(self, batch: TensorDictBase) -> dict[str, float]:
         self.check_parameters()
         self.loss.train()
-        out = self.loss(batch)
+        out = self.forward(batch)
         norms = self._optimise(loss_terms(out, self.num_updates), list(self.optimizers))
         return self._finish(out, norms)
 

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
+from torch import distributed as dist
+from torch.distributed.nn.functional import all_gather
 from torch.nn import functional as F
 from torchrl.objectives import LossModule
 
@@ -14,24 +16,40 @@ from tcwm_rl.models.world_model import LatentWorldModel
 from tcwm_rl.modules import mlp
 from tcwm_rl.modules.projection import TaskCentricProjection, TCWMEncoder
 
+NEGATIVES = ("global", "local")
 
-def info_nce(a: torch.Tensor, b: torch.Tensor, temperature: float = 0.01) -> torch.Tensor:
+
+def _gathered(x: torch.Tensor) -> tuple[torch.Tensor, int]:
+    """Every rank's ``x`` stacked in rank order (autograd-aware: its backward hands each rank
+    the gradient of its own rows, summed over the ranks' losses, which DDP's averaging turns
+    into the gradient of the global loss), and this rank's first row in it."""
+    parts = all_gather(x.contiguous())
+    return torch.cat(parts), dist.get_rank() * x.shape[0]
+
+
+def info_nce(
+    a: torch.Tensor, b: torch.Tensor, temperature: float = 0.01, negatives: str = "global"
+) -> torch.Tensor:
     """Symmetric InfoNCE of paired rows ``a`` and ``b``.
 
     The mean of the cross-entropies ``a -> b`` and ``b -> a`` over cosine similarities /
     ``temperature``, row ``i`` of the other side the positive and the other ``N - 1`` rows the
-    negatives.
+    negatives. Under ``torch.distributed`` with several processes, ``negatives="global"``
+    scores this rank's rows against every rank's (all-gathered), so the ranks' mean is the loss
+    of the global batch; ``"local"`` against this rank's only.
 
     Args:
         a: ``[N, D]``.
         b: ``[N, D]``, row ``i`` paired with row ``i`` of ``a``.
         temperature: divides the cosine similarities (> 0).
+        negatives: ``global`` or ``local`` (one process: the same).
 
     Returns:
-        The scalar loss.
+        The scalar loss (this rank's rows' mean).
 
     Raises:
-        ValueError: if ``a`` and ``b`` are not both ``[N, D]`` or ``temperature`` <= 0.
+        ValueError: if ``a`` and ``b`` are not both ``[N, D]``, ``temperature`` <= 0 or
+            ``negatives`` is not one of ``NEGATIVES``.
     """
     if a.dim() != 2 or a.shape != b.shape:
         raise ValueError(
@@ -39,8 +57,18 @@ def info_nce(a: torch.Tensor, b: torch.Tensor, temperature: float = 0.01) -> tor
         )
     if temperature <= 0:
         raise ValueError(f"info_nce: temperature must be > 0, got {temperature}.")
-    logits = F.normalize(a, dim=-1) @ F.normalize(b, dim=-1).T / temperature
+    if negatives not in NEGATIVES:
+        raise ValueError(f"info_nce: negatives must be one of {NEGATIVES}, got {negatives!r}.")
+    a, b = F.normalize(a, dim=-1), F.normalize(b, dim=-1)
     labels = torch.arange(a.shape[0], device=a.device)
+    if negatives == "global" and dist.is_available() and dist.is_initialized():
+        (all_a, first), (all_b, _) = _gathered(a), _gathered(b)
+        labels = labels + first
+        return 0.5 * (
+            F.cross_entropy(a @ all_b.T / temperature, labels)
+            + F.cross_entropy(b @ all_a.T / temperature, labels)
+        )
+    logits = a @ b.T / temperature
     return 0.5 * (F.cross_entropy(logits, labels) + F.cross_entropy(logits.T, labels))
 
 
@@ -73,10 +101,13 @@ class TCWMLoss(LossModule):
         temperature: the InfoNCE temperature of ``loss_align`` (> 0).
         stop_grad_target: whether ``loss_dyn_z`` detaches its target ``z[:, 1:]``.
         target_hidden_dim: the hidden width of ``g``.
+        negatives: ``loss_align``'s negatives under ``torchrun`` (``info_nce``): ``global``
+            every rank's rows, ``local`` this rank's.
 
     Raises:
         ValueError: if the world model lacks history >= 2, a ``TCWMEncoder`` or a head that a
-            term needs, a coefficient is negative or ``temperature`` <= 0.
+            term needs, a coefficient is negative, ``temperature`` <= 0 or ``negatives`` is
+            not one of ``NEGATIVES``.
     """
 
     @dataclass
@@ -98,6 +129,7 @@ class TCWMLoss(LossModule):
         temperature: float = 0.01,
         stop_grad_target: bool = True,
         target_hidden_dim: int = 64,
+        negatives: str = "global",
     ) -> None:
         super().__init__()
         if world_model.history < 2:
@@ -122,6 +154,8 @@ class TCWMLoss(LossModule):
                 raise ValueError(f"TCWMLoss: {name} must be >= 0, got {value}.")
         if temperature <= 0:
             raise ValueError(f"TCWMLoss: temperature must be > 0, got {temperature}.")
+        if negatives not in NEGATIVES:
+            raise ValueError(f"TCWMLoss: negatives must be one of {NEGATIVES}, got {negatives!r}.")
         if dyn_s_coef > 0 and world_model.proprio_head is None:
             raise ValueError("TCWMLoss: dyn_s_coef > 0 needs the world model's proprio_head.")
         if rec_coef > 0 and world_model.decoder is None:
@@ -130,6 +164,7 @@ class TCWMLoss(LossModule):
         self.dyn_z_coef, self.dyn_s_coef = dyn_z_coef, dyn_s_coef
         self.align_coef, self.rec_coef = align_coef, rec_coef
         self.temperature, self.stop_grad_target = temperature, stop_grad_target
+        self.negatives = negatives
         self.align_target = (
             mlp(encoder.projection.proprio_dim, [target_hidden_dim], encoder.projection.aligned_dim)
             if align_coef > 0
@@ -169,7 +204,8 @@ class TCWMLoss(LossModule):
             dyn_s = F.mse_loss(wm.proprio_head.module(pred), proprio[:, 1:])
             out["loss_dyn_s"], out["dyn_s_mse"] = self.dyn_s_coef * dyn_s, dyn_s.detach()
         if self.align_coef > 0:
-            nce = info_nce(z_s, self.align_target(proprio.flatten(0, 1)), self.temperature)
+            target = self.align_target(proprio.flatten(0, 1))
+            nce = info_nce(z_s, target, self.temperature, self.negatives)
             out["loss_align"], out["info_nce"] = self.align_coef * nce, nce.detach()
         if self.rec_coef > 0:
             rec = F.mse_loss(wm.decoder.module(z), embedding)

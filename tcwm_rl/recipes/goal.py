@@ -36,6 +36,7 @@ from tcwm_rl.loops import (
     sample_dataset_tasks,
     sample_goal_tasks,
 )
+from tcwm_rl.loops.distributed import SINGLE, Ranks, rank_device, start_distributed
 from tcwm_rl.models import (
     LatentWorldModel,
     LeWMModelSize,
@@ -463,24 +464,36 @@ def evaluate_planner(
     return {"env": cfg.env, "model": cfg.model.name, "protocol": protocol, **report}
 
 
-def start_run(cfg: DictConfig) -> tuple[torch.device, OfflineLoopConfig]:
-    """Seed torch, set its threads and pick the device, checking the config first.
+def start_run(cfg: DictConfig) -> tuple[torch.device, OfflineLoopConfig, Ranks]:
+    """Seed torch, set its threads, pick the device and join ``torchrun``'s ranks (if any),
+    checking the config first.
 
     Checks every value (``validate_config``), ``cfg.train``, the evaluation protocol and the run
-    folder (``check_run_folder``), before anything is written.
+    folder (``check_run_folder``), before anything is written. Every rank starts from
+    ``cfg.seed`` (the same initial weights); ``OfflineLoop`` gives each its own sampling seed.
 
     Args:
         cfg: the recipe's config.
 
     Returns:
-        ``(device, loop settings)``.
+        ``(device, loop settings, ranks)``: this rank's device (``cuda:LOCAL_RANK`` under
+        ``torchrun``) and ``distributed.start_distributed``'s ranks (``SINGLE`` for one
+        process).
+
+    Raises:
+        ConfigError: if ``cfg.distributed`` does not fit the device (e.g. nccl on CPU).
     """
     validate_config(cfg, cfg.recipe)
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.num_threads)
     check_run_folder(cfg)
     check_protocol(cfg)
-    return resolve_device(cfg.device), offline_loop_config(cfg)
+    device, d = resolve_device(cfg.device), cfg.distributed
+    try:
+        ranks = start_distributed(device, d.backend, d.timeout_s)
+    except ValueError as err:
+        raise ConfigError(str(err)) from err
+    return rank_device(device), offline_loop_config(cfg), ranks
 
 
 def epoch_window_offsets(cfg: DictConfig, meta: DatasetMeta | None = None) -> int:
@@ -551,8 +564,10 @@ def make_offline_loop(
     device: torch.device,
     action_normalizer: ActionNormalizer | None = None,
     dataset_meta: DatasetMeta | None = None,
+    ranks: Ranks = SINGLE,
 ) -> OfflineLoop:
-    """The offline loop checkpointing to ``out``; writes config.yaml unless resuming.
+    """The offline loop checkpointing to ``out``; writes config.yaml unless resuming (rank 0
+    alone under ``torchrun``, which alone logs).
 
     The loop runs ``loop_config`` and logs per ``cfg.logger``; the checkpoint's identity is the
     recipe, env and model size, and it holds the action statistics the model trains with.
@@ -569,12 +584,14 @@ def make_offline_loop(
         action_normalizer: the action statistics the model trains with (a resumed run must have
             the same, and ``tcwm-evaluate`` plans with them); None: raw actions.
         dataset_meta: the dataset's meta.
+        ranks: this process's ranks (``start_run``'s).
 
     Returns:
         The offline loop.
     """
-    out.mkdir(parents=True, exist_ok=True)
-    if not cfg.resume:
+    if ranks.main:
+        out.mkdir(parents=True, exist_ok=True)
+    if ranks.main and not cfg.resume:
         (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     if dataset_meta is not None:
         loop_config = replace(loop_config, window_offsets=epoch_window_offsets(cfg, dataset_meta))
@@ -584,7 +601,7 @@ def make_offline_loop(
         optimizer,
         loop_config,
         out,
-        run_logger(cfg, out, resume=cfg.resume),
+        run_logger(cfg, out, resume=cfg.resume) if ranks.main else None,
         meta={
             "recipe": cfg.recipe,
             "env": cfg.env,
@@ -593,6 +610,7 @@ def make_offline_loop(
             NORMALIZER_META: None if action_normalizer is None else action_normalizer.to_dict(),
         },
         device=device,
+        ranks=ranks,
     )
 
 

@@ -22,6 +22,7 @@ from omegaconf import DictConfig
 from tcwm_rl.convert import from_lewm, lewm_model_size, load_lewm_checkpoint
 from tcwm_rl.data import OfflineDataset, make_window_buffer
 from tcwm_rl.loops import recalibrate_batchnorm
+from tcwm_rl.loops.distributed import main_first, shard_episodes
 from tcwm_rl.objectives import JEPALoss, SIGReg
 from tcwm_rl.recipes.config import ConfigError, check_run_folder, config_dir, hydra_app
 from tcwm_rl.recipes.goal import (
@@ -64,9 +65,10 @@ def check(cfg: DictConfig) -> None:
 def run(cfg: DictConfig) -> dict:
     check(cfg)
     out = Path(cfg.output_dir)
-    device, loop_config = start_run(cfg)
+    device, loop_config, ranks = start_run(cfg)
     start = time.perf_counter()
-    dataset = prepare_dataset(cfg)
+    with main_first(ranks):  # collected once, by rank 0
+        dataset = prepare_dataset(cfg)
     dataset_s = time.perf_counter() - start
     if cfg.get("eval_only"):  # check_run_folder: with a reference checkpoint
         return evaluate_reference_checkpoint(cfg, dataset, out, device)
@@ -81,13 +83,18 @@ def run(cfg: DictConfig) -> dict:
     optimizer = torch.optim.AdamW(loss.parameters(), **cfg.optim)
     normalizer = action_normalizer(cfg, dataset)  # None: raw actions
     buffer = make_window_buffer(
-        dataset.rows_of(train_eps), cfg.model.history + 1, cfg.batch_size, normalizer
+        dataset.rows_of(shard_episodes(train_eps, ranks)),
+        cfg.model.history + 1,
+        cfg.batch_size,
+        normalizer,
     )
     loop = make_offline_loop(
-        cfg, loop_config, loss, optimizer, buffer, out, device, normalizer, dataset.meta
+        cfg, loop_config, loss, optimizer, buffer, out, device, normalizer, dataset.meta, ranks
     )
     start = time.perf_counter()
     last = loop.run(resume=cfg.resume)
+    if not loop.end_distributed():  # the other ranks are done: rank 0 evaluates
+        return {"rank": ranks.rank, "train_updates": loop.num_updates}
     if (report := finished_report(loop, out)) is not None:
         return report
     recalibrate_batchnorm(

@@ -24,6 +24,7 @@ from omegaconf import DictConfig
 from tensordict import TensorDict
 
 from tcwm_rl.data import cache_embeddings, make_window_buffer
+from tcwm_rl.loops.distributed import main_first, shard_episodes
 from tcwm_rl.objectives import TCWMLoss
 from tcwm_rl.recipes.config import check_run_folder, config_dir, hydra_app
 from tcwm_rl.recipes.goal import (
@@ -88,24 +89,35 @@ def make_optimizer(
 
 def run(cfg: DictConfig) -> dict:
     out = Path(cfg.output_dir)
-    device, loop_config = start_run(cfg)
+    device, loop_config, ranks = start_run(cfg)
     start = time.perf_counter()
-    dataset = prepare_dataset(cfg)
-    frozen = build_frozen_encoder(cfg)
-    embeddings = cache_embeddings(dataset, frozen, dataset_dir(cfg), progress=cfg.progress)
+    with main_first(ranks):  # collected and embedded once, by rank 0
+        dataset = prepare_dataset(cfg)
+        frozen = build_frozen_encoder(cfg)
+        progress = cfg.progress and ranks.main
+        embeddings = cache_embeddings(dataset, frozen, dataset_dir(cfg), progress=progress)
     dataset_s = time.perf_counter() - start
     train_eps, _ = dataset.split(cfg.dataset.holdout)
     world_model = build_world_model(cfg, dataset, frozen).to(device)
     loss = TCWMLoss(world_model, **cfg.loss)
     optimizer = make_optimizer(loss, world_model, cfg.optim)
-    buffer = make_window_buffer(
-        training_rows(dataset, embeddings, train_eps), cfg.model.history + 1, cfg.batch_size
-    )
+    rows = training_rows(dataset, embeddings, shard_episodes(train_eps, ranks))
+    buffer = make_window_buffer(rows, cfg.model.history + 1, cfg.batch_size)
     loop = make_offline_loop(
-        cfg, loop_config, loss, optimizer, buffer, out, device, dataset_meta=dataset.meta
+        cfg,
+        loop_config,
+        loss,
+        optimizer,
+        buffer,
+        out,
+        device,
+        dataset_meta=dataset.meta,
+        ranks=ranks,
     )
     start = time.perf_counter()
     last = loop.run(resume=cfg.resume)
+    if not loop.end_distributed():  # the other ranks are done: rank 0 evaluates
+        return {"rank": ranks.rank, "train_updates": loop.num_updates}
     if (report := finished_report(loop, out)) is not None:
         return report
     train_s = time.perf_counter() - start

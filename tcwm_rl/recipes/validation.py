@@ -26,6 +26,7 @@ from omegaconf.errors import InterpolationResolutionError
 from tcwm_rl.convert.tdmpc2_tasks import TASK_SETS
 from tcwm_rl.envs import GOAL_ENVS, OBS_TYPES
 from tcwm_rl.loops import LOGGER_BACKENDS
+from tcwm_rl.loops.distributed import BACKENDS
 from tcwm_rl.loops.lr_schedule import LR_SCHEDULES
 from tcwm_rl.loops.offline import PRECISIONS, SCHEDULE_INTERVALS
 from tcwm_rl.models import FROZEN_BACKENDS
@@ -35,6 +36,7 @@ from tcwm_rl.modules.frozen.base import OUTPUTS
 from tcwm_rl.modules.predictor import ACTION_EMBEDDERS
 from tcwm_rl.modules.projection import PROJECTION_KINDS
 from tcwm_rl.modules.vision import PIXEL_NORMALIZATIONS, VIT_INITS
+from tcwm_rl.objectives.tcwm import NEGATIVES
 from tcwm_rl.objectives.tdmpc import LATENT_OBJECTIVES, POLICY_Q, REDUCTIONS
 from tcwm_rl.planners.mpc import AUTOCAST_DTYPES, EVAL_ACTIONS, SCHEDULES
 
@@ -316,6 +318,8 @@ TDMPC = {
 GOAL = {
     "model.dynamics_ensemble": COUNT,
     "uncertainty_penalty": number(0),
+    "distributed.backend": one_of(*BACKENDS),
+    "distributed.timeout_s": number(0, low_open=True),
     **RUN,
     **GOAL_PLANNER,
     **CHECKPOINTS,
@@ -406,6 +410,7 @@ TCWM = {
     "loss.rec_coef": number(0),
     "loss.temperature": number(0, low_open=True),
     "loss.stop_grad_target": FLAG,
+    "loss.negatives": one_of(*NEGATIVES),
     "model.aligned_dim": COUNT,
     "model.proprio_embed_dim": COUNT,
     "model.projection": one_of(*PROJECTION_KINDS),

@@ -23,6 +23,9 @@ checkpoint: null             # with eval_only=true: a LeWM checkpoint the refere
 eval_only: false             # the folder with its config.json), evaluated on this env's dataset and protocol;
                              # nothing trained (a run of ours: tcwm-evaluate run=DIR)
 progress: true
+distributed:                 # under torchrun --nproc_per_node=N (loops/distributed.py); one process ignores it
+  backend: auto              # auto (nccl on CUDA, gloo on CPU) | gloo | nccl
+  timeout_s: 1800            # a collective waiting longer for a silent rank fails (and torchrun ends the rest)
 
 model:
   dynamics_ensemble: 1       # K > 1: K predictors, each its own init, as one (modules/ensemble.py: DynamicsEnsemble): their

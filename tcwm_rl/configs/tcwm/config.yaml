@@ -16,6 +16,9 @@ resume: false
 env_options: {}              # keyword arguments of the goal env's constructor (tcwm_rl/envs/<env>.py) for collecting
                              # and evaluating; a dataset recorded with other options is refused
 progress: true
+distributed:                 # under torchrun --nproc_per_node=N (loops/distributed.py); one process ignores it
+  backend: auto              # auto (nccl on CUDA, gloo on CPU) | gloo | nccl
+  timeout_s: 1800            # a collective waiting longer for a silent rank fails (and torchrun ends the rest)
 
 dataset:                     # the same datasets as LeWM (a dataset made once serves both)
   path: null
@@ -33,6 +36,7 @@ loss:
   rec_coef: 1.0              # lambda_rec: reconstruct the frozen embedding; 0 = no reconstruction
   temperature: 0.01
   stop_grad_target: true
+  negatives: global          # InfoNCE under torchrun: global (every rank's batch, all-gathered) | local (this rank's)
 
 optim:
   lr: 1.0e-3
