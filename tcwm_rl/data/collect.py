@@ -1,12 +1,18 @@
-"""Collect an offline dataset from a goal environment with a per-env collection policy.
+"""Collect an offline dataset from a goal environment with a per-env collection policy, in
+one process or several.
 
 Each episode draws its own RNG from ``(seed, episode index)``, so a collection resumed after
-a kill writes exactly the episodes an uninterrupted one would have.
+a kill writes exactly the episodes an uninterrupted one would have, and N worker processes
+write exactly the episodes one process would.
 """
 
 from __future__ import annotations
 
+import multiprocessing
+from collections import deque
 from collections.abc import Callable, Mapping
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
@@ -244,6 +250,76 @@ def collect_episode(
     )
 
 
+_WORKER: dict[str, Any] = {}  # a collection worker's env and settings (``_start_worker``)
+
+
+def _start_worker(
+    env: str,
+    image_size: int,
+    seed: int,
+    episode_steps: int,
+    frame_skip: int,
+    policy: str | None,
+    options: Mapping[str, Any],
+) -> None:
+    """A collection worker's own env and policy, made once (``ProcessPoolExecutor``'s
+    initializer)."""
+    torch.set_num_threads(1)
+    gym_env = make_goal_gym_env(
+        env,
+        image_size=image_size,
+        seed=seed,
+        max_episode_steps=episode_steps * frame_skip,
+        **options,
+    )
+    _WORKER.update(
+        env=gym_env,
+        policy=get_policy(env, policy)[1],
+        seed=seed,
+        steps=episode_steps,
+        skip=frame_skip,
+    )
+
+
+def _worker_episode(index: int) -> TensorDict:
+    """Episode ``index``, collected in a worker (the same rows as in one process)."""
+    w = _WORKER
+    rng = np.random.default_rng([w["seed"], index])
+    return collect_episode(w["env"], w["policy"], rng, w["steps"], w["skip"], index)
+
+
+def _collect_in_workers(
+    writer: Any, episodes: int, workers: int, settings: tuple, bar: tqdm
+) -> None:
+    """Episodes ``writer.meta.num_episodes .. episodes - 1`` from ``workers`` spawned
+    processes (spawn: a forked child would share the parent's GL context), appended whole in
+    index order as they come back; at most ``2 x workers`` are in flight.
+
+    Raises:
+        DatasetError: if a worker died (what was appended before stays).
+    """
+    context = multiprocessing.get_context("spawn")
+    index = writer.meta.num_episodes
+    pending: deque[Future] = deque()
+    with ProcessPoolExecutor(
+        workers, mp_context=context, initializer=_start_worker, initargs=settings
+    ) as pool:
+        try:
+            while pending or index < episodes:
+                while index < episodes and len(pending) < 2 * workers:
+                    pending.append(pool.submit(_worker_episode, index))
+                    index += 1
+                writer.append(pending.popleft().result())
+                bar.update(1)
+        except BrokenProcessPool as err:
+            for future in pending:
+                future.cancel()
+            raise DatasetError(
+                f"a collection worker died ({err}); the {writer.meta.num_episodes} episodes "
+                "written are kept: run the same command again to resume."
+            ) from err
+
+
 def collect_dataset(
     path: str | Path,
     env: str,
@@ -255,10 +331,13 @@ def collect_dataset(
     policy: str | None = None,
     progress: bool = True,
     env_options: Mapping[str, Any] | None = None,
+    workers: int = 1,
 ) -> DatasetMeta:
     """Collect (or resume collecting) ``episodes`` episodes of ``env`` into ``path``.
 
-    Each episode draws its RNG from ``(seed, episode index)``.
+    Each episode draws its RNG from ``(seed, episode index)``, so ``workers`` processes
+    collect the same dataset as one; episodes are appended whole, in order, and a kill (of
+    this process or of a worker) loses at most those in flight.
 
     Args:
         path: the dataset folder.
@@ -273,6 +352,7 @@ def collect_dataset(
         env_options: keyword arguments of the env's constructor (e.g. PushT's
             ``reference_frames``), kept in ``meta.extra["env_options"]`` when given (a resume
             with other options is refused).
+        workers: the collection processes (1: this one).
 
     Returns:
         The final metadata.
@@ -285,6 +365,7 @@ def collect_dataset(
         ("episodes", episodes),
         ("episode_steps", episode_steps),
         ("frame_skip", frame_skip),
+        ("workers", workers),
     ):
         if int(value) != value or value < 1:
             raise DatasetError(f"{name} must be a positive integer, got {value!r}.")
@@ -328,6 +409,9 @@ def collect_dataset(
         disable=not progress,
     )
     with bar:
+        if workers > 1:
+            settings = (env, image_size, seed, episode_steps, frame_skip, policy, options)
+            _collect_in_workers(writer, episodes, workers, settings, bar)
         for index in range(writer.meta.num_episodes, episodes):
             rng = np.random.default_rng([seed, index])
             writer.append(

@@ -90,6 +90,7 @@ def make_dataset(cfg: DictConfig, out: Path) -> DatasetMeta:
         policy=cfg.policy,
         progress=cfg.progress,
         env_options=dict(cfg.env_options),
+        workers=cfg.workers,
     )
 
 

@@ -123,6 +123,7 @@ def prepare_dataset(cfg: DictConfig, collect: bool = True) -> OfflineDataset:
             policy=d.policy,
             progress=cfg.progress,
             env_options=env_options(cfg),
+            workers=d.workers,
         )
     return load_checked_dataset(cfg, path)
 

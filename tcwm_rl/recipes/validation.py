@@ -330,6 +330,7 @@ GOAL = {
     "dataset.episode_steps": COUNT,
     "dataset.frame_skip": COUNT,
     "dataset.policy": or_null(TEXT),
+    "dataset.workers": COUNT,
     "dataset.seed": SEED,
     "dataset.holdout": number(0, 1, high_open=True),  # 1 would leave no episode to train on
     "optim.lr": number(0, low_open=True),
@@ -429,6 +430,7 @@ COLLECT = {
     "frame_skip": COUNT,
     "image_size": COUNT,
     "policy": or_null(TEXT),
+    "workers": COUNT,
     "seed": SEED,
     "out": or_null(TEXT),
     "progress": FLAG,

@@ -3,7 +3,13 @@ recipes/collect.py): round trip, determinism, resume after a kill, mismatch erro
 sampling and the TwoRoom wandering expert."""
 
 import json
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -152,6 +158,51 @@ def test_resume_after_a_kill_between_episodes_gives_the_uninterrupted_data(
     resumed = load_dataset(path)
     assert resumed.meta == reference.meta
     assert_same_rows(resumed, reference)
+
+
+def test_worker_processes_collect_the_dataset_one_process_does(tmp_path, reference):
+    meta = collect_dataset(tmp_path / "workers", **COLLECT, workers=2)
+    assert meta.complete and meta.num_episodes == EPISODES
+    assert_same_rows(load_dataset(tmp_path / "workers"), reference)
+
+
+def _children(pid: int) -> list[int]:
+    children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    return [int(c) for c in children]
+
+
+@pytest.mark.slow
+def test_a_killed_worker_loses_only_episodes_in_flight(tmp_path):
+    """SIGKILL one worker mid-collection: a named error, the episodes appended before it
+    kept whole, and the same command completes the dataset one process collects."""
+    settings = {**COLLECT, "episodes": 60}
+    path, code = tmp_path / "killed", "import sys, json; from tcwm_rl.data.collect import "
+    code += "collect_dataset as c; c(sys.argv[1], **json.loads(sys.argv[2]), workers=2)"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, str(path), json.dumps(settings)],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 120
+    while not (path / META_FILE).exists() or read_meta(path).num_episodes < 2:
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+        time.sleep(0.002)
+    os.kill(proc.pid, signal.SIGSTOP)  # hold the writer while a worker dies mid-collection
+    workers = [
+        c
+        for c in _children(proc.pid)
+        if "resource_tracker" not in Path(f"/proc/{c}/cmdline").read_text()
+    ]
+    os.kill(workers[0], signal.SIGKILL)
+    os.kill(proc.pid, signal.SIGCONT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode != 0 and "a collection worker died" in err
+    written = read_meta(path).num_episodes
+    assert 2 <= written < 60
+    assert_incomplete(path, num_episodes=written)
+    collect_dataset(path, **settings, workers=2)
+    collect_dataset(tmp_path / "one", **settings)
+    assert_same_rows(load_dataset(path), load_dataset(tmp_path / "one"))
 
 
 def _die_after_writing_rows(monkeypatch):

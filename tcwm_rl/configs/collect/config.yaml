@@ -10,6 +10,7 @@ frame_skip: 5
 image_size: 64
 policy: null                 # null: the env's default collection policy
 seed: 0
+workers: 1                   # collection processes (spawned; the same episodes as one process, appended in order)
 env_options: {}              # keyword arguments of the env's constructor (tcwm_rl/envs/<env>.py), recorded in the
                              # dataset; a recipe loads it only with the same (LeWM model=paper: its env_model/<env>_paper.yaml)
 out: null                    # null: runs/datasets/<env>-<image_size>px-fs<frame_skip>-n<episodes>-s<seed>[-<policy>] (import: runs/datasets/<file name>-<image_size>px-fs<frame_skip>)

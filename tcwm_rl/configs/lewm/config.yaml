@@ -51,6 +51,7 @@ dataset:
   frame_skip: 5              # env actions per model step, concatenated (LeWM)
   policy: null               # null: the env's default collection policy
   seed: 0
+  workers: 1                 # collection processes when the dataset is collected (tcwm-collect workers=N)
   holdout: 0.1               # fraction of episodes held out for evaluation
   normalize_actions: false   # true (model=paper, LeWM's reference): train and plan on action blocks z-scored by
                              # the dataset's per-dimension mean / std over all its rows (kept in the checkpoint);

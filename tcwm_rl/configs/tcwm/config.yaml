@@ -27,6 +27,7 @@ dataset:                     # the same datasets as LeWM (a dataset made once se
   frame_skip: 5
   policy: null
   seed: 0
+  workers: 1                 # collection processes when the dataset is collected (tcwm-collect workers=N)
   holdout: 0.1
 
 loss:
