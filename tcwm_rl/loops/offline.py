@@ -5,6 +5,7 @@ statistics recomputed after training."""
 from __future__ import annotations
 
 import sys
+import time
 import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -228,8 +229,9 @@ class OfflineLoop:
     all under bf16 autocast with ``config.precision=bf16`` (as Lightning's ``bf16-mixed``
     runs LeWM's manual-optimisation ``training_step``); then the lr scheduler
     (``lr_schedule.make_lr_scheduler``) steps per ``config.schedule_interval``. Scalars of
-    the loss output, ``grad_norm``, ``lr`` (the first group's, of that update) and
-    ``lr_factor`` go to ``logger`` under ``train/``. The checkpoint
+    the loss output, ``grad_norm``, ``lr`` (the first group's, of that update), ``lr_factor``
+    and ``update_s`` (the wall seconds per update since the last log, saves included) go to
+    ``logger`` under ``train/``. The checkpoint
     (``output_dir/checkpoint-<n>/``, ``RunCheckpoint``) holds the updater (loss modules,
     optimiser, update count), the logged history, the scheduler and the RNG state, so
     ``run(resume=True)`` continues exactly; ``meta`` is stored with it and must match on resume.
@@ -360,11 +362,15 @@ class OfflineLoop:
             desc="train",
             disable=not (self.config.progress and self.ranks.main),
         )
+        since, logged_at = time.perf_counter(), self.num_updates
         with bar, StopOnSignal(on_request=notice_stop) as stop:
             while self.num_updates < total:
                 metrics = self.update()
                 bar.update(1)
                 if self.num_updates % self.config.log_every == 0:
+                    now = time.perf_counter()
+                    metrics["update_s"] = (now - since) / (self.num_updates - logged_at)
+                    since, logged_at = now, self.num_updates
                     self._log(metrics)
                     bar.set_postfix(
                         {k: f"{v:.3g}" for k, v in metrics.items() if k.startswith("loss_")}

@@ -173,7 +173,7 @@ def test_a_signal_stops_an_offline_run_after_an_update_and_resume_ends_as_uninte
     resumed.run(resume=True)
     for a, b in zip(resumed.loss.parameters(), whole.loss.parameters(), strict=True):
         assert torch.equal(a, b)
-    assert resumed.history == whole.history
+    assert untimed(resumed.history) == untimed(whole.history)
 
 
 def test_offline_resume_with_twice_the_steps_equals_an_uninterrupted_run(tmp_path):
@@ -185,7 +185,7 @@ def test_offline_resume_with_twice_the_steps_equals_an_uninterrupted_run(tmp_pat
     assert resumed.num_updates == 20
     for a, b in zip(resumed.loss.parameters(), whole.loss.parameters(), strict=True):
         assert torch.equal(a, b)
-    assert resumed.history == whole.history
+    assert untimed(resumed.history) == untimed(whole.history)
 
 
 # --- case 4: a finite loss whose step blows the weights up -----------------------------------
@@ -352,3 +352,9 @@ def test_a_run_killed_at_random_points_and_resumed_ends_as_an_uninterrupted_run(
     assert load_checkpoint(out, META)["loop"]["agent_steps"] == 300
     logged = (out / "logs" / "scalars" / "eval" / "env_steps.csv").read_text().split()
     assert [int(row.split(",")[0]) for row in logged] == [100, 200, 300]  # each once
+
+
+def untimed(history: list[dict]) -> list[dict]:
+    """A loop's logged history without its wall times (``update_s``), which no resume repeats."""
+    assert all(h["update_s"] > 0 for h in history)
+    return [{k: v for k, v in h.items() if k != "update_s"} for h in history]
