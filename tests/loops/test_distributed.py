@@ -18,6 +18,7 @@ from tcwm_rl.loops import Updater
 from tcwm_rl.loops.distributed import (
     SINGLE,
     Ranks,
+    any_rank,
     rank_seed,
     shard_episodes,
     start_distributed,
@@ -222,3 +223,31 @@ def test_bad_backends_are_named(monkeypatch, lewm_cfg):
         start_distributed(torch.device("cpu"), "mpi")
     with pytest.raises(ConfigError, match="distributed.backend=nccl"):
         lewm.run(lewm_cfg("distributed.backend=nccl", "device=cpu"))
+
+
+def _crash_worker(rank: int, port: int, folder: str) -> None:
+    import time
+
+    torch.set_num_threads(1)
+    os.environ.update(RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(WORLD))
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    ranks = start_distributed(torch.device("cpu"), timeout_s=5)
+    if rank == 1:
+        os._exit(1)  # a rank that dies without a word
+    start = time.monotonic()
+    try:
+        any_rank(False, ranks)  # the next collective of the others
+    except RuntimeError as err:
+        (Path(folder) / "rank0.txt").write_text(f"{time.monotonic() - start:.1f} {err}")
+
+
+def test_a_crashed_rank_stops_the_others_with_an_error_not_a_hang(tmp_path):
+    context, port = mp.get_context("fork"), _free_port()  # no launcher that ends the others
+    procs = [context.Process(target=_crash_worker, args=(r, port, str(tmp_path))) for r in (0, 1)]
+    for proc in procs:
+        proc.start()
+    for proc in procs:
+        proc.join(timeout=120)
+    assert [p.exitcode for p in procs] == [0, 1]
+    waited, message = (tmp_path / "rank0.txt").read_text().split(" ", 1)
+    assert float(waited) < 60 and message  # the collective failed, within the timeout
