@@ -185,7 +185,8 @@ def goal_run(
 def observation(obs: dict, prefix: str = "") -> TensorDict:
     """A goal env's observation (``pixels`` ``[H, W, 3]``, ``proprio``; ``prefix="goal_"``: its
     goal's) as the encoder's ``pixels`` ``[3, H, W]`` and ``proprio``."""
-    pixels = torch.from_numpy(obs[f"{prefix}pixels"]).permute(2, 0, 1)
+    # a copy: a renderer may hand back a flipped view (Reacher's), which torch cannot wrap
+    pixels = torch.from_numpy(np.ascontiguousarray(obs[f"{prefix}pixels"])).permute(2, 0, 1)
     return TensorDict(
         {"pixels": pixels, "proprio": torch.as_tensor(obs[f"{prefix}proprio"]).float()}
     )

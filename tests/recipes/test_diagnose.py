@@ -219,3 +219,12 @@ def test_resetting_to_a_visited_state_reproduces_its_step():
     assert torch.allclose(torch.as_tensor(sim_physics(env).get_state()), state.double())
     again = env.step(TensorDict({"action": action}))["next", "observation"]
     assert torch.allclose(first, again) and sim_physics(make_env("Pendulum-v1")) is None
+
+
+def test_an_observation_of_a_flipped_frame_is_read():
+    """Reacher's renderer hands back a view with a negative stride."""
+    import numpy as np
+
+    frame = np.arange(4 * 5 * 3, dtype=np.uint8).reshape(4, 5, 3)
+    td = diagnose.observation({"pixels": frame[::-1], "proprio": np.zeros(2)})
+    assert torch.equal(td["pixels"], torch.from_numpy(frame[::-1].copy()).permute(2, 0, 1))
