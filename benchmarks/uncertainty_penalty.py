@@ -123,6 +123,7 @@ def main(argv: list[str] | None = None) -> None:
     if any(p < 0 for p in args.penalties):
         parser.error(f"--penalties must be >= 0, got {args.penalties}")
     run, name = load_goal_run(args.run), args.run.name
+    torch.set_num_threads(int(run.config.num_threads))  # the run's, as tcwm-diagnose keeps
     if not isinstance(run.world_model.dynamics.module, DynamicsEnsemble):
         parser.error(
             f"{args.run} has no dynamics ensemble; train it with model.dynamics_ensemble=K (K >= 2)"
