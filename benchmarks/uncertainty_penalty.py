@@ -42,16 +42,7 @@ def measure(run: GoalRun, name: str, penalty: float, tasks: int, episodes: int, 
     gap = exploitation(run.config, run.dataset, run.world_model, run.normalizer, penalty, tasks)
     if isinstance(gap, str):
         raise SystemExit(f"uncertainty_penalty: {name}: {gap}")
-    torch.manual_seed(0)
-    cfg = OmegaConf.merge(
-        run.config,
-        {"uncertainty_penalty": penalty, "eval": {"episodes": episodes, "videos": 0}},
-    )
-    report = evaluate_planner(
-        cfg, run.world_model, run.dataset, out / f"penalty-{penalty:g}", None, run.normalizer
-    )
-    planner = report["planner"]
-    return {
+    row = {
         "run": name,
         "recipe": run.config.recipe,
         "env": run.config.env,
@@ -63,13 +54,26 @@ def measure(run: GoalRun, name: str, penalty: float, tasks: int, episodes: int, 
         "gaps": list(gap.planned_gaps),
         "random_gap": gap.random,
         "random_gap_ci": list(gap.random_ci),
-        "success": planner["success_rate"],
-        "success_ci": [planner["ci_low"], planner["ci_high"]],
-        "episodes": planner["episodes"],
-        "random_success": report["random"]["success_rate"],
-        "plan_ms": 1000 * planner["median_plan_s"],
-        "wall_s": round(time.perf_counter() - start, 1),
+        **dict.fromkeys(("success", "success_ci", "random_success", "plan_ms")),
+        "episodes": episodes,
     }
+    if episodes > 0:  # 0: the gap alone (minutes), the success left for a later row
+        torch.manual_seed(0)
+        cfg = OmegaConf.merge(
+            run.config,
+            {"uncertainty_penalty": penalty, "eval": {"episodes": episodes, "videos": 0}},
+        )
+        report = evaluate_planner(
+            cfg, run.world_model, run.dataset, out / f"penalty-{penalty:g}", None, run.normalizer
+        )
+        planner = report["planner"]
+        row.update(
+            success=planner["success_rate"],
+            success_ci=[planner["ci_low"], planner["ci_high"]],
+            random_success=report["random"]["success_rate"],
+            plan_ms=1000 * planner["median_plan_s"],
+        )
+    return {**row, "wall_s": round(time.perf_counter() - start, 1)}
 
 
 def against_plain(row: dict, rows: list[dict]) -> tuple[str, str]:
@@ -79,6 +83,8 @@ def against_plain(row: dict, rows: list[dict]) -> tuple[str, str]:
     if row["penalty"] == 0 or not plain or len(plain[0].get("gaps", [])) != len(row["gaps"]):
         return "-", "-"
     change, (low, high) = paired_change(row["gaps"], plain[0]["gaps"])
+    if row["success"] is None or plain[0]["success"] is None:
+        return f"{change:.3g} ({low:.3g} to {high:.3g})", "-"
     points = 100 * (row["success"] - plain[0]["success"])
     return f"{change:.3g} ({low:.3g} to {high:.3g})", f"{points:+.0f}"
 
@@ -92,14 +98,17 @@ def table(rows: list[dict]) -> str:
     ]
     for r in rows:
         change, points = against_plain(r, rows)
+        success, random, plan = "-", "-", "-"
+        if r["success"] is not None:
+            low, high = (100 * v for v in r["success_ci"])
+            success = f"{100 * r['success']:.0f}% ({low:.0f}-{high:.0f})"
+            random, plan = f"{100 * r['random_success']:.0f}%", f"{r['plan_ms']:.0f}"
         lines.append(
             f"| {r['run']} | {r['recipe']} | {r['env']} | {r['ensemble']} | {r['penalty']:g} | "
             f"{r['gap']:.3g} ({r['gap_ci'][0]:.3g} to {r['gap_ci'][1]:.3g}) | "
             f"{r['random_gap']:.3g} ({r['random_gap_ci'][0]:.3g} to {r['random_gap_ci'][1]:.3g}) "
-            f"| {change} | {r['tasks']} | {100 * r['success']:.0f}% "
-            f"({100 * r['success_ci'][0]:.0f}-{100 * r['success_ci'][1]:.0f}) | {points} | "
-            f"{100 * r['random_success']:.0f}% | {r['episodes']} | {r['plan_ms']:.0f} | "
-            f"{r['wall_s']:.0f} |"
+            f"| {change} | {r['tasks']} | {success} | {points} | {random} | {r['episodes']} | "
+            f"{plan} | {r['wall_s']:.0f} |"
         )
     return "\n".join(lines)
 
@@ -111,7 +120,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("run", type=Path, help="a tcwm-lewm / tcwm-tcwm run with an ensemble")
     parser.add_argument("--penalties", nargs="+", type=float, default=[1.0])
     parser.add_argument("--tasks", type=int, default=50, help="goal tasks of the gap")
-    parser.add_argument("--episodes", type=int, default=50, help="episodes of the success")
+    parser.add_argument(
+        "--episodes", type=int, default=50, help="episodes of the success (0: the gap alone)"
+    )
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_uncertainty")
     parser.add_argument("--results", type=Path, default=RESULTS)
     parser.add_argument(

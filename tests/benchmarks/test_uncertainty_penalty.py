@@ -40,6 +40,14 @@ def test_penalty_rows_on_the_same_tasks_and_an_untouched_run(lewm_cfg, tmp_path)
     uncertainty_penalty.main([str(run), *more, "--results", str(results), "--out", str(tmp_path)])
     again = json.loads(results.read_text())["runs"]
     assert [r["penalty"] for r in again] == [0.0, 5.0, 9.0] and again[:2] == rows  # kept as were
+    gap_only = ["--penalties", "20", "--without-plain", "--tasks", "3", "--episodes", "0"]
+    uncertainty_penalty.main(
+        [str(run), *gap_only, "--results", str(results), "--out", str(tmp_path)]
+    )
+    last = json.loads(results.read_text())["runs"][-1]
+    assert last["penalty"] == 20 and last["success"] is None and len(last["gaps"]) == 3
+    change, points = uncertainty_penalty.against_plain(last, rows)
+    assert change != "-" and points == "-"  # the gap's change, no success to compare
 
 
 def test_a_run_without_an_ensemble_is_refused(lewm_cfg, tmp_path, capsys):
