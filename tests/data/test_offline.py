@@ -171,30 +171,52 @@ def _children(pid: int) -> list[int]:
     return [int(c) for c in children]
 
 
+# The collecting process, held after its second episode is appended until `go` exists, so a
+# worker dies mid-collection however fast the machine collects the rest.
+_HELD_COLLECTION = """
+import json, sys, time
+from pathlib import Path
+from tcwm_rl.data.collect import collect_dataset
+from tcwm_rl.data.offline import DatasetWriter
+
+path, settings, held, go = sys.argv[1], json.loads(sys.argv[2]), Path(sys.argv[3]), Path(sys.argv[4])
+append = DatasetWriter.append
+
+def append_then_hold(writer, episode):
+    append(writer, episode)
+    if writer.meta.num_episodes == 2:
+        held.touch()
+        while not go.exists():
+            time.sleep(0.01)
+
+DatasetWriter.append = append_then_hold
+collect_dataset(path, **settings, workers=2)
+"""
+
+
 @pytest.mark.slow
 def test_a_killed_worker_loses_only_episodes_in_flight(tmp_path):
     """SIGKILL one worker mid-collection: a named error, the episodes appended before it
     kept whole, and the same command completes the dataset one process collects."""
     settings = {**COLLECT, "episodes": 60}
-    path, code = tmp_path / "killed", "import sys, json; from tcwm_rl.data.collect import "
-    code += "collect_dataset as c; c(sys.argv[1], **json.loads(sys.argv[2]), workers=2)"
+    path, held, go = tmp_path / "killed", tmp_path / "held", tmp_path / "go"
     proc = subprocess.Popen(
-        [sys.executable, "-c", code, str(path), json.dumps(settings)],
+        [sys.executable, "-c", _HELD_COLLECTION, str(path), json.dumps(settings), held, go],
         stderr=subprocess.PIPE,
         text=True,
     )
     deadline = time.monotonic() + 120
-    while not (path / META_FILE).exists() or read_meta(path).num_episodes < 2:
+    while not held.exists():
         assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
-        time.sleep(0.002)
-    os.kill(proc.pid, signal.SIGSTOP)  # hold the writer while a worker dies mid-collection
+        time.sleep(0.01)
     workers = [
         c
         for c in _children(proc.pid)
         if "resource_tracker" not in Path(f"/proc/{c}/cmdline").read_text()
     ]
+    assert len(workers) == 2
     os.kill(workers[0], signal.SIGKILL)
-    os.kill(proc.pid, signal.SIGCONT)
+    go.touch()
     _, err = proc.communicate(timeout=120)
     assert proc.returncode != 0 and "a collection worker died" in err
     written = read_meta(path).num_episodes
