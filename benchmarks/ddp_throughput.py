@@ -90,7 +90,16 @@ def measure(
         "samples_per_s": round(procs * args.batch_size / seconds, 1),
         "wall_s": wall,
         "peak_rss_mb": peak,
+        "command": command(args),
     }
+
+
+def command(args: argparse.Namespace) -> str:
+    """The benchmark's command line of a row (its folders left out)."""
+    words = ["python -m benchmarks.ddp_throughput", f"--recipe {args.recipe}"]
+    words += [f"--ranks {args.ranks}", f"--updates {args.updates}"]
+    words += [f"--log-every {args.log_every}", f"--batch-size {args.batch_size}"]
+    return " ".join(words + ([f"--extra {' '.join(args.extra)}"] if args.extra else []))
 
 
 def table(rows: list[dict]) -> str:

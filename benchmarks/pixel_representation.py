@@ -115,8 +115,8 @@ def probe(args: argparse.Namespace) -> dict:
                     {
                         "update": update,
                         **measure(encoder, frames, rewards),
-                        "consistency": metrics["consistency"],
-                        "reward_ce": metrics["reward_ce"],
+                        "consistency": float(metrics["consistency"]),
+                        "reward_ce": float(metrics["reward_ce"]),
                         "seconds": time.perf_counter() - start,
                     }
                 )

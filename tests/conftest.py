@@ -1,5 +1,6 @@
 import functools
 import os
+from contextlib import contextmanager
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -392,3 +393,26 @@ def disk_events(monkeypatch):
     monkeypatch.setattr(os, "replace", renamer("replace"))
     monkeypatch.setattr(os, "rename", renamer("rename"))
     return events
+
+
+# what reads a tensor back to the host (a device sync on a GPU); tests/loops/test_host_syncs.py
+HOST_READS = ("item", "tolist", "cpu", "numpy", "__bool__", "__float__", "__int__", "__index__")
+
+
+@pytest.fixture
+def no_host_reads(monkeypatch):
+    """``with no_host_reads():`` any Python-level read of a tensor raises an
+    ``AssertionError`` naming it."""
+
+    @contextmanager
+    def guard():
+        with monkeypatch.context() as patch:
+            for name in HOST_READS:
+
+                def read(self, *args, _name=name, **kwargs):
+                    raise AssertionError(f"host read: Tensor.{_name}")
+
+                patch.setattr(torch.Tensor, name, read)
+            yield
+
+    return guard

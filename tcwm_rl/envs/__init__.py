@@ -14,6 +14,7 @@ from tcwm_rl.envs.factory import (
     OBS_TYPES,
     get_action_repeat,
     get_max_episode_steps,
+    make_batched_env,
     make_env,
     parse_env_name,
 )
@@ -28,6 +29,7 @@ __all__ = [
     "TwoRoomGeometry",
     "get_action_repeat",
     "get_max_episode_steps",
+    "make_batched_env",
     "make_env",
     "make_goal_env",
     "make_goal_gym_env",

@@ -6,10 +6,11 @@ that family is built, so importing this factory needs neither.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from typing import Any
 
-from torchrl.envs import EnvBase, TransformedEnv
+from torchrl.envs import EnvBase, ParallelEnv, TransformedEnv
 
 from tcwm_rl.envs.gym import make_gym_base
 from tcwm_rl.envs.multitask import is_multitask, make_multitask_env
@@ -194,6 +195,48 @@ def make_env(
     base.obs_type = obs_type
     env.set_seed(seed)
     return env
+
+
+def make_batched_env(
+    name: str, num_workers: int, *, seed: int, num_threads: int, **kwargs: Any
+) -> EnvBase:
+    """``num_workers`` envs stepped as one batch ``[num_workers]``: TorchRL's ``ParallelEnv``
+    of ``make_env(name, seed=seed + i, **kwargs)`` (worker ``i``), each in its own spawned
+    process (a forked one would share this process's GL context); 1: ``make_env`` itself.
+
+    Args:
+        name: a single-task env name (``make_env``'s).
+        num_workers: the envs (processes) of the batch.
+        seed: worker ``i``'s seed is ``seed + i``.
+        num_threads: this process's torch threads, kept (``ParallelEnv`` would set cores minus
+            workers); each worker runs 1.
+        **kwargs: ``make_env``'s other arguments.
+
+    Returns:
+        The env, or the ``ParallelEnv`` (its batch: one env per worker).
+
+    Raises:
+        ValueError: if ``num_workers`` < 1 or ``name`` names several tasks.
+    """
+    if num_workers < 1:
+        raise ValueError(f"make_batched_env: num_workers must be >= 1, got {num_workers}.")
+    if num_workers == 1:
+        return make_env(name, seed=seed, **kwargs)
+    if is_multitask(name):
+        raise ValueError(
+            f"make_batched_env: {name!r} names several tasks, which take turns in one env; "
+            "batch a single-task env."
+        )
+    builders = [
+        functools.partial(make_env, name, seed=seed + i, **kwargs) for i in range(num_workers)
+    ]
+    return ParallelEnv(
+        num_workers,
+        builders,
+        mp_start_method="spawn",
+        num_threads=num_threads,
+        device=kwargs.get("device", "cpu"),
+    )
 
 
 def _find_attr(env: EnvBase, attr: str) -> Any:

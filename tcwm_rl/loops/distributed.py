@@ -21,6 +21,8 @@ from torch import distributed as dist
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 
+from tcwm_rl.data.storage import DatasetError
+
 BACKENDS = ("auto", "gloo", "nccl")
 # how long the other ranks wait while rank 0 writes what is written once: collecting a dataset
 # or caching embeddings can take hours, far beyond a collective's timeout
@@ -129,10 +131,10 @@ def shard_episodes(episodes: Sequence[int] | torch.Tensor, ranks: Ranks) -> Any:
     another number of them).
 
     Raises:
-        ValueError: if there are fewer episodes than ranks.
+        DatasetError: if there are fewer episodes than ranks.
     """
     if len(episodes) < ranks.world_size:
-        raise ValueError(
+        raise DatasetError(
             f"torchrun started {ranks.world_size} ranks for {len(episodes)} training "
             f"episode(s), and each rank trains on its own: use --nproc_per_node of at most "
             f"{len(episodes)}, or collect more episodes (dataset.episodes)."

@@ -8,6 +8,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import CSVLogger, Logger, WandbLogger, get_logger
 
@@ -20,6 +21,17 @@ _OPTIONAL_BACKENDS = ("wandb", "tensorboard", "mlflow")
 
 # The run folder's file holding the wandb run id, so that a resumed run logs to the same run.
 WANDB_ID_FILE = "wandb_id"
+
+
+def host_scalars(metrics: Mapping[str, torch.Tensor | float]) -> dict[str, float]:
+    """``metrics`` as floats, the 0-d tensors among them read together: one host sync for
+    all (an ``Updater.step``'s metrics stay on the device until logged)."""
+    tensors = {k: v for k, v in metrics.items() if torch.is_tensor(v)}
+    read = {}
+    if tensors:
+        stacked = torch.stack([v.detach().float().reshape(()) for v in tensors.values()])
+        read = dict(zip(tensors, stacked.tolist(), strict=True))
+    return {k: read[k] if k in read else float(v) for k, v in metrics.items()}
 
 
 def flat_hparams(config: DictConfig | Mapping[str, Any]) -> dict[str, Any]:

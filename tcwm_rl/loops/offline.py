@@ -33,7 +33,7 @@ from tcwm_rl.loops.distributed import (
     restore_rank_rng,
     wrap_loss,
 )
-from tcwm_rl.loops.logging import trim_csv_scalars
+from tcwm_rl.loops.logging import host_scalars, trim_csv_scalars
 from tcwm_rl.loops.lr_schedule import LR_SCHEDULES, make_lr_scheduler, warmup_length
 from tcwm_rl.loops.lr_schedule import lr_factor as schedule_factor
 from tcwm_rl.loops.resume import say_finished
@@ -81,6 +81,7 @@ class OfflineLoopConfig:
         warmup_fraction: the warm-up as a fraction of ``total_steps``, in [0, 1).
         schedule_interval: ``step`` or ``epoch``, when the scheduler steps.
         precision: ``fp32`` or ``bf16``.
+        check_every: check the loss terms finite every this many updates (``Updater``).
         window_offsets: the window starts counted per row of an epoch (>= 1).
         steps_per_epoch: updates per epoch (>= 1); None: set by ``OfflineLoop``.
         keep_checkpoints: the newest checkpoints kept in the run folder (>= 1).
@@ -102,6 +103,7 @@ class OfflineLoopConfig:
     warmup_fraction: float = 0.0
     schedule_interval: str = "step"
     precision: str = "fp32"
+    check_every: int = 1
     window_offsets: int = 1
     steps_per_epoch: int | None = None
     keep_checkpoints: int = 2
@@ -289,6 +291,7 @@ class OfflineLoop:
             {"model": optimizer},
             grad_clip=config.grad_clip,
             forward=wrap_loss(loss, ranks, self.device),
+            check_every=config.check_every,
         )
         self._rank_rng: list[torch.Tensor] = []  # each rank's, from the checkpoint loaded
         self._left_rng: list[torch.Tensor] = []  # ranks > 0's at their end (end_distributed)
@@ -317,18 +320,26 @@ class OfflineLoop:
             return updates // self.config.steps_per_epoch
         return updates
 
-    def update(self) -> dict[str, float]:
+    def update(self) -> dict[str, torch.Tensor | float]:
         """One gradient step.
 
         Returns:
-            The loss output's scalars, ``grad_norm``, ``lr`` and ``lr_factor``.
+            The loss output's scalars (0-d tensors, unread), ``grad_norm``, ``lr`` and
+            ``lr_factor``.
         """
         batch = self.buffer.sample().to(self.device)
         lr = self.optimizer.param_groups[0]["lr"]
         factor = self.config.lr_factor(self.scheduler.last_epoch)
         bf16 = self.config.precision == "bf16"
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bf16):
-            metrics = self.updater.step(batch)
+        ranked = hasattr(self.loss, "report_rank")  # JEPALoss: its SVD on logged updates only
+        if ranked:
+            self.loss.report_rank = (self.num_updates + 1) % self.config.log_every == 0
+        try:
+            with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bf16):
+                metrics = self.updater.step(batch)
+        finally:
+            if ranked:
+                self.loss.report_rank = True
         if self._schedule_position(self.num_updates) > self.scheduler.last_epoch:
             self.scheduler.step()
         return {**metrics, "lr": lr, "lr_factor": factor}
@@ -372,16 +383,15 @@ class OfflineLoop:
                     metrics["update_s"] = (now - since) / (self.num_updates - logged_at)
                     since, logged_at = now, self.num_updates
                     self._log(metrics)
-                    bar.set_postfix(
-                        {k: f"{v:.3g}" for k, v in metrics.items() if k.startswith("loss_")}
-                    )
+                    losses = {k: v for k, v in metrics.items() if k.startswith("loss_")}
+                    bar.set_postfix({k: f"{v:.3g}" for k, v in host_scalars(losses).items()})
                 if self.num_updates % self.config.checkpoint_every == 0:
                     self.save()
                 if any_rank(stop.requested, self.ranks):
                     self._stop(stop.signal_name or "SIGTERM")
         if self._saved_at != self.num_updates:
             self.save()
-        return metrics
+        return host_scalars(metrics)
 
     def end_distributed(self) -> bool:
         """After training: end the process group of several ranks. Rank 0 goes on alone (its
@@ -407,7 +417,8 @@ class OfflineLoop:
         sys.stderr.write(f"{stopped}\n")
         raise stopped
 
-    def _log(self, metrics: dict[str, float]) -> None:
+    def _log(self, metrics: dict[str, torch.Tensor | float]) -> None:
+        metrics = host_scalars(metrics)
         self.history.append({"update": self.num_updates, **metrics})
         if self.logger is not None:
             for key, value in metrics.items():

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.checkpoint import Checkpoint, StopOnSignal
@@ -23,7 +24,7 @@ from tqdm.auto import tqdm
 from tcwm_rl.data.replay import DEFAULT_TRAJ_KEY
 from tcwm_rl.loops.checkpoint import RunCheckpoint
 from tcwm_rl.loops.evaluation import EvalResult, evaluate
-from tcwm_rl.loops.logging import trim_csv_scalars
+from tcwm_rl.loops.logging import host_scalars, trim_csv_scalars
 from tcwm_rl.loops.plot import plot_learning_curve
 from tcwm_rl.loops.resume import say_finished
 from tcwm_rl.loops.stopping import RunStopped, notice_stop
@@ -377,9 +378,9 @@ class OnlineLoop:
         return report
 
     # --- pieces ---------------------------------------------------------------------------
-    def _log(self, metrics: dict[str, float], prefix: str) -> None:
+    def _log(self, metrics: dict[str, torch.Tensor | float], prefix: str) -> None:
         if self.logger is not None:
-            for name, value in metrics.items():
+            for name, value in host_scalars(metrics).items():
                 self.logger.log_scalar(f"{prefix}/{name}", value, step=self.state.agent_steps)
 
     def _log_tasks(self, tasks: dict[str, dict[str, float]], prefix: str) -> None:
@@ -406,7 +407,7 @@ class OnlineLoop:
         for hook in self.step_hooks:
             hook(agent_steps)
 
-    def _update_once(self) -> dict[str, float]:
+    def _update_once(self) -> dict[str, torch.Tensor | float]:
         """One update on a buffer sample (then ``after_update`` on it); its metrics."""
         batch = self.buffer.sample()
         metrics = self.updater.step(batch)
@@ -537,6 +538,7 @@ class OnlineLoop:
                 self._train_and_check(0, bar)  # a burst a stop cut short, resumed
             if self._stopping() or self.state.agent_steps >= self.cfg.total_steps:
                 return
+            threads = torch.get_num_threads()
             collector = self._collector()
             try:
                 for batch in collector:
@@ -547,6 +549,7 @@ class OnlineLoop:
                         break
             finally:
                 collector.shutdown()
+                torch.set_num_threads(threads)  # a closed ParallelEnv raises them by its workers
         finally:
             bar.close()
 

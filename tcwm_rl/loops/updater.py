@@ -33,27 +33,9 @@ class StaleOptimizerError(RuntimeError):
     after the updater was built): they would get gradients and never change."""
 
 
-def loss_terms(out: TensorDictBase, update: int) -> dict[str, torch.Tensor]:
-    """The ``loss_*`` entries of a loss output, checked finite.
-
-    Args:
-        out: the loss output.
-        update: the update number, named in the error.
-
-    Returns:
-        The ``loss_*`` entries, by key.
-
-    Raises:
-        NonFiniteLossError: naming the first NaN/inf term and the update it happened at.
-    """
-    terms = {k: v for k, v in out.items() if k.startswith("loss_")}
-    for name, value in terms.items():
-        if not torch.isfinite(value):
-            raise NonFiniteLossError(
-                f"{name} became {value.item()} at update {update}; the run stops "
-                "here and keeps its last good checkpoint (try a lower lr or grad_clip)."
-            )
-    return terms
+def loss_terms(out: TensorDictBase) -> dict[str, torch.Tensor]:
+    """The ``loss_*`` entries of a loss output, by key."""
+    return {k: v for k, v in out.items() if k.startswith("loss_")}
 
 
 class Updater:
@@ -79,9 +61,17 @@ class Updater:
         forward: the module called on the batch in place of ``loss`` (e.g.
             ``DistributedDataParallel`` over it: ``distributed.wrap_loss``); None: ``loss``.
             The state, the parameter checks and the optimisers stay the loss's own.
+        check_every: check the loss terms finite every this many updates (>= 1).
 
-    Returns of ``step``: the loss output's scalars as floats, plus ``grad_norm`` (of the
-    first optimiser's parameters) and, with a schedule, ``lr_factor``.
+    Returns of ``step``: the loss output's scalars as detached 0-d tensors on the loss's
+    device (read them with ``float`` when logging: reading is a host sync), plus ``grad_norm``
+    (of the first optimiser's parameters; NaN where not finite) and, with a schedule,
+    ``lr_factor``.
+
+    The ``loss_*`` terms are checked finite (``check_losses``: ``NonFiniteLossError`` naming
+    the first NaN/inf term and its update) before the backward of every ``check_every``-th
+    update; the updates between keep their terms on the device unread, so a step issues no
+    host sync (the GPU path; on CPU reading costs nothing, hence 1).
 
     Raises:
         StaleOptimizerError: if the optimisers do not step every trainable parameter of
@@ -96,7 +86,13 @@ class Updater:
         target_updater: TargetNetUpdater | None = None,
         lr_factor: Callable[[int], float] | None = None,
         forward: nn.Module | None = None,
+        check_every: int = 1,
     ) -> None:
+        if check_every < 1:
+            raise ValueError(f"Updater: check_every must be >= 1, got {check_every}.")
+        self.check_every = check_every
+        # (update, term names, their stacked values) not yet read on the host
+        self._unchecked: list[tuple[int, list[str], torch.Tensor]] = []
         self.loss, self.optimizers = loss, dict(optimizers)
         self.forward = loss if forward is None else forward
         self.grad_clip, self.target_updater, self.lr_factor = grad_clip, target_updater, lr_factor
@@ -135,17 +131,41 @@ class Updater:
                 "updater after swapping modules (or pass the module to the recipe's builder)."
             )
 
-    def step(self, batch: TensorDictBase) -> dict[str, float]:
+    def step(self, batch: TensorDictBase) -> dict[str, torch.Tensor | float]:
         self.check_parameters()
         self.loss.train()
         out = self.forward(batch)
-        norms = self._optimise(loss_terms(out, self.num_updates), list(self.optimizers))
+        norms = self._optimise(loss_terms(out), list(self.optimizers))
         return self._finish(out, norms)
 
-    def _optimise(self, terms: dict[str, torch.Tensor], names: list[str]) -> dict[str, float]:
-        """Backward of the sum of ``terms``, then for each optimiser of ``names``: clip its
-        parameters' gradients, set its lrs by the schedule, step. Returns the norms before
-        clipping, by optimiser name."""
+    def check_losses(self) -> None:
+        """Read the loss terms kept since the last check (one host sync) and forget them.
+
+        Raises:
+            NonFiniteLossError: naming the first NaN/inf term and the update it happened at.
+        """
+        unchecked, self._unchecked = self._unchecked, []
+        if not unchecked or bool(torch.cat([v for *_, v in unchecked]).isfinite().all()):
+            return
+        for update, names, values in unchecked:
+            for name, value in zip(names, values.tolist(), strict=True):
+                if not math.isfinite(value):
+                    raise NonFiniteLossError(
+                        f"{name} became {value} at update {update}; the run stops here and "
+                        "keeps its last good checkpoint (try a lower lr or grad_clip)."
+                    )
+
+    def _optimise(
+        self, terms: dict[str, torch.Tensor], names: list[str]
+    ) -> dict[str, torch.Tensor]:
+        """Keep ``terms`` for ``check_losses`` (run now on a ``check_every``-th update), the
+        backward of their sum, then for each optimiser of ``names``: clip its parameters'
+        gradients, set its lrs by the schedule, step. Returns the norms before clipping, by
+        optimiser name (0-d tensors)."""
+        values = torch.stack([v.detach().float().reshape(()) for v in terms.values()])
+        self._unchecked.append((self.num_updates, list(terms), values))
+        if (self.num_updates + 1) % self.check_every == 0:
+            self.check_losses()
         for name in names:
             self.optimizers[name].zero_grad(set_to_none=True)
         sum(terms.values()).backward()
@@ -153,7 +173,7 @@ class Updater:
         factor = self._lr_factor()
         norms = {}
         for name in names:
-            norms[name] = float(nn.utils.clip_grad_norm_(self._params[name], clip))
+            norms[name] = nn.utils.clip_grad_norm_(self._params[name], clip).detach()
             opt = self.optimizers[name]
             if self.lr_factor is not None:
                 for group in opt.param_groups:
@@ -168,15 +188,17 @@ class Updater:
     def _lr_factor(self) -> float:
         return self.lr_factor(self.num_updates) if self.lr_factor is not None else 1.0
 
-    def _finish(self, out: TensorDictBase, norms: dict[str, float]) -> dict[str, float]:
+    def _finish(
+        self, out: TensorDictBase, norms: dict[str, torch.Tensor]
+    ) -> dict[str, torch.Tensor | float]:
         """Target update (when due), count, and the metrics of ``step``."""
         if self.target_updater is not None and self._target_due():
             self.target_updater.step()
         factor = self._lr_factor()
         self.num_updates += 1
-        metrics = {k: float(v.detach()) for k, v in out.items()}
+        metrics: dict[str, torch.Tensor | float] = {k: v.detach() for k, v in out.items()}
         first = norms[next(iter(self.optimizers))]
-        metrics["grad_norm"] = first if math.isfinite(first) else float("nan")
+        metrics["grad_norm"] = torch.where(first.isfinite(), first, first.new_tensor(math.nan))
         if self.lr_factor is not None:
             metrics["lr_factor"] = factor
         return metrics
@@ -200,13 +222,15 @@ class Updater:
     def check_finite(self) -> None:
         """Check that the loss's parameters and buffers and the optimisers' state are finite.
 
-        The loss guard (``loss_terms``) sees a loss before its step; this sees what the step
+        The loss guard (``check_losses``) sees a loss before its step; this sees what the step
         did, so an update with a finite loss that blew up the weights stops the run before a
         checkpoint keeps them.
 
         Raises:
+            NonFiniteLossError: if a loss term not yet checked is NaN or inf (``check_losses``).
             NonFiniteStateError: naming the first tensor with a NaN or inf and the update count.
         """
+        self.check_losses()
         names = {id(p): n for n, p in self.loss.named_parameters()}
         tensors = [(f"loss tensor '{k}'", v) for k, v in self.loss.state_dict().items()]
         for opt_name, opt in self.optimizers.items():
@@ -249,6 +273,7 @@ class TDMPCUpdater(Updater):
         tau: the ``SoftUpdate`` rate of the target networks.
         policy_eps: the policy Adam's eps.
         target_update_every: update the target networks every this many updates (>= 1).
+        check_every: check the loss terms finite every this many updates (``Updater``'s).
 
     Raises:
         ValueError: if ``target_update_every`` < 1.
@@ -263,6 +288,7 @@ class TDMPCUpdater(Updater):
         tau: float = 0.01,
         policy_eps: float = 1e-5,
         target_update_every: int = 1,
+        check_every: int = 1,
     ) -> None:
         if target_update_every < 1:
             raise ValueError(
@@ -285,17 +311,18 @@ class TDMPCUpdater(Updater):
             {"model": model_optim, "policy": policy_optim},
             grad_clip=grad_clip,
             target_updater=SoftUpdate(loss, tau=tau),
+            check_every=check_every,
         )
 
-    def step(self, batch: TensorDictBase) -> dict[str, float]:
+    def step(self, batch: TensorDictBase) -> dict[str, torch.Tensor | float]:
         self.check_parameters()
         self.loss.train()
         model_out, latents = self.loss.model_terms(batch)
-        norms = self._optimise(loss_terms(model_out, self.num_updates), ["model"])
+        norms = self._optimise(loss_terms(model_out), ["model"])
         slice_task = getattr(self.loss, "slice_task", None)  # a user's loss may have none
         task = slice_task(batch) if slice_task is not None else None  # None: single-task
         policy_out = self.loss.policy_terms(latents, *([] if task is None else [task]))
-        norms.update(self._optimise(loss_terms(policy_out, self.num_updates), ["policy"]))
+        norms.update(self._optimise(loss_terms(policy_out), ["policy"]))
         metrics = self._finish(model_out.update(policy_out), norms)
         metrics["policy_grad_norm"] = norms["policy"]
         return metrics

@@ -22,8 +22,9 @@ class JEPALoss(LossModule):
     latents and actions, and returns ``loss_pred`` (MSE of the predictions to ``z[:, 1:]``,
     gradients into encoder *and* predictor: no stop-gradient, no EMA target),
     ``loss_sigreg`` (SIGReg of ``z`` per time step over the batch, weighted) and detached
-    diagnostics ``pred_mse``, ``sigreg``, ``effective_rank`` (of the first frame's
-    embeddings) and ``latent_std``.
+    diagnostics ``pred_mse``, ``sigreg``, ``latent_std`` and, while ``report_rank`` is True
+    (the default; ``OfflineLoop`` sets it for the updates it logs), ``effective_rank`` (of
+    the first frame's embeddings: an SVD, whose convergence check is a host sync on a GPU).
 
     With ``rollout_weight > 0`` (not in LeWM, which trains one step ahead only) it also
     rolls the predictor out from the first latent alone, feeding back its own predictions
@@ -75,6 +76,7 @@ class JEPALoss(LossModule):
         self.sigreg = sigreg if sigreg is not None else SIGReg()
         self.sigreg_weight = sigreg_weight
         self.obs_keys = list(world_model.encoder.in_keys)
+        self.report_rank = True
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -100,11 +102,12 @@ class JEPALoss(LossModule):
                 "loss_sigreg": self.sigreg_weight * sigreg,
                 "pred_mse": pred_mse.detach(),
                 "sigreg": sigreg.detach(),
-                "effective_rank": effective_rank(z[:, 0]),
                 "latent_std": z.detach().std(0).mean(),
             },
             batch_size=[],
         )
+        if self.report_rank:
+            out.set("effective_rank", effective_rank(z[:, 0]))
         if self.rollout_weight > 0:
             if z.shape[1] < 3:
                 raise ValueError(

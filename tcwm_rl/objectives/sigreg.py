@@ -7,7 +7,7 @@ import math
 import torch
 from torch import distributed as dist
 from torch import nn
-from torch.distributed.nn.functional import all_reduce
+from torch.distributed import _functional_collectives as funcol
 
 
 def _world_size() -> int:
@@ -111,7 +111,7 @@ class SIGReg(nn.Module):
         sums = torch.stack((phase.cos().sum(0), phase.sin().sum(0)))  # [2, T, M, K]
         count = torch.tensor(x.shape[0], device=x.device, dtype=work)
         if distributed:
-            sums = all_reduce(sums)
+            sums = funcol.all_reduce(sums, "sum", dist.group.WORLD)  # autograd: sums the grads
             dist.all_reduce(count)
         ecf = sums / count
         error = (ecf[0] - target).square() + ecf[1].square()  # [T, M, K]

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 from torch import distributed as dist
-from torch.distributed.nn.functional import all_gather
+from torch.distributed import _functional_collectives as funcol
 from torch.nn import functional as F
 from torchrl.objectives import LossModule
 
@@ -23,8 +23,8 @@ def _gathered(x: torch.Tensor) -> tuple[torch.Tensor, int]:
     """Every rank's ``x`` stacked in rank order (autograd-aware: its backward hands each rank
     the gradient of its own rows, summed over the ranks' losses, which DDP's averaging turns
     into the gradient of the global loss), and this rank's first row in it."""
-    parts = all_gather(x.contiguous())
-    return torch.cat(parts), dist.get_rank() * x.shape[0]
+    gathered = funcol.all_gather_single(x.contiguous(), 0, dist.group.WORLD)
+    return gathered, dist.get_rank() * x.shape[0]
 
 
 def info_nce(

@@ -490,3 +490,12 @@ def resolve_device(name: str) -> torch.device:
     if name not in ("cpu", "cuda") and not name.startswith("cuda:"):
         raise ValueError(f"device: unknown value {name!r}; valid: auto, cpu, cuda, cuda:N.")
     return torch.device(name)
+
+
+def loss_check_every(value: int | str, log_every: int, device: torch.device) -> int:
+    """``train.check_every``: the updates between two reads of the loss terms on the host
+    (``Updater.check_losses``); ``auto``: 1 on CPU (reading costs nothing there), else
+    ``log_every`` (an update then issues no host sync until the loop logs)."""
+    if value != "auto":
+        return int(value)
+    return 1 if device.type == "cpu" else int(log_every)

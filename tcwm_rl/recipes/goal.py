@@ -52,6 +52,7 @@ from tcwm_rl.recipes.config import (
     build_parts,
     build_proposal,
     check_run_folder,
+    loss_check_every,
     resolve_device,
     run_logger,
     with_uncertainty_penalty,
@@ -494,7 +495,7 @@ def start_run(cfg: DictConfig) -> tuple[torch.device, OfflineLoopConfig, Ranks]:
         ranks = start_distributed(device, d.backend, d.timeout_s)
     except ValueError as err:
         raise ConfigError(str(err)) from err
-    return rank_device(device), offline_loop_config(cfg), ranks
+    return rank_device(device), offline_loop_config(cfg, device=device), ranks
 
 
 def epoch_window_offsets(cfg: DictConfig, meta: DatasetMeta | None = None) -> int:
@@ -524,8 +525,10 @@ def epoch_window_offsets(cfg: DictConfig, meta: DatasetMeta | None = None) -> in
     return cfg.dataset.frame_skip if unit == "env_steps" else 1
 
 
-def offline_loop_config(cfg: DictConfig, meta: DatasetMeta | None = None) -> OfflineLoopConfig:
-    """The loop settings of ``cfg.train`` for a dataset of ``meta``.
+def offline_loop_config(
+    cfg: DictConfig, meta: DatasetMeta | None = None, device: torch.device | None = None
+) -> OfflineLoopConfig:
+    """The loop settings of ``cfg.train`` for a dataset of ``meta``, on ``device``.
 
     Checked here, so a bad value fails at start; the epoch size of ``train.epochs`` comes from
     the training windows, in ``OfflineLoop``, counted per ``epoch_window_offsets``.
@@ -533,6 +536,7 @@ def offline_loop_config(cfg: DictConfig, meta: DatasetMeta | None = None) -> Off
     Args:
         cfg: the recipe's config.
         meta: the dataset's meta; None: the dataset is not known yet.
+        device: the device trained on (``train.check_every=auto`` follows it); None: CPU.
 
     Returns:
         The loop settings.
@@ -550,6 +554,7 @@ def offline_loop_config(cfg: DictConfig, meta: DatasetMeta | None = None) -> Off
         warmup_fraction=t.warmup_fraction,
         schedule_interval=t.schedule_interval,
         precision=t.precision,
+        check_every=loss_check_every(t.check_every, t.log_every, device or torch.device("cpu")),
         window_offsets=epoch_window_offsets(cfg, meta),
         keep_checkpoints=t.keep_checkpoints,
     )

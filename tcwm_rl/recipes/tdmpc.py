@@ -36,7 +36,7 @@ from tcwm_rl.data import (
     make_replay_buffer,
     update_slice_priorities,
 )
-from tcwm_rl.envs import get_max_episode_steps, make_env
+from tcwm_rl.envs import get_max_episode_steps, make_batched_env, make_env
 from tcwm_rl.envs.factory import OBS_KEYS
 from tcwm_rl.envs.multitask import TASK_KEY, is_multitask
 from tcwm_rl.loops import OnlineLoop, OnlineLoopConfig, TDMPCUpdater
@@ -51,6 +51,7 @@ from tcwm_rl.recipes.config import (
     check_run_folder,
     config_dir,
     hydra_app,
+    loss_check_every,
     resolve_device,
     run_logger,
     with_uncertainty_penalty,
@@ -262,7 +263,8 @@ def build_updater(
     default = CPU_PIXEL_CONSISTENCY_COEF if cpu_pixels else REFERENCE_CONSISTENCY_COEF
     consistency = auto(cfg.loss.consistency_coef, default)
     loss = TDMPCLoss(world_model, discount=discount, consistency_coef=consistency, **coefs)
-    return TDMPCUpdater(loss, **cfg.optim)
+    check_every = loss_check_every(cfg.train.check_every, cfg.train.log_every, torch.device(device))
+    return TDMPCUpdater(loss, **cfg.optim, check_every=check_every)
 
 
 def parts_with_decoder(cfg: DictConfig, reconstruction: bool) -> Mapping | None:
@@ -332,17 +334,27 @@ def build(
         camera=cfg.get("camera"),  # a run's config from before the key: the default camera
         device=str(device),
     )
-    env = make_env(cfg.env, seed=cfg.seed, **env_kwargs).append_transform(RewardSum())
+    workers = cfg.env_workers
+    if steps % workers:
+        raise ConfigError(
+            f"env_workers={workers} envs collect steps={steps} agent steps together, so steps "
+            f"must be a multiple of env_workers; set steps={steps - steps % workers} or "
+            f"{steps - steps % workers + workers}."
+        )
+    env = make_batched_env(
+        cfg.env, workers, seed=cfg.seed, num_threads=cfg.num_threads, **env_kwargs
+    ).append_transform(RewardSum())
     eval_env = make_env(cfg.env, seed=cfg.seed + 10_000, **env_kwargs)
     video_env = None
     if cfg.train.video_episodes > 0:
         video_env = make_video_env(
             cfg.env, seed=cfg.seed + 20_000, video_size=cfg.video_size, **env_kwargs
         )
-    episode_length = get_max_episode_steps(env)
-    action_dim = env_action_dim = env.action_spec.shape[-1]
+    # the single eval env's specs: the training env's carry the workers' batch dim
+    episode_length = get_max_episode_steps(eval_env)
+    action_dim = env_action_dim = eval_env.action_spec.shape[-1]
     discount = auto(cfg.loss.discount, tdmpc_discount(episode_length))
-    obs_shape = observation_shapes(cfg, env)  # key -> shape for state+pixels
+    obs_shape = observation_shapes(cfg, eval_env)  # key -> shape for state+pixels
     layout = None  # a task-conditioned model's tasks
     if tasks is not None:  # the checkpoint's padded widths
         _check_multitask_config(cfg, "a multi-task TD-MPC2 checkpoint")
@@ -376,7 +388,7 @@ def build(
         seed_steps=seed_steps,
         pretrain_updates=auto(cfg.train.pretrain_updates, seed_steps),
         updates_per_step=cfg.train.updates_per_step,
-        frames_per_batch=frames_per_batch(cfg, episode_length),
+        frames_per_batch=frames_per_batch(cfg, episode_length) * workers,
         eval_every=eval_every(cfg, steps, action_repeat),
         # a multi-task env's tasks take turns: eval_episodes of each
         eval_episodes=cfg.train.eval_episodes * (layout.num_tasks if multitask else 1),
@@ -395,6 +407,7 @@ def build(
         slice_len=horizon,
         batch_size=cfg.batch_size,
         storage_device=device,
+        num_envs=workers,
         priority=priority,
         # one buffer of every task, drawn evenly from each (PER: by priority over all)
         balance_key=TASK_KEY if multitask and priority is None else None,
@@ -407,6 +420,7 @@ def build(
         "model": cfg.model.name,
         "action_repeat": action_repeat,
         "horizon": horizon,
+        "env_workers": workers,  # the replay buffer's columns
     }
     if cfg.get("camera") is not None:  # only when set: the checkpoints before the key resume
         meta["camera"] = cfg.camera

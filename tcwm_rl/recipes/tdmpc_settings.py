@@ -448,6 +448,7 @@ def eval_every(cfg: DictConfig, steps: int, action_repeat: int) -> int:
 
 
 def frames_per_batch(cfg: DictConfig, episode_length: int) -> int:
-    """``train.frames_per_batch``; ``episode``: one episode, so its updates follow it (TD-MPC)."""
+    """``train.frames_per_batch`` (of each env worker); ``episode``: one episode, so its
+    updates follow it (TD-MPC)."""
     value = cfg.train.frames_per_batch
     return episode_length if value == "episode" else int(value)

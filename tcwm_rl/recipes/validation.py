@@ -25,6 +25,7 @@ from omegaconf.errors import InterpolationResolutionError
 
 from tcwm_rl.convert.tdmpc2_tasks import TASK_SETS
 from tcwm_rl.envs import GOAL_ENVS, OBS_TYPES
+from tcwm_rl.envs.multitask import is_multitask
 from tcwm_rl.loops import LOGGER_BACKENDS
 from tcwm_rl.loops.distributed import BACKENDS
 from tcwm_rl.loops.lr_schedule import LR_SCHEDULES
@@ -220,6 +221,7 @@ GOAL_PLANNER = {  # the goal recipes' CEM
 CHECKPOINTS = {
     "train.checkpoint_every": COUNT,
     "train.log_every": COUNT,
+    "train.check_every": or_auto(COUNT),
     "train.keep_checkpoints": COUNT,
 }
 
@@ -231,6 +233,7 @@ TDMPC = {
     "planner.eval_action": one_of(*EVAL_ACTIONS),
     "planner.nan_cost": number(finite=False),  # inf: a NaN-valued candidate is the worst
     "env": ENV_OR_TASKS,
+    "env_workers": COUNT,
     "task_dim": COUNT,
     "model.dynamics_ensemble": COUNT,
     "uncertainty_penalty": number(0),
@@ -478,6 +481,15 @@ def _task_set(cfg: DictConfig) -> str | None:
     return None
 
 
+def _env_workers(cfg: DictConfig) -> str | None:
+    if cfg.env_workers > 1 and is_multitask(cfg.env):
+        return (
+            f"env_workers={cfg.env_workers} batches copies of one task, but env={cfg.env} names "
+            "several tasks (they take turns in one env); set env_workers=1."
+        )
+    return None
+
+
 def _simnorm_groups(cfg: DictConfig) -> str | None:
     m = cfg.model
     parts = m.get("parts") or {}
@@ -530,7 +542,7 @@ def _aligned_slice(cfg: DictConfig) -> str | None:
 
 GOAL_CHECKS: tuple[Check, ...] = (_planner_counts, _planner_stds, _steps_or_epochs, _protocol)
 RULES: dict[str, tuple[Mapping[str, Rule], tuple[Check, ...]]] = {
-    "tdmpc": (TDMPC, (_planner_counts, _planner_stds, _simnorm_groups, _task_set)),
+    "tdmpc": (TDMPC, (_planner_counts, _planner_stds, _simnorm_groups, _task_set, _env_workers)),
     "lewm": (LEWM, GOAL_CHECKS),
     "tcwm": (TCWM, (*GOAL_CHECKS, _aligned_slice)),
     "collect": (COLLECT, ()),

@@ -178,7 +178,7 @@ def _damage(path: Path) -> str | None:
 
 # Meta fields added after checkpoints without them were written, and the value such a checkpoint
 # is read with: the tdmpc recipe ran TD-MPC2 alone before its method group existed.
-ABSENT_META = {"method": "tdmpc2"}
+ABSENT_META = {"method": "tdmpc2", "env_workers": 1}
 
 
 def _mismatch(path: Path, metadata: dict[str, Any], expected_meta: dict[str, Any]) -> str | None:

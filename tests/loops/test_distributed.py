@@ -14,6 +14,7 @@ import torch.multiprocessing as mp
 from tensordict import TensorDict
 from torch import nn
 
+from tcwm_rl.data.storage import DatasetError
 from tcwm_rl.loops import Updater
 from tcwm_rl.loops.distributed import (
     SINGLE,
@@ -24,6 +25,7 @@ from tcwm_rl.loops.distributed import (
     start_distributed,
     wrap_loss,
 )
+from tcwm_rl.loops.logging import host_scalars
 from tcwm_rl.objectives import SIGReg
 from tcwm_rl.objectives.tcwm import info_nce
 
@@ -93,7 +95,7 @@ def _batches() -> list[TensorDict]:
 def _train(objective: nn.Module, forward: nn.Module, rank: int, world: int) -> list[dict]:
     optimizer = torch.optim.Adam(objective.parameters(), 1e-2)
     updater = Updater(objective, {"m": optimizer}, forward=forward)
-    return [updater.step(b[rank::world]) for b in _batches()]
+    return [host_scalars(updater.step(b[rank::world])) for b in _batches()]
 
 
 def _ddp_worker(rank: int, port: int, folder: str) -> None:
@@ -202,7 +204,7 @@ def test_shares_are_disjoint_and_cover_the_episodes():
     shares = [shard_episodes(episodes, Ranks(r, 3)) for r in range(3)]
     assert sorted(torch.cat(shares).tolist()) == list(range(7))
     assert shard_episodes(episodes, SINGLE).tolist() == list(range(7))
-    with pytest.raises(ValueError, match="at most 7"):
+    with pytest.raises(DatasetError, match="at most 7"):
         shard_episodes(episodes, Ranks(0, 8))
 
 

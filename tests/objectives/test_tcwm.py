@@ -9,6 +9,7 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
+from tcwm_rl.loops import Updater
 from tcwm_rl.models import TCWMModelSize, make_tcwm_world_model
 from tcwm_rl.modules.projection import (
     PROJECTION_KINDS,
@@ -504,3 +505,15 @@ def test_tcwm_optimizer_gives_the_projection_map_its_own_lr():
     assert {id(p) for g in groups for p in g["params"]} == trainable  # nothing left out
     same = make_optimizer(loss, wm, OmegaConf.create({"lr": 1e-3, "projection_lr": None}))
     assert [g["lr"] for g in same.param_groups] == [1e-3]
+
+
+def test_tcwm_updates_between_checks_read_nothing(no_host_reads):
+    """TC-WM's update issues no host read (the GPU path): InfoNCE, decoder, proprio head."""
+    torch.manual_seed(0)
+    loss = TCWMLoss(make_wm())
+    optimizer = torch.optim.AdamW(loss.parameters(), lr=1e-3, fused=True)
+    updater = Updater(loss, {"model": optimizer}, grad_clip=1.0, check_every=100)
+    batch = windows()
+    updater.step(batch)
+    with no_host_reads():
+        updater.step(batch)

@@ -76,6 +76,8 @@ train:
                              # frame_skip x as many) | model_steps, the distinct windows the sampler draws |
                              # auto: model_steps on a dataset imported with every block phase, else env_steps
   log_every: 100
+  check_every: auto           # updates between two host reads of the loss terms (NaN/inf check); auto: 1 on CPU,
+                             # log_every on GPU (the updates between issue no host sync)
   checkpoint_every: 500
   keep_checkpoints: 2        # newest checkpoints kept (>= 1; 2: one to continue from if the newest is damaged)
   grad_clip: 1.0             # gradient-norm clip (0: off)

@@ -49,6 +49,7 @@ train:                       # the offline loop's settings (as configs/lewm/conf
   epochs: null               # passes over the training windows: epochs x floor(windows / batch_size) updates
   epoch_unit: auto           # an epoch's windows: one per env step (LeWM's clips) | model_steps | auto (configs/lewm)
   log_every: 100
+  check_every: auto           # host reads of the loss terms: auto, 1 on CPU, log_every on GPU (configs/lewm)
   checkpoint_every: 500
   keep_checkpoints: 2        # newest checkpoints kept (>= 1; 2: one to continue from if the newest is damaged)
   grad_clip: 1.0

@@ -33,6 +33,8 @@ task_set: null               # a multi-task checkpoint's task list, to find env'
                              # [name, ...] in its order; null: mt30 or mt80 by the checkpoint's number of tasks
 device: auto                 # auto | cpu | cuda
 num_threads: 2               # torch CPU threads
+env_workers: 1               # > 1: the training data from this many envs, each its own process (TorchRL's ParallelEnv,
+                             # worker i seeded seed + i), the planner acting for all in one call; single-task envs
 output_dir: runs/tdmpc/${tcwm_slug:${env}}-${obs}-s${seed}   # the run folder ("/" in env becomes "_")
 resume: false
 eval_only: false            # true: evaluate output_dir's checkpoint (train.eval_episodes episodes,
@@ -106,7 +108,7 @@ train:                       # every count in agent steps, as steps
   seed_steps: auto           # random actions first; auto: max(1000, 5 x episode length), TD-MPC2's rule
   pretrain_updates: auto     # updates after seeding; auto: one per seed step
   updates_per_step: 1.0      # per agent step
-  frames_per_batch: 4        # per collector batch; episode: one episode per batch (TD-MPC)
+  frames_per_batch: 4        # per collector batch and env worker; episode: one episode per batch (TD-MPC)
   horizon: auto              # the update's slice length; auto: planner.horizon
   eval_every: auto           # auto: method.eval_every_env_steps / action_repeat, else
                              # min(5000, steps // 4), so a short run has a curve
@@ -115,6 +117,8 @@ train:                       # every count in agent steps, as steps
   keep_checkpoints: 2        # newest checkpoints kept (>= 1; 2: one to continue from if the newest is damaged)
   video_episodes: 1
   log_every: 500
+  check_every: auto          # updates between two host reads of the loss terms (NaN/inf check); auto: 1 on CPU,
+                             # log_every on GPU (the updates between issue no host sync)
   buffer_capacity: auto      # auto: steps + 1 (every agent step of the run), at most 1M (TD-MPC2's buffer_size)
 
 logger:
