@@ -54,6 +54,7 @@ from torchrl.trainers.algorithms.tdmpc2 import TdMpc2OptimizationStepper
 from benchmarks.flops import count_gflop
 from benchmarks.machine import machine_description
 from tcwm_rl.loops import TDMPCUpdater
+from tcwm_rl.loops.logging import host_scalars
 from tcwm_rl.models import TDMPCModelSize, make_tdmpc_world_model
 from tcwm_rl.modules import Mish, SimNorm, SparseDropout
 from tcwm_rl.objectives import TDMPCLoss
@@ -153,7 +154,7 @@ def build_ours(size: TDMPCModelSize, planner_cfg: dict, batch: TensorDict) -> Si
         qnet(latent, action).sum().backward()
 
     return Side(
-        update=lambda: updater.step(batch),
+        update=lambda: host_scalars(updater.step(batch)),  # read as torchrl's side is
         plan=plan,
         q_forward=q_forward,
         q_fwd_bwd=q_fwd_bwd,

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from tensordict import TensorDictBase
 from torch import distributed as dist
 from torch import nn
 from torch.optim.swa_utils import update_bn
@@ -321,13 +322,16 @@ class OfflineLoop:
         return updates
 
     def update(self) -> dict[str, torch.Tensor | float]:
-        """One gradient step.
+        """One gradient step on a buffer sample (``step``)."""
+        return self.step(self.buffer.sample().to(self.device))
+
+    def step(self, batch: TensorDictBase) -> dict[str, torch.Tensor | float]:
+        """One gradient step on ``batch`` (on the loop's device), the lr schedule following.
 
         Returns:
             The loss output's scalars (0-d tensors, unread), ``grad_norm``, ``lr`` and
             ``lr_factor``.
         """
-        batch = self.buffer.sample().to(self.device)
         lr = self.optimizer.param_groups[0]["lr"]
         factor = self.config.lr_factor(self.scheduler.last_epoch)
         bf16 = self.config.precision == "bf16"

@@ -23,6 +23,7 @@ from tcwm_rl.convert import from_lewm, lewm_model_size, load_lewm_checkpoint
 from tcwm_rl.data import OfflineDataset, make_window_buffer
 from tcwm_rl.loops import recalibrate_batchnorm
 from tcwm_rl.loops.distributed import main_first, shard_episodes
+from tcwm_rl.models import LatentWorldModel
 from tcwm_rl.objectives import JEPALoss, SIGReg
 from tcwm_rl.recipes.config import ConfigError, check_run_folder, config_dir, hydra_app
 from tcwm_rl.recipes.goal import (
@@ -62,6 +63,16 @@ def check(cfg: DictConfig) -> None:
     check_run_folder(cfg)
 
 
+def build_loss(cfg: DictConfig, world_model: LatentWorldModel) -> JEPALoss:
+    """LeWM's loss of ``cfg.loss``: next-embedding MSE plus weighted SIGReg."""
+    return JEPALoss(
+        world_model,
+        sigreg_weight=cfg.loss.sigreg_weight,
+        sigreg=SIGReg(cfg.loss.num_projections, cfg.loss.num_knots),
+        rollout_weight=cfg.loss.rollout_weight,
+    )
+
+
 def run(cfg: DictConfig) -> dict:
     check(cfg)
     out = Path(cfg.output_dir)
@@ -74,12 +85,7 @@ def run(cfg: DictConfig) -> dict:
         return evaluate_reference_checkpoint(cfg, dataset, out, device)
     train_eps, _ = dataset.split(cfg.dataset.holdout)
     world_model = build_world_model(cfg, dataset).to(device)
-    loss = JEPALoss(
-        world_model,
-        sigreg_weight=cfg.loss.sigreg_weight,
-        sigreg=SIGReg(cfg.loss.num_projections, cfg.loss.num_knots),
-        rollout_weight=cfg.loss.rollout_weight,
-    )
+    loss = build_loss(cfg, world_model)
     optimizer = torch.optim.AdamW(loss.parameters(), **cfg.optim)
     normalizer = action_normalizer(cfg, dataset)  # None: raw actions
     buffer = make_window_buffer(
