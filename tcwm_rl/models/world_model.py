@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
@@ -13,6 +15,17 @@ from tcwm_rl.modules.two_hot import ScalarValue, TwoHot
 
 # the TensorDict key of a multi-task model's task index: int64 [..., 1]
 TASK_KEY = "task"
+# the networks a world model may hold, each a TensorDictModule (or None)
+PARTS = (
+    "encoder",
+    "dynamics",
+    "reward",
+    "value",
+    "policy",
+    "decoder",
+    "proprio_head",
+    "termination",
+)
 
 
 class LatentWorldModel(nn.Module):
@@ -102,6 +115,15 @@ class LatentWorldModel(nn.Module):
         self.task_embedding = task_embedding
         # None for a single-task model: then absent from the state dict, as before
         self.register_buffer("action_masks", action_masks)
+
+    def compile_parts(self, **options: Any) -> None:
+        """``torch.compile`` each part's network in place (``nn.Module.compile``: the state
+        dict keeps its keys, so checkpoints load compiled or not); ``options`` go to
+        ``torch.compile``."""
+        for name in PARTS:
+            part = getattr(self, name)
+            if part is not None:
+                getattr(part, "module", part).compile(**options)
 
     @property
     def task_conditioned(self) -> bool:

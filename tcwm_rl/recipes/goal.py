@@ -276,7 +276,7 @@ def build_world_model(
         args = {"encoder": {"size": size}, "predictor": {"action_dim": action_dim, "size": size}}
         ensemble = {"predictor": cfg.model.get("dynamics_ensemble", 1)}
         parts = {**build_parts(cfg.model.get("parts"), args, ensemble), **parts}
-        return make_lewm_world_model(action_dim, size, **parts)
+        return _compiled(cfg, make_lewm_world_model(action_dim, size, **parts))
     if recipe == "tcwm":
         size = tcwm_model_size(cfg)
         frozen = frozen if frozen is not None else build_frozen_encoder(cfg)
@@ -290,8 +290,18 @@ def build_world_model(
         }
         ensemble = {"predictor": cfg.model.get("dynamics_ensemble", 1)}
         parts = {**build_parts(cfg.model.get("parts"), args, ensemble), **parts}
-        return make_tcwm_world_model(frozen, embed_dim, proprio_dim, action_dim, size, **parts)
+        world_model = make_tcwm_world_model(
+            frozen, embed_dim, proprio_dim, action_dim, size, **parts
+        )
+        return _compiled(cfg, world_model)
     raise ValueError(f"recipe must be one of {GOAL_RECIPES}, got {recipe!r}.")
+
+
+def _compiled(cfg: DictConfig, world_model: LatentWorldModel) -> LatentWorldModel:
+    """``world_model``, its parts compiled with ``compile=true`` (``compile_parts``)."""
+    if cfg.get("compile", False):  # configs from before the key have none
+        world_model.compile_parts()
+    return world_model
 
 
 def build_goal_cost(cfg: DictConfig, world_model: LatentWorldModel) -> nn.Module:

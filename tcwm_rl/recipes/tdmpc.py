@@ -258,6 +258,8 @@ def build_updater(
         obs_key, obs_shape, action_dim, size, episodic, reconstruction, **task_args, **parts
     )
     world_model = world_model.to(device)
+    if cfg.get("compile", False):
+        world_model.compile_parts()
     coefs = {k: v for k, v in cfg.loss.items() if k not in ("discount", "consistency_coef")}
     cpu_pixels = "pixels" in obs_key and cfg.model.name == "cpu"  # state+pixels too
     default = CPU_PIXEL_CONSISTENCY_COEF if cpu_pixels else REFERENCE_CONSISTENCY_COEF

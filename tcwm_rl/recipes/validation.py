@@ -194,6 +194,7 @@ RUN = {
     "seed": SEED,
     "device": DEVICE,
     "num_threads": COUNT,
+    "compile": FLAG,
     "output_dir": TEXT,
     "resume": FLAG,
     "progress": FLAG,

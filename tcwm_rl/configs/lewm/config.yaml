@@ -14,6 +14,8 @@ recipe: lewm                 # which world model the shared goal-recipe code bui
 seed: 1
 device: auto                 # auto | cpu | cuda
 num_threads: 2               # torch CPU threads
+compile: false               # true: torch.compile each world-model part (nn.Module.compile; checkpoints unchanged):
+                             # for the GPU; on CPU compiling the first update takes minutes
 output_dir: runs/lewm/${env}-${model.name}-s${seed}   # the run folder
 resume: false
 env_options: {}              # keyword arguments of the goal env's constructor (tcwm_rl/envs/<env>.py) for collecting

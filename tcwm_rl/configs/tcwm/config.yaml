@@ -11,6 +11,8 @@ env: tworoom                 # a goal env: tworoom | pusht | reacher | cube (cub
 seed: 1
 device: auto                 # auto | cpu | cuda
 num_threads: 2
+compile: false               # true: torch.compile each world-model part (nn.Module.compile; checkpoints unchanged):
+                             # for the GPU; on CPU compiling the first update takes minutes
 output_dir: runs/tcwm/${env}-${model.name}-${model.projection}-s${seed}   # the run folder
 resume: false
 env_options: {}              # keyword arguments of the goal env's constructor (tcwm_rl/envs/<env>.py) for collecting

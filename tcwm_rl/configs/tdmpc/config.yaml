@@ -33,6 +33,8 @@ task_set: null               # a multi-task checkpoint's task list, to find env'
                              # [name, ...] in its order; null: mt30 or mt80 by the checkpoint's number of tasks
 device: auto                 # auto | cpu | cuda
 num_threads: 2               # torch CPU threads
+compile: false               # true: torch.compile each world-model part (nn.Module.compile; checkpoints unchanged):
+                             # for the GPU; on CPU compiling the first update takes minutes
 env_workers: 1               # > 1: the training data from this many envs, each its own process (TorchRL's ParallelEnv,
                              # worker i seeded seed + i), the planner acting for all in one call; single-task envs
 output_dir: runs/tdmpc/${tcwm_slug:${env}}-${obs}-s${seed}   # the run folder ("/" in env becomes "_")
