@@ -39,6 +39,7 @@ import torch
 import torchrl
 from hydra.utils import instantiate
 from tensordict import TensorDict
+from torch import nn
 from torch.nn import functional as F
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import TdMpc2Planner
@@ -162,11 +163,31 @@ def build_ours(size: TDMPCModelSize, planner_cfg: dict, batch: TensorDict) -> Si
     )
 
 
-def build_torchrl(size: TDMPCModelSize, planner_cfg: dict, batch: TensorDict) -> Side:
+@dataclass
+class TorchrlTdMpc2:
+    """torchrl 0.15's TD-MPC2 at one size: its modules, loss, optimisation stepper (with the
+    optimisers its trainer factory builds) and planner."""
+
+    world_model: nn.Module
+    policy_prior: nn.Module
+    q_ensemble: nn.Module
+    loss: TdMpc2Loss
+    stepper: TdMpc2OptimizationStepper
+    planner: TdMpc2Planner
+
+
+def make_torchrl_tdmpc2(
+    size: TDMPCModelSize,
+    planner_cfg: dict,
+    obs_dim: int = OBS_DIM,
+    action_dim: int = ACTION_DIM,
+    discount: float = DISCOUNT,
+) -> TorchrlTdMpc2:
+    """torchrl's TD-MPC2 from its own Hydra configs and constructors (see the module doc)."""
     world_model = instantiate(
         TdMpc2WorldModelConfig(
-            observation_dim=OBS_DIM,
-            action_dim=ACTION_DIM,
+            observation_dim=obs_dim,
+            action_dim=action_dim,
             latent_dim=size.latent_dim,
             encoder_dim=size.enc_dim,
             encoder_depth=max(size.num_enc_layers - 1, 1),
@@ -178,7 +199,7 @@ def build_torchrl(size: TDMPCModelSize, planner_cfg: dict, batch: TensorDict) ->
     policy_prior = instantiate(
         TdMpc2PolicyPriorConfig(
             latent_dim=size.latent_dim,
-            action_dim=ACTION_DIM,
+            action_dim=action_dim,
             mlp_dim=size.mlp_dim,
             log_std_min=size.log_std_min,
             log_std_max=size.log_std_max,
@@ -187,7 +208,7 @@ def build_torchrl(size: TDMPCModelSize, planner_cfg: dict, batch: TensorDict) ->
     q_ensemble = instantiate(
         TdMpc2QEnsembleConfig(
             latent_dim=size.latent_dim,
-            action_dim=ACTION_DIM,
+            action_dim=action_dim,
             mlp_dim=size.mlp_dim,
             num_q=size.num_q,
             num_bins=size.num_bins,
@@ -201,7 +222,7 @@ def build_torchrl(size: TDMPCModelSize, planner_cfg: dict, batch: TensorDict) ->
         policy_prior,
         q_ensemble,
         horizon=HORIZON,
-        discount=DISCOUNT,
+        discount=discount,
         observation_key="observation",
         action_key="action",
         reward_key="reward",
@@ -223,23 +244,29 @@ def build_torchrl(size: TDMPCModelSize, planner_cfg: dict, batch: TensorDict) ->
         policy_prior.parameters(), lr=LR, eps=ACTOR_EPS, weight_decay=0.0
     )
     stepper = TdMpc2OptimizationStepper(loss, optimizer_model, optimizer_actor, target_tau=TAU)
-    # TdMpc2OptimizationStepper.step reads these attributes of the trainer (its defaults:
-    # clip_grad_norm=True, clip_norm=20.0, local learner).
-    trainer = SimpleNamespace(
-        loss_module=loss,
-        clip_grad_norm=True,
-        clip_norm=GRAD_CLIP,
-        process_group=None,
-        target_net_updater=None,
-    )
     planner = TdMpc2Planner(
         world_model,
         policy_prior,
         q_ensemble,
-        discount=DISCOUNT,
+        discount=discount,
         num_pi_trajs=planner_cfg["num_policy_samples"],
         **{k: v for k, v in planner_cfg.items() if k != "num_policy_samples"},
         **PLAN_COMMON,
+    )
+    return TorchrlTdMpc2(world_model, policy_prior, q_ensemble, loss, stepper, planner)
+
+
+def build_torchrl(size: TDMPCModelSize, planner_cfg: dict, batch: TensorDict) -> Side:
+    theirs = make_torchrl_tdmpc2(size, planner_cfg)
+    q_ensemble, stepper, planner = theirs.q_ensemble, theirs.stepper, theirs.planner
+    # TdMpc2OptimizationStepper.step reads these attributes of the trainer (its defaults:
+    # clip_grad_norm=True, clip_norm=20.0, local learner).
+    trainer = SimpleNamespace(
+        loss_module=theirs.loss,
+        clip_grad_norm=True,
+        clip_norm=GRAD_CLIP,
+        process_group=None,
+        target_net_updater=None,
     )
     obs = torch.randn(OBS_DIM, generator=torch.Generator().manual_seed(1))
     latent, action = q_inputs(size.latent_dim)
