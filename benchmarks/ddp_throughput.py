@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 
 from benchmarks.goal_success import run_subprocess
-from benchmarks.results_file import merge_row, write_table
+from benchmarks.results_file import merge_row_by, write_table
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results" / "ddp_throughput.json"
@@ -146,12 +146,7 @@ def main(argv: list[str] | None = None) -> None:
     payload = {}
     for name, procs, threads in settings(args.ranks):
         row = measure(args.recipe, name, procs, threads, args, args.out / args.recipe)
-
-        def same(r: dict, row: dict = row) -> bool:
-            keys = ("recipe", "setting", "extra")
-            return all(r[k] == row[k] for k in keys)
-
-        payload = merge_row(args.results, row, same)
+        payload = merge_row_by(args.results, row, ("recipe", "setting", "extra"))
     title = "Offline training on several processes: DDP ranks against one process"
     print(write_table(args.results, title, payload, table(payload["runs"])))
 

@@ -33,7 +33,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector
 
-from benchmarks.results_file import merge_row, write_table
+from benchmarks.results_file import merge_row_by, write_table
 from tcwm_rl.data import cache_embeddings, make_replay_buffer, make_window_buffer
 from tcwm_rl.envs import get_max_episode_steps, make_env
 from tcwm_rl.objectives import TCWMLoss
@@ -286,11 +286,7 @@ def main(argv: list[str] | None = None) -> None:
             [f"--methods {method}", f"--scale {args.scale}", f"--updates {args.updates}"]
             + [f"--plans {args.plans}"]
         )
-
-        def same(r: dict, row: dict = row) -> bool:
-            return all(r[k] == row[k] for k in ("method", "scale", "device"))
-
-        payload = merge_row(args.results, row, same)
+        payload = merge_row_by(args.results, row, ("method", "scale", "device"))
     if payload is None:
         raise SystemExit("gpu: no method measured")
     title = "The GPU path: each method's updates and plans"

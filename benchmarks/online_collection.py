@@ -26,7 +26,7 @@ import torch
 from torchrl.collectors import Collector
 
 from benchmarks.goal_success import run_subprocess
-from benchmarks.results_file import merge_row, write_table
+from benchmarks.results_file import merge_row_by, write_table
 from tcwm_rl.recipes import tdmpc
 from tcwm_rl.recipes.config import compose_config
 from tcwm_rl.recipes.tdmpc_settings import resolve_action_repeat
@@ -167,11 +167,7 @@ def main(argv: list[str] | None = None) -> None:
     for row in rows:
         row = {"env": args.env, "model": args.model, "threads": args.threads, **row}
         row["command"] = f"{command} --workers {row['workers']}"
-
-        def same(r: dict, row: dict = row) -> bool:
-            return all(r[k] == row[k] for k in ("env", "model", "what", "workers"))
-
-        payload = merge_row(args.results, row, same)
+        payload = merge_row_by(args.results, row, ("env", "model", "what", "workers"))
     title = "Online TD-MPC collection on several env processes"
     print(write_table(args.results, title, payload, table(payload["runs"])))
 

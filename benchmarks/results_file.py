@@ -29,6 +29,11 @@ def merge_row(path: Path, row: dict, same: Callable[[dict], bool]) -> dict:
     return payload
 
 
+def merge_row_by(path: Path, row: dict, keys: tuple[str, ...]) -> dict:
+    """``merge_row`` replacing the rows that agree with ``row`` on every one of ``keys``."""
+    return merge_row(path, row, lambda r: all(r.get(k) == row[k] for k in keys))
+
+
 def write_table(results: Path, title: str, payload: dict, table: str) -> str:
     """Write ``results``'s Markdown twin (``.md``): the title, the machine and ``table``;
     returns the text."""

@@ -32,7 +32,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.trainers.algorithms.tdmpc2 import TdMpc2Trainer
 
 from benchmarks.goal_success import run_subprocess
-from benchmarks.results_file import merge_row, write_table
+from benchmarks.results_file import merge_row_by, write_table
 from benchmarks.throughput import HORIZON, PLANNERS, SIZES, make_torchrl_tdmpc2
 from tcwm_rl.data import DEFAULT_TRAJ_KEY
 from tcwm_rl.envs import get_max_episode_steps, make_env
@@ -185,11 +185,7 @@ def main(argv: list[str] | None = None) -> None:
     payload = {}
     for side in ("torchrl", "ours"):
         row = measure(side, args)
-
-        def same(r: dict, row: dict = row) -> bool:
-            return all(r[k] == row[k] for k in ("side", "steps", "seed_steps", "threads"))
-
-        payload = merge_row(args.results, row, same)
+        payload = merge_row_by(args.results, row, ("side", "steps", "seed_steps", "threads"))
     title = "End to end: a whole TD-MPC2 1M training run, ours against torchrl's TdMpc2Trainer"
     print(write_table(args.results, title, payload, table(payload["runs"])))
 
