@@ -49,6 +49,7 @@ from tcwm_rl.recipes.goal import (
     make_offline_loop,
     offline_loop_config,
     prepare_dataset,
+    rows_on_device,
 )
 from tcwm_rl.recipes.tdmpc_settings import resolve_action_repeat
 
@@ -133,6 +134,7 @@ def goal_parts(recipe: str, args: argparse.Namespace, device: torch.device, out:
         optimizer = tcwm.make_optimizer(loss, world_model, cfg.optim)
         normalizer = None
         rows = tcwm.training_rows(dataset, embeddings, dataset.episode_ids())
+    rows = rows_on_device(rows, device, cfg.dataset.on_device)
     buffer = make_window_buffer(rows, cfg.model.history + 1, cfg.batch_size, normalizer)
     config = offline_loop_config(cfg, dataset.meta, device=device)
     loop = make_offline_loop(

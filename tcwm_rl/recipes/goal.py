@@ -11,6 +11,7 @@ from pathlib import Path
 import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDictBase
 from torch import nn
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.objectives import LossModule
@@ -295,6 +296,19 @@ def build_world_model(
         )
         return _compiled(cfg, world_model)
     raise ValueError(f"recipe must be one of {GOAL_RECIPES}, got {recipe!r}.")
+
+
+def rows_on_device(
+    rows: TensorDictBase, device: torch.device, setting: str | bool, free_bytes: int | None = None
+) -> TensorDictBase:
+    """The training rows where their window buffer keeps them: ``dataset.on_device=auto`` puts
+    them on a CUDA ``device`` when they take at most half its free memory (``free_bytes``;
+    None: ``torch.cuda.mem_get_info``), so no batch is copied from the host; otherwise
+    (``false``, CPU, too large) they stay where they are (host memory, memory-mapped)."""
+    if setting is False or device.type != "cuda":
+        return rows
+    free = torch.cuda.mem_get_info(device)[0] if free_bytes is None else free_bytes
+    return rows.to(device) if rows.bytes() <= free // 2 else rows
 
 
 def _compiled(cfg: DictConfig, world_model: LatentWorldModel) -> LatentWorldModel:

@@ -35,6 +35,7 @@ from tcwm_rl.recipes.goal import (
     finished_report,
     make_offline_loop,
     prepare_dataset,
+    rows_on_device,
     start_run,
 )
 
@@ -88,12 +89,9 @@ def run(cfg: DictConfig) -> dict:
     loss = build_loss(cfg, world_model)
     optimizer = torch.optim.AdamW(loss.parameters(), **cfg.optim)
     normalizer = action_normalizer(cfg, dataset)  # None: raw actions
-    buffer = make_window_buffer(
-        dataset.rows_of(shard_episodes(train_eps, ranks)),
-        cfg.model.history + 1,
-        cfg.batch_size,
-        normalizer,
-    )
+    rows = dataset.rows_of(shard_episodes(train_eps, ranks))
+    rows = rows_on_device(rows, device, cfg.dataset.get("on_device", "auto"))
+    buffer = make_window_buffer(rows, cfg.model.history + 1, cfg.batch_size, normalizer)
     loop = make_offline_loop(
         cfg, loop_config, loss, optimizer, buffer, out, device, normalizer, dataset.meta, ranks
     )

@@ -35,6 +35,7 @@ from tcwm_rl.recipes.goal import (
     finished_report,
     make_offline_loop,
     prepare_dataset,
+    rows_on_device,
     start_run,
 )
 
@@ -102,6 +103,7 @@ def run(cfg: DictConfig) -> dict:
     loss = TCWMLoss(world_model, **cfg.loss)
     optimizer = make_optimizer(loss, world_model, cfg.optim)
     rows = training_rows(dataset, embeddings, shard_episodes(train_eps, ranks))
+    rows = rows_on_device(rows, device, cfg.dataset.get("on_device", "auto"))
     buffer = make_window_buffer(rows, cfg.model.history + 1, cfg.batch_size)
     loop = make_offline_loop(
         cfg,

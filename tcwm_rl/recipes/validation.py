@@ -335,6 +335,7 @@ GOAL = {
     "dataset.frame_skip": COUNT,
     "dataset.policy": or_null(TEXT),
     "dataset.workers": COUNT,
+    "dataset.on_device": one_of("auto", False),
     "dataset.seed": SEED,
     "dataset.holdout": number(0, 1, high_open=True),  # 1 would leave no episode to train on
     "optim.lr": number(0, low_open=True),
