@@ -123,7 +123,7 @@ def measure(side: str, args: argparse.Namespace) -> dict:
         command = [sys.executable, "-m", "benchmarks.trainer_e2e", "--train-torchrl", str(out)]
         command += ["--steps", str(args.steps), "--seed-steps", str(args.seed_steps)]
         command += ["--seed", str(args.seed), "--threads", str(args.threads)]
-    wall, peak = run_subprocess(command)
+    wall, _ = run_subprocess(command)  # its peak is the largest child's so far: not this one's
     return {
         "side": side,
         "env": ENV,
@@ -133,7 +133,6 @@ def measure(side: str, args: argparse.Namespace) -> dict:
         "threads": args.threads,
         "env_steps_per_s": round(args.steps * ACTION_REPEAT / wall, 2),
         "wall_s": wall,
-        "peak_rss_mb": peak,
         "command": (
             f"python -m benchmarks.trainer_e2e --steps {args.steps} --seed-steps "
             f"{args.seed_steps} --threads {args.threads} --seed {args.seed}"
@@ -143,9 +142,8 @@ def measure(side: str, args: argparse.Namespace) -> dict:
 
 def table(rows: list[dict]) -> str:
     lines = [
-        "| side | env | model | agent steps (seed) | threads | env steps/s | vs torchrl | wall s "
-        "| peak RSS MB |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| side | env | model | agent steps (seed) | threads | env steps/s | vs torchrl | wall s |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         key = (r["steps"], r["seed_steps"], r["threads"])
@@ -157,8 +155,7 @@ def table(rows: list[dict]) -> str:
         ratio = f"{r['env_steps_per_s'] / base[0]['env_steps_per_s']:.2f}x" if base else "-"
         lines.append(
             f"| {r['side']} | {r['env']} | {r['model']} | {r['steps']} ({r['seed_steps']}) | "
-            f"{r['threads']} | {r['env_steps_per_s']:.2f} | {ratio} | {r['wall_s']:.0f} | "
-            f"{r['peak_rss_mb']:.0f} |"
+            f"{r['threads']} | {r['env_steps_per_s']:.2f} | {ratio} | {r['wall_s']:.0f} |"
         )
     return "\n".join(lines)
 

@@ -198,7 +198,7 @@ class Updater:
         self.num_updates += 1
         metrics: dict[str, torch.Tensor | float] = {k: v.detach() for k, v in out.items()}
         first = norms[next(iter(self.optimizers))]
-        metrics["grad_norm"] = torch.where(first.isfinite(), first, first.new_tensor(math.nan))
+        metrics["grad_norm"] = torch.where(first.isfinite(), first, math.nan)
         if self.lr_factor is not None:
             metrics["lr_factor"] = factor
         return metrics

@@ -23,7 +23,7 @@ def test_our_command_is_the_1m_config_with_the_compared_settings(tmp_path):
 
 
 def test_the_table_compares_each_side_with_torchrls_run_of_the_same_settings():
-    common = {"env": trainer_e2e.ENV, "model": "1M", "threads": 2, "wall_s": 1.0, "peak_rss_mb": 1}
+    common = {"env": trainer_e2e.ENV, "model": "1M", "threads": 2, "wall_s": 1.0}
     rows = [
         {**common, "side": "torchrl", "steps": 1000, "seed_steps": 500, "env_steps_per_s": 4.0},
         {**common, "side": "ours", "steps": 1000, "seed_steps": 500, "env_steps_per_s": 9.0},
