@@ -11,7 +11,8 @@ optimiser), plans/s, peak device memory, and the machine.
 On CUDA the updates between two loss checks (``train.check_every``) and the plans after the
 first run again under ``torch.cuda.set_sync_debug_mode("error")``: a host sync in them fails
 the row (``host_syncs``: ``none`` or the error). A goal planner's plans there leave out
-``is_init``, whose reset flags it reads on the host once per plan. On CPU it runs unchanged
+``is_init``, whose reset flags it reads on the host once, at the plan's start (the device is
+idle there: the env has just read the last action). On CPU it runs unchanged
 (the sync check is CUDA's; ``host_syncs``: ``not checked (cpu)``). TC-WM's paper config needs
 DINOv2's weights file (``--extra-tcwm frozen.weights_path=...``); without it that method is
 skipped with the reason. Rows merge into ``benchmarks/results/gpu.json`` (keyed by method,

@@ -88,3 +88,19 @@ def test_a_tdmpc2_plan_reads_nothing(tiny_wm, tdmpc_tiny, no_host_reads, gpu_dro
             with set_exploration_type(mode), no_host_reads():
                 action = planner(td.clone()).get("action")
             assert action.shape == (3, 2)
+
+
+def test_a_goal_plan_reads_only_the_reset_flags_at_its_start(lewm_tiny, no_host_reads):
+    """LeWM's CEM: the first plan of an episode reads ``is_init`` (the window, goal and pending
+    blocks restart on the host); the solve itself reads nothing."""
+    from tcwm_rl.recipes.goal import build_goal_planner, lewm_model_size
+
+    cfg = compose_config("lewm", overrides=[*lewm_tiny, "eval.receding_horizon=1"])
+    world_model = make_lewm_world_model(10, lewm_model_size(cfg))
+    planner = build_goal_planner(cfg, world_model, 10)
+    frames = torch.randint(0, 255, (2, 1, 3, 32, 32), dtype=torch.uint8)
+    td = TensorDict({"pixels": frames[0], "goal_pixels": frames[1]}, [1])
+    planner(td.clone().set("is_init", torch.ones(1, 1, dtype=torch.bool)))
+    with no_host_reads():
+        for _ in range(2):
+            assert planner(td.clone()).get("action").shape == (1, 10)
