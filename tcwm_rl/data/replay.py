@@ -24,6 +24,7 @@ from torchrl.data.replay_buffers.samplers import (
 )
 from torchrl.data.replay_buffers.storages import Storage
 from torchrl.data.replay_buffers.utils import unravel_index
+from torchrl.envs.transforms import DeviceCastTransform
 
 DEFAULT_TRAJ_KEY: NestedKey = ("collector", "traj_ids")
 # The key of a prioritised sample's importance weights ([B, T]; TorchRL's own name).
@@ -367,6 +368,7 @@ def make_replay_buffer(
     num_envs: int = 1,
     priority: PrioritySettings | None = None,
     balance_key: NestedKey | None = None,
+    sample_device: str | torch.device | None = None,
 ) -> TrajectoryReplayBuffer:
     """A replay buffer that samples slices of consecutive steps of one trajectory.
 
@@ -389,6 +391,8 @@ def make_replay_buffer(
         balance_key: a task key (multi-task: ``"task"``): slices drawn uniformly, the same
             number from each task's trajectories (:class:`TaskBalancedSliceSampler`); not
             with ``priority``.
+        sample_device: where samples go (TorchRL's ``DeviceCastTransform``) when it is not
+            ``storage_device``: a buffer in host memory feeding a GPU; None: where stored.
 
     Returns:
         A buffer whose ``sample()`` returns ``batch_size`` slices of ``slice_len``
@@ -433,12 +437,16 @@ def make_replay_buffer(
         )
     else:
         sampler = PrioritizedTrajectorySampler(capacity, slice_len, traj_key, priority)
+    cast = None
+    if sample_device is not None and torch.device(sample_device) != torch.device(storage_device):
+        cast = DeviceCastTransform(sample_device)
     return TrajectoryReplayBuffer(
         num_envs=num_envs,
         traj_key=traj_key,
         storage=storage,
         sampler=sampler,
         batch_size=batch_size * slice_len,
+        transform=cast,
     )
 
 

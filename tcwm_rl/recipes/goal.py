@@ -60,6 +60,7 @@ from tcwm_rl.recipes.config import (
 )
 from tcwm_rl.recipes.validation import EPOCH_UNITS, TASK_SOURCES, validate_config
 from tcwm_rl.utils import write_json_atomic
+from tcwm_rl.utils.memory import fits_on_device
 
 GOAL_RECIPES = ("lewm", "tcwm")
 NORMALIZER_META = "action_normalizer"  # the checkpoint meta field holding the statistics
@@ -302,13 +303,12 @@ def rows_on_device(
     rows: TensorDictBase, device: torch.device, setting: str | bool, free_bytes: int | None = None
 ) -> TensorDictBase:
     """The training rows where their window buffer keeps them: ``dataset.on_device=auto`` puts
-    them on a CUDA ``device`` when they take at most half its free memory (``free_bytes``;
-    None: ``torch.cuda.mem_get_info``), so no batch is copied from the host; otherwise
+    them on a CUDA ``device`` when they fit (``utils.memory.fits_on_device``: at most 40% of
+    its free memory, ``free_bytes``), so no batch is copied from the host; otherwise
     (``false``, CPU, too large) they stay where they are (host memory, memory-mapped)."""
-    if setting is False or device.type != "cuda":
+    if setting is False or not fits_on_device(rows.bytes(), device, free_bytes):
         return rows
-    free = torch.cuda.mem_get_info(device)[0] if free_bytes is None else free_bytes
-    return rows.to(device) if rows.bytes() <= free // 2 else rows
+    return rows.to(device)
 
 
 def _compiled(cfg: DictConfig, world_model: LatentWorldModel) -> LatentWorldModel:

@@ -67,6 +67,7 @@ from tcwm_rl.recipes.tdmpc_settings import (
     warn_if_not_reference,
 )
 from tcwm_rl.recipes.validation import ConfigError, validate_config
+from tcwm_rl.utils.memory import fits_on_device
 
 CONFIG_DIR = config_dir("tdmpc")
 
@@ -404,11 +405,16 @@ def build(
     horizon = auto(cfg.train.get("horizon", "auto"), cfg.planner.horizon)
     replay = cfg.get("replay") or {"prioritized": False}
     priority = PrioritySettings(replay.alpha, replay.beta) if replay["prioritized"] else None
+    # on the device when the whole buffer fits beside training (TD-MPC2's rule), else in host
+    # memory with each sample moved there (pixels at a paper-size buffer)
+    step_bytes = eval_env.fake_tensordict().bytes()
+    on_device = fits_on_device(capacity * step_bytes, device)
     buffer = make_replay_buffer(
         capacity,
         slice_len=horizon,
         batch_size=cfg.batch_size,
-        storage_device=device,
+        storage_device=device if on_device else torch.device("cpu"),
+        sample_device=device,
         num_envs=workers,
         priority=priority,
         # one buffer of every task, drawn evenly from each (PER: by priority over all)

@@ -54,7 +54,7 @@ dataset:
   policy: null               # null: the env's default collection policy
   seed: 0
   workers: 1                 # collection processes when the dataset is collected (tcwm-collect workers=N)
-  on_device: auto            # auto: the training rows on a CUDA device when they take at most half its free
+  on_device: auto            # auto: the training rows on a CUDA device when they take at most 40% of its free
                              # memory (no host copy per batch); false: in host memory, memory-mapped
   holdout: 0.1               # fraction of episodes held out for evaluation
   normalize_actions: false   # true (model=paper, LeWM's reference): train and plan on action blocks z-scored by

@@ -30,7 +30,7 @@ dataset:                     # the same datasets as LeWM (a dataset made once se
   policy: null
   seed: 0
   workers: 1                 # collection processes when the dataset is collected (tcwm-collect workers=N)
-  on_device: auto            # auto: the training rows on a CUDA device when they take at most half its free
+  on_device: auto            # auto: the training rows on a CUDA device when they take at most 40% of its free
                              # memory (no host copy per batch); false: in host memory, memory-mapped
   holdout: 0.1
 
