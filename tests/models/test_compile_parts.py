@@ -1,6 +1,8 @@
 """``compile=true``: every world-model part compiled in place (``compile_parts``), its state
 dict keys unchanged, and a compiled update equal to the eager one."""
 
+import shutil
+
 import pytest
 import torch
 
@@ -38,7 +40,8 @@ def test_compiling_keeps_the_state_dict_keys(tiny_size):
     assert list(compiled.state_dict()) == list(eager.state_dict())
 
 
-@pytest.mark.slow  # inductor compiles for ~100 s on CPU
+@pytest.mark.slow  # inductor compiles for ~45 s on CPU
+@pytest.mark.skipif(shutil.which("g++") is None, reason="inductor's CPU code needs a C++ compiler")
 def test_a_compiled_update_equals_the_eager_one(tiny_size, slice_batch, monkeypatch):
     from torch._inductor import config as inductor
 
