@@ -578,7 +578,10 @@ def offline_loop_config(
         warmup_fraction=t.warmup_fraction,
         schedule_interval=t.schedule_interval,
         precision=t.precision,
-        check_every=loss_check_every(t.check_every, t.log_every, device or torch.device("cpu")),
+        # runs saved before the key have none: auto
+        check_every=loss_check_every(
+            t.get("check_every", "auto"), t.log_every, device or torch.device("cpu")
+        ),
         window_offsets=epoch_window_offsets(cfg, meta),
         keep_checkpoints=t.keep_checkpoints,
     )

@@ -266,7 +266,8 @@ def build_updater(
     default = CPU_PIXEL_CONSISTENCY_COEF if cpu_pixels else REFERENCE_CONSISTENCY_COEF
     consistency = auto(cfg.loss.consistency_coef, default)
     loss = TDMPCLoss(world_model, discount=discount, consistency_coef=consistency, **coefs)
-    check_every = loss_check_every(cfg.train.check_every, cfg.train.log_every, torch.device(device))
+    check = cfg.train.get("check_every", "auto")  # runs saved before the key have none
+    check_every = loss_check_every(check, cfg.train.log_every, torch.device(device))
     return TDMPCUpdater(loss, **cfg.optim, check_every=check_every)
 
 
@@ -337,7 +338,7 @@ def build(
         camera=cfg.get("camera"),  # a run's config from before the key: the default camera
         device=str(device),
     )
-    workers = cfg.env_workers
+    workers = cfg.get("env_workers", 1)  # runs saved before the key have none: one env
     if steps % workers:
         raise ConfigError(
             f"env_workers={workers} envs collect steps={steps} agent steps together, so steps "

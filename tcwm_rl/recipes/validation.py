@@ -484,9 +484,10 @@ def _task_set(cfg: DictConfig) -> str | None:
 
 
 def _env_workers(cfg: DictConfig) -> str | None:
-    if cfg.env_workers > 1 and is_multitask(cfg.env):
+    workers = cfg.get("env_workers", 1)  # runs saved before the key have none
+    if workers > 1 and is_multitask(cfg.env):
         return (
-            f"env_workers={cfg.env_workers} batches copies of one task, but env={cfg.env} names "
+            f"env_workers={workers} batches copies of one task, but env={cfg.env} names "
             "several tasks (they take turns in one env); set env_workers=1."
         )
     return None
