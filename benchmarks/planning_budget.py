@@ -134,6 +134,13 @@ def main(argv: list[str] | None = None) -> None:
         "agent_steps": steps,
         "env_steps": steps * loop.cfg.action_repeat,
         "episodes": args.episodes,
+        "threads": args.num_threads,
+        "command": " ".join(
+            ["python -m benchmarks.planning_budget", args.run.name, "--horizons"]
+            + [str(h) for h in args.horizons]
+            + ["--iterations", *map(str, args.iterations), "--episodes", str(args.episodes)]
+            + ["--num-threads", str(args.num_threads)]
+        ),
     }
     payload: dict = {}
     for horizon, iterations in settings:
