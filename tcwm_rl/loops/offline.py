@@ -335,15 +335,17 @@ class OfflineLoop:
         lr = self.optimizer.param_groups[0]["lr"]
         factor = self.config.lr_factor(self.scheduler.last_epoch)
         bf16 = self.config.precision == "bf16"
-        ranked = hasattr(self.loss, "report_rank")  # JEPALoss: its SVD on logged updates only
-        if ranked:
-            self.loss.report_rank = (self.num_updates + 1) % self.config.log_every == 0
+        # a loss with ``report_diagnostics`` (JEPALoss: an SVD) computes its costly
+        # diagnostics on the updates this loop logs only
+        costly = hasattr(self.loss, "report_diagnostics")
+        if costly:
+            self.loss.report_diagnostics = (self.num_updates + 1) % self.config.log_every == 0
         try:
             with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bf16):
                 metrics = self.updater.step(batch)
         finally:
-            if ranked:
-                self.loss.report_rank = True
+            if costly:
+                self.loss.report_diagnostics = True
         if self._schedule_position(self.num_updates) > self.scheduler.last_epoch:
             self.scheduler.step()
         return {**metrics, "lr": lr, "lr_factor": factor}

@@ -22,7 +22,7 @@ class JEPALoss(LossModule):
     latents and actions, and returns ``loss_pred`` (MSE of the predictions to ``z[:, 1:]``,
     gradients into encoder *and* predictor: no stop-gradient, no EMA target),
     ``loss_sigreg`` (SIGReg of ``z`` per time step over the batch, weighted) and detached
-    diagnostics ``pred_mse``, ``sigreg``, ``latent_std`` and, while ``report_rank`` is True
+    diagnostics ``pred_mse``, ``sigreg``, ``latent_std`` and, while ``report_diagnostics`` is True
     (the default; ``OfflineLoop`` sets it for the updates it logs), ``effective_rank`` (of
     the first frame's embeddings: an SVD, whose convergence check is a host sync on a GPU).
 
@@ -76,7 +76,7 @@ class JEPALoss(LossModule):
         self.sigreg = sigreg if sigreg is not None else SIGReg()
         self.sigreg_weight = sigreg_weight
         self.obs_keys = list(world_model.encoder.in_keys)
-        self.report_rank = True
+        self.report_diagnostics = True
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -106,7 +106,7 @@ class JEPALoss(LossModule):
             },
             batch_size=[],
         )
-        if self.report_rank:
+        if self.report_diagnostics:
             out.set("effective_rank", effective_rank(z[:, 0]))
         if self.rollout_weight > 0:
             if z.shape[1] < 3:

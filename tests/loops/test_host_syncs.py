@@ -57,7 +57,7 @@ def test_lewm_updates_between_checks_read_nothing(no_host_reads):
     optimizer = torch.optim.AdamW(loss.parameters(), lr=1e-3, fused=True)
     updater = Updater(loss, {"model": optimizer}, grad_clip=1.0, check_every=100)
     assert "effective_rank" in updater.step(batch)  # an update the loop logs: its SVD
-    loss.report_rank = False  # as OfflineLoop sets it for the updates it does not log
+    loss.report_diagnostics = False  # as OfflineLoop sets it for the updates it does not log
     with no_host_reads():
         assert "effective_rank" not in updater.step(batch)
 

@@ -136,6 +136,8 @@ def test_short_training_lowers_prediction_loss_and_keeps_rank(tmp_path):
     assert last < 0.6 * first
     assert loop.history[-1]["effective_rank"] > 4.0  # no collapse: SIGReg keeps it spread
     assert find_checkpoint(tmp_path / "run").is_dir()
+    # the SVD of effective_rank runs on the updates the loop logs only (update 151 is not one)
+    assert "effective_rank" not in loop.update() and loss.report_diagnostics
 
 
 def test_batchnorm_recalibration_makes_eval_embeddings_match_training_ones():
